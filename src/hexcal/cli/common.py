@@ -1,0 +1,70 @@
+"""Options and helpers shared by the commands: unit overrides, model loading, output folders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+from rich.console import Console
+
+from ..errors import HexcalError
+from ..io.model_file import ModelFile, read_model
+from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
+
+console = Console(stderr=False, highlight=False)
+err_console = Console(stderr=True, highlight=False)
+
+DEFAULT_SIGMA_POSITION = 1e-5  # m: 10 um, laser-tracker class
+DEFAULT_SIGMA_ORIENTATION = np.radians(0.01)  # rad: 0.01 deg, 6-DoF probe class
+
+
+def unit_options(f):
+    """``--length-unit`` and ``--angle-unit``: the data file's units when they differ from the model's."""
+    f = click.option(
+        "--angle-unit", type=click.Choice(sorted(ANGLE_UNITS)), default=None,
+        help="Angle unit of the data file (default: the model file's).",
+    )(f)
+    f = click.option(
+        "--length-unit", type=click.Choice(sorted(LENGTH_UNITS)), default=None,
+        help="Length unit of the data file (default: the model file's).",
+    )(f)
+    return f
+
+
+def model_argument(f):
+    return click.argument("model_path", metavar="MODEL.toml", type=click.Path(dir_okay=False, path_type=Path))(f)
+
+
+def load_model(path: Path) -> ModelFile:
+    return read_model(path)
+
+
+def data_units(mf: ModelFile, length_unit, angle_unit) -> Units:
+    return mf.units.with_overrides(length_unit, angle_unit)
+
+
+def prepare_output_dir(out: Path, names: list[str], force: bool) -> Path:
+    """Create ``out`` if needed; refuse to overwrite any of ``names`` inside it without ``force``."""
+    if out.exists() and not out.is_dir():
+        raise HexcalError(f"{out}: exists and is not a folder")
+    clash = [n for n in names if (out / n).exists()]
+    if clash and not force:
+        raise HexcalError(f"{out}: already holds {', '.join(clash)}; use --force to overwrite, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def check_output_file(path: Path, inputs: list[Path]) -> None:
+    """Refuse to write an output over one of the input files."""
+    for p in inputs:
+        if p.exists() and path.exists() and path.resolve() == p.resolve():
+            raise HexcalError(f"{path}: is also an input file; choose another output name")
+
+
+def fmt_length(value_si: float, units: Units) -> str:
+    return f"{value_si / units.length_scale:.6g} {units.length}"
+
+
+def fmt_angle(value_si: float, units: Units) -> str:
+    return f"{value_si / units.angle_scale:.6g} {units.angle}"

@@ -1,0 +1,67 @@
+"""``hexcal simulate``: write a synthetic campaign (nominal model, truth, measurements)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+
+from ..io.measurement_file import write_measurements
+from ..io.model_file import write_model
+from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
+from ..model import docking_simulator, precision_hexapod
+from ..simulation import simulate_campaign
+from .common import console, load_model, prepare_output_dir
+
+DESIGNS = {"docking-simulator": docking_simulator, "precision-hexapod": precision_hexapod}
+
+
+@click.command("simulate")
+@click.option("--design", type=click.Choice(sorted(DESIGNS)), default="docking-simulator", show_default=True,
+              help="Built-in nominal design (ignored with --model).")
+@click.option("--model", "model_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Nominal model file to simulate instead of a built-in design.")
+@click.option("--poses", type=click.IntRange(1, 10_000_000), default=40, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--sigma-position", type=float, default=0.0, show_default=True, help="Noise, file length units.")
+@click.option("--sigma-orientation", type=float, default=0.0, show_default=True, help="Noise, file angle units.")
+@click.option("--joint-error", type=float, default=None, help="Std. dev. of true joint errors, file length units [default: 3 mm].")
+@click.option("--translation", type=float, default=None, help="Workspace half-range, file length units [default: 5% of home height].")
+@click.option("--rotation", type=float, default=None, help="Workspace half-range, file angle units [default: 5 deg].")
+@click.option("--length-unit", type=click.Choice(sorted(LENGTH_UNITS)), default=None, help="Units of the files written.")
+@click.option("--angle-unit", type=click.Choice(sorted(ANGLE_UNITS)), default=None)
+@click.option("--euler", default=None, help="Euler sequence of the files written (scipy notation).")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--force", is_flag=True, help="Overwrite existing files in --out.")
+def simulate_command(design, model_path, poses, seed, sigma_position, sigma_orientation, joint_error, translation, rotation,
+                     length_unit, angle_unit, euler, out, force):
+    """Write OUT/nominal.toml, OUT/truth.toml and OUT/measurements.csv for a seeded random truth."""
+    if model_path is not None:
+        mf = load_model(model_path)
+        nominal, base_units = mf.model, mf.units
+    else:
+        nominal, base_units = DESIGNS[design](), Units("m", "deg", "xyz")
+    try:
+        units = Units(length_unit or base_units.length, angle_unit or base_units.angle, euler or base_units.euler)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--euler") from None
+    ls, a = units.length_scale, units.angle_scale
+    files = ["nominal.toml", "truth.toml", "measurements.csv"]
+    prepare_output_dir(out, files, force)
+    height = float(nominal.home[2, 3])
+    camp = simulate_campaign(
+        nominal, np.random.default_rng(seed), n_poses=poses,
+        sigma_position=sigma_position * ls, sigma_orientation=sigma_orientation * a,
+        translation=0.05 * height if translation is None else translation * ls,
+        rotation=np.radians(5.0) if rotation is None else rotation * a,
+        error_scale=None if joint_error is None else {"joint": joint_error * ls, "offset": joint_error * ls},
+    )
+    write_model(out / "nominal.toml", nominal, units)
+    write_model(out / "truth.toml", camp.truth.replace(name=f"{nominal.name}-truth"), units)
+    write_measurements(out / "measurements.csv", camp.measurements, units, nominal.readings,
+                       comments=[f"simulated by hexcal: seed {seed}, {poses} poses, units {units.length}/{units.angle}/{units.euler}"])
+    console.print(f"wrote {', '.join(str(out / f) for f in files)}")
+
+
+COMMANDS = [simulate_command]

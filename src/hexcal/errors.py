@@ -1,0 +1,33 @@
+"""Exceptions that reach the user as one clear line.
+
+:class:`HexcalError` and its subclasses are *user* errors (bad input, impossible requests). The
+CLI prints their message on one line and exits with status 1. Any other exception is a bug in
+hexcal: the CLI prints a bug-report hint, writes the traceback to a log file and exits with 3.
+"""
+
+from __future__ import annotations
+
+
+class HexcalError(Exception):
+    """A problem with the user's input or request, explained in one line."""
+
+
+class InputFileError(HexcalError, ValueError):
+    """A file could not be read: the message names the file and the line, column or key."""
+
+    def __init__(self, path, problem: str, *, line: int | None = None, key: str | None = None):
+        self.path, self.line, self.key, self.problem = str(path), line, key, problem
+        where = self.path
+        if line is not None:
+            where += f":{line}"
+        if key is not None:
+            where += f": {key}"
+        super().__init__(f"{where}: {problem}")
+
+
+class KinematicsError(HexcalError):
+    """Forward kinematics failed for some poses, or a pose is out of reach."""
+
+
+class IdentificationError(HexcalError):
+    """The calibration cannot be carried out with the data given."""

@@ -1,0 +1,156 @@
+"""SE(3) helpers: homogeneous transforms, small-motion twists and pose errors.
+
+Conventions (see ``docs/conventions.md``):
+
+* A transform ``T_a_b`` (shape ``(4, 4)`` or ``(N, 4, 4)``) maps coordinates in
+  frame {b} to frame {a}: ``p_a = T_a_b @ p_b``. Compose by ``T_a_c = T_a_b @ T_b_c``.
+* Inside hexcal every length is in metres and every angle in radians.
+* A *twist* ``xi = [v, w]`` (shape ``(..., 6)``) is a small rigid motion expressed
+  in the moving frame's own axes, as in the seed paper's Eq. 13-14:
+  ``T_perturbed = T @ twist_transform(xi)``.
+* Euler sequences follow ``scipy.spatial.transform.Rotation.from_euler``: lower
+  case letters are extrinsic (fixed axes), upper case are intrinsic (moving axes).
+  They exist only at file boundaries; this module converts them once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "skew",
+    "make_transform",
+    "invert",
+    "transform_from_vector",
+    "vector_from_transform",
+    "twist_transform",
+    "twist_from_transform",
+    "adjoint_inverse",
+    "pose_error",
+    "position_orientation_errors",
+    "check_euler",
+]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrices ``[v]x`` of vectors ``v`` (shape ``(..., 3)`` -> ``(..., 3, 3)``)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """Homogeneous transforms from rotation matrices ``(..., 3, 3)`` and translations ``(..., 3)``."""
+    rotation = np.asarray(rotation, dtype=float)
+    translation = np.asarray(translation, dtype=float)
+    shape = np.broadcast_shapes(rotation.shape[:-2], translation.shape[:-1])
+    out = np.zeros(shape + (4, 4))
+    out[..., :3, :3] = rotation
+    out[..., :3, 3] = translation
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``(..., 4, 4)``, using ``R^T`` rather than a general inverse."""
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def check_euler(seq: str) -> str:
+    """Validate a scipy Euler sequence (three of x/y/z, all lower or all upper case)."""
+    if (
+        not isinstance(seq, str)
+        or len(seq) != 3
+        or not (set(seq) <= set("xyz") or set(seq) <= set("XYZ"))
+        or seq[0] == seq[1]
+        or seq[1] == seq[2]
+    ):
+        raise ValueError(
+            f"unknown euler sequence {seq!r}: expected three of x, y, z, all lower case "
+            "(extrinsic) or all upper case (intrinsic), with no axis twice in a row, e.g. 'xyz' or 'ZYX'"
+        )
+    return seq
+
+
+def transform_from_vector(vector: np.ndarray, euler: str = "xyz") -> np.ndarray:
+    """Transforms from ``[x, y, z, a1, a2, a3]`` rows (SI, radians) in Euler sequence ``euler``.
+
+    ``vector`` has shape ``(6,)`` or ``(N, 6)``; the result is ``(4, 4)`` or ``(N, 4, 4)``.
+    """
+    vector = np.asarray(vector, dtype=float)
+    R = Rotation.from_euler(check_euler(euler), vector[..., 3:6].reshape(-1, 3)).as_matrix()
+    return make_transform(R.reshape(vector.shape[:-1] + (3, 3)), vector[..., :3])
+
+
+def vector_from_transform(T: np.ndarray, euler: str = "xyz") -> np.ndarray:
+    """``[x, y, z, a1, a2, a3]`` rows (SI, radians) of transforms ``(..., 4, 4)``, inverse of
+    :func:`transform_from_vector`."""
+    T = np.asarray(T, dtype=float)
+    angles = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_euler(check_euler(euler))
+    return np.concatenate([T[..., :3, 3], angles.reshape(T.shape[:-2] + (3,))], axis=-1)
+
+
+def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
+    rotvec = np.asarray(rotvec, dtype=float)
+    return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(rotvec.shape[:-1] + (3, 3))
+
+
+def twist_transform(xi: np.ndarray) -> np.ndarray:
+    """Small-motion transform of twists ``xi = [d, delta]`` (``(..., 6)``): ``[Rot(delta), d]``.
+
+    To first order this is the paper's ``I + deltaT`` (Eq. 14); it is exactly invertible by
+    :func:`twist_from_transform`, so parameter vectors map one-to-one to models.
+    """
+    xi = np.asarray(xi, dtype=float)
+    return make_transform(_rotvec_matrix(xi[..., 3:6]), xi[..., :3])
+
+
+def twist_from_transform(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`twist_transform`: ``[t, rotvec(R)]`` of transforms ``(..., 4, 4)``."""
+    T = np.asarray(T, dtype=float)
+    rv = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_rotvec()
+    return np.concatenate([T[..., :3, 3], rv.reshape(T.shape[:-2] + (3,))], axis=-1)
+
+
+def adjoint_inverse(T: np.ndarray) -> np.ndarray:
+    """Matrices ``Ad(T^-1)`` (``(..., 6, 6)``) that carry a body twist of frame {a} to the body
+    twist of frame {b} rigidly attached by ``T = T_a_b``.
+
+    ``Ad(T^-1) [v; w] = [R^T (v + w x p); R^T w]`` with ``T = [R, p]``: the paper's ``[R_u C_u; 0 R_u]``
+    blocks of Eq. 26.
+    """
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros(T.shape[:-2] + (6, 6))
+    out[..., :3, :3] = Rt
+    out[..., 3:, 3:] = Rt
+    out[..., :3, 3:] = -Rt @ skew(T[..., :3, 3])
+    return out
+
+
+def pose_error(T_predicted: np.ndarray, T_measured: np.ndarray) -> np.ndarray:
+    """Body-frame pose errors ``[R_p^T (t_m - t_p), rotvec(R_p^T R_m)]`` (``(..., 6)``, m and rad).
+
+    This is the paper's error vector ``x = [d, delta]`` (Eq. 19): the motion, in the predicted
+    frame's own axes, that takes the predicted pose onto the measured one.
+    """
+    T_predicted = np.asarray(T_predicted, dtype=float)
+    T_measured = np.asarray(T_measured, dtype=float)
+    Rpt = np.swapaxes(T_predicted[..., :3, :3], -1, -2)
+    dt = np.einsum("...ij,...j->...i", Rpt, T_measured[..., :3, 3] - T_predicted[..., :3, 3])
+    dR = Rpt @ T_measured[..., :3, :3]
+    rv = Rotation.from_matrix(dR.reshape(-1, 3, 3)).as_rotvec().reshape(dt.shape)
+    return np.concatenate([dt, rv], axis=-1)
+
+
+def position_orientation_errors(T_predicted: np.ndarray, T_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pose position error ``||t_m - t_p||`` (m) and orientation error, the angle of
+    ``R_p^T R_m`` (rad). Shapes ``(...)`` each."""
+    e = pose_error(T_predicted, T_measured)
+    return np.linalg.norm(e[..., :3], axis=-1), np.linalg.norm(e[..., 3:], axis=-1)

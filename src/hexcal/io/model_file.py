@@ -1,0 +1,163 @@
+"""The model file (TOML): a contract shared with other tools.
+
+Schema (every length in ``[units].length``, every angle in ``[units].angle``, every pose as
+``[x, y, z, a1, a2, a3]`` in the ``[units].euler`` sequence)::
+
+    name = "docking-simulator"
+    [units]     length = "m" | "mm", angle = "rad" | "deg", euler = "xyz" (scipy sequence)
+    [frames]    world_base = pose (T_B^W), platform_tool = pose (T_D^A); missing = identity
+    [joints]    base = 6 x [x, y, z] (b_i in {B}), platform = 6 x [x, y, z] (a_i in {A})
+    [legs]      offset = 6 numbers (default 0), min / max = 6 numbers (optional stroke limits),
+                readings = "length" | "encoder", gain = 6 numbers (length per reading unit; default 1)
+    [home]      pose = pose (T_A^B at home)
+
+The whole TOML table is kept in :attr:`ModelFile.raw`, so modules that define further keys read them there.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from ..errors import InputFileError
+from ..model import Hexapod
+from .atomic import write_text
+from .units import Units
+
+__all__ = ["ModelFile", "read_model", "write_model", "model_to_toml"]
+
+
+@dataclass(frozen=True)
+class ModelFile:
+    """A model read from a file: the SI model, the file's units and the raw TOML table."""
+
+    model: Hexapod
+    units: Units
+    raw: dict = field(default_factory=dict)
+
+
+def _numbers(path, key, value, shape):
+    """Validate a nested list of finite numbers of the given shape; return it as an array."""
+    try:
+        arr = np.array(value, dtype=object)
+    except Exception:  # ragged lists
+        arr = None
+    if arr is None or arr.shape != shape:
+        got = f"{len(value)} entries" if isinstance(value, list) else type(value).__name__
+        what = f"{shape[0]} rows of {shape[1]} numbers" if len(shape) == 2 else f"{shape[0]} numbers"
+        raise InputFileError(path, f"expected {what}, got {got}", key=key)
+    flat = arr.ravel()
+    for i, v in enumerate(flat):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputFileError(path, f"entry {i + 1} is {v!r}, not a number", key=key)
+        if not math.isfinite(v):
+            raise InputFileError(path, f"entry {i + 1} is {v!r}, not a finite number", key=key)
+    return arr.astype(float)
+
+
+def read_model(path) -> ModelFile:
+    """Read and validate a model file; every problem names the file and the key."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise InputFileError(path, "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(path, f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise InputFileError(path, "not a UTF-8 text file") from None
+
+    def table(name):
+        value = raw.get(name, {})
+        if not isinstance(value, dict):
+            raise InputFileError(path, "expected a table", key=f"[{name}]")
+        return value
+
+    u = table("units")
+    try:
+        units = Units(str(u.get("length", "m")), str(u.get("angle", "rad")), str(u.get("euler", "xyz")))
+    except ValueError as exc:
+        raise InputFileError(path, str(exc), key="[units]") from None
+    ls, frames, joints, legs, home = units.length_scale, table("frames"), table("joints"), table("legs"), table("home")
+
+    def pose(tbl, section, key, required=False):
+        if key not in tbl:
+            if required:
+                raise InputFileError(path, "missing", key=f"[{section}].{key}")
+            return np.eye(4)
+        return units.pose_to_si(_numbers(path, f"[{section}].{key}", tbl[key], (6,)))
+
+    for section, keys in (("joints", ("base", "platform")),):
+        for k in keys:
+            if k not in joints:
+                raise InputFileError(path, "missing", key=f"[{section}].{k}")
+    readings = str(legs.get("readings", "length"))
+    if readings not in ("length", "encoder"):
+        raise InputFileError(path, f"expected 'length' or 'encoder', got {readings!r}", key="[legs].readings")
+    vec = lambda k: _numbers(path, f"[legs].{k}", legs[k], (6,)) if k in legs else None  # noqa: E731
+    offset, lmin, lmax, gain = vec("offset"), vec("min"), vec("max"), vec("gain")
+    if readings == "length" and gain is not None and not np.allclose(gain, 1.0):
+        raise InputFileError(path, "gains other than 1 need readings = \"encoder\"", key="[legs].gain")
+    name = raw.get("name", path.stem)
+    if not isinstance(name, str):
+        raise InputFileError(path, f"expected a string, got {name!r}", key="name")
+    try:
+        model = Hexapod(
+            base_joints=_numbers(path, "[joints].base", joints["base"], (6, 3)) * ls,
+            platform_joints=_numbers(path, "[joints].platform", joints["platform"], (6, 3)) * ls,
+            leg_offsets=None if offset is None else offset * ls,
+            world_base=pose(frames, "frames", "world_base"),
+            platform_tool=pose(frames, "frames", "platform_tool"),
+            home=pose(home, "home", "pose", required=True),
+            leg_min=None if lmin is None else lmin * ls,
+            leg_max=None if lmax is None else lmax * ls,
+            # gains are length per reading unit: metres per reading unit inside
+            leg_gains=None if gain is None else gain * ls,
+            readings=readings,
+            name=name,
+        )
+    except ValueError as exc:
+        raise InputFileError(path, str(exc)) from None
+    return ModelFile(model, units, raw)
+
+
+def _round(x):
+    """Plain floats for TOML (repr round-trips exactly)."""
+    return [_round(v) for v in x] if isinstance(x, (list, np.ndarray)) else float(x)
+
+
+def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None) -> str:
+    """The model file text of ``model`` in ``units`` (inverse of :func:`read_model`)."""
+    ls = units.length_scale
+    legs = {"offset": _round(model.leg_offsets / ls)}
+    if model.leg_min is not None:
+        legs["min"] = _round(model.leg_min / ls)
+    if model.leg_max is not None:
+        legs["max"] = _round(model.leg_max / ls)
+    if model.readings == "encoder":
+        legs["readings"] = "encoder"
+        legs["gain"] = _round(model.leg_gains / ls)
+    doc = {
+        "name": model.name,
+        "units": units.to_dict(),
+        "frames": {
+            "world_base": _round(units.pose_from_si(model.world_base)),
+            "platform_tool": _round(units.pose_from_si(model.platform_tool)),
+        },
+        "joints": {"base": _round(model.base_joints / ls), "platform": _round(model.platform_joints / ls)},
+        "legs": legs,
+        "home": {"pose": _round(units.pose_from_si(model.home))},
+    }
+    doc.update(extra or {})
+    return tomli_w.dumps(doc)
+
+
+def write_model(path, model: Hexapod, units: Units, extra: dict | None = None) -> None:
+    """Write ``model`` atomically as a model file in ``units``."""
+    write_text(path, model_to_toml(model, units, extra))

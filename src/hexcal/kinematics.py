@@ -1,0 +1,308 @@
+"""Batched inverse and forward kinematics of the full chain ``T_D^W = T_B^W . T_A^B . T_D^A``.
+
+* Inverse kinematics is closed form (paper Eq. 2-3): ``l_i = R a_i + t - b_i``, ``L_i = ||l_i||``.
+* Forward kinematics is Newton's method on the six leg equations with the analytic kinematic
+  Jacobian ``M`` (rows ``[u_i^T, ((R a_i) x u_i)^T]``, the inverse of the paper's ``J_p``, Eq. 9),
+  updating the rotation on SO(3) by the exponential map. It converges to the assembly mode
+  nearest the starting guess (home, or a previous solution for warm starts); poses that do not
+  converge are flagged in ``converged`` and never returned as if they were solutions.
+
+Leg *readings* are what the controller commands (``l1 ... l6`` in files); actual joint-to-joint
+lengths are ``gain * reading + offset`` (see :class:`hexcal.model.Hexapod`). Shapes are
+batch-first: poses ``(N, 4, 4)``, readings ``(N, 6)``. Lengths in metres, angles in radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .frames import invert, make_transform
+from .model import Hexapod
+
+__all__ = [
+    "FKResult",
+    "platform_pose",
+    "joint_lengths",
+    "inverse_kinematics",
+    "forward_kinematics",
+    "kinematic_jacobian",
+    "condition_number",
+]
+
+DEFAULT_TOL = 1e-12  # m, on the leg-length residual
+DEFAULT_MAX_ITER = 30
+
+
+def _as_poses(T) -> tuple[np.ndarray, bool]:
+    T = np.asarray(T, dtype=float)
+    if T.shape[-2:] != (4, 4) or T.ndim not in (2, 3):
+        raise ValueError(f"poses: expected shape (4, 4) or (N, 4, 4), got {T.shape}")
+    return (T[None], True) if T.ndim == 2 else (T, False)
+
+
+def _as_legs(q) -> tuple[np.ndarray, bool]:
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (6,) or q.ndim not in (1, 2):
+        raise ValueError(f"leg readings: expected shape (6,) or (N, 6), got {q.shape}")
+    return (q[None], True) if q.ndim == 1 else (q, False)
+
+
+def platform_pose(model: Hexapod, T_world_tool) -> np.ndarray:
+    """``T_A^B = (T_B^W)^-1 . T_D^W . (T_D^A)^-1`` for tool poses ``(..., 4, 4)``."""
+    return invert(model.world_base) @ np.asarray(T_world_tool, dtype=float) @ invert(model.platform_tool)
+
+
+def joint_lengths(model: Hexapod, T_base_platform) -> np.ndarray:
+    """Actual joint-to-joint lengths ``(N, 6)`` (m) for platform poses ``T_A^B`` ``(N, 4, 4)``."""
+    T = np.asarray(T_base_platform, dtype=float)
+    legs = np.einsum("...jk,ik->...ij", T[..., :3, :3], model.platform_joints) + T[..., None, :3, 3] - model.base_joints
+    return np.linalg.norm(legs, axis=-1)
+
+
+def inverse_kinematics(model: Hexapod, T_world_tool) -> np.ndarray:
+    """Leg readings ``(N, 6)`` (or ``(6,)``) that put the tool frame {D} at ``T_world_tool``.
+
+    Readings are commanded lengths (``actual - offset``) for length readings, or encoder units.
+    """
+    T, single = _as_poses(T_world_tool)
+    q = model.readings_for(joint_lengths(model, platform_pose(model, T)))
+    return q[0] if single else q
+
+
+@dataclass(frozen=True)
+class FKResult:
+    """Result of :func:`forward_kinematics`.
+
+    Attributes
+    ----------
+    poses : ndarray, shape (N, 4, 4)
+        ``T_D^W``, the tool frame in the world. Rows that did not converge hold NaN.
+    platform : ndarray, shape (N, 4, 4)
+        ``T_A^B``, the platform in the base frame (NaN where not converged).
+    converged : ndarray of bool, shape (N,)
+    iterations : ndarray of int, shape (N,)
+    residual : ndarray, shape (N,)
+        Largest absolute leg-length residual at exit, metres.
+    """
+
+    poses: np.ndarray
+    platform: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+
+    @property
+    def all_converged(self) -> bool:
+        return bool(np.all(self.converged))
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _solve6(M, rhs, out):
+    """Solve the 6x6 system M x = rhs by LU with partial pivoting (M, rhs overwritten).
+
+    Returns False when a pivot is below 1e-14 of the largest entry: a (near-)singular pose.
+    """
+    scale = 0.0
+    for i in range(6):
+        for j in range(6):
+            scale = max(scale, abs(M[i, j]))
+    if scale == 0.0:
+        return False
+    for k in range(6):
+        p = k
+        for i in range(k + 1, 6):
+            if abs(M[i, k]) > abs(M[p, k]):
+                p = i
+        if abs(M[p, k]) <= 1e-14 * scale:
+            return False
+        if p != k:
+            for j in range(6):
+                M[k, j], M[p, j] = M[p, j], M[k, j]
+            rhs[k], rhs[p] = rhs[p], rhs[k]
+        for i in range(k + 1, 6):
+            f = M[i, k] / M[k, k]
+            for j in range(k, 6):
+                M[i, j] -= f * M[k, j]
+            rhs[i] -= f * rhs[k]
+    for k in range(5, -1, -1):
+        s = rhs[k]
+        for j in range(k + 1, 6):
+            s -= M[k, j] * out[j]
+        out[k] = s / M[k, k]
+    return True
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx):
+    """Newton iterations for one pose; ``R`` (3, 3) and ``t`` (3,) are updated in place.
+
+    Returns (converged, iterations, largest leg residual).
+    """
+    worst = np.inf
+    it = 0
+    while it < max_iter:
+        it += 1
+        worst = 0.0
+        for i in range(6):
+            ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
+            ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
+            ra2 = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
+            l0 = ra0 + t[0] - base[i, 0]
+            l1 = ra1 + t[1] - base[i, 1]
+            l2 = ra2 + t[2] - base[i, 2]
+            L = np.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+            u0, u1, u2 = l0 / L, l1 / L, l2 / L
+            M[i, 0], M[i, 1], M[i, 2] = u0, u1, u2
+            M[i, 3] = ra1 * u2 - ra2 * u1
+            M[i, 4] = ra2 * u0 - ra0 * u2
+            M[i, 5] = ra0 * u1 - ra1 * u0
+            f[i] = lengths[i] - L
+            worst = max(worst, abs(f[i]))
+        if not np.isfinite(worst) or worst > 1e6:
+            return False, it, worst
+        if not _solve6(M, f, dx):
+            return False, it, worst
+        t[0] += dx[0]
+        t[1] += dx[1]
+        t[2] += dx[2]
+        # R <- exp([w]x) R, by Rodrigues' formula
+        w0, w1, w2 = dx[3], dx[4], dx[5]
+        th = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if th > 0.0:
+            k0, k1, k2 = w0 / th, w1 / th, w2 / th
+            s, c = np.sin(th), np.cos(th)
+            v = 1.0 - c
+            e00, e01, e02 = c + k0 * k0 * v, k0 * k1 * v - k2 * s, k0 * k2 * v + k1 * s
+            e10, e11, e12 = k1 * k0 * v + k2 * s, c + k1 * k1 * v, k1 * k2 * v - k0 * s
+            e20, e21, e22 = k2 * k0 * v - k1 * s, k2 * k1 * v + k0 * s, c + k2 * k2 * v
+            for j in range(3):
+                r0, r1, r2 = R[0, j], R[1, j], R[2, j]
+                R[0, j] = e00 * r0 + e01 * r1 + e02 * r2
+                R[1, j] = e10 * r0 + e11 * r1 + e12 * r2
+                R[2, j] = e20 * r0 + e21 * r1 + e22 * r2
+        if worst <= tol:
+            # the step just applied polishes the solution to rounding level
+            return True, it, worst
+    return False, it, worst
+
+
+@numba.njit(cache=True, parallel=True, fastmath=False)
+def _fk_kernel(base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv, iters, resid):
+    """Forward kinematics of poses in blocks (one scratch allocation per block).
+
+    ``T0`` holds one starting guess per pose, or a single one ``(1, 4, 4)`` for all.
+
+    Writes ``T_A^B`` to ``P_out`` and ``T_D^W = W . T_A^B . V`` to ``D_out`` (NaN if not converged).
+    """
+    n = lengths.shape[0]
+    block = 256
+    for b in numba.prange((n + block - 1) // block):
+        M = np.empty((6, 6))
+        f = np.empty(6)
+        dx = np.empty(6)
+        R = np.empty((3, 3))
+        t = np.empty(3)
+        for p in range(b * block, min(n, (b + 1) * block)):
+            p0 = p if T0.shape[0] > 1 else 0
+            R[:, :] = T0[p0, :3, :3]
+            t[:] = T0[p0, :3, 3]
+            ok, it, worst = _fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx)
+            conv[p] = ok
+            iters[p] = it
+            resid[p] = worst
+            if not ok:
+                P_out[p] = np.nan
+                D_out[p] = np.nan
+                continue
+            P = P_out[p]
+            P[:3, :3] = R
+            P[:3, 3] = t
+            P[3, :3] = 0.0
+            P[3, 3] = 1.0
+            D = D_out[p]
+            for i in range(4):
+                for j in range(4):
+                    s = 0.0
+                    for k in range(4):
+                        wp = 0.0
+                        for m in range(4):
+                            wp += W[i, m] * P[m, k]
+                        s += wp * V[k, j]
+                    D[i, j] = s
+
+
+def forward_kinematics(
+    model: Hexapod,
+    readings,
+    initial=None,
+    *,
+    tol: float = DEFAULT_TOL,
+    max_iter: int = DEFAULT_MAX_ITER,
+) -> FKResult:
+    """Tool poses ``T_D^W`` for leg readings ``(N, 6)`` (or ``(6,)``), by Newton's method.
+
+    Parameters
+    ----------
+    model : Hexapod
+    readings : array_like, shape (N, 6) or (6,)
+        Leg readings, as in the measurement file's ``l1 ... l6``.
+    initial : array_like, shape (4, 4) or (N, 4, 4), optional
+        Starting guesses for ``T_A^B`` (platform in base), e.g. a previous solution for a warm
+        start. Default: the model's home pose.
+    tol : float
+        Convergence threshold on the largest leg-length residual, metres (default 1e-12).
+    max_iter : int
+        Newton iterations before a pose is declared non-converged.
+    """
+    q, single = _as_legs(readings)
+    n = q.shape[0]
+    lengths = np.ascontiguousarray(model.actual_lengths(q))
+    init = model.home if initial is None else np.asarray(initial, dtype=float)
+    if init.shape not in ((4, 4), (n, 4, 4)):
+        raise ValueError(f"initial: expected shape (4, 4) or ({n}, 4, 4), got {init.shape}")
+    init = np.ascontiguousarray(init.reshape(-1, 4, 4))
+    platform = np.empty((n, 4, 4))
+    poses = np.empty((n, 4, 4))
+    conv = np.zeros(n, dtype=np.bool_)
+    iters = np.zeros(n, dtype=np.int64)
+    resid = np.zeros(n)
+    if n:
+        _fk_kernel(
+            np.ascontiguousarray(model.base_joints),
+            np.ascontiguousarray(model.platform_joints),
+            lengths, init, np.ascontiguousarray(model.world_base), np.ascontiguousarray(model.platform_tool),
+            float(tol), int(max_iter), platform, poses, conv, iters, resid,
+        )
+    if single:
+        return FKResult(poses[0], platform[0], conv[0], iters[0], resid[0])
+    return FKResult(poses, platform, conv, iters, resid)
+
+
+def kinematic_jacobian(model: Hexapod, T_base_platform) -> np.ndarray:
+    """Kinematic Jacobian ``M`` ``(N, 6, 6)``: ``dL = M [dt; dw]`` for a platform motion
+    ``t -> t + dt``, ``R -> exp([dw]x) R`` expressed in {B}. Rows ``[u_i^T, ((R a_i) x u_i)^T]``.
+
+    This is the inverse of the paper's ``J_p`` (Eq. 9).
+    """
+    T, single = _as_poses(T_base_platform)
+    ra = np.einsum("njk,ik->nij", T[:, :3, :3], model.platform_joints)
+    legs = ra + T[:, None, :3, 3] - model.base_joints
+    u = legs / np.linalg.norm(legs, axis=-1, keepdims=True)
+    M = np.concatenate([u, np.cross(ra, u)], axis=-1)
+    return M[0] if single else M
+
+
+def condition_number(model: Hexapod, T_base_platform, *, characteristic_length: float | None = None) -> np.ndarray:
+    """Condition number of the kinematic Jacobian, a singularity measure (``inf`` at a singularity).
+
+    The rotational columns are multiplied by ``characteristic_length`` (default: the mean platform
+    joint radius) so that the measure does not depend on the length unit.
+    """
+    M = np.array(kinematic_jacobian(model, T_base_platform), copy=True)
+    if characteristic_length is None:
+        characteristic_length = float(np.mean(np.linalg.norm(model.platform_joints, axis=1)))
+    M[..., 3:] /= characteristic_length
+    return np.linalg.cond(M)

@@ -1,0 +1,145 @@
+"""Synthetic calibration campaigns: a truth, commanded legs, true poses and instrument noise.
+
+A campaign is simulated the way a real one runs: the controller computes leg commands for
+desired poses with the *nominal* model, the *true* machine moves to wherever those commands take
+it (forward kinematics of the truth), and the instrument measures that pose with Gaussian noise
+(position noise isotropic, orientation noise as a small rotation in the tool frame). Every random
+draw comes from an explicit ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .errors import KinematicsError
+from .frames import make_transform, twist_transform
+from .kinematics import forward_kinematics, inverse_kinematics, joint_lengths
+from .measurements import PoseMeasurements
+from .model import Hexapod
+from .parameters import ParameterSpec
+
+__all__ = ["Campaign", "random_errors", "workspace_poses", "measure", "simulate_campaign"]
+
+
+@dataclass(frozen=True, eq=False)
+class Campaign:
+    """A simulated campaign: nominal and true models, the true correction and the measurements."""
+
+    nominal: Hexapod
+    truth: Hexapod
+    correction: np.ndarray
+    measurements: PoseMeasurements
+    spec: ParameterSpec
+
+
+def random_errors(
+    model: Hexapod,
+    rng: np.random.Generator,
+    *,
+    joint: float = 0.003,
+    offset: float = 0.003,
+    frame_position: float = 0.01,
+    frame_angle: float = 0.02,
+    gain: float = 0.0,
+    spec: ParameterSpec | None = None,
+) -> np.ndarray:
+    """A random correction vector: independent Gaussian errors with the given standard deviations
+    (m, rad, and relative for gains) for joints, leg offsets, frame positions and frame angles."""
+    spec = spec or ParameterSpec.for_model(model)
+    sigma = np.empty(spec.size)
+    for k, name in enumerate(spec.names):
+        if name.startswith(("world_base", "platform_tool")):
+            sigma[k] = frame_angle if name.split(".")[1].startswith("r") else frame_position
+        elif name.endswith(".offset"):
+            sigma[k] = offset
+        elif name.endswith(".gain"):
+            sigma[k] = gain * abs(model.leg_gains[int(name[3]) - 1])
+        else:
+            sigma[k] = joint
+    return rng.normal(0.0, 1.0, spec.size) * sigma
+
+
+def workspace_poses(
+    model: Hexapod,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    translation: float = 0.2,
+    rotation: float = np.radians(5.0),
+    margin: float = 0.0,
+) -> np.ndarray:
+    """``n`` random platform poses ``T_A^B`` ``(n, 4, 4)`` in a box around home.
+
+    Translations are uniform in ``+/- translation`` (m) and rotations uniform in ``+/- rotation``
+    (rad) about each axis of {B} (xyz extrinsic), applied to the home pose. Poses whose legs leave
+    the stroke limits (shrunk by ``margin``, m) are redrawn.
+    """
+    out = np.empty((0, 4, 4))
+    for _ in range(100):
+        m = max(2 * (n - len(out)), 16)
+        R = Rotation.from_euler("xyz", rng.uniform(-rotation, rotation, (m, 3))).as_matrix()
+        t = rng.uniform(-translation, translation, (m, 3))
+        T = make_transform(R @ model.home[:3, :3], t + model.home[:3, 3])
+        L = joint_lengths(model, T)
+        ok = np.ones(m, dtype=bool)
+        if model.leg_min is not None:
+            ok &= np.all(L >= model.leg_min + margin, axis=1)
+        if model.leg_max is not None:
+            ok &= np.all(L <= model.leg_max - margin, axis=1)
+        out = np.concatenate([out, T[ok]])[:n]
+        if len(out) == n:
+            return out
+    raise KinematicsError("could not draw enough poses inside the stroke limits: shrink the workspace box")
+
+
+def measure(
+    truth: Hexapod,
+    readings: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    sigma_position: float = 0.0,
+    sigma_orientation: float = 0.0,
+    ids=None,
+) -> PoseMeasurements:
+    """Measurements of the true machine at leg readings ``(N, 6)``, with Gaussian noise."""
+    fk = forward_kinematics(truth, readings)
+    if not fk.all_converged:
+        raise KinematicsError("the true machine cannot reach some of the commanded leg readings")
+    n = len(readings)
+    noise = np.column_stack([rng.normal(0, sigma_position, (n, 3)), rng.normal(0, sigma_orientation, (n, 3))])
+    poses = fk.poses @ twist_transform(np.column_stack([np.zeros((n, 3)), noise[:, 3:]]))
+    poses[:, :3, 3] += noise[:, :3]
+    return PoseMeasurements(readings, poses, ids)
+
+
+def simulate_campaign(
+    nominal: Hexapod,
+    rng: np.random.Generator,
+    *,
+    n_poses: int | None = 30,
+    readings: np.ndarray | None = None,
+    correction: np.ndarray | None = None,
+    sigma_position: float = 0.0,
+    sigma_orientation: float = 0.0,
+    translation: float = 0.2,
+    rotation: float = np.radians(5.0),
+    error_scale: dict | None = None,
+) -> Campaign:
+    """Simulate a campaign on ``nominal``.
+
+    The truth is ``nominal`` with ``correction`` applied (default: :func:`random_errors` with
+    ``error_scale`` keyword overrides). Leg readings are ``readings`` when given, otherwise the
+    nominal inverse kinematics of ``n_poses`` random workspace poses.
+    """
+    spec = ParameterSpec.for_model(nominal)
+    if correction is None:
+        correction = random_errors(nominal, rng, spec=spec, **(error_scale or {}))
+    truth = spec.apply(nominal, correction)
+    if readings is None:
+        platform = workspace_poses(nominal, n_poses, rng, translation=translation, rotation=rotation)
+        readings = inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool)
+    data = measure(truth, readings, rng, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
+    return Campaign(nominal, truth, np.asarray(correction, dtype=float), data, spec)
