@@ -37,7 +37,7 @@ from .measurements import PoseMeasurements
 from .model import Hexapod
 from .parameters import ParameterSpec
 
-__all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "CHUNK"]
+__all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "CHUNK"]
 
 CHUNK = 4096  # poses per block when assembling normal equations (bounds memory)
 
@@ -103,6 +103,36 @@ def gauge_directions(model: Hexapod, spec: ParameterSpec) -> dict[str, np.ndarra
     return out
 
 
+def _nearest_rotation(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def align_frames(model: Hexapod, data: PoseMeasurements, platform: np.ndarray, iterations: int = 20) -> Hexapod:
+    """The model with ``T_B^W`` and ``T_D^A`` re-estimated in closed form, joints kept.
+
+    Solves ``T_meas,k ~ W . A_k . V`` for W (world_base) and V (platform_tool), with ``A_k`` the
+    model's platform poses ``(N, 4, 4)``, by alternating rotation fits (nearest rotation to
+    the summed correlations) and one linear least-squares solve for the two translations. This
+    puts the start of the iterative fit near the solution even when the instrument frame is far
+    from the base frame (a tracker or mocap placed anywhere).
+    """
+    Ra, ta = platform[:, :3, :3], platform[:, :3, 3]
+    Rm, tm = data.poses[:, :3, :3], data.poses[:, :3, 3]
+    RV = model.platform_tool[:3, :3]
+    for _ in range(iterations):
+        RW = _nearest_rotation(np.einsum("nij,nkj->ik", Rm, Ra @ RV))
+        RV = _nearest_rotation(np.einsum("nji,njk->ik", RW @ Ra, Rm))
+    # t_m = RW (Ra p_V + t_a) + t_W: linear in (t_W, p_V)
+    n = len(data)
+    A = np.zeros((3 * n, 6))
+    A[:, :3] = np.tile(np.eye(3), (n, 1))
+    A[:, 3:] = (RW @ Ra).reshape(3 * n, 3)
+    b = (tm - ta @ RW.T).ravel()
+    sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    return model.replace(world_base=make_transform(RW, sol[:3]), platform_tool=make_transform(RV, sol[3:]))
+
+
 def _rigid_fit(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Least-squares rigid transform ``G`` (4, 4) with ``G @ source_i ~ target_i`` (Kabsch)."""
     cs, ct = source.mean(axis=0), target.mean(axis=0)
@@ -155,6 +185,10 @@ class Calibrator:
         Parameter names or shell patterns (``"base*"``) held at their nominal values.
     gains : bool or None
         Estimate encoder gains (default: when the model's readings are encoder units).
+    align : bool
+        Before iterating, re-estimate ``T_B^W`` and ``T_D^A`` in closed form (:func:`align_frames`)
+        when that lowers the cost (default True). Makes the fit independent of where the instrument
+        stands; ``history_`` still starts from the nominal model.
     progress : callable, optional
         Called as ``progress(iteration, rmspe, rmsoe)`` after each accepted iteration.
 
@@ -185,6 +219,8 @@ class Calibrator:
     n_iter_ : int
     converged_ : bool
     residuals_before_, residuals_after_ : ResidualSummary
+    alignment_ : ResidualSummary or None
+        Fit residuals after the closed-form frame alignment, when it was used.
     excluded_ : tuple of str
         Ids of poses left out because forward kinematics did not converge on the nominal model.
     ids_ : tuple of str
@@ -205,6 +241,7 @@ class Calibrator:
         gauge: str = "nominal",
         fixed=(),
         gains: bool | None = None,
+        align: bool = True,
         progress=None,
     ):
         self.method = method
@@ -216,6 +253,7 @@ class Calibrator:
         self.gauge = gauge
         self.fixed = tuple(fixed)
         self.gains = gains
+        self.align = align
         self.progress = progress
 
     # -- validation -------------------------------------------------------------------------
@@ -298,6 +336,14 @@ class Calibrator:
             self.progress(0, history[0]["rmspe"], history[0]["rmsoe"])
 
         current, cost = model, float(np.sum(self._residual(fk, data) ** 2))
+        self.alignment_ = None
+        if self.align:
+            aligned = align_frames(model, data, fk.platform)
+            fk_aligned = forward_kinematics(aligned, data.readings, fk.platform)
+            aligned_cost = float(np.sum(self._residual(fk_aligned, data) ** 2))
+            if aligned_cost < cost:
+                current, fk, cost = aligned, fk_aligned, aligned_cost
+                self.alignment_ = ResidualSummary(*position_orientation_errors(fk.poses, data.poses))
         damping = None
         converged = False
         it = 0
@@ -337,7 +383,8 @@ class Calibrator:
             history.append(self._history_entry(it, summary))
             if self.progress:
                 self.progress(it, history[-1]["rmspe"], history[-1]["rmsoe"])
-            if np.max(np.abs(dy)) <= self.tol or (previous_cost - cost) <= 1e-15 * previous_cost:
+            stalled = self.method == "lm" and (previous_cost - cost) <= 1e-15 * previous_cost
+            if np.max(np.abs(dy)) <= self.tol or stalled:
                 converged = True
                 break
 

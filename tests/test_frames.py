@@ -1,0 +1,78 @@
+"""SE(3) helpers: round trips, batch semantics, conventions against scipy and by hand."""
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hexcal import frames
+
+SEQUENCES = ["".join(p) for p in itertools.permutations("xyz")] + ["xyx", "zyz"]
+SEQUENCES += [s.upper() for s in SEQUENCES]
+
+
+@pytest.mark.parametrize("seq", SEQUENCES)
+def test_vector_round_trip(seq, rng):
+    v = np.column_stack([rng.normal(size=(50, 3)), rng.uniform(-1.0, 1.0, (50, 3))])
+    v[:, 4] *= 0.7  # keep away from gimbal lock
+    T = frames.transform_from_vector(v, seq)
+    back = frames.transform_from_vector(frames.vector_from_transform(T, seq), seq)
+    assert np.allclose(back, T, atol=1e-12)
+
+
+def test_extrinsic_xyz_is_rz_ry_rx():
+    a, b, c = 0.1, -0.2, 0.3
+    R = frames.transform_from_vector([0, 0, 0, a, b, c], "xyz")[:3, :3]
+    Rx = Rotation.from_rotvec([a, 0, 0]).as_matrix()
+    Ry = Rotation.from_rotvec([0, b, 0]).as_matrix()
+    Rz = Rotation.from_rotvec([0, 0, c]).as_matrix()
+    assert np.allclose(R, Rz @ Ry @ Rx, atol=1e-15)
+    R_int = frames.transform_from_vector([0, 0, 0, a, b, c], "XYZ")[:3, :3]
+    assert np.allclose(R_int, Rx @ Ry @ Rz, atol=1e-15)
+
+
+def test_single_and_batch_shapes(rng):
+    v = rng.normal(size=6)
+    assert frames.transform_from_vector(v).shape == (4, 4)
+    assert frames.transform_from_vector(v[None]).shape == (1, 4, 4)
+    assert frames.vector_from_transform(frames.transform_from_vector(v)).shape == (6,)
+
+
+def test_invert(rng):
+    T = frames.transform_from_vector(rng.normal(size=(20, 6)))
+    assert np.allclose(frames.invert(T) @ T, np.eye(4), atol=1e-14)
+
+
+def test_twist_round_trip_and_first_order(rng):
+    xi = rng.normal(scale=0.3, size=(30, 6))
+    assert np.allclose(frames.twist_from_transform(frames.twist_transform(xi)), xi, atol=1e-13)
+    small = 1e-7 * rng.normal(size=6)
+    hat = np.zeros((4, 4))
+    hat[:3, :3], hat[:3, 3] = frames.skew(small[3:]), small[:3]
+    assert np.allclose(frames.twist_transform(small), np.eye(4) + hat, atol=1e-13)  # paper Eq. 14
+
+
+def test_adjoint_inverse_matches_finite_motion(rng):
+    """A small body twist of {a} seen from {b} (T = T_a_b) is Ad(T^-1) of it."""
+    T = frames.transform_from_vector(rng.normal(size=6))
+    xi = 1e-7 * rng.normal(size=6)
+    moved = frames.twist_transform(xi) @ T
+    seen = frames.twist_from_transform(frames.invert(T) @ moved)
+    assert np.allclose(seen, frames.adjoint_inverse(T) @ xi, rtol=0, atol=1e-6 * np.abs(xi).max())  # second order: |xi|^2
+
+
+def test_pose_error_and_scalar_errors(rng):
+    T = frames.transform_from_vector(rng.normal(size=(10, 6)))
+    xi = rng.normal(scale=0.01, size=(10, 6))
+    measured = T @ frames.twist_transform(xi)
+    assert np.allclose(frames.pose_error(T, measured), xi, atol=1e-14)
+    p, o = frames.position_orientation_errors(T, measured)
+    assert np.allclose(p, np.linalg.norm(xi[:, :3], axis=1), atol=1e-14)
+    assert np.allclose(o, np.linalg.norm(xi[:, 3:], axis=1), atol=1e-14)
+
+
+@pytest.mark.parametrize("bad", ["xy", "xxz", "xYz", "abc", "xyzx", 3])
+def test_bad_euler_sequence(bad):
+    with pytest.raises(ValueError, match="euler sequence"):
+        frames.check_euler(bad)
