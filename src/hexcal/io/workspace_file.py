@@ -1,0 +1,83 @@
+"""The optional ``[limits]`` table of the model file: workspace limits for planning, in file units.
+
+Keys (all optional; lengths in ``[units].length``, angles in ``[units].angle``)::
+
+    [limits]
+    base_joint_angle = 35         # largest angle between a leg and its base joint axis
+    platform_joint_angle = 35     # the same at the platform joints
+    base_axes = 6 x [x, y, z]     # base joint axes in {B} (default: leg directions at home)
+    platform_axes = 6 x [x, y, z] # platform joint axes in {A} (default: leg directions at home)
+    leg_diameter = 0.12           # leg cylinder diameter (joint centre to joint centre)
+    clearance = 0.01              # smallest gap between two leg surfaces (default 0; needs leg_diameter)
+    max_condition = 30            # largest kinematic Jacobian condition number (singularity margin)
+
+    [limits.tracker]              # line of sight (optional)
+    position = [x, y, z]          # tracker position in {W} (required in this table)
+    target = [x, y, z]            # target point in {D} (default: origin of {D})
+    axis = [x, y, z]              # target axis in {D} (default [0, 0, 1])
+    cone = 60                     # half-angle of the cone around the axis the tracker must be in
+
+Axes are directions (any length, not zero); they point along the leg from base to platform.
+Values are converted to SI once, here (see :class:`hexcal.workspace.WorkspaceLimits`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputFileError
+from ..workspace import WorkspaceLimits
+from .model_file import ModelFile, _numbers
+
+__all__ = ["read_limits", "LIMIT_KEYS", "TRACKER_KEYS"]
+
+LIMIT_KEYS = ("base_joint_angle", "platform_joint_angle", "base_axes", "platform_axes", "leg_diameter", "clearance",
+              "max_condition", "tracker")
+TRACKER_KEYS = ("position", "target", "axis", "cone")
+
+
+def _scalar(path, key, value) -> float:
+    return float(_numbers(path, key, [value], (1,))[0])
+
+
+def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
+    """The workspace limits of a model file (its ``[limits]`` table), in SI."""
+    raw = mf.raw.get("limits", {})
+    if not isinstance(raw, dict):
+        raise InputFileError(path, "expected a table", key="[limits]")
+    unknown = [k for k in raw if k not in LIMIT_KEYS]
+    if unknown:
+        raise InputFileError(path, f"unknown key (expected one of {', '.join(LIMIT_KEYS)})", key=f"[limits].{unknown[0]}")
+    ls, angle = mf.units.length_scale, mf.units.angle_scale
+    kw = {}
+    for key, scale in (("base_joint_angle", angle), ("platform_joint_angle", angle), ("leg_diameter", ls),
+                       ("clearance", ls), ("max_condition", 1.0)):
+        if key in raw:
+            kw[key] = _scalar(path, f"[limits].{key}", raw[key]) * scale
+    for key in ("base_axes", "platform_axes"):
+        if key in raw:
+            kw[key] = _numbers(path, f"[limits].{key}", raw[key], (6, 3))
+            if np.any(np.linalg.norm(kw[key], axis=1) == 0):
+                raise InputFileError(path, "an axis is the zero vector", key=f"[limits].{key}")
+    if "tracker" in raw:
+        tr = raw["tracker"]
+        if not isinstance(tr, dict):
+            raise InputFileError(path, "expected a table", key="[limits.tracker]")
+        bad = [k for k in tr if k not in TRACKER_KEYS]
+        if bad:
+            raise InputFileError(path, f"unknown key (expected one of {', '.join(TRACKER_KEYS)})", key=f"[limits.tracker].{bad[0]}")
+        if "position" not in tr:
+            raise InputFileError(path, "missing (the tracker position in {W})", key="[limits.tracker].position")
+        kw["tracker_position"] = _numbers(path, "[limits.tracker].position", tr["position"], (3,)) * ls
+        if "target" in tr:
+            kw["target"] = _numbers(path, "[limits.tracker].target", tr["target"], (3,)) * ls
+        if "axis" in tr:
+            kw["target_axis"] = _numbers(path, "[limits.tracker].axis", tr["axis"], (3,))
+        if "cone" in tr:
+            kw["tracker_cone"] = _scalar(path, "[limits.tracker].cone", tr["cone"]) * angle
+    try:
+        return WorkspaceLimits(**kw)
+    except ValueError as exc:
+        name = str(exc).split(":")[0]
+        key = {"target_axis": "[limits.tracker].axis", "tracker_cone": "[limits.tracker].cone"}.get(name, f"[limits].{name}")
+        raise InputFileError(path, str(exc).split(": ", 1)[-1], key=key) from None

@@ -1,0 +1,511 @@
+"""Measurement planning: observability of a pose set, predicted accuracy, and optimal pose selection.
+
+The identification Jacobian ``J`` (:func:`hexcal.jacobian.pose_jacobian`, ``(N, 6, P)``, SI) is
+prepared once per model and workspace (:class:`InformationModel`):
+
+1. rows are weighted by ``1 / sigma`` (position rows by ``1/sigma_position``, orientation rows by
+   ``1/sigma_orientation``), so a row is a measurement in units of its noise;
+2. columns are scaled to unit RMS norm per pose *over the candidate pool* (``scale_j =
+   ||J_w[:, :, j]|| / sqrt(K)``), the same scaling for every pose set, so sets can be compared;
+3. the 12 exact gauge directions (:func:`hexcal.identification.gauge_directions`: rigid motions of
+   {B} against the base joints and of {D} against the platform joints) are projected out: ``Q``
+   ``(P, r)`` is an orthonormal basis of their orthogonal complement in scaled coordinates, and a
+   pose's rows are ``X = J_w S^-1 Q`` ``(6, r)``, ``r = P - 12`` (42 for the paper's parameters).
+
+The information matrix of a set is ``F = sum X_k^T X_k`` (``r x r``); its singular values are the
+non-zero singular values of the scaled Jacobian, so D, A and E below are pseudo-determinant,
+pseudo-inverse trace and smallest non-zero singular value of the full 54-column problem. The
+predicted covariance of a test pose is ``J_t S^-1 Q F^-1 Q^T S^-1 J_t^T``, which equals
+``J_t (J^T Sigma^-1 J)^+ J_t^T`` because ``J_t`` annihilates the gauge directions: it is gauge
+invariant and is the Cramer-Rao floor of the held-out error of a calibration on that set.
+
+Pose selection (:func:`select_poses`) is greedy, then DETMAX-style exchange (add the best
+candidate, remove the least useful pose, repeat while the criterion improves; Mitchell 1974).
+Every candidate is scored at once by the rank-6 Woodbury / determinant-lemma update of ``F``.
+Criteria (all minimised): ``"accuracy"`` the mean predicted variance over the workspace in units
+of the measurement noise, ``trace(F^-1 M)`` with ``M`` the mean ``X^T X`` of the workspace poses
+(I-optimality); ``"D"`` ``-log det F``; ``"A"`` ``trace F^-1``; ``"E"`` ``-lambda_min(F)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import qmc
+
+from .errors import HexcalError
+from .identification import gauge_directions
+from .jacobian import pose_jacobian
+from .kinematics import inverse_kinematics
+from .model import Hexapod
+from .parameters import ParameterSpec
+from .workspace import Feasibility, WorkspaceLimits, box_poses, check_poses, stroke_box
+
+__all__ = [
+    "CRITERIA",
+    "Observability",
+    "Accuracy",
+    "InformationModel",
+    "CandidatePool",
+    "Plan",
+    "candidate_pool",
+    "select_poses",
+    "plan_poses",
+    "commanded",
+]
+
+CRITERIA = ("accuracy", "D", "A", "E")
+MIN_POSES = 7  # 6 n rows must cover the 42 identifiable combinations
+
+
+@dataclass(frozen=True)
+class Observability:
+    """Observability indices of a pose set, from the singular values ``s`` of its scaled,
+    weighted, gauge-reduced Jacobian (``m = 6 n`` rows, ``r`` identifiable combinations).
+
+    Attributes
+    ----------
+    n_poses, rank : int
+    o1 : float
+        ``(prod s)^(1/r) / sqrt(m)`` (Nahvi & Hollerbach's O1, D-optimality; larger is better).
+    d : float
+        ``det(F)^(1/r)``, the geometric mean eigenvalue of the information (larger is better).
+    condition : float
+        ``s_max / s_min`` (smaller is better).
+    e : float
+        ``s_min`` (E-optimality, larger is better).
+    o4 : float
+        Noise amplification index ``s_min^2 / s_max`` (larger is better).
+    a : float
+        ``trace(F^-1) / r``, mean variance of the scaled combinations (A-optimality, smaller is better).
+    """
+
+    n_poses: int
+    rank: int
+    o1: float
+    d: float
+    condition: float
+    e: float
+    o4: float
+    a: float
+
+
+@dataclass(frozen=True)
+class Accuracy:
+    """Predicted held-out accuracy over workspace poses: RMS and maximum over the poses of the
+    expected position (m) and orientation (rad) error, ``sqrt(trace)`` of the 3x3 blocks of
+    ``J_t Cov J_t^T``."""
+
+    rms_position: float
+    max_position: float
+    rms_orientation: float
+    max_orientation: float
+
+
+class InformationModel:
+    """Weighted, column-scaled, gauge-reduced identification rows of poses of one model.
+
+    Parameters
+    ----------
+    model : Hexapod
+        The nominal model (where the Jacobian is linearised).
+    reference : ndarray, shape (K, 4, 4)
+        Platform poses ``T_A^B`` that fix the column scaling (the candidate pool).
+    sigma_position, sigma_orientation : float
+        Measurement standard deviations, m and rad.
+    spec : ParameterSpec, optional
+        Parameters (default: :meth:`ParameterSpec.for_model`).
+    """
+
+    def __init__(self, model: Hexapod, reference: np.ndarray, *, sigma_position: float, sigma_orientation: float,
+                 spec: ParameterSpec | None = None):
+        for name, v in (("sigma_position", sigma_position), ("sigma_orientation", sigma_orientation)):
+            if not (np.isfinite(v) and v > 0):
+                raise HexcalError(f"{name} must be a positive number, got {v!r}")
+        self.model = model
+        self.spec = spec or ParameterSpec.for_model(model)
+        self.weights = 1.0 / np.repeat([sigma_position, sigma_orientation], 3)
+        J = self.jacobian(reference) * self.weights[None, :, None]
+        self.scale = np.sqrt(np.einsum("nij,nij->j", J, J) / len(J))
+        self.scale[self.scale == 0] = 1.0
+        N = np.hstack(list(gauge_directions(model, self.spec).values())) * self.scale[:, None]
+        U, sv, _ = np.linalg.svd(N, full_matrices=True)
+        k = int(np.sum(sv > 1e-10 * sv[0]))
+        self.basis = U[:, k:]  # Q: orthonormal complement of the gauge directions (scaled units)
+        self.rank = self.basis.shape[1]
+
+    def jacobian(self, T_base_platform: np.ndarray) -> np.ndarray:
+        """Unweighted identification Jacobian ``(N, 6, P)`` (SI) at the nominal model, for the
+        readings that command the poses."""
+        T = np.asarray(T_base_platform, dtype=float).reshape(-1, 4, 4)
+        return pose_jacobian(self.model, self.spec, T, commanded(self.model, T)[1])
+
+    def rows(self, T_base_platform: np.ndarray, weighted: bool = True) -> np.ndarray:
+        """Reduced rows ``X`` ``(N, 6, r)``: weighted by ``1/sigma`` (default), or in SI with
+        ``weighted=False`` (for predicted accuracies)."""
+        J = self.jacobian(T_base_platform)
+        if weighted:
+            J = J * self.weights[None, :, None]
+        return (J / self.scale) @ self.basis
+
+    @staticmethod
+    def information(X: np.ndarray) -> np.ndarray:
+        """``F = sum_k X_k^T X_k`` ``(r, r)`` of rows ``(N, 6, r)``."""
+        X2 = X.reshape(-1, X.shape[-1])
+        return X2.T @ X2
+
+    def indices(self, X: np.ndarray) -> Observability:
+        """Observability indices of the pose set with rows ``X`` ``(N, 6, r)``."""
+        s = np.linalg.svd(X.reshape(-1, X.shape[-1]), compute_uv=False)
+        r, m = len(s), X.shape[0] * 6
+        rank = int(np.sum(s > 1e-10 * s[0])) if s[0] > 0 else 0
+        if rank < r:
+            return Observability(len(X), rank, 0.0, 0.0, np.inf, 0.0, 0.0, np.inf)
+        logs = np.mean(np.log(s))
+        return Observability(
+            n_poses=len(X), rank=rank, o1=float(np.exp(logs) / np.sqrt(m)), d=float(np.exp(2 * logs)),
+            condition=float(s[0] / s[-1]), e=float(s[-1]), o4=float(s[-1] ** 2 / s[0]), a=float(np.mean(1.0 / s**2)),
+        )
+
+    def accuracy(self, F: np.ndarray, test_rows_si: np.ndarray) -> Accuracy:
+        """Predicted accuracy over test poses (SI rows ``(T, 6, r)`` from ``rows(..., weighted=False)``)
+        of a calibration whose information is ``F``."""
+        Finv = _inverse(F)
+        if Finv is None:
+            return Accuracy(np.inf, np.inf, np.inf, np.inf)
+        var = np.einsum("tir,rs,tis->ti", test_rows_si, Finv, test_rows_si)
+        pos, ori = np.sqrt(var[:, :3].sum(axis=1)), np.sqrt(var[:, 3:].sum(axis=1))
+        return Accuracy(float(np.sqrt(np.mean(pos**2))), float(pos.max()), float(np.sqrt(np.mean(ori**2))), float(ori.max()))
+
+
+def _inverse(F: np.ndarray) -> np.ndarray | None:
+    """Inverse of a symmetric positive definite matrix, or None when it is (numerically) singular."""
+    try:
+        L = np.linalg.cholesky(F)
+    except np.linalg.LinAlgError:
+        return None
+    Li = np.linalg.inv(L)
+    return Li.T @ Li
+
+
+def commanded(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Commanded tool poses ``T_D^W`` ``(N, 4, 4)`` and leg readings ``(N, 6)`` of the nominal
+    model for platform poses ``T_A^B`` ``(N, 4, 4)``."""
+    T_world_tool = model.world_base @ np.asarray(T_base_platform, dtype=float) @ model.platform_tool
+    return T_world_tool, inverse_kinematics(model, T_world_tool)
+
+
+# -- candidate pool -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CandidatePool:
+    """Feasible candidate poses sampled from a workspace box.
+
+    Attributes
+    ----------
+    poses : ndarray (K, 4, 4)
+        Feasible platform poses ``T_A^B`` (nominal model).
+    feasibility : Feasibility
+        Constraint check of every sampled pose (feasible or not).
+    translation, rotation : float
+        Half-ranges of the box, m and rad.
+    """
+
+    poses: np.ndarray
+    feasibility: Feasibility
+    translation: float
+    rotation: float
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+
+def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None = None, translation: float | None = None,
+                   rotation: float | None = None, seed: int = 0, max_draws: int | None = None) -> CandidatePool:
+    """Up to ``size`` feasible poses from a scrambled Sobol sample (``scipy.stats.qmc.Sobol``,
+    seeded) of the box around home, cut by the strokes and ``limits``.
+
+    The box defaults to :func:`hexcal.workspace.stroke_box`. Sobol points are drawn in powers of
+    two until ``size`` are feasible or ``max_draws`` (default ``64 * size``, at least 65536) have
+    been drawn. No feasible pose at all is an error naming the constraints that removed them.
+    """
+    if translation is None or rotation is None:
+        t0, r0 = stroke_box(model)
+        translation = t0 if translation is None else translation
+        rotation = r0 if rotation is None else rotation
+    if not (translation >= 0 and rotation >= 0) or translation + rotation == 0:
+        raise HexcalError("workspace box: the translation and rotation half-ranges must be non-negative, not both zero")
+    max_draws = max_draws or max(64 * size, 65536)
+    sobol = qmc.Sobol(6, scramble=True, seed=np.random.default_rng(seed))
+    poses, flags = [], []
+    drawn, found = 0, 0
+    batch = 1 << max(8, int(np.ceil(np.log2(max(size, 1)))))
+    while found < size and drawn < max_draws:
+        T = box_poses(model, sobol.random(batch), translation, rotation)
+        f = check_poses(model, limits, T)
+        poses.append(T[f.ok])
+        flags.append(f.violations)
+        drawn += batch
+        found += int(f.ok.sum())
+        batch = min(2 * batch, 1 << 16)
+    feas = Feasibility({k: np.concatenate([v[k] for v in flags]) for k in flags[0]})
+    if found == 0:
+        raise HexcalError(f"no feasible candidate pose in the workspace box: {feas.summary()}; relax those limits or "
+                          "change the box (--translation / --rotation)")
+    return CandidatePool(np.concatenate(poses)[:size], feas, float(translation), float(rotation))
+
+
+# -- selection ----------------------------------------------------------------------------------
+def _loss(F: np.ndarray, criterion: str, M: np.ndarray) -> float:
+    """Criterion value of information ``F`` (smaller is better)."""
+    if criterion == "D":
+        sign, logdet = np.linalg.slogdet(F)
+        return -logdet if sign > 0 else np.inf
+    if criterion == "E":
+        return -float(np.linalg.eigvalsh(F)[0])
+    Finv = _inverse(F)
+    if Finv is None:
+        return np.inf
+    return float(np.trace(Finv) if criterion == "A" else np.sum(Finv * M))
+
+
+def _batch_logdet(S: np.ndarray) -> np.ndarray:
+    sign, logdet = np.linalg.slogdet(S)
+    return np.where(sign > 0, logdet, -np.inf)
+
+
+def _add_gain(F, Finv, X, criterion, M) -> np.ndarray:
+    """Decrease of the criterion ``(K,)`` when each pose with rows ``X`` ``(K, 6, r)`` is added."""
+    B = X @ Finv
+    S = np.eye(6) + B @ np.swapaxes(X, 1, 2)
+    if criterion == "D":
+        return _batch_logdet(S)
+    if criterion == "E":
+        lam, V = np.linalg.eigh(F)
+        low = V[:, :6]
+        Y = X @ low  # first-order model of the six smallest eigenvalues
+        small = np.linalg.eigvalsh(np.diag(lam[:6]) + np.swapaxes(Y, 1, 2) @ Y)[:, 0] - lam[0]
+        top = np.argsort(-small)[:16]  # refine the most promising exactly
+        small[top] = np.array([np.linalg.eigvalsh(F + X[k].T @ X[k])[0] for k in top]) - lam[0]
+        return small
+    C = B if criterion == "A" else B @ M
+    return np.trace(np.linalg.solve(S, C @ np.swapaxes(B, 1, 2)), axis1=1, axis2=2)
+
+
+def _remove_cost(F, Finv, X, criterion, M) -> np.ndarray:
+    """Increase of the criterion ``(n,)`` when each pose with rows ``X`` ``(n, 6, r)`` is removed."""
+    B = X @ Finv
+    S = np.eye(6) - B @ np.swapaxes(X, 1, 2)
+    if criterion == "D":
+        return -_batch_logdet(S)
+    if criterion == "E":
+        return np.array([-np.linalg.eigvalsh(F - x.T @ x)[0] for x in X]) + np.linalg.eigvalsh(F)[0]
+    C = B if criterion == "A" else B @ M
+    with np.errstate(all="ignore"):
+        try:
+            out = np.trace(np.linalg.solve(S, C @ np.swapaxes(B, 1, 2)), axis1=1, axis2=2)
+        except np.linalg.LinAlgError:
+            out = np.array([_remove_one(S[k], C[k], B[k]) for k in range(len(X))])
+    out[~np.isfinite(out) | (np.linalg.eigvalsh(S)[:, 0] <= 1e-12)] = np.inf
+    return out
+
+
+def _remove_one(S, C, B) -> float:
+    try:
+        return float(np.trace(np.linalg.solve(S, C @ B.T)))
+    except np.linalg.LinAlgError:
+        return np.inf
+
+
+def select_poses(X: np.ndarray, n: int, *, criterion: str = "accuracy", workspace: np.ndarray | None = None,
+                 fixed: np.ndarray | None = None, exchange: bool = True, max_exchanges: int | None = None,
+                 max_depth: int = 4) -> dict:
+    """Choose ``n`` of the candidates with rows ``X`` ``(K, 6, r)`` (distinct poses).
+
+    Parameters
+    ----------
+    criterion : {"accuracy", "D", "A", "E"}
+    workspace : ndarray (r, r), optional
+        ``M``, the mean ``X^T X`` of the workspace poses, for ``"accuracy"`` (default: of the candidates).
+    fixed : ndarray (m, 6, r), optional
+        Rows of poses already measured: kept, counted in every criterion, never exchanged.
+    exchange : bool
+        Run the DETMAX-style exchange after the greedy pass (default True).
+    max_exchanges : int, optional
+        Limit on exchange excursions (default ``20 n``).
+    max_depth : int
+        Deepest DETMAX excursion (poses added and removed at once) tried before stopping.
+
+    Returns a dict: ``index`` (n,) candidate indices in measurement order (each prefix chosen
+    greedily, so stopping early keeps a good set), ``greedy_loss``, ``loss``, ``exchanges``.
+    """
+    if criterion not in CRITERIA:
+        raise HexcalError(f"criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
+    K, _, r = X.shape
+    if n < 1:
+        raise HexcalError(f"number of poses must be at least 1, got {n}")
+    if n > K:
+        raise HexcalError(f"asked for {n} poses but the candidate pool holds only {K}")
+    M = workspace if workspace is not None else InformationModel.information(X) / K
+    F0 = np.zeros((r, r)) if fixed is None or len(fixed) == 0 else InformationModel.information(fixed)
+    ridge = 1e-9 * np.trace(M) / r * np.eye(r)  # keeps F invertible until r combinations are covered
+    F = F0 + ridge
+    chosen: list[int] = []
+    free = np.ones(K, dtype=bool)
+
+    def add_best(F, Finv, crit=criterion):
+        gain = _add_gain(F, Finv, X, crit, M)
+        gain[~free] = -np.inf
+        return int(np.argmax(gain))
+
+    rows = 0 if fixed is None else 6 * len(fixed)
+    for _ in range(n):
+        # D-optimal picks until the information has full rank: the other criteria are dominated by
+        # the ridge before that
+        k = add_best(F, np.linalg.inv(F), criterion if rows >= r else "D")
+        rows += 6
+        chosen.append(k)
+        free[k] = False
+        F = F + X[k].T @ X[k]
+    greedy_loss = loss = _loss(F - ridge, criterion, M) if n * 6 + len(F0) >= r else _loss(F, criterion, M)
+    steps = 0
+    if exchange:
+        # DETMAX excursions: add d best candidates, then remove the d least useful poses; keep the
+        # result if the criterion improved (then start again at d = 1), else try a deeper excursion
+        depth, limit = 1, max_exchanges or 20 * n
+        while depth <= max_depth and steps < limit:
+            trial, F_t, free_t = list(chosen), F, free.copy()
+            for _ in range(depth):
+                gain = _add_gain(F_t, np.linalg.inv(F_t), X, criterion, M)
+                gain[~free_t] = -np.inf
+                k = int(np.argmax(gain))
+                trial.append(k)
+                free_t[k] = False
+                F_t = F_t + X[k].T @ X[k]
+            for _ in range(depth):
+                cost = _remove_cost(F_t, np.linalg.inv(F_t), X[trial], criterion, M)
+                j = trial.pop(int(np.argmin(cost)))
+                free_t[j] = True
+                F_t = F_t - X[j].T @ X[j]
+            new_loss = _loss(F_t - ridge, criterion, M)
+            steps += 1
+            if new_loss < loss - 1e-9 * abs(loss) and sorted(trial) != sorted(chosen):
+                chosen, F, free, loss, depth = trial, F_t, free_t, new_loss, 1
+            else:
+                depth += 1
+    order = _greedy_order(X[chosen], criterion, M, F0 + ridge)
+    return {"index": np.array(chosen)[order], "greedy_loss": float(greedy_loss), "loss": float(loss), "exchanges": steps}
+
+
+def _greedy_order(X: np.ndarray, criterion: str, M: np.ndarray, F: np.ndarray) -> list[int]:
+    """An order of the chosen poses in which every prefix is picked greedily among them."""
+    left = list(range(len(X)))
+    order = []
+    while left:
+        gain = _add_gain(F, np.linalg.inv(F), X[left], criterion, M)
+        k = left.pop(int(np.argmax(gain)))
+        order.append(k)
+        F = F + X[k].T @ X[k]
+    return order
+
+
+# -- the whole planning step --------------------------------------------------------------------
+@dataclass(frozen=True)
+class Plan:
+    """Planned poses and what they are predicted to give.
+
+    Attributes
+    ----------
+    poses : ndarray (n, 4, 4)
+        Planned platform poses ``T_A^B`` (nominal model), in measurement order.
+    tool_poses : ndarray (n, 4, 4)
+        Commanded tool poses ``T_D^W``.
+    readings : ndarray (n, 6)
+        Commanded leg readings.
+    criterion : str
+    indices : Observability
+        Of the planned poses together with the existing ones.
+    accuracy : Accuracy
+        Predicted accuracy over the workspace (the candidate pool).
+    curve : ndarray (n, 5)
+        Per prefix of k poses: ``k``, RMS position (m), RMS orientation (rad) of the plan, and of
+        random feasible sets of the same size (median of 5 draws); NaN where not identifiable.
+    pool : CandidatePool
+    info : InformationModel
+    greedy_loss, loss : float
+        Criterion value after the greedy pass and after the exchange.
+    exchanges : int
+    """
+
+    poses: np.ndarray
+    tool_poses: np.ndarray
+    readings: np.ndarray
+    criterion: str
+    indices: Observability
+    accuracy: Accuracy
+    curve: np.ndarray
+    pool: CandidatePool
+    info: InformationModel
+    greedy_loss: float
+    loss: float
+    exchanges: int
+
+
+def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None, translation: float | None = None,
+               rotation: float | None = None, criterion: str = "accuracy", candidates: int = 5000, seed: int = 0,
+               existing: np.ndarray | None = None, sigma_position: float = 1e-5,
+               sigma_orientation: float = np.radians(0.01)) -> Plan:
+    """Plan ``n`` measurement poses for ``model`` (SI; see the module docstring).
+
+    ``existing`` are platform poses ``T_A^B`` ``(m, 4, 4)`` already measured; the plan adds to them.
+    """
+    if n < 1:
+        raise HexcalError(f"number of poses must be at least 1, got {n}")
+    pool = candidate_pool(model, candidates, limits=limits, translation=translation, rotation=rotation, seed=seed)
+    if n > len(pool):
+        raise HexcalError(f"asked for {n} poses but only {len(pool)} feasible candidates were found "
+                          f"({pool.feasibility.summary()}); plan fewer poses, raise --candidates or relax the limits")
+    existing = np.zeros((0, 4, 4)) if existing is None else np.asarray(existing, dtype=float).reshape(-1, 4, 4)
+    if len(existing) + n < MIN_POSES:
+        raise HexcalError(f"{len(existing) + n} poses give too few equations for the 42 identifiable parameter "
+                          f"combinations: plan at least {MIN_POSES - len(existing)} poses")
+    info = InformationModel(model, pool.poses, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
+    X = info.rows(pool.poses)
+    M = info.information(X) / len(X)
+    if np.linalg.eigvalsh(M)[0] <= 1e-12 * np.trace(M):
+        raise HexcalError("the workspace box is too small to identify the parameters: widen --translation / --rotation")
+    fixed = info.rows(existing) if len(existing) else None
+    sel = select_poses(X, n, criterion=criterion, workspace=M, fixed=fixed)
+    chosen = pool.poses[sel["index"]]
+    check = check_poses(model, limits, chosen)
+    if not check.ok.all():  # the pool holds only feasible poses: this would be a bug
+        raise RuntimeError(f"planned pose {int(np.argmin(check.ok))} breaks {check.reasons(int(np.argmin(check.ok)))}")
+    test = info.rows(pool.poses, weighted=False)
+    Xp = X[sel["index"]]
+    Xall = Xp if fixed is None else np.concatenate([fixed, Xp])
+    F = info.information(Xall)
+    tool, readings = commanded(model, chosen)
+    curve = _curve(info, X, Xp, fixed, test, seed)
+    return Plan(chosen, tool, readings, criterion, info.indices(Xall), info.accuracy(F, test), curve, pool, info,
+                sel["greedy_loss"], sel["loss"], sel["exchanges"])
+
+
+def _curve(info, X, Xp, fixed, test, seed, draws: int = 5) -> np.ndarray:
+    """Predicted RMS accuracy of each prefix of the plan, and of random feasible sets of that size."""
+    r = X.shape[-1]
+    F0 = np.zeros((r, r)) if fixed is None else info.information(fixed)
+    rng = np.random.default_rng([seed, 1])
+    perms = [rng.permutation(len(X))[: len(Xp)] for _ in range(draws)]
+    Mp = np.einsum("tir,tis->rs", test[:, :3], test[:, :3]) / len(test)
+    Mo = np.einsum("tir,tis->rs", test[:, 3:], test[:, 3:]) / len(test)
+
+    def rms(F):
+        Finv = _inverse(F)
+        return (np.nan, np.nan) if Finv is None else (np.sqrt(np.sum(Finv * Mp)), np.sqrt(np.sum(Finv * Mo)))
+
+    rows = []
+    for k in range(1, len(Xp) + 1):
+        planned = rms(F0 + info.information(Xp[:k]))
+        rand = np.array([rms(F0 + info.information(X[p[:k]])) for p in perms])
+        rows.append([k, *planned, *np.median(rand, axis=0)])
+    return np.array(rows)
