@@ -175,8 +175,9 @@ class Calibrator:
     max_iter : int
         Iteration limit (default 50).
     tol : float
-        Eq. 31's epsilon: stop when no parameter changed by more than ``tol`` (SI units) in the last
-        step (default 1e-10).
+        Eq. 31's epsilon for ``method="paper"``: stop when no parameter changed by more than ``tol``
+        (SI units) in the last step (default 1e-10). ``method="lm"`` stops when a step changes the
+        weighted residuals by less than 1e-6 (a millionth of the measurement sigmas).
     rank_tol : float
         A scaled singular value below ``rank_tol`` times the largest one counts as zero (default 1e-6).
     gauge : {"nominal", "none"}
@@ -383,8 +384,9 @@ class Calibrator:
             history.append(self._history_entry(it, summary))
             if self.progress:
                 self.progress(it, history[-1]["rmspe"], history[-1]["rmsoe"])
-            stalled = self.method == "lm" and (previous_cost - cost) <= 1e-15 * previous_cost
-            if np.max(np.abs(dy)) <= self.tol or stalled:
+            # paper: Eq. 31 on the parameter change; LM: the step moved the predictions by less than
+            # a millionth of the measurement sigmas (unit-free, and clear of rounding noise)
+            if (np.max(np.abs(dy)) <= self.tol) if self.method == "paper" else np.sqrt(z @ (A @ z)) <= 1e-6:
                 converged = True
                 break
 

@@ -99,11 +99,11 @@ def read_table(path) -> Table:
             header = tuple(c.strip() for c in cells)
             if any(not c for c in header):
                 raise InputFileError(path, "empty column name in the header row", line=line_no)
+            if all(_is_number(c) for c in header):
+                raise InputFileError(path, "the first row holds numbers: a header row naming the columns is required", line=line_no)
             dup = sorted({c for c in header if header.count(c) > 1})
             if dup:
                 raise InputFileError(path, f"column {dup[0]!r} appears twice in the header", line=line_no)
-            if all(_is_number(c) for c in header):
-                raise InputFileError(path, "the first row holds numbers: a header row naming the columns is required", line=line_no)
             continue
         if len(cells) != len(header):
             raise InputFileError(path, f"expected {len(header)} values as in the header, got {len(cells)}", line=line_no)

@@ -1,0 +1,5 @@
+"""``python -m hexcal``: the same as the ``hexcal`` command."""
+
+from .cli import main
+
+main()
