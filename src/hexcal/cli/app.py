@@ -31,9 +31,9 @@ def cli():
 
 
 def _register():
-    from . import calibrate, demo, kinematics, simulate
+    from . import calibrate, compensate, demo, export, kinematics, simulate
 
-    for module in (calibrate, demo, kinematics, simulate):
+    for module in (calibrate, compensate, demo, export, kinematics, simulate):
         for command in module.COMMANDS:
             cli.add_command(command)
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
+from ..export import calibration_table
 from ..identification import Calibrator
 from ..io.measurement_file import read_measurements
 from ..io.model_file import write_model
@@ -92,7 +93,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                      max_iter=max_iter)
     with console.status("calibrating..."):
         cal.fit(mf.model, data)
-    write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units)
+    write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
+                extra={"calibration": calibration_table(cal, units, measurements_path.name)})
     write_result(out / "result.json", result_document(cal, units, cal.ids_))
     print_summary(cal, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
