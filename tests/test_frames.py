@@ -76,3 +76,17 @@ def test_pose_error_and_scalar_errors(rng):
 def test_bad_euler_sequence(bad):
     with pytest.raises(ValueError, match="euler sequence"):
         frames.check_euler(bad)
+
+
+def test_rotvec_from_matrix_matches_scipy_over_all_angles(rng):
+    axes = rng.normal(size=(4000, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([np.logspace(-12, 0, 1000), rng.uniform(0, np.pi, 2990), np.pi - np.logspace(-9, -1, 10)])
+    rv = axes * angles[:, None]
+    R = Rotation.from_rotvec(rv).as_matrix()
+    got = frames.rotvec_from_matrix(R)
+    ref = Rotation.from_matrix(R).as_rotvec()
+    assert np.allclose(got, ref, rtol=1e-9, atol=1e-15)
+    tiny = angles < 1e-6
+    assert np.allclose(np.linalg.norm(got[tiny], axis=1), angles[tiny], rtol=1e-9)
+    assert frames.rotvec_from_matrix(np.eye(3)).tolist() == [0.0, 0.0, 0.0]

@@ -28,6 +28,7 @@ __all__ = [
     "twist_from_transform",
     "adjoint_inverse",
     "pose_error",
+    "rotvec_from_matrix",
     "position_orientation_errors",
     "check_euler",
 ]
@@ -114,8 +115,7 @@ def twist_transform(xi: np.ndarray) -> np.ndarray:
 def twist_from_transform(T: np.ndarray) -> np.ndarray:
     """Inverse of :func:`twist_transform`: ``[t, rotvec(R)]`` of transforms ``(..., 4, 4)``."""
     T = np.asarray(T, dtype=float)
-    rv = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_rotvec()
-    return np.concatenate([T[..., :3, 3], rv.reshape(T.shape[:-2] + (3,))], axis=-1)
+    return np.concatenate([T[..., :3, 3], rotvec_from_matrix(T[..., :3, :3])], axis=-1)
 
 
 def adjoint_inverse(T: np.ndarray) -> np.ndarray:
@@ -145,8 +145,27 @@ def pose_error(T_predicted: np.ndarray, T_measured: np.ndarray) -> np.ndarray:
     Rpt = np.swapaxes(T_predicted[..., :3, :3], -1, -2)
     dt = np.einsum("...ij,...j->...i", Rpt, T_measured[..., :3, 3] - T_predicted[..., :3, 3])
     dR = Rpt @ T_measured[..., :3, :3]
-    rv = Rotation.from_matrix(dR.reshape(-1, 3, 3)).as_rotvec().reshape(dt.shape)
-    return np.concatenate([dt, rv], axis=-1)
+    return np.concatenate([dt, rotvec_from_matrix(dR)], axis=-1)
+
+
+def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``(..., 3)`` of rotation matrices ``(..., 3, 3)``.
+
+    ``theta = atan2(|v|, (tr R - 1) / 2)`` with ``v = vee(R - R^T) / 2`` is accurate to rounding
+    for small angles; rotations beyond 150 deg, where ``v`` loses precision, go through scipy.
+    """
+    R = np.asarray(R, dtype=float)
+    v = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    s = np.linalg.norm(v, axis=-1)
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    theta = np.arctan2(s, c)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.where(s > 1e-30, theta / s, 1.0)
+    out = v * factor[..., None]
+    wide = c < np.cos(np.radians(150.0))
+    if np.any(wide):
+        out[wide] = Rotation.from_matrix(R[wide]).as_rotvec()
+    return out
 
 
 def position_orientation_errors(T_predicted: np.ndarray, T_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
