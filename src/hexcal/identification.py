@@ -19,6 +19,25 @@ their best rigid fit onto the nominal base joints is the identity, and likewise 
 joints; ``T_B^W`` and ``T_D^A`` absorb the rigid motions. Predictions are unchanged, and every
 reported parameter is then meaningful, with a standard deviation from the covariance
 ``(J^T S^-1 J)^+`` projected into the gauge. ``gauge="none"`` keeps the minimum-norm solution.
+
+Measurement types (see :mod:`hexcal.residuals` and ``docs/measurements.md``):
+
+* :class:`~hexcal.measurements.PoseMeasurements` with ``formulation="forward"`` (default, pose
+  residuals through the forward kinematics) or ``"implicit"`` (leg-length residuals of the
+  measured poses, no forward kinematics in the loop, weighted by the propagated pose covariance);
+* :class:`~hexcal.measurements.PointMeasurements` (laser-tracker targets): with
+  ``targets_route="direct"`` (default) the target coordinates in {D} are parameters and the
+  point residuals are fitted directly; ``"registration"`` first fits a pose per measurement by
+  rigid registration of the targets (three or more per pose) and then calibrates on those poses.
+  With targets, ``T_D^A`` is held at its nominal value ({D} is the frame the target coordinates
+  are given in) and the platform gauge moves the targets with the platform joints.
+
+Sessions: poses carry a session label; ``per_session`` chooses which nuisance parameters
+(``"world_base"``: tracker placement, ``"offsets"``: homing) are re-estimated per session, the
+geometry being shared. Robust loss (``loss="huber"`` or ``"cauchy"``): iteratively reweighted
+least squares by pose around the LM solve; poses whose standardized residual exceeds the
+``outlier_level`` quantile are flagged (``outliers_``) and left out of the final solve, so the
+estimate and its covariance are those of the clean poses.
 """
 
 from __future__ import annotations
@@ -28,42 +47,20 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 
 from .errors import IdentificationError, KinematicsError
 from .frames import adjoint_inverse, invert, make_transform, pose_error, position_orientation_errors
 from .jacobian import pose_jacobian
 from .kinematics import forward_kinematics
-from .measurements import PoseMeasurements
+from .measurements import PointMeasurements, PoseMeasurements, session_labels
 from .model import Hexapod
-from .parameters import ParameterSpec
+from .parameters import CalibrationState, ParameterSpec
+from .residuals import LegResiduals, PointResiduals, PoseResiduals, ResidualSummary, session_index, tool_jacobian
 
-__all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "CHUNK"]
+__all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "check_points", "CHUNK"]
 
 CHUNK = 4096  # poses per block when assembling normal equations (bounds memory)
-
-
-@dataclass(frozen=True)
-class ResidualSummary:
-    """Per-pose position (m) and orientation (rad) errors, and their RMS and maximum."""
-
-    position: np.ndarray
-    orientation: np.ndarray
-
-    @property
-    def rms_position(self) -> float:
-        return float(np.sqrt(np.mean(self.position**2)))
-
-    @property
-    def rms_orientation(self) -> float:
-        return float(np.sqrt(np.mean(self.orientation**2)))
-
-    @property
-    def max_position(self) -> float:
-        return float(np.max(self.position))
-
-    @property
-    def max_orientation(self) -> float:
-        return float(np.max(self.orientation))
 
 
 def prediction_errors(model: Hexapod, data: PoseMeasurements, initial=None) -> tuple[ResidualSummary, object]:
@@ -79,11 +76,13 @@ def prediction_errors(model: Hexapod, data: PoseMeasurements, initial=None) -> t
     return ResidualSummary(*position_orientation_errors(fk.poses, data.poses)), fk
 
 
-def gauge_directions(model: Hexapod, spec: ParameterSpec) -> dict[str, np.ndarray]:
+def gauge_directions(model: Hexapod, spec: ParameterSpec, targets: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """First-order gauge motions (``(P, 6)`` each) that change no tool pose.
 
     ``"base"``: ``T_B^W -> T_B^W G`` with ``b_i -> G^-1 b_i``; ``"platform"``: ``T_D^A -> H^-1 T_D^A``
-    with ``a_i -> H^-1 a_i``. Columns are the twists of G (or H): x, y, z, rx, ry, rz.
+    with ``a_i -> H^-1 a_i``. Columns are the twists of G (or H): x, y, z, rx, ry, rz. When ``spec``
+    has point targets (positions ``targets`` ``(K, 3)`` in {D}), the platform motion moves the
+    targets, ``p_k -> T_A^D H^-1 T_D^A p_k``, instead of ``T_D^A``.
     """
     sl = spec.slices()
     out = {}
@@ -97,6 +96,14 @@ def gauge_directions(model: Hexapod, spec: ParameterSpec) -> dict[str, np.ndarra
             N[cols, k] = -(g[:3] + np.cross(g[3:], joints))
         if key == "base":
             N[sl["world_base"], :] = np.eye(6)
+        elif "targets" in sl:
+            R, t = model.platform_tool[:3, :3], model.platform_tool[:3, 3]
+            q = np.asarray(targets).reshape(-1, 3) @ R.T + t
+            cols_t = np.arange(sl["targets"].start, sl["targets"].stop).reshape(-1, 3)
+            for k in range(6):
+                g = np.zeros(6)
+                g[k] = 1.0
+                N[cols_t, k] = -(g[:3] + np.cross(g[3:], q)) @ R
         else:
             N[sl["platform_tool"], :] = -adjoint_inverse(model.platform_tool)
         out[key] = N
@@ -160,7 +167,7 @@ def _gauge_constraints(nominal: Hexapod, spec: ParameterSpec, which: list[str]) 
 
 
 class Calibrator:
-    """Kinematic calibration from full-pose measurements (estimator pattern).
+    """Kinematic calibration from pose, leg or point-target measurements (estimator pattern).
 
     Parameters
     ----------
@@ -188,15 +195,32 @@ class Calibrator:
         Estimate encoder gains (default: when the model's readings are encoder units).
     align : bool
         Before iterating, re-estimate ``T_B^W`` and ``T_D^A`` in closed form (:func:`align_frames`)
-        when that lowers the cost (default True). Makes the fit independent of where the instrument
-        stands; ``history_`` still starts from the nominal model.
+        and start from there when that lowers the residuals (default True; full poses only).
+    formulation : {"forward", "implicit"}
+        Pose residuals through the forward kinematics, or leg-length residuals of the measured
+        poses (inverse kinematics only), for pose measurements.
+    sigma_point : float or None
+        Standard deviation of each measured target coordinate, m (default ``sigma_position``).
+    targets_route : {"direct", "registration"}
+        How point targets are used (see the module docstring); default ``"direct"``.
+    targets : dict or None
+        Approximate target positions in {D} (name -> (3,), m) to start from; default: estimated
+        from the nominal model.
+    per_session : sequence of {"world_base", "offsets"}
+        Nuisance parameters re-estimated per session (default both); ignored with one session.
+    loss : {"linear", "huber", "cauchy"}
+        Least squares (default) or a robust loss on each pose's standardized residual.
+    outlier_level : float
+        Tail probability of the chi-square test that flags a pose as an outlier (default 1e-3).
     progress : callable, optional
         Called as ``progress(iteration, rmspe, rmsoe)`` after each accepted iteration.
 
     Attributes (after :meth:`fit`)
     ------------------------------
     model_ : Hexapod
-        The calibrated model (in the chosen gauge).
+        The calibrated model (in the chosen gauge; the reference session's frame and offsets).
+    state_ : CalibrationState
+        The model plus target positions and per-session shifts.
     spec_ : ParameterSpec
     names_ : tuple of str, length P
     nominal_values_, estimate_values_ : ndarray, shape (P,)
@@ -216,7 +240,8 @@ class Calibrator:
     unidentifiable_ : list of dict
         The lost directions, each ``{"description", "parameters"}``.
     history_ : list of dict
-        ``{iteration, rmspe, rmsoe}``; iteration 0 is the nominal model.
+        ``{iteration, rmspe, rmsoe, rmsle}`` (RMS leg residual; NaN where not measured);
+        iteration 0 is the nominal model.
     n_iter_ : int
     converged_ : bool
     residuals_before_, residuals_after_ : ResidualSummary
@@ -225,7 +250,19 @@ class Calibrator:
     excluded_ : tuple of str
         Ids of poses left out because forward kinematics did not converge on the nominal model.
     ids_ : tuple of str
-        Ids of the poses used in the fit.
+        Ids of the poses used in the fit (outliers included, see ``outliers_``).
+    sessions_ : tuple of str
+        Session labels, the reference first.
+    kind_ : {"pose", "legs", "points"}
+        The residual type that was fitted.
+    standardized_ : ndarray, shape (N,)
+        Per pose, the RMS of its whitened residuals in units of the robust residual scale.
+    outliers_ : list of dict
+        ``{"id", "session", "standardized_residual"}`` of the flagged poses.
+    residual_scale_ : float
+        Robust scale of the whitened residuals (near 1 when the sigmas are right).
+    registration_ : Registration or None
+        Per-pose rigid-registration fits, with ``targets_route="registration"``.
     variance_factor_ : float
         ``chi^2 / (m - rank)`` at the solution: near 1 when the sigmas are right.
     """
@@ -243,6 +280,13 @@ class Calibrator:
         fixed=(),
         gains: bool | None = None,
         align: bool = True,
+        formulation: str = "forward",
+        sigma_point: float | None = None,
+        targets_route: str = "direct",
+        targets: dict | None = None,
+        per_session=("world_base", "offsets"),
+        loss: str = "linear",
+        outlier_level: float = 1e-3,
         progress=None,
     ):
         self.method = method
@@ -255,43 +299,50 @@ class Calibrator:
         self.fixed = tuple(fixed)
         self.gains = gains
         self.align = align
+        self.formulation = formulation
+        self.sigma_point = sigma_point
+        self.targets_route = targets_route
+        self.targets = targets
+        self.per_session = tuple(per_session)
+        self.loss = loss
+        self.outlier_level = outlier_level
         self.progress = progress
 
     # -- validation -------------------------------------------------------------------------
     def _check_settings(self):
-        if self.method not in ("lm", "paper"):
-            raise IdentificationError(f"method: expected 'lm' or 'paper', got {self.method!r}")
-        if self.gauge not in ("nominal", "none"):
-            raise IdentificationError(f"gauge: expected 'nominal' or 'none', got {self.gauge!r}")
-        for name in ("sigma_position", "sigma_orientation", "tol", "rank_tol"):
+        choices = {"method": ("lm", "paper"), "gauge": ("nominal", "none"), "formulation": ("forward", "implicit"),
+                   "targets_route": ("direct", "registration"), "loss": ("linear", "huber", "cauchy")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise IdentificationError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {getattr(self, name)!r}")
+        for name in ("sigma_position", "sigma_orientation", "tol", "rank_tol") + (("sigma_point",) if self.sigma_point is not None else ()):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise IdentificationError(f"{name} must be a positive number, got {v!r}")
         if int(self.max_iter) < 1:
             raise IdentificationError(f"max_iter must be at least 1, got {self.max_iter!r}")
+        bad = [k for k in self.per_session if k not in ("world_base", "offsets")]
+        if bad:
+            raise IdentificationError(f"per_session: expected 'world_base' and/or 'offsets', got {bad[0]!r}")
+        if not 0 < self.outlier_level < 0.5:
+            raise IdentificationError(f"outlier_level must be in (0, 0.5), got {self.outlier_level!r}")
 
     # -- linear algebra ---------------------------------------------------------------------
     def _weights(self) -> np.ndarray:
         return 1.0 / np.repeat([self.sigma_position, self.sigma_orientation], 3)
 
-    def _residual(self, fk, data, sel=slice(None)) -> np.ndarray:
-        """Weighted pose residuals, flattened to ``(6 n,)``, of the poses ``sel``."""
-        return (pose_error(fk.poses[sel], data.poses[sel]) * self._weights()).ravel()
-
-    def _normal_equations(self, model, fk, data, free, scale):
-        """``A = Js^T Js`` and ``g = Js^T r`` of the weighted, column-scaled Jacobian ``Js`` of the
-        free parameters, assembled in blocks of :data:`CHUNK` poses."""
+    def _normal_equations(self, problem, state, ev, free, scale, weights):
+        """``A = Js^T Js`` and ``g = Js^T r`` of the whitened, column-scaled Jacobian ``Js`` of the
+        free parameters (rows weighted by their pose's robust weight), in blocks of :data:`CHUNK` poses."""
         P = int(free.sum())
         A = np.zeros((P, P))
         g = np.zeros(P)
-        w = self._weights()
-        for s in range(0, len(data), CHUNK):
-            sel = slice(s, s + CHUNK)
-            J = pose_jacobian(model, self.spec_, fk.platform[sel], data.readings[sel])[:, :, free]
-            J = (J * w[None, :, None] / scale).reshape(-1, P)
-            r = self._residual(fk, data, sel)
+        for s in range(0, problem.n, CHUNK):
+            rows = problem.rows(s, s + CHUNK)
+            sw = np.sqrt(weights[problem.group[rows]])
+            J = problem.jacobian(self.spec_, state, ev, s, s + CHUNK)[:, free] * (sw[:, None] / scale)
             A += J.T @ J
-            g += J.T @ r
+            g += J.T @ (ev.r[rows] * sw)
         return A, g
 
     def _rank_split(self, A):
@@ -301,55 +352,129 @@ class Calibrator:
         rank = int(np.sum(s > self.rank_tol * s[0])) if s[0] > 0 else 0
         return s, V, rank
 
+    @staticmethod
+    def _cost(problem, ev, weights) -> float:
+        return float(np.sum(weights[problem.group] * ev.r**2))
+
     # -- fitting ----------------------------------------------------------------------------
-    def fit(self, model: Hexapod, data: PoseMeasurements) -> "Calibrator":
-        """Calibrate ``model`` (the nominal) on ``data``; returns ``self``."""
+    def _problem(self, data, labels):
+        if isinstance(data, PointMeasurements):
+            return PointResiduals(data, labels, self.sigma_point or self.sigma_position)
+        cls = LegResiduals if self.formulation == "implicit" else PoseResiduals
+        return cls(data, labels, self.sigma_position, self.sigma_orientation)
+
+    def _initial_targets(self, model, data: PointMeasurements, labels) -> np.ndarray:
+        """Target positions to start from: the given ones, or the mean of each target's measured
+        points seen from the nominal tool poses."""
+        if self.targets is not None:
+            missing = [k for k in data.targets if k not in self.targets]
+            if missing:
+                raise IdentificationError(f"targets: no starting position for target {missing[0]!r}")
+            return np.array([np.asarray(self.targets[k], dtype=float).reshape(3) for k in data.targets])
+        state = CalibrationState(model, np.zeros((len(data.targets), 3)), labels)
+        fk = forward_kinematics(model, data.readings)
+        T = invert(fk.poses[data.pose_index])
+        local = np.einsum("nij,nj->ni", T[:, :3, :3], data.points) + T[:, :3, 3]
+        ok = fk.converged[data.pose_index]
+        out = np.zeros((len(data.targets), 3))
+        for k in range(len(data.targets)):
+            sel = ok & (data.target_index == k)
+            out[k] = local[sel].mean(axis=0) if sel.any() else 0.0
+        return state.targets + out
+
+    def fit(self, model: Hexapod, data) -> "Calibrator":
+        """Calibrate ``model`` (the nominal) on ``data`` (:class:`~hexcal.measurements.PoseMeasurements`
+        or :class:`~hexcal.measurements.PointMeasurements`); returns ``self``."""
         self._check_settings()
-        spec = ParameterSpec.for_model(model, gains=self.gains)
-        self.spec_, self.names_ = spec, spec.names
+        self.registration_ = None
+        if isinstance(data, PointMeasurements):
+            check_points(data)
+            if self.targets_route == "registration":
+                from .registration import register_points
+
+                self.registration_ = register_points(data, self.sigma_point or self.sigma_position)
+                data = self.registration_.measurements
+        points = isinstance(data, PointMeasurements)
+        labels = session_labels(data.sessions)
+        per_session = self.per_session if len(labels) > 1 else ()
+        spec = ParameterSpec.for_model(model, gains=self.gains, targets=data.targets if points else (),
+                                       sessions=labels, per_session=per_session)
+        self.spec_, self.names_, self.sessions_ = spec, spec.names, labels
         fixed = np.array([any(fnmatch.fnmatchcase(n, p) for p in self.fixed) for n in spec.names], dtype=bool)
         unknown = [p for p in self.fixed if not any(fnmatch.fnmatchcase(n, p) for n in spec.names)]
         if unknown:
             raise IdentificationError(f"fixed: no parameter matches {unknown[0]!r}")
+        if points:  # {D} is the frame the targets are given in
+            fixed |= np.array([n.startswith("platform_tool.") for n in spec.names])
         free = ~fixed
         self.fixed_ = fixed
 
-        fk = forward_kinematics(model, data.readings)
-        self.excluded_ = tuple(data.ids[i] for i in np.flatnonzero(~fk.converged))
+        state = CalibrationState(model, self._initial_targets(model, data, labels) if points else None, labels)
+        nominal_state = state
+        problem = self._problem(data, labels)
+        ev = problem.evaluate(state)
+        self.excluded_ = tuple(data.ids[i] for i in np.flatnonzero(~ev.ok))
         if self.excluded_:
-            data = data.subset(fk.converged)
-            fk = forward_kinematics(model, data.readings)
-        self.ids_ = data.ids
-        n_gauge = sum(6 for N in gauge_directions(model, spec).values() if np.allclose(N[fixed], 0))
+            data = data.subset(ev.ok)
+            problem = self._problem(data, labels)
+            ev = problem.evaluate(state)
+        self.ids_, self.kind_ = data.ids, problem.kind
+        n_gauge = sum(6 for N in gauge_directions(model, spec, state.targets).values() if np.allclose(N[fixed], 0))
         needed = int(free.sum()) - n_gauge
-        if 6 * len(data) < needed:
+        m = len(ev.r)
+        if m < needed:
+            per = m / max(1, len(data))
             raise IdentificationError(
-                f"{len(data)} usable poses give {6 * len(data)} equations, fewer than the {needed} identifiable "
-                f"parameter combinations need: measure at least {-(-needed // 6)} poses"
+                f"{len(data)} usable poses give {m} equations, fewer than the {needed} identifiable "
+                f"parameter combinations need: measure at least {int(np.ceil(needed / per))} poses"
             )
+        weights = np.ones(problem.n)
         # column scaling, fixed for the whole fit: unit-norm columns at the nominal model
-        scale = np.sqrt(np.diag(self._normal_equations(model, fk, data, free, np.ones(int(free.sum())))[0]))
+        scale = np.sqrt(np.diag(self._normal_equations(problem, state, ev, free, np.ones(int(free.sum())), weights)[0]))
         scale[scale == 0] = 1.0
 
-        self.residuals_before_ = ResidualSummary(*position_orientation_errors(fk.poses, data.poses))
+        self.residuals_before_ = problem.summary(state, ev)
         history = [self._history_entry(0, self.residuals_before_)]
         if self.progress:
             self.progress(0, history[0]["rmspe"], history[0]["rmsoe"])
 
-        current, cost = model, float(np.sum(self._residual(fk, data) ** 2))
         self.alignment_ = None
-        if self.align:
-            aligned = align_frames(model, data, fk.platform)
-            fk_aligned = forward_kinematics(aligned, data.readings, fk.platform)
-            aligned_cost = float(np.sum(self._residual(fk_aligned, data) ** 2))
-            if aligned_cost < cost:
-                current, fk, cost = aligned, fk_aligned, aligned_cost
-                self.alignment_ = ResidualSummary(*position_orientation_errors(fk.poses, data.poses))
+        if self.align and not points:
+            fk = forward_kinematics(model, data.readings)
+            if fk.all_converged:
+                aligned = state.replace(model=align_frames(model, data, fk.platform))
+                ev_aligned = problem.evaluate(aligned, ev)
+                if ev_aligned.ok.all() and self._cost(problem, ev_aligned, weights) < self._cost(problem, ev, weights):
+                    state, ev = aligned, ev_aligned
+                    self.alignment_ = problem.summary(state, ev)
+
+        self._it, self._converged = 0, False
+        state, ev = self._solve(problem, state, ev, free, scale, weights, history)
+        self._flag(problem, ev, weights)
+        if self.loss != "linear":
+            for _ in range(10):
+                new = self._robust_weights(problem, ev)
+                if np.max(np.abs(new - weights)) < 0.05:
+                    break
+                weights = new
+                state, ev = self._solve(problem, state, ev, free, scale, weights, history)
+            self._flag(problem, ev, weights)
+            weights = (~self._outlier_mask).astype(float)
+            state, ev = self._solve(problem, state, ev, free, scale, weights, history)
+            self._flag(problem, ev, weights)
+        self.weights_ = weights
+        self.n_iter_, self.converged_, self.history_ = self._it, self._converged, history
+        self._finish(nominal_state, state, ev, problem, free, scale, weights)
+        return self
+
+    def _solve(self, problem, state, ev, free, scale, weights, history):
+        """Levenberg-Marquardt (or Gauss-Newton) iterations at fixed robust weights."""
+        spec = self.spec_
+        cost = self._cost(problem, ev, weights)
         damping = None
-        converged = False
-        it = 0
-        while it < self.max_iter:
-            A, g = self._normal_equations(current, fk, data, free, scale)
+        self._converged = False
+        while self._it < self.max_iter:
+            A, g = self._normal_equations(problem, state, ev, free, scale, weights)
             s, V, rank = self._rank_split(A)
             if damping is None:
                 damping = 1e-12 * s[0] ** 2 if self.method == "lm" else 0.0
@@ -358,10 +483,10 @@ class Calibrator:
                 z = Vr @ ((Vr.T @ g) / (lam + damping))
                 dy = np.zeros(spec.size)
                 dy[free] = z / scale
-                trial = spec.apply(current, dy)
-                fk_trial = forward_kinematics(trial, data.readings, fk.platform)
-                ok = fk_trial.all_converged
-                trial_cost = float(np.sum(self._residual(fk_trial, data) ** 2)) if ok else np.inf
+                trial = spec.apply(state, dy)
+                ev_trial = problem.evaluate(trial, ev)
+                ok = bool(ev_trial.ok.all())
+                trial_cost = self._cost(problem, ev_trial, weights) if ok else np.inf
                 if self.method == "paper":
                     if not ok:
                         raise IdentificationError(
@@ -376,57 +501,87 @@ class Calibrator:
                 if damping > 1e6 * s[0] ** 2:
                     break
             if not np.isfinite(trial_cost) or (self.method == "lm" and trial_cost > cost):
-                converged = True  # no descent direction is left: at the minimum to rounding level
+                self._converged = True  # no descent direction is left: at the minimum to rounding level
                 break
-            it += 1
-            current, fk, previous_cost, cost = trial, fk_trial, cost, trial_cost
-            summary = ResidualSummary(*position_orientation_errors(fk.poses, data.poses))
-            history.append(self._history_entry(it, summary))
+            self._it += 1
+            state, ev, cost = trial, ev_trial, trial_cost
+            history.append(self._history_entry(self._it, problem.summary(state, ev, brief=True)))
             if self.progress:
-                self.progress(it, history[-1]["rmspe"], history[-1]["rmsoe"])
+                self.progress(self._it, history[-1]["rmspe"], history[-1]["rmsoe"])
             # paper: Eq. 31 on the parameter change; LM: the step moved the predictions by less than
             # a millionth of the measurement sigmas (unit-free, and clear of rounding noise)
             if (np.max(np.abs(dy)) <= self.tol) if self.method == "paper" else np.sqrt(z @ (A @ z)) <= 1e-6:
-                converged = True
+                self._converged = True
                 break
+        return state, ev
 
-        self.n_iter_, self.converged_, self.history_ = it, converged, history
-        self._finish(model, current, fk, data, free, scale)
-        return self
+    # -- robustness -------------------------------------------------------------------------
+    def _standardize(self, problem, ev, weights):
+        """Per-pose squared whitened residual norms, their row counts and the robust scale
+        (median of the clean poses' chi-square ratios)."""
+        q = np.bincount(problem.group, weights=ev.r**2, minlength=problem.n)
+        d = problem.dims()
+        ratio = q / chi2.ppf(0.5, np.maximum(d, 1))
+        use = weights > 0
+        scale2 = float(np.median(ratio[use])) if use.any() else float(np.median(ratio))
+        return q, d, max(scale2, 1e-300)
+
+    def _robust_weights(self, problem, ev) -> np.ndarray:
+        q, d, scale2 = self._standardize(problem, ev, np.ones(problem.n))
+        e = np.sqrt(q / (scale2 * np.maximum(d, 1)))
+        c = np.sqrt(chi2.ppf(0.95, np.maximum(d, 1)) / np.maximum(d, 1))
+        if self.loss == "huber":
+            return np.where(e <= c, 1.0, c / np.maximum(e, 1e-300))
+        return 1.0 / (1.0 + (e / c) ** 2)
+
+    def _flag(self, problem, ev, weights):
+        q, d, scale2 = self._standardize(problem, ev, weights)
+        self.residual_scale_ = float(np.sqrt(scale2))
+        self.standardized_ = np.sqrt(q / (scale2 * np.maximum(d, 1)))
+        mask = q / scale2 > chi2.isf(self.outlier_level, np.maximum(d, 1))
+        self._outlier_mask = mask if self.loss != "linear" else np.zeros(problem.n, dtype=bool)
+        flagged = mask if self.loss != "linear" else np.zeros(problem.n, dtype=bool)
+        self.outliers_ = [
+            {"id": problem.ids[i], "session": problem.data.sessions[i], "standardized_residual": float(self.standardized_[i])}
+            for i in np.flatnonzero(flagged)
+        ]
 
     @staticmethod
     def _history_entry(iteration, summary):
-        return {"iteration": iteration, "rmspe": summary.rms_position, "rmsoe": summary.rms_orientation}
+        return {"iteration": iteration, "rmspe": summary.rms_position, "rmsoe": summary.rms_orientation,
+                "rmsle": summary.rms_legs}
 
-    def _finish(self, nominal, current, fk, data, free, scale):
+    def _finish(self, nominal, current, ev, problem, free, scale, weights):
         """Rank, gauge, covariance and identifiability at the solution."""
         spec = self.spec_
         D = np.zeros((spec.size, int(free.sum())))
         D[np.flatnonzero(free), np.arange(int(free.sum()))] = 1.0 / scale
 
-        def decompose(model, fk):
-            s, V, rank = self._rank_split(self._normal_equations(model, fk, data, free, scale)[0])
+        def decompose(state, ev):
+            s, V, rank = self._rank_split(self._normal_equations(problem, state, ev, free, scale, weights)[0])
             return s, V, rank, D @ V[:, rank:]  # null directions, in parameter units
 
-        s, V, rank, null = decompose(current, fk)
+        s, V, rank, null = decompose(current, ev)
         applied = []
         if self.gauge == "nominal":
-            for key, N in gauge_directions(current, spec).items():
+            for key, N in gauge_directions(current.model, spec, current.targets).items():
                 if np.allclose(N[~free], 0) and self._in_span(N, null, free, scale):
                     applied.append(key)
             if applied:
-                current = self._apply_gauge(nominal, current, applied)
-                fk = forward_kinematics(current, data.readings)
-                s, V, rank, null = decompose(current, fk)
-        self.model_ = current
+                current = self._apply_gauge(nominal.model, current, applied)
+                ev = problem.evaluate(current)
+                s, V, rank, null = decompose(current, ev)
+        self.state_, self.model_ = current, current.model
+        self.targets_ = current.targets
         self.rank_, self.singular_values_ = rank, s
-        self.n_poses_ = len(data)
-        self.variance_factor_ = float(np.sum(self._residual(fk, data) ** 2) / max(1, 6 * len(data) - rank))
+        self.n_poses_ = problem.n
+        used = weights[problem.group] > 0
+        self.variance_factor_ = float(self._cost(problem, ev, weights) / max(1, int(used.sum()) - rank))
 
         cov = D @ ((V[:, :rank] / s[:rank] ** 2) @ V[:, :rank].T) @ D.T
         if applied:
-            Ng = np.hstack([gauge_directions(current, spec)[k] for k in applied])
-            C = _gauge_constraints(nominal, spec, applied)
+            Ng = np.hstack([gauge_directions(current.model, spec, current.targets)[k] for k in applied])
+            C = _gauge_constraints(nominal.model, spec, applied)
             Pm = np.eye(spec.size) - Ng @ np.linalg.solve(C @ Ng, C)
             cov = Pm @ cov @ Pm.T
         else:
@@ -448,7 +603,7 @@ class Calibrator:
         self.nominal_values_ = spec.reference_values(nominal)
         self.correction_ = spec.difference(nominal, current)
         self.estimate_values_ = self.nominal_values_ + self.correction_
-        self.residuals_after_ = ResidualSummary(*position_orientation_errors(fk.poses, data.poses))
+        self.residuals_after_ = problem.summary(current, ev)
 
     def _in_span(self, N, null, free, scale) -> bool:
         """Whether the directions ``N`` (P, k) lie in the null space (compared in scaled units)."""
@@ -460,11 +615,15 @@ class Calibrator:
         return bool(np.linalg.norm(Ns - Qb @ (Qb.T @ Ns)) <= 1e-6 * np.linalg.norm(Ns))
 
     @staticmethod
-    def _apply_gauge(nominal: Hexapod, model: Hexapod, which: list[str]) -> Hexapod:
-        """Move ``model`` along its exact gauge orbit so that its joints have no rigid offset from
-        the nominal joints (Kabsch fit = identity). Tool poses are unchanged."""
+    def _apply_gauge(nominal: Hexapod, state, which: list[str]):
+        """Move the state (or model) along its exact gauge orbit so that its joints have no rigid
+        offset from the nominal joints (Kabsch fit = identity). Predictions are unchanged."""
+        if isinstance(state, Hexapod):
+            return Calibrator._apply_gauge(nominal, CalibrationState(state), which).model
+        model = state.model
         changes = {}
         home = model.home
+        targets = state.targets
         if "base" in which:
             G = _rigid_fit(nominal.base_joints, model.base_joints)
             Gi = invert(G)
@@ -475,18 +634,25 @@ class Calibrator:
             H = _rigid_fit(nominal.platform_joints, model.platform_joints)
             Hi = invert(H)
             changes["platform_joints"] = model.platform_joints @ Hi[:3, :3].T + Hi[:3, 3]
-            changes["platform_tool"] = Hi @ model.platform_tool
+            if len(targets):  # {D} stays; the targets move with the platform joints
+                M = invert(model.platform_tool) @ Hi @ model.platform_tool
+                targets = targets @ M[:3, :3].T + M[:3, 3]
+            else:
+                changes["platform_tool"] = Hi @ model.platform_tool
             home = home @ H
-        return model.replace(home=home, **changes) if changes else model
+        if not changes:
+            return state
+        return state.replace(model=model.replace(home=home, **changes), targets=targets)
 
-    def _describe_null(self, null, applied, model) -> list[dict]:
+    def _describe_null(self, null, applied, state) -> list[dict]:
         """Name the unidentifiable directions: the gauge motions, then any other lost direction by
         its largest components."""
         names = self.names_
         out = []
+        tool = "the targets" if len(state.targets) else "platform_tool"
         labels = {"base": "rigid motion of {B} against the base joints (absorbed by world_base)",
-                  "platform": "rigid motion of {D} against the platform joints (absorbed by platform_tool)"}
-        gauge = gauge_directions(model, self.spec_)
+                  "platform": f"rigid motion of {{D}} against the platform joints (absorbed by {tool})"}
+        gauge = gauge_directions(state.model, self.spec_, state.targets)
         for key in applied:
             for k, axis in enumerate(("x", "y", "z", "rx", "ry", "rz")):
                 col = gauge[key][:, k]
@@ -508,12 +674,35 @@ class Calibrator:
         return out
 
     # -- prediction -------------------------------------------------------------------------
-    def predicted_covariance(self, readings: np.ndarray) -> np.ndarray:
+    def predicted_covariance(self, readings: np.ndarray, sessions=None) -> np.ndarray:
         """Predicted covariance ``J Cov J^T`` (``(N, 6, 6)``, body frame of {D}, SI) of the
-        calibrated model's tool pose for leg readings ``(N, 6)``: the Cramer-Rao floor of the
-        held-out error."""
-        fk = forward_kinematics(self.model_, readings)
-        if not fk.all_converged:
-            raise KinematicsError("forward kinematics did not converge for some readings")
-        J = pose_jacobian(self.model_, self.spec_, fk.platform, readings)
+        calibrated model's tool pose for leg readings ``(N, 6)`` (in the reference session, or
+        the given session labels): the Cramer-Rao floor of the held-out error."""
+        readings = np.asarray(readings, dtype=float)
+        sess = np.zeros(len(readings), dtype=int) if sessions is None else session_index(sessions, self.sessions_)
+        platform = np.zeros((len(readings), 4, 4))
+        for s in np.unique(sess):
+            idx = np.flatnonzero(sess == s)
+            fk = forward_kinematics(self.state_.session_model(s), readings[idx])
+            if not fk.all_converged:
+                raise KinematicsError("forward kinematics did not converge for some readings")
+            platform[idx] = fk.platform
+        J = tool_jacobian(self.spec_, self.state_, platform, readings, sess)
         return J @ self.covariance_ @ np.swapaxes(J, 1, 2)
+
+
+def check_points(data: PointMeasurements, min_poses: int = 3) -> None:
+    """Reject point data a calibration cannot use: a target seen in fewer than ``min_poses`` poses
+    (its three coordinates would be fitted to its own points), or a pose with no observation."""
+    counts = data.counts()
+    few = [data.targets[k] for k in np.flatnonzero(counts < min_poses)]
+    if few:
+        k = data.targets.index(few[0])
+        raise IdentificationError(
+            f"target {few[0]!r} is seen in {counts[k]} pose{'s' if counts[k] != 1 else ''}: each target must be seen "
+            f"in at least {min_poses} poses to be calibrated (drop it, or measure it in more poses)"
+        )
+    seen = np.bincount(data.pose_index, minlength=len(data))
+    empty = [data.ids[i] for i in np.flatnonzero(seen == 0)]
+    if empty:
+        raise IdentificationError(f"pose {empty[0]!r} has leg readings but no measured target")

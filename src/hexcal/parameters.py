@@ -8,9 +8,17 @@ layout follows the paper's order ``y = [d_b delta_b | e_g | d_d delta_d]``:
 * for i = 1..6: ``leg{i}.offset``, ``platform{i}.x|y|z`` (a_i), ``base{i}.x|y|z`` (b_i), additive;
 * ``platform_tool.x ... .rz``: twist of ``T_D^A`` in {D}'s own axes.
 
-Optional blocks are appended after the core: ``leg{i}.gain`` (encoder gains, additive). A block
-knows its names, how to apply a correction to a model and how to read one back, so further
-blocks (targets, per-session nuisance parameters) slot in without touching the core.
+Optional blocks are appended after the core, in this order:
+
+* ``leg{i}.gain``: encoder gains, additive;
+* ``target{k}.x|y|z``: positions of point targets in {D}, additive (point-target calibration);
+* ``session.{s}.world_shift.x ... .rz``: per-session change of ``T_B^W`` (a moved tracker), a
+  twist in {W}'s axes applied on the left, ``T_B^W(s) = [Rot(rx, ry, rz), (x, y, z)] . T_B^W``;
+* ``session.{s}.leg{i}.offset_shift``: per-session change of the leg offsets (a re-homing).
+
+Session blocks exist for every session except the first (the reference session), whose world
+frame and offsets are the shared ``world_base`` and ``leg{i}.offset``. Blocks that act on more
+than the :class:`~hexcal.model.Hexapod` (targets, sessions) act on a :class:`CalibrationState`.
 
 The *value* of a parameter is the reference model's value plus the correction: joint coordinates,
 offsets and gains are absolute; frame twists are relative to the reference frame (reference 0).
@@ -25,10 +33,62 @@ import numpy as np
 from .frames import invert, twist_from_transform, twist_transform
 from .model import Hexapod
 
-__all__ = ["ParameterSpec", "FRAME_COORDS", "LEG_FIELDS"]
+__all__ = ["ParameterSpec", "CalibrationState", "FRAME_COORDS", "LEG_FIELDS", "SESSION_KINDS"]
 
 FRAME_COORDS = ("x", "y", "z", "rx", "ry", "rz")
 LEG_FIELDS = ("offset", "platform.x", "platform.y", "platform.z", "base.x", "base.y", "base.z")
+SESSION_KINDS = ("world_base", "offsets")
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationState:
+    """Everything a calibration estimates: the shared model plus targets and per-session frames.
+
+    Attributes
+    ----------
+    model : Hexapod
+        Shared geometry; its ``world_base`` and ``leg_offsets`` are the reference session's.
+    targets : ndarray, shape (K, 3)
+        Point-target positions in {D}, m (K may be 0).
+    sessions : tuple of str, length S
+        Session labels; ``sessions[0]`` is the reference.
+    session_world : ndarray, shape (S, 4, 4)
+        Left shift of ``T_B^W`` per session (identity for the reference).
+    session_offsets : ndarray, shape (S, 6)
+        Leg-offset shift per session, m (zero for the reference).
+    """
+
+    model: Hexapod
+    targets: np.ndarray = None
+    sessions: tuple = ("1",)
+    session_world: np.ndarray = None
+    session_offsets: np.ndarray = None
+
+    def __post_init__(self):
+        S = len(self.sessions)
+        t = np.zeros((0, 3)) if self.targets is None else np.array(self.targets, dtype=float).reshape(-1, 3)
+        w = np.broadcast_to(np.eye(4), (S, 4, 4)).copy() if self.session_world is None else np.array(self.session_world, dtype=float)
+        o = np.zeros((S, 6)) if self.session_offsets is None else np.array(self.session_offsets, dtype=float)
+        if w.shape != (S, 4, 4) or o.shape != (S, 6):
+            raise ValueError(f"session frames/offsets: expected ({S}, 4, 4) and ({S}, 6)")
+        for name, value in (("targets", t), ("session_world", w), ("session_offsets", o)):
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "sessions", tuple(self.sessions))
+
+    def replace(self, **changes) -> "CalibrationState":
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+    def session_model(self, s: int) -> Hexapod:
+        """The model seen in session ``s`` (index into ``sessions``)."""
+        if s == 0 and np.allclose(self.session_offsets[0], 0) and np.allclose(self.session_world[0], np.eye(4)):
+            return self.model
+        return self.model.replace(
+            world_base=self.session_world[s] @ self.model.world_base,
+            leg_offsets=self.model.leg_offsets + self.session_offsets[s],
+        )
 
 
 class _FrameBlock:
@@ -95,6 +155,73 @@ class _GainBlock:
         return np.array(reference.leg_gains)
 
 
+class _TargetBlock:
+    """Point-target positions ``target{k}.x|y|z`` in {D}, additive (acts on the state)."""
+
+    key = "targets"
+    state = True
+
+    def __init__(self, labels):
+        self.labels = tuple(labels)
+        self.names = tuple(f"target{k}.{c}" for k in self.labels for c in "xyz")
+        self.units = ("length",) * len(self.names)
+
+    def apply(self, state, y):
+        return {"targets": state.targets + y.reshape(-1, 3)}
+
+    def difference(self, reference, state):
+        return (state.targets - reference.targets).ravel()
+
+    def reference_values(self, reference):
+        return reference.targets.ravel().copy()
+
+
+class _SessionWorldBlock:
+    """Per-session left shift of ``T_B^W``, ``session.{s}.world_shift.*`` (sessions 2..S)."""
+
+    key = "session_world"
+    state = True
+
+    def __init__(self, sessions):
+        self.sessions = tuple(sessions)
+        self.names = tuple(f"session.{s}.world_shift.{c}" for s in self.sessions[1:] for c in FRAME_COORDS)
+        self.units = (("length",) * 3 + ("angle",) * 3) * (len(self.sessions) - 1)
+
+    def apply(self, state, y):
+        w = np.array(state.session_world)
+        w[1:] = twist_transform(y.reshape(-1, 6)) @ w[1:]
+        return {"session_world": w}
+
+    def difference(self, reference, state):
+        return twist_from_transform(state.session_world[1:] @ invert(reference.session_world[1:])).ravel()
+
+    def reference_values(self, reference):
+        return np.zeros(len(self.names))
+
+
+class _SessionOffsetBlock:
+    """Per-session leg-offset shift, ``session.{s}.leg{i}.offset_shift`` (sessions 2..S)."""
+
+    key = "session_offsets"
+    state = True
+
+    def __init__(self, sessions):
+        self.sessions = tuple(sessions)
+        self.names = tuple(f"session.{s}.leg{i}.offset_shift" for s in self.sessions[1:] for i in range(1, 7))
+        self.units = ("length",) * len(self.names)
+
+    def apply(self, state, y):
+        o = np.array(state.session_offsets)
+        o[1:] += y.reshape(-1, 6)
+        return {"session_offsets": o}
+
+    def difference(self, reference, state):
+        return (state.session_offsets[1:] - reference.session_offsets[1:]).ravel()
+
+    def reference_values(self, reference):
+        return reference.session_offsets[1:].ravel().copy()
+
+
 @dataclass(frozen=True, eq=False)
 class ParameterSpec:
     """Layout of a parameter vector: an ordered list of named blocks.
@@ -106,13 +233,30 @@ class ParameterSpec:
     blocks: tuple
 
     @classmethod
-    def for_model(cls, model: Hexapod, *, gains: bool | None = None) -> "ParameterSpec":
+    def for_model(
+        cls, model: Hexapod, *, gains: bool | None = None, targets=(), sessions=(), per_session=()
+    ) -> "ParameterSpec":
         """The paper's 54 parameters, plus the 6 encoder gains when ``gains`` is true (default:
-        when ``model.readings == "encoder"``)."""
+        when ``model.readings == "encoder"``), the coordinates of the named point ``targets``, and
+        per-session shifts of the kinds in ``per_session`` (``"world_base"``, ``"offsets"``) for
+        every session label in ``sessions`` after the first."""
         if gains is None:
             gains = model.readings == "encoder"
+        unknown = [k for k in per_session if k not in SESSION_KINDS]
+        if unknown:
+            raise ValueError(f"per_session: expected some of {', '.join(SESSION_KINDS)}, got {unknown[0]!r}")
         blocks = (_FrameBlock("world_base"), _LegBlock(), _FrameBlock("platform_tool"))
-        return cls(blocks + ((_GainBlock(),) if gains else ()))
+        blocks += (_GainBlock(),) if gains else ()
+        blocks += (_TargetBlock(targets),) if len(targets) else ()
+        if len(sessions) > 1:
+            blocks += (_SessionWorldBlock(sessions),) if "world_base" in per_session else ()
+            blocks += (_SessionOffsetBlock(sessions),) if "offsets" in per_session else ()
+        return cls(blocks)
+
+    @property
+    def has_state_blocks(self) -> bool:
+        """Whether some block acts on a :class:`CalibrationState` rather than the model alone."""
+        return any(getattr(b, "state", False) for b in self.blocks)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -148,17 +292,39 @@ class ParameterSpec:
             raise ValueError(f"parameter vector: expected shape ({self.size},), got {y.shape}")
         return np.split(y, np.cumsum([len(b.names) for b in self.blocks])[:-1])
 
-    def apply(self, model: Hexapod, y) -> Hexapod:
-        """The model obtained by applying correction ``y`` (shape ``(size,)``, SI) to ``model``."""
-        changes = {}
+    def _check_state(self, obj):
+        if self.has_state_blocks and not isinstance(obj, CalibrationState):
+            raise TypeError("this spec has target or session parameters: pass a CalibrationState, not a Hexapod")
+
+    def apply(self, model, y):
+        """The model (or :class:`CalibrationState`) obtained by applying correction ``y`` (shape
+        ``(size,)``, SI) to ``model``."""
+        self._check_state(model)
+        state = model if isinstance(model, CalibrationState) else None
+        hexapod = state.model if state is not None else model
+        changes, state_changes = {}, {}
         for block, part in zip(self.blocks, self._split(y)):
-            changes.update(block.apply(model, part))
-        return model.replace(**changes)
+            if getattr(block, "state", False):
+                state_changes.update(block.apply(state.replace(**state_changes) if state_changes else state, part))
+            else:
+                changes.update(block.apply(hexapod, part))
+        hexapod = hexapod.replace(**changes)
+        return hexapod if state is None else state.replace(model=hexapod, **state_changes)
 
-    def difference(self, reference: Hexapod, model: Hexapod) -> np.ndarray:
+    def _parts(self, obj, method, *args):
+        self._check_state(obj)
+        out = []
+        for b in self.blocks:
+            if isinstance(obj, CalibrationState) and not getattr(b, "state", False):
+                out.append(getattr(b, method)(*[a.model for a in args]))
+            else:
+                out.append(getattr(b, method)(*args))
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def difference(self, reference, model) -> np.ndarray:
         """The correction ``y`` with ``apply(reference, y) == model`` (exact inverse of :meth:`apply`)."""
-        return np.concatenate([b.difference(reference, model) for b in self.blocks])
+        return self._parts(reference, "difference", reference, model)
 
-    def reference_values(self, reference: Hexapod) -> np.ndarray:
-        """Values of the parameters in the reference model (frame twists are 0)."""
-        return np.concatenate([b.reference_values(reference) for b in self.blocks])
+    def reference_values(self, reference) -> np.ndarray:
+        """Values of the parameters in the reference model or state (frame twists are 0)."""
+        return self._parts(reference, "reference_values", reference)
