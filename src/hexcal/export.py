@@ -102,7 +102,7 @@ def frames_folded(model: Hexapod) -> bool:
 
 
 def _reading_text(model: Hexapod, unit: str) -> str:
-    return f"{unit} (commanded length)" if model.readings == "length" else "encoder units"
+    return unit if model.readings == "length" else "encoder units"
 
 
 def _gains(model: Hexapod, scale: float) -> np.ndarray:
@@ -203,7 +203,7 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
         f" * Lengths in {unit}. Convention: {C_HEADER_CONVENTION.format(unit=unit)}.",
         " * Leg i (0-based) joins hexcal_base_joints[i] (in the world {W}) to hexcal_platform_joints[i] (in the",
         " * tool frame {D}). For T_D^W = [R, t]: L_i = |R p_i + t - b_i| (joint-to-joint length) and the leg",
-        f" * reading (command, {reading}) is (L_i - hexcal_leg_offsets[i]) / hexcal_leg_gains[i].",
+        f" * reading (the command, in {reading}) is (L_i - hexcal_leg_offsets[i]) / hexcal_leg_gains[i].",
         " * Values are written with 17 significant digits: they read back to the exact doubles of the model.",
         " */",
         f"#ifndef {guard}",
@@ -222,7 +222,7 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
         "/* Leg readings (commands) that put the tool frame {D} at T_world_tool = T_D^W (row-major 4x4, lengths",
         " * in HEXCAL_LENGTH_UNIT). All six readings are always computed, never clipped; the return value is the",
         " * number of legs outside their stroke limits (0: the pose is reachable). */",
-        "static int hexcal_inverse_kinematics(const double T_world_tool[4][4], double readings[6])",
+        "static inline int hexcal_inverse_kinematics(const double T_world_tool[4][4], double readings[6])",
         "{",
         "    int outside = 0;",
         "    for (int i = 0; i < 6; i++) {",
@@ -379,8 +379,8 @@ def read_result(path, model: Hexapod) -> ResultParameters:
     if bad.size:
         k = sl.start + bad[0]
         raise InputFileError(
-            path, f"does not belong to this model: {names[k]} is {estimate[k]:.9g} m here and {own[k]:.9g} m in the "
-            "model", key="parameters",
+            path, f"does not belong to this model: {names[k]} is {estimate[k]:.9g} m in it and {own[k]:.9g} m in "
+            "the model", key="parameters",
         )
     return ResultParameters(names, spec.units, nominal, estimate, std, flags["identifiable"], flags["fixed"], cov, doc)
 

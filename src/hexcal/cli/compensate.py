@@ -170,21 +170,22 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
     write_table(output, ("id",) + tuple(cols), [list(ids)] + list(cols.values()), comments)
 
     if record is None:
-        err_console.print(f"warning: {model_path} has no [calibration] table: the commands are its plain inverse kinematics")
+        err_console.print(f"warning: {model_path} has no [calibration] table: the commands are its plain inverse kinematics", markup=False, soft_wrap=True)
     if not (model.leg_min is not None or model.leg_max is not None):
-        err_console.print(f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input")
+        err_console.print(f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input", markup=False, soft_wrap=True)
     bad = [(i, p) for i, p in zip(ids, problems) if p]
     if bad:
-        err_console.print(f"warning: {len(bad)} of {n} rows are bad or out of reach (see the status column); first ones:")
+        err_console.print(f"warning: {len(bad)} of {n} rows are bad or out of reach (see the status column); first ones:", markup=False, soft_wrap=True)
         for i, p in bad[:5]:
-            err_console.print(f"  {i}: {p}")
+            err_console.print(f"  {i}: {p}", markup=False, soft_wrap=True)
     if has_corr and reachable.any():
         size = np.max(np.abs(correction[reachable]), axis=1)
-        console.print(f"correction against the nominal commands (largest leg change per pose): RMS "
-                      f"{_fmt_reading(np.sqrt(np.mean(size**2)), model, units)}, max {_fmt_reading(size.max(), model, units)}")
+        rms, top = _fmt_reading(np.sqrt(np.mean(size**2)), model, units), _fmt_reading(size.max(), model, units)
+        console.print(f"correction against the nominal commands (largest leg change per pose): RMS {rms}, max {top}",
+                      markup=False, soft_wrap=True)
     if truth is not None:
         _print_check(errors, executed, reachable, units, truth_path)
-    console.print(f"wrote {n} rows to {output}")
+    console.print(f"wrote {n} rows to {output}", markup=False, soft_wrap=True)
 
 
 def _print_check(errors, executed, reachable, units, truth_path) -> None:

@@ -46,7 +46,7 @@ def export_command(model_path, fmt, output, result_path, length_unit):
     inputs = [p for p in (model_path, result_path) if p is not None]
     check_output_file(output, inputs)
     if record is None:
-        err_console.print(f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model")
+        err_console.print(f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model", markup=False, soft_wrap=True)
     if fmt == "linuxcnc":
         ini = output.with_suffix(".ini")
         if ini == output:
@@ -56,19 +56,19 @@ def export_command(model_path, fmt, output, result_path, length_unit):
         write_text(output, linuxcnc_hal(model, unit, ini.name))
         write_text(ini, linuxcnc_ini(model, unit))
         if frames_folded(model):
-            console.print(f"convention: {GENHEXKINS_CONVENTION.format(unit=unit)}")
-        console.print(f"wrote {output} and {ini}")
+            console.print(f"convention: {GENHEXKINS_CONVENTION.format(unit=unit)}", soft_wrap=True, markup=False)
+        console.print(f"wrote {output} and {ini}", markup=False, soft_wrap=True)
     elif fmt == "c-header":
         write_text(output, c_header(model, unit))
         if frames_folded(model):
-            console.print(f"convention: {C_HEADER_CONVENTION.format(unit=unit)}")
-        console.print(f"wrote {output}")
+            console.print(f"convention: {C_HEADER_CONVENTION.format(unit=unit)}", soft_wrap=True, markup=False)
+        console.print(f"wrote {output}", markup=False, soft_wrap=True)
     else:
         result = None if result_path is None else read_result(result_path, model)
         if result is None:
-            err_console.print("warning: no --result result.json: the JSON has no standard deviations or covariance")
+            err_console.print("warning: no --result result.json: the JSON has no standard deviations or covariance", markup=False, soft_wrap=True)
         write_text(output, json.dumps(json_document(model, result, record), indent=1, allow_nan=False) + "\n")
-        console.print(f"wrote {output} (SI units: m, rad)")
+        console.print(f"wrote {output} (SI units: m, rad)", markup=False, soft_wrap=True)
 
 
 COMMANDS = [export_command]

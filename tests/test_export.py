@@ -1,0 +1,297 @@
+"""Exports: LinuxCNC genhexkins geometry against genhexkins' own pose convention, the C header
+compiled and run against Python, the JSON document, the calibration record and the command."""
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hexcal.cli import main
+from hexcal.errors import InputFileError
+from hexcal.export import (
+    c_header,
+    calibration_table,
+    json_document,
+    linuxcnc_hal,
+    linuxcnc_ini,
+    read_calibration,
+    read_result,
+)
+from hexcal.identification import Calibrator
+from hexcal.io.model_file import read_model, write_model
+from hexcal.io.results import result_document, write_result
+from hexcal.io.units import Units
+from hexcal.kinematics import inverse_kinematics, joint_lengths, platform_pose
+from hexcal.model import Hexapod, docking_simulator
+from hexcal.parameters import ParameterSpec
+from hexcal.simulation import random_errors, simulate_campaign, workspace_poses
+
+UNITS = Units("mm", "deg", "xyz")
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """A calibrated docking simulator with large frame errors, its files and the calibrator."""
+    d = tmp_path_factory.mktemp("fit")
+    camp = simulate_campaign(docking_simulator(), np.random.default_rng(5), n_poses=40, sigma_position=20e-6,
+                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8.0),
+                             error_scale={"frame_position": 0.05, "frame_angle": 0.05})
+    cal = Calibrator(sigma_position=20e-6, sigma_orientation=np.radians(0.005)).fit(camp.nominal, camp.measurements)
+    write_model(d / "calibrated.toml", cal.model_, UNITS, extra={"calibration": calibration_table(cal, UNITS, "m.csv")})
+    write_result(d / "result.json", result_document(cal, UNITS, cal.ids_))
+    return d, cal, camp
+
+
+def random_tool_poses(model, n, seed):
+    rng = np.random.default_rng(seed)
+    return model.world_base @ workspace_poses(model, n, rng, translation=0.3, rotation=np.radians(8.0)) @ model.platform_tool
+
+
+def parse_hal(text):
+    """genhexkins joints from `setp` lines: base (6, 3), platform (6, 3)."""
+    out = {"base": np.full((6, 3), np.nan), "platform": np.full((6, 3), np.nan)}
+    for line in text.splitlines():
+        parts = line.split()
+        if parts[:1] == ["setp"] and parts[1].startswith(("genhexkins.base.", "genhexkins.platform.")):
+            _, kind, n, axis = parts[1].split(".")
+            out[kind][int(n), "xyz".index(axis)] = float(parts[2])
+    return out["base"], out["platform"]
+
+
+def genhexkins_strut_lengths(base, platform, x, y, z, a, b, c):
+    """genhexkins' inverse kinematics: R = Rz(c) Ry(b) Rx(a), a, b, c in degrees (one pose)."""
+    a, b, c = np.radians([a, b, c])
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    Ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    Rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+    R = Rz @ Ry @ Rx
+    return np.linalg.norm(platform @ R.T + np.array([x, y, z]) - base, axis=1)
+
+
+@pytest.mark.parametrize("unit, scale", [("mm", 1e-3), ("m", 1.0)])
+def test_linuxcnc_geometry_reproduces_leg_lengths(fitted, unit, scale):
+    _, cal, _ = fitted
+    model = cal.model_
+    assert not np.allclose(model.world_base, np.eye(4), atol=1e-3)  # frames really are folded
+    base, plat = parse_hal(linuxcnc_hal(model, unit))
+    assert np.all(np.isfinite(base)) and np.all(np.isfinite(plat))
+    T = random_tool_poses(model, 1000, 1)
+    xyz = T[:, :3, 3] / scale
+    abc = Rotation.from_matrix(T[:, :3, :3]).as_euler("xyz", degrees=True)  # genhexkins' a, b, c
+    expected = joint_lengths(model, platform_pose(model, T)) / scale
+    got = np.array([genhexkins_strut_lengths(base, plat, *xyz[k], *abc[k]) for k in range(len(T))])
+    assert np.max(np.abs(got - expected)) <= 1e-9
+    # joint = reading + HOME_OFFSET: the INI carries the leg offsets
+    offsets = [float(line.split("=")[1]) for line in linuxcnc_ini(model, unit).splitlines() if line.startswith("HOME_OFFSET")]
+    np.testing.assert_allclose(np.array(offsets) * scale, model.leg_offsets, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(inverse_kinematics(model, T) / scale + np.array(offsets), expected, atol=1e-9)
+
+
+def test_linuxcnc_without_frame_folding_fails_the_check(fitted):
+    """The same check with the model's own joints (frames not folded) is off by millimetres."""
+    _, cal, _ = fitted
+    model = cal.model_
+    T = random_tool_poses(model, 50, 2)
+    abc = Rotation.from_matrix(T[:, :3, :3]).as_euler("xyz", degrees=True)
+    expected = joint_lengths(model, platform_pose(model, T)) * 1e3
+    got = np.array([genhexkins_strut_lengths(model.base_joints * 1e3, model.platform_joints * 1e3,
+                                             *(T[k, :3, 3] * 1e3), *abc[k]) for k in range(50)])
+    assert np.max(np.abs(got - expected)) > 1.0
+
+
+def test_linuxcnc_ini_encoder_scales():
+    m = docking_simulator()
+    m = m.replace(readings="encoder", leg_gains=np.full(6, 2e-6), leg_offsets=np.linspace(3.0, 3.5, 6))
+    ini = linuxcnc_ini(m, "mm")
+    values = {}
+    for line in ini.splitlines():
+        if "=" in line and not line.startswith("#"):
+            k, v = (s.strip() for s in line.split("="))
+            values.setdefault(k, []).append(float(v))
+    np.testing.assert_allclose(values["INPUT_SCALE"], 500.0)  # counts per mm for 2 um per count
+    np.testing.assert_allclose(values["HOME_OFFSET"], np.linspace(3000.0, 3500.0, 6))
+    assert len(values["MIN_LIMIT"]) == 6
+
+
+DRIVER = r"""
+#include <stdio.h>
+#include "model.h"
+int main(void) {
+    double T[4][4], q[6];
+    while (1) {
+        for (int r = 0; r < 4; r++)
+            for (int c = 0; c < 4; c++)
+                if (scanf("%lf", &T[r][c]) != 1) return 0;
+        int outside = hexcal_inverse_kinematics(T, q);
+        for (int i = 0; i < 6; i++) printf("%.17g ", q[i]);
+        printf("%d\n", outside);
+    }
+}
+"""
+
+
+def _compiler():
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def run_c(header: str, T: np.ndarray, folder) -> tuple[np.ndarray, np.ndarray]:
+    (folder / "model.h").write_text(header)
+    (folder / "driver.c").write_text(DRIVER)
+    exe = folder / "driver"
+    subprocess.run([_compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-o", str(exe), str(folder / "driver.c"), "-lm"],
+                   check=True, capture_output=True, text=True)
+    text = "\n".join(" ".join(repr(float(v)) for v in M.ravel()) for M in T) + "\n"
+    res = subprocess.run([str(exe)], input=text, check=True, capture_output=True, text=True)
+    rows = np.array([[float(v) for v in line.split()] for line in res.stdout.splitlines()])
+    return rows[:, :6], rows[:, 6].astype(int)
+
+
+@pytest.mark.skipif(_compiler() is None, reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
+@pytest.mark.parametrize("readings", ["length", "encoder"])
+def test_c_header_matches_python(fitted, tmp_path, readings):
+    _, cal, _ = fitted
+    model = cal.model_
+    if readings == "encoder":
+        model = model.replace(readings="encoder", leg_gains=np.linspace(0.9, 1.1, 6))
+    T = random_tool_poses(model, 300, 3)
+    T[7, 2, 3] += 2.0  # out of reach: reported by the return value, readings still computed
+    q_c, outside = run_c(c_header(model, "m"), T, tmp_path)
+    q_py = inverse_kinematics(model, T)
+    assert np.max(np.abs(q_c - q_py)) <= 1e-12
+    assert outside[7] == 6 and np.all(np.delete(outside, 7) == 0)
+    # in millimetres the same physical tolerance, 1e-12 m
+    T_mm = T.copy()
+    T_mm[:, :3, 3] *= 1e3
+    q_mm, _ = run_c(c_header(model, "mm"), T_mm, tmp_path)
+    scale = 1e3 if readings == "length" else 1.0
+    assert np.max(np.abs(q_mm / scale - q_py)) <= 1e-12
+
+
+@pytest.mark.skipif(_compiler() is None, reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
+def test_c_header_without_limits_compiles(tmp_path):
+    m = docking_simulator().replace(leg_min=None, leg_max=None, name="no limits 2")
+    T = random_tool_poses(docking_simulator(), 5, 4)
+    T[:, :3, 3] *= 1e3
+    q, outside = run_c(c_header(m, "mm"), T, tmp_path)
+    T[:, :3, 3] *= 1e-3
+    np.testing.assert_allclose(q * 1e-3, inverse_kinematics(m, T), atol=1e-12)
+    assert np.all(outside == 0)
+
+
+def test_json_document_carries_model_parameters_and_covariance(fitted):
+    d, cal, _ = fitted
+    mf = read_model(d / "calibrated.toml")
+    doc = json.loads(json.dumps(json_document(mf.model, read_result(d / "result.json", mf.model),
+                                              read_calibration(mf, d / "calibrated.toml"))))
+    m = doc["model"]
+    rebuilt = Hexapod(m["base_joints"], m["platform_joints"], leg_offsets=m["leg_offsets"], world_base=m["world_base"],
+                      platform_tool=m["platform_tool"], home=m["home"], leg_min=m["leg_min"], leg_max=m["leg_max"])
+    T = random_tool_poses(cal.model_, 20, 5)
+    np.testing.assert_allclose(inverse_kinematics(rebuilt, T), inverse_kinematics(cal.model_, T), atol=1e-12)
+    names = [p["name"] for p in doc["parameters"]]
+    assert names == list(cal.names_)
+    np.testing.assert_allclose([p["estimate"] for p in doc["parameters"]], cal.estimate_values_, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose([p["correction"] for p in doc["parameters"]], cal.correction_, rtol=1e-9, atol=1e-15)
+    ident = np.flatnonzero(cal.identifiable_)
+    assert doc["covariance"]["names"] == [cal.names_[k] for k in ident]
+    np.testing.assert_allclose(doc["covariance"]["matrix"], cal.covariance_[np.ix_(ident, ident)], rtol=1e-12,
+                               atol=1e-30)
+    assert doc["units"]["length"] == "m" and "T_a_b" in doc["conventions"]["transforms"]
+    assert doc["calibration"]["n_poses"] == 40
+
+
+def test_json_from_the_record_alone(fitted):
+    d, cal, _ = fitted
+    mf = read_model(d / "calibrated.toml")
+    doc = json_document(mf.model, None, read_calibration(mf, d / "calibrated.toml"))
+    np.testing.assert_allclose([p["correction"] for p in doc["parameters"]], cal.correction_, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose([p["nominal"] for p in doc["parameters"]], cal.nominal_values_, atol=1e-12)
+    assert doc["covariance"] is None
+
+
+def test_calibration_record_round_trip(fitted):
+    d, cal, _ = fitted
+    mf = read_model(d / "calibrated.toml")
+    rec = read_calibration(mf, d / "calibrated.toml")
+    assert rec.names == cal.names_ and rec.info["rank"] == cal.rank_
+    np.testing.assert_allclose(rec.correction, cal.correction_, rtol=1e-12, atol=1e-15)
+    assert read_calibration(read_model(_nominal_file(d, cal)), "x") is None
+
+
+def _nominal_file(d, cal):
+    path = d / "plain.toml"
+    write_model(path, cal.model_, UNITS)
+    return path
+
+
+def test_result_of_another_model_is_refused(fitted):
+    d, cal, camp = fitted
+    with pytest.raises(InputFileError, match="does not belong to this model"):
+        read_result(d / "result.json", camp.nominal)
+
+
+def test_folding_is_a_rigid_change_of_frames():
+    """Folded joints of a model with random frames: a pure frame change (lengths kept) under a
+    random T_D^W, also checked against a shifted genhexkins-style computation."""
+    rng = np.random.default_rng(9)
+    m = docking_simulator()
+    spec = ParameterSpec.for_model(m)
+    m = spec.apply(m, random_errors(m, rng, frame_position=1.0, frame_angle=0.5))
+    base, plat = parse_hal(linuxcnc_hal(m, "m"))
+    for _ in range(5):
+        P = workspace_poses(m, 1, rng)[0]
+        T = m.world_base @ P @ m.platform_tool
+        L = np.linalg.norm(plat @ T[:3, :3].T + T[:3, 3] - base, axis=1)
+        np.testing.assert_allclose(L, joint_lengths(m, P[None])[0], atol=1e-12)
+    assert not np.allclose(base, m.base_joints, atol=0.1)
+
+
+# -- the `export` command -------------------------------------------------------------------------
+def run(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return info.value.code, out.out, out.err
+
+
+def test_cli_export_formats(fitted, capsys, tmp_path):
+    d, cal, camp = fitted
+    model_path = d / "calibrated.toml"
+    code, out, err = run(["export", model_path, "--format", "linuxcnc", "-o", tmp_path / "hex.hal"], capsys)
+    assert code == 0, err
+    lines = out.strip().splitlines()
+    assert lines[0].startswith("convention: machine world = {W}, machine platform frame = {D}") and "Rz(c)*Ry(b)*Rx(a)" in lines[0]
+    assert len(lines) == 2 and (tmp_path / "hex.ini").exists()
+    assert sum(line.startswith("setp genhexkins.base.") for line in (tmp_path / "hex.hal").read_text().splitlines()) == 18
+    code, out, err = run(["export", model_path, "--format", "c-header", "-o", tmp_path / "m.h", "--length-unit", "model"], capsys)
+    assert code == 0 and "T_D^W as a row-major 4x4 matrix in mm" in out
+    code, out, err = run(["export", model_path, "--format", "json", "-o", tmp_path / "m.json", "--result", d / "result.json"], capsys)
+    assert code == 0 and "convention" not in out
+    assert json.loads((tmp_path / "m.json").read_text())["covariance"] is not None
+    code, _, err = run(["export", model_path, "--format", "json", "-o", tmp_path / "m2.json"], capsys)
+    assert code == 0 and "no --result" in err
+
+
+def test_cli_export_identity_frames_prints_no_convention(capsys, tmp_path):
+    write_model(tmp_path / "nominal.toml", docking_simulator(), UNITS)
+    code, out, err = run(["export", tmp_path / "nominal.toml", "--format", "linuxcnc", "-o", tmp_path / "g.hal"], capsys)
+    assert code == 0 and "convention" not in out
+    assert "no [calibration] table" in err
+
+
+def test_cli_export_bad_inputs(fitted, capsys, tmp_path):
+    d, cal, camp = fitted
+    write_model(tmp_path / "nominal.toml", camp.nominal, UNITS)
+    code, _, err = run(["export", tmp_path / "nominal.toml", "--format", "json", "-o", tmp_path / "x.json",
+                        "--result", d / "result.json"], capsys)
+    assert code == 1 and "result.json: parameters: does not belong to this model" in err
+    assert not (tmp_path / "x.json").exists()
+    code, _, err = run(["export", d / "calibrated.toml", "--format", "linuxcnc", "-o", tmp_path / "x.ini"], capsys)
+    assert code == 2 and "must not end in .ini" in err
+    (tmp_path / "bad.json").write_text("{not json")
+    code, _, err = run(["export", d / "calibrated.toml", "--format", "json", "-o", tmp_path / "y.json",
+                        "--result", tmp_path / "bad.json"], capsys)
+    assert code == 1 and "bad.json: not valid JSON" in err
