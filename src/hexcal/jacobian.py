@@ -16,9 +16,10 @@ All quantities SI; columns follow :class:`hexcal.parameters.ParameterSpec` order
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from .frames import adjoint_inverse, pose_error
+from .frames import pose_error
 from .kinematics import forward_kinematics
 from .model import Hexapod
 from .parameters import ParameterSpec
@@ -26,25 +27,98 @@ from .parameters import ParameterSpec
 __all__ = ["pose_jacobian", "leg_to_tool", "finite_difference_jacobian"]
 
 
-def leg_to_tool(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+@numba.njit(cache=True, nogil=True)
+def _invert6(M, out):
+    """Inverse of a 6x6 matrix by Gauss-Jordan elimination with partial pivoting (M is overwritten).
+    Returns False for a (near-)singular matrix: a pivot below 1e-14 of the largest entry."""
+    scale = 0.0
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = 1.0 if i == j else 0.0
+            scale = max(scale, abs(M[i, j]))
+    for k in range(6):
+        p = k
+        for i in range(k + 1, 6):
+            if abs(M[i, k]) > abs(M[p, k]):
+                p = i
+        if abs(M[p, k]) <= 1e-14 * scale:
+            return False
+        for j in range(6):
+            M[k, j], M[p, j] = M[p, j], M[k, j]
+            out[k, j], out[p, j] = out[p, j], out[k, j]
+        d = M[k, k]
+        for j in range(6):
+            M[k, j] /= d
+            out[k, j] /= d
+        for i in range(6):
+            if i != k:
+                f = M[i, k]
+                if f != 0.0:
+                    for j in range(6):
+                        M[i, j] -= f * M[k, j]
+                        out[i, j] -= f * out[k, j]
+    return True
+
+
+@numba.njit(cache=True, parallel=True)
+def _pose_blocks(base, plat, T, V, G_out, u_out, uR_out, adU_out):
+    """Per pose: ``G`` (leg-length change -> body twist of {D}), unit legs ``u``, rows ``u^T R``
+    and ``Ad((T V)^-1)``. Singular poses get NaN."""
+    n = T.shape[0]
+    RV = V[:3, :3]
+    pV = V[:3, 3]
+    for p in numba.prange(n):
+        R = T[p, :3, :3]
+        t = T[p, :3, 3]
+        M = np.empty((6, 6))
+        Minv = np.empty((6, 6))
+        for i in range(6):
+            ra = R @ plat[i]
+            leg = ra + t - base[i]
+            u = leg / np.sqrt(leg[0] ** 2 + leg[1] ** 2 + leg[2] ** 2)
+            u_out[p, i] = u
+            uR_out[p, i] = u @ R
+            M[i, 0], M[i, 1], M[i, 2] = u[0], u[1], u[2]
+            M[i, 3] = ra[1] * u[2] - ra[2] * u[1]
+            M[i, 4] = ra[2] * u[0] - ra[0] * u[2]
+            M[i, 5] = ra[0] * u[1] - ra[1] * u[0]
+        if not _invert6(M, Minv):
+            G_out[p] = np.nan
+            adU_out[p] = np.nan
+            continue
+        # body twist of {A}: [R^T dt; R^T dw]; then {D} through Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T]
+        C = np.zeros((6, 6))
+        RtA = RV.T @ R.T
+        sk = np.zeros((3, 3))
+        sk[0, 1], sk[0, 2], sk[1, 0], sk[1, 2], sk[2, 0], sk[2, 1] = -pV[2], pV[1], pV[2], -pV[0], -pV[1], pV[0]
+        C[:3, :3] = RtA
+        C[3:, 3:] = RtA
+        C[:3, 3:] = -(RV.T @ sk) @ R.T
+        G_out[p] = C @ Minv
+        # Ad(U^-1) for U = T V: R_U = R RV, p_U = R pV + t
+        RU = R @ RV
+        pU = R @ pV + t
+        sk[0, 1], sk[0, 2], sk[1, 0], sk[1, 2], sk[2, 0], sk[2, 1] = -pU[2], pU[1], pU[2], -pU[0], -pU[1], pU[0]
+        A = adU_out[p]
+        A[:, :] = 0.0
+        A[:3, :3] = RU.T
+        A[3:, 3:] = RU.T
+        A[:3, 3:] = -(RU.T @ sk)
+
+
+def leg_to_tool(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per pose, the map from leg-length changes to the body twist of {D}.
 
     Returns ``G`` ``(N, 6, 6)`` with ``xi_D = G dL``, the unit leg vectors ``u`` ``(N, 6, 3)`` in
-    {B} and the platform rotations ``R`` ``(N, 3, 3)``.
+    {B}, the rows ``u_i^T R`` ``(N, 6, 3)`` and ``Ad(U^-1)`` ``(N, 6, 6)`` with ``U = T_A^B T_D^A``.
     """
-    T = np.asarray(T_base_platform, dtype=float)
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    ra = np.einsum("njk,ik->nij", R, model.platform_joints)
-    legs = ra + t[:, None, :] - model.base_joints
-    u = legs / np.linalg.norm(legs, axis=-1, keepdims=True)
-    M = np.concatenate([u, np.cross(ra, u)], axis=-1)
-    Minv = np.linalg.inv(M)  # mixed twist of {A} in {B} per unit leg-length change
-    Rt = np.swapaxes(R, 1, 2)
-    to_body = np.zeros((T.shape[0], 6, 6))
-    to_body[:, :3, :3] = Rt
-    to_body[:, 3:, 3:] = Rt
-    G = adjoint_inverse(model.platform_tool) @ to_body @ Minv
-    return G, u, R
+    T = np.ascontiguousarray(T_base_platform, dtype=float)
+    n = T.shape[0]
+    G, adU = np.empty((n, 6, 6)), np.empty((n, 6, 6))
+    u, uR = np.empty((n, 6, 3)), np.empty((n, 6, 3))
+    _pose_blocks(np.ascontiguousarray(model.base_joints), np.ascontiguousarray(model.platform_joints), T,
+                 np.ascontiguousarray(model.platform_tool), G, u, uR, adU)
+    return G, u, uR, adU
 
 
 def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarray, readings: np.ndarray) -> np.ndarray:
@@ -60,18 +134,15 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     readings : ndarray, shape (N, 6)
         Leg readings (needed for the encoder-gain columns).
     """
-    T = np.asarray(T_base_platform, dtype=float)
-    n = T.shape[0]
-    G, u, R = leg_to_tool(model, T)
+    G, u, uR, adU = leg_to_tool(model, T_base_platform)
+    n = G.shape[0]
     J = np.zeros((n, 6, spec.size))
     sl = spec.slices()
-    J[:, :, sl["world_base"]] = adjoint_inverse(T @ model.platform_tool)
-    legs = np.zeros((n, 6, 6, 7))  # pose row, leg, field
-    legs[:, :, :, 0] = G  # leg offset: dL_i = d offset_i
-    uR = np.einsum("nij,njk->nik", u, R)  # u_i^T R, the platform-joint row of J_s
-    legs[:, :, :, 1:4] = -G[:, :, :, None] * uR[:, None, :, :]
-    legs[:, :, :, 4:7] = G[:, :, :, None] * u[:, None, :, :]
-    J[:, :, sl["legs"]] = legs.reshape(n, 6, 42)
+    J[:, :, sl["world_base"]] = adU
+    legs = J[:, :, sl["legs"]].reshape(n, 6, 6, 7)  # pose row, leg, field (a view into J)
+    legs[..., 0] = G  # leg offset: dL_i = d offset_i
+    legs[..., 1:4] = -G[..., None] * uR[:, None, :, :]  # platform joint: the -u_i^T R row of J_s
+    legs[..., 4:7] = G[..., None] * u[:, None, :, :]  # base joint: the u_i^T row of J_s
     J[:, :, sl["platform_tool"]] = np.eye(6)
     if "gains" in sl:
         J[:, :, sl["gains"]] = G * np.asarray(readings, dtype=float)[:, None, :]
