@@ -188,6 +188,26 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
     console.print(f"wrote {n} rows to {output}", markup=False, soft_wrap=True)
 
 
+def print_compensation_trial(trial, title: str = "Compensation") -> None:
+    """The terminal table of a :class:`~hexcal.compensation.CompensationTrial` (mm and degrees)."""
+    n = int(trial.compensated.executed.sum())
+    t = Table(title=f"{title}: {n} random targets on the true machine")
+    for col in ("commands", "RMS position [mm]", "max position [mm]", "RMS orientation [deg]", "max orientation [deg]"):
+        t.add_column(col, justify="right")
+    for name, rt in (("nominal", trial.nominal), ("calibrated", trial.compensated)):
+        (rp, ro), (mp, mo) = rt.rms(), rt.max()
+        t.add_row(name, f"{rp * 1e3:.3g}", f"{mp * 1e3:.3g}", f"{np.degrees(ro):.3g}", f"{np.degrees(mo):.3g}")
+    pp, po = trial.predicted_rms
+    t.add_row("predicted", f"{pp * 1e3:.3g}", "", f"{np.degrees(po):.3g}", "")
+    console.print(t)
+    (cp, co), (ip, io) = trial.compensated.rms(), trial.improvement
+    console.print(f"compensated / predicted RMS: {cp / pp:.3f} (position), {co / po:.3f} (orientation); nominal / "
+                  f"compensated RMS: {ip:.0f}x (position), {io:.0f}x (orientation); {trial.n_unreachable} targets out of reach. "
+                  "Predicted = sqrt(mean trace J Cov J^T); one calibration is one draw of the parameter error, so "
+                  "the ratio scatters by ~15% between campaigns",
+                  markup=False, soft_wrap=True)
+
+
 def _print_check(errors, executed, reachable, units, truth_path) -> None:
     t = Table(title=f"Round trip through {truth_path.name}: commands executed by forward kinematics")
     for col in ("executed", "RMS position", "max position", "RMS orientation", "max orientation"):

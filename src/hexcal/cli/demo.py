@@ -8,6 +8,8 @@ import click
 import numpy as np
 from rich.table import Table
 
+from ..compensation import compensation_trial
+from ..export import calibration_table
 from ..identification import Calibrator, prediction_errors
 from ..io.measurement_file import write_measurements
 from ..io.model_file import write_model
@@ -18,6 +20,7 @@ from ..paper import paper_readings, paper_truth
 from ..simulation import measure, workspace_poses
 from .calibrate import print_summary
 from .common import console, prepare_output_dir
+from .compensate import print_compensation_trial
 
 DEMO_UNITS = Units("m", "deg", "xyz")
 TRACKER_SIGMA_POSITION = 20e-6  # m: laser tracker at a few metres (field notes, section 3)
@@ -81,10 +84,13 @@ def demo_command(out, seed):
     _errors_table("Held-out accuracy on 200 poses not used for fitting", [("nominal", before2), ("calibrated", after2)])
     console.print(f"Cramer-Rao prediction of the held-out RMS error: {crb_p * 1e3:.3g} mm, {np.degrees(crb_o):.3g} deg "
                   f"(measured {after2.rms_position * 1e3:.3g} mm, {np.degrees(after2.rms_orientation):.3g} deg)")
+    print_compensation_trial(compensation_trial(nominal, truth, cal2, np.random.default_rng(seed + 1)),
+                             title="Compensation with the calibrated model")
     folder = out / "tracker-noise"
     write_model(folder / "nominal.toml", nominal, DEMO_UNITS)
     write_measurements(folder / "measurements.csv", noisy, DEMO_UNITS)
-    write_model(folder / "calibrated.toml", cal2.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS)
+    write_model(folder / "calibrated.toml", cal2.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS,
+                extra={"calibration": calibration_table(cal2, DEMO_UNITS, "measurements.csv")})
     write_result(folder / "result.json", result_document(cal2, DEMO_UNITS, cal2.ids_))
     console.print(f"files written under {out}/")
 
