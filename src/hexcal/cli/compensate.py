@@ -204,7 +204,7 @@ def print_compensation_trial(trial, title: str = "Compensation") -> None:
     console.print(f"compensated / predicted RMS: {cp / pp:.3f} (position), {co / po:.3f} (orientation); nominal / "
                   f"compensated RMS: {ip:.0f}x (position), {io:.0f}x (orientation); {trial.n_unreachable} targets out of reach. "
                   "Predicted = sqrt(mean trace J Cov J^T); one calibration is one draw of the parameter error, so "
-                  "the ratio scatters by ~15% between campaigns",
+                  "the ratio scatters by 10-20% between campaigns",
                   markup=False, soft_wrap=True)
 
 
