@@ -1,0 +1,130 @@
+"""The tolerance file (TOML) of ``hexcal accuracy``: how precisely each parameter is built.
+
+Schema (lengths in ``[units].length``, angles in ``[units].angle``; without a ``[units]`` table
+the model file's units apply)::
+
+    [units]                         # optional
+    length = "mm"                   # m | mm | um
+    angle = "deg"                   # rad | deg
+
+    [defaults]                      # per group; a missing group is exact (0)
+    joints = 0.05                   # every base/platform joint coordinate (base3.z, platform1.x, ...)
+    offsets = 0.02                  # every leg offset (leg2.offset)
+    frame_position = 0.1            # world_base.x/y/z and platform_tool.x/y/z
+    frame_angle = 0.01              # world_base.rx/ry/rz and platform_tool.rx/ry/rz
+    gains = 1e-7                    # encoder gains leg{i}.gain (length per reading unit)
+
+    [parameters]                    # overrides, by name or shell pattern, applied in file order
+    "base3.z" = 0.01                # a number is a standard deviation (Gaussian error)
+    "leg*.offset" = { bounds = 0.03 }   # symmetric bounds: uniform error in +/- 0.03
+    "platform_tool.*" = { sigma = 0 }   # exact
+
+Every value is either a number (a standard deviation), ``{ sigma = s }`` or ``{ bounds = b }``
+(uniform in ``+/- b``, standard deviation ``b / sqrt(3)``). Bounds are symmetric: a known mean
+error belongs in the model itself. Every problem is reported with the file and the key.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from ..accuracy import Tolerances, parameter_group
+from ..errors import InputFileError
+from ..parameters import ParameterSpec
+from .units import ANGLE_UNITS, LENGTH_UNITS, Units
+
+__all__ = ["read_tolerances", "GROUPS"]
+
+GROUPS = ("joints", "offsets", "frame_position", "frame_angle", "gains")
+
+
+def _group(name: str) -> str:
+    g = parameter_group(name)
+    if g == "frames":
+        return "frame_angle" if name.split(".")[1].startswith("r") else "frame_position"
+    return g
+
+
+def _value(path, key, value) -> tuple[float, bool]:
+    """``(sigma in file units, uniform)`` of one entry."""
+    if isinstance(value, dict):
+        keys = set(value)
+        if len(keys) != 1 or not keys <= {"sigma", "bounds"}:
+            raise InputFileError(path, "expected a number, { sigma = s } or { bounds = b }", key=key)
+        (kind, v), = value.items()
+        if isinstance(v, list):
+            raise InputFileError(path, "bounds must be one number b meaning +/- b (a known mean error belongs in "
+                                       "the model)", key=f"{key}.{kind}")
+        sigma, uniform = _number(path, f"{key}.{kind}", v), kind == "bounds"
+        return (sigma / math.sqrt(3.0) if uniform else sigma), uniform
+    return _number(path, key, value), False
+
+
+def _number(path, key, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputFileError(path, f"expected a number, got {v!r}", key=key)
+    if not math.isfinite(v) or v < 0:
+        raise InputFileError(path, f"expected a finite number >= 0, got {v!r}", key=key)
+    return float(v)
+
+
+def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances:
+    """Read a tolerance file for the parameters of ``spec``; returns SI :class:`Tolerances`."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise InputFileError(path, "no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(path, f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise InputFileError(path, "not a UTF-8 text file") from None
+    for key in raw:
+        if key not in ("units", "defaults", "parameters"):
+            raise InputFileError(path, "unknown key; expected [units], [defaults] or [parameters]", key=key)
+    for key in raw:
+        if not isinstance(raw[key], dict):
+            raise InputFileError(path, "expected a table", key=f"[{key}]")
+
+    u = raw.get("units", {})
+    for key in u:
+        if key not in ("length", "angle"):
+            raise InputFileError(path, "unknown key; expected length or angle", key=f"units.{key}")
+    length = u.get("length", model_units.length)
+    angle = u.get("angle", model_units.angle)
+    if length not in LENGTH_UNITS:
+        raise InputFileError(path, f"unknown length unit {length!r}; expected one of {', '.join(LENGTH_UNITS)}",
+                             key="units.length")
+    if angle not in ANGLE_UNITS:
+        raise InputFileError(path, f"unknown angle unit {angle!r}; expected one of {', '.join(ANGLE_UNITS)}",
+                             key="units.angle")
+    to_si = {"length": LENGTH_UNITS[length], "angle": ANGLE_UNITS[angle], "gain": LENGTH_UNITS[length]}
+
+    names = spec.names
+    sigma = np.zeros(spec.size)
+    uniform = np.zeros(spec.size, dtype=bool)
+    defaults = raw.get("defaults", {})
+    for key, value in defaults.items():
+        if key not in GROUPS:
+            raise InputFileError(path, f"unknown group; expected one of {', '.join(GROUPS)}", key=f"defaults.{key}")
+        s, un = _value(path, f"defaults.{key}", value)
+        for k, n in enumerate(names):
+            if _group(n) == key:
+                sigma[k], uniform[k] = s, un
+    for key, value in raw.get("parameters", {}).items():
+        hits = [k for k, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
+        if not hits:
+            raise InputFileError(path, "no parameter matches; names look like 'world_base.rx', 'base3.z', "
+                                       "'leg2.offset', 'platform1.x'", key=f"parameters.{key}")
+        s, un = _value(path, f"parameters.{key}", value)
+        sigma[hits], uniform[hits] = s, un
+    sigma *= np.array([to_si[k] for k in spec.units])
+    if not np.any(sigma > 0):
+        raise InputFileError(path, "every tolerance is zero; set [defaults] or [parameters]")
+    return Tolerances(spec, sigma, uniform)

@@ -1,0 +1,241 @@
+"""Assemble the calibration report: the numbers behind every figure, the figures and the page.
+
+:func:`build_report` computes everything in memory (nothing is written), so an interrupted run
+leaves no partial output; :func:`write_report` then writes ``figures/*.png|svg`` and
+``report.html`` atomically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from .. import accuracy
+from ..io.atomic import write_bytes, write_text
+from . import figures, html
+from .run import CalibrationRun
+
+__all__ = ["AccuracySpec", "Report", "build_report", "write_report", "OUTLIER_LEVEL"]
+
+OUTLIER_LEVEL = 1e-3  # tail probability of the chi-square(6) test on a pose's normalised residual
+MAP_POSES = 1000
+FIGURE4_MAX = 50
+
+
+@dataclass(frozen=True)
+class AccuracySpec:
+    """Optional accuracy requirement, SI: the position (m) and orientation (rad) error that the
+    worst measured residual and the worst predicted 95% uncertainty must not exceed."""
+
+    position: float | None = None
+    orientation: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Report:
+    """A built report: the HTML text, the figures ``{name: (png, svg)}`` and the summary checks
+    ``[(check, value, limit, passed)]`` (model units, as text)."""
+
+    html: str
+    figures: dict
+    checks: list = field(default_factory=list)
+    passed: bool | None = None
+    facts: list = field(default_factory=list)
+
+
+def _outliers(run: CalibrationRun) -> set:
+    """Ids flagged by the fit, or (when the document has none) poses whose after-calibration
+    residual, normalised by the stated sigmas, fails a chi-square(6) test at :data:`OUTLIER_LEVEL`."""
+    doc = run.document
+    if doc.get("outliers"):
+        return {o["id"] if isinstance(o, dict) else str(o) for o in doc["outliers"]}
+    u = run.units
+    sp, so = doc["sigma"]["position"], doc["sigma"]["orientation"]
+    limit = stats.chi2.ppf(1.0 - OUTLIER_LEVEL, 6)
+    return {r["id"] for r in doc["residuals"]["after"]["per_pose"]
+            if (r["position"] / sp) ** 2 + (r["orientation"] / so) ** 2 > limit} if sp > 0 and so > 0 and u else set()
+
+
+def _exaggeration(run: CalibrationRun) -> float:
+    """A 1-2-5 factor that makes the largest joint displacement about 8% of the platform radius."""
+    d = max(np.abs(run.model.base_joints - run.nominal.base_joints).max(),
+            np.abs(run.model.platform_joints - run.nominal.platform_joints).max())
+    radius = float(np.mean(np.linalg.norm(run.nominal.platform_joints, axis=1)))
+    if d <= 0:
+        return 1.0
+    raw = max(1.0, 0.08 * radius / d)
+    e = 10.0 ** np.floor(np.log10(raw))
+    return float(max(m * e for m in (1, 2, 5) if m * e <= raw))
+
+
+def _fmt(v, scale=1.0, digits=4) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v / scale:.{digits}g}"
+
+
+def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed: int = 0,
+                 map_poses: int = MAP_POSES) -> Report:
+    """Compute and draw the report of ``run`` (nothing is written)."""
+    doc, u = run.document, run.units
+    L, A = u.length, u.angle
+    figs = {}
+
+    def add(name, fig):
+        figs[name] = figures.render(fig)
+        return figs[name][0]
+
+    # -- predicted accuracy map over the calibrated region ------------------------------------
+    translation, rotation = run.workspace_box()
+    ws = accuracy.sample_workspace(run.model, map_poses, translation=translation, rotation=rotation, seed=seed)
+    amap = accuracy.accuracy_map(run.model, run.spec, run.covariance, ws.platform(run.model))
+    worst_p95_p, worst_p95_o = float(amap.p95_position.max()), float(amap.p95_orientation.max())
+
+    # -- summary and pass/fail ----------------------------------------------------------------
+    b, a = doc["residuals"]["before"], doc["residuals"]["after"]
+    checks = []
+    if spec is not None:
+        for label, value, limit, scale, unit in (
+            ("max position residual after calibration", a["max_position"] * u.length_scale, spec.position,
+             u.length_scale, L),
+            ("worst predicted 95% position uncertainty", worst_p95_p, spec.position, u.length_scale, L),
+            ("max orientation residual after calibration", a["max_orientation"] * u.angle_scale, spec.orientation,
+             u.angle_scale, A),
+            ("worst predicted 95% orientation uncertainty", worst_p95_o, spec.orientation, u.angle_scale, A),
+        ):
+            if limit is not None:
+                checks.append((label, f"{value / scale:.4g} {unit}", f"{limit / scale:.4g} {unit}", bool(value <= limit)))
+    passed = all(c[3] for c in checks) if checks else None
+    facts = [
+        ("poses", doc["n_poses"]), ("parameters", doc["n_parameters"]), ("rank", doc["rank"]),
+        ("iterations", doc["iterations"]), ("converged", "yes" if doc["converged"] else "NO"),
+        ("method", doc["method"]), ("variance factor", _fmt(doc["variance_factor"])),
+    ]
+    resid = [
+        ("before", _fmt(b["rms_position"]), _fmt(b["max_position"]), _fmt(b["rms_orientation"]), _fmt(b["max_orientation"])),
+        ("after", _fmt(a["rms_position"]), _fmt(a["max_position"]), _fmt(a["rms_orientation"]), _fmt(a["max_orientation"])),
+    ]
+    summary = html.table(["", "value"], facts) + html.table(
+        ["model", f"RMS position [{L}]", f"max position [{L}]", f"RMS orientation [{A}]", f"max orientation [{A}]"], resid)
+    if checks:
+        rows = [(c[0], c[1], c[2], ("html", f'<span class="{"pass" if c[3] else "fail"}">'
+                                            f'{"pass" if c[3] else "FAIL"}</span>')) for c in checks]
+        verdict = "pass" if passed else "fail"
+        summary = (f'<p class="verdict {verdict}">{"PASS" if passed else "FAIL"} against the accuracy spec</p>'
+                   + html.table(["check", "value", "limit", "result"], rows) + summary)
+    else:
+        summary += '<p class="note">No accuracy spec given (use <code>--spec-position</code> / ' \
+                   '<code>--spec-orientation</code> for a pass/fail verdict).</p>'
+    if doc.get("excluded"):
+        summary += f'<p class="fail">{len(doc["excluded"])} poses excluded (forward kinematics did not converge): ' \
+                   f'{html.esc(", ".join(doc["excluded"][:20]))}</p>'
+    sections = [("summary", "Summary", summary)]
+
+    # -- convergence ----------------------------------------------------------------------------
+    png = add("convergence", figures.convergence(doc["history"], u))
+    sections.append(("convergence", "Convergence", html.figure(
+        png, "RMSPE and RMSOE per iteration", "Root mean square position (RMSPE) and orientation (RMSOE) errors on "
+        "the measured poses after each iteration, log scale (iteration 0 is the nominal model).", "convergence")))
+
+    # -- residuals ------------------------------------------------------------------------------
+    outliers = _outliers(run)
+    png = add("residuals", figures.residuals(b["per_pose"], a["per_pose"], outliers, u))
+    note = (f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(outliers)))}</p>" if outliers else
+            "<p class=\"note\">No outlier: every pose passes the chi-square test at the stated sigmas.</p>")
+    sections.append(("residuals", "Residuals per pose", html.figure(
+        png, "residuals per pose", "Position and orientation error of each measured pose with the nominal and the "
+        f"calibrated model; a cross marks an outlier (normalised residual beyond the {100 * (1 - OUTLIER_LEVEL):.1f}% "
+        "chi-square bound).", "residuals") + note))
+
+    # -- parameters -----------------------------------------------------------------------------
+    params = doc["parameters"]
+    kinds = np.array(["gain" if p["unit"].endswith("/reading") else ("angle" if p["unit"] == A else "length")
+                      for p in params])
+    nan = lambda v: np.nan if v is None else v  # noqa: E731
+    corr = np.array([nan(p["estimate"]) - nan(p["nominal"]) for p in params])
+    std = np.array([nan(p["std"]) for p in params])
+    png = add("parameters", figures.parameters([p["name"] for p in params], corr, std,
+                                               [p["identifiable"] for p in params], kinds, u))
+    rows = [(p["name"], p["unit"], _fmt(p["nominal"], digits=7), _fmt(p["estimate"], digits=7), _fmt(c),
+             _fmt(p["std"], digits=3), "yes" if p["identifiable"] else "no", "yes" if p["fixed"] else "")
+            for p, c in zip(params, corr)]
+    sections.append(("parameters", "Parameters", html.figure(
+        png, "parameter corrections", "Identified correction of each parameter (estimate minus nominal) with its "
+        "1-sigma error bar from the covariance in the gauge.", "parameters")
+        + "<details open><summary>Parameter table</summary>" + html.table(
+            ["parameter", "unit", "nominal", "estimate", "correction", "sigma", "identifiable", "fixed"], rows)
+        + "</details>"))
+
+    # -- identifiability --------------------------------------------------------------------------
+    sv = np.asarray(doc["singular_values"], float)
+    png = add("singular_values", figures.singular_values(sv, int(doc["rank"])))
+    lost = "".join(f"<li>{html.esc(item['description'])}</li>" for item in doc.get("unidentifiable", []))
+    sections.append(("identifiability", "Identifiability", html.figure(
+        png, "singular value spectrum", "Singular values of the column-scaled identification Jacobian; the dashed "
+        "line separates the identifiable combinations from the null space.", "singular_values")
+        + f"<p>Rank {doc['rank']} of {len(sv)} free parameters. Unidentifiable combinations:</p>"
+        + (f"<ol>{lost}</ol>" if lost else "<p class=\"note\">none</p>")))
+
+    # -- accuracy against number of poses ---------------------------------------------------------
+    T = run.measured_platform()
+    if T is not None and len(T) >= 2:
+        n_meas = len(T)
+        extra = accuracy.sample_workspace(run.model, max(0, FIGURE4_MAX - n_meas) or 1, translation=translation,
+                                          rotation=rotation, seed=seed + 1)
+        pool = np.concatenate([T, extra.platform(run.model)]) if n_meas < FIGURE4_MAX else T
+        rank = int(doc["rank"])
+        first = max(1, -(-rank // 6))
+        sizes = np.unique(np.linspace(first, len(pool), min(30, len(pool) - first + 1)).round().astype(int))
+        sizes = np.union1d(sizes, [n_meas])
+        sp, so = run.sigma
+        n, rp, ro = accuracy.accuracy_vs_poses(run.model, run.spec, pool, sp, so, ws.platform(run.model)[:300],
+                                               sizes, measured=n_meas, free=~run.fixed, seed=seed)
+        png = add("accuracy_vs_poses", figures.accuracy_vs_poses(n, rp, ro, n_meas, u))
+        body = html.figure(png, "accuracy against number of poses", "Predicted RMS error over the workspace of a "
+                           f"calibration on n poses, for the fit's sigmas ({_fmt(doc['sigma']['position'])} {L}, "
+                           f"{_fmt(doc['sigma']['orientation'])} {A}): mean over random subsets of the measured poses, "
+                           "then the measured poses plus random workspace poses.", "accuracy_vs_poses")
+    else:
+        body = '<p class="note">The measurements were not available (pass <code>--measurements</code>), so this ' \
+               'curve could not be computed.</p>'
+    sections.append(("poses", "Accuracy against number of poses", body))
+
+    # -- accuracy map -----------------------------------------------------------------------------
+    png = add("accuracy_map", figures.accuracy_map(
+        amap.tool[:, :3, 3], amap.sigma_position, amap.sigma_orientation, u,
+        f"Predicted uncertainty of the calibrated model ({len(ws)} poses, box +/-{translation / u.length_scale:.3g} "
+        f"{L}, +/-{rotation / u.angle_scale:.3g} {A})"))
+    stats_rows = [
+        ("position", f"{np.sqrt(np.mean(amap.sigma_position ** 2)) / u.length_scale:.4g} {L}",
+         f"{worst_p95_p / u.length_scale:.4g} {L}"),
+        ("orientation", f"{np.sqrt(np.mean(amap.sigma_orientation ** 2)) / u.angle_scale:.4g} {A}",
+         f"{worst_p95_o / u.angle_scale:.4g} {A}"),
+    ]
+    sections.append(("map", "Predicted accuracy map", html.figure(
+        png, "predicted accuracy map", "1-sigma uncertainty (square root of the trace of the propagated covariance "
+        "J Cov J^T) at random poses of the box spanned by the measured poses.", "accuracy_map")
+        + html.table(["error", "RMS of 1-sigma", "worst 95%"], stats_rows)))
+
+    # -- 3-D drawing --------------------------------------------------------------------------------
+    k = _exaggeration(run)
+    meas = run.measurements.poses[:, :3, 3] if run.measurements is not None else None
+    png = add("hexapod", figures.hexapod_drawing(run.nominal, run.model, meas, k, u))
+    sections.append(("drawing", "Nominal against calibrated hexapod", html.figure(
+        png, "3-D drawing of the hexapod", f"Joints of the calibrated model displaced from the nominal ones {k:g} "
+        "times, both drawn with the nominal frames at home; dots are the measured tool positions.", "hexapod")))
+
+    title = f"Calibration report: {run.model.name}"
+    subtitle = f"{doc['n_poses']} poses, rank {doc['rank']}, units {L} / {A} (Euler {u.euler})"
+    return Report(html.page(title, subtitle, sections), figs, checks, passed, facts)
+
+
+def write_report(report: Report, folder) -> Path:
+    """Write ``figures/NAME.png|svg`` and ``report.html`` into ``folder`` (each atomically);
+    returns the path of ``report.html``."""
+    folder = Path(folder)
+    for name, (png, svg) in report.figures.items():
+        write_bytes(folder / "figures" / f"{name}.png", png)
+        write_bytes(folder / "figures" / f"{name}.svg", svg)
+    write_text(folder / "report.html", report.html)
+    return folder / "report.html"

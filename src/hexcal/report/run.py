@@ -1,0 +1,178 @@
+"""A finished calibration as the report sees it: ``result.json``, the calibrated model, the
+nominal model and (when available) the measurements, with the numbers the figures need in SI.
+
+Build it from a folder written by ``hexcal calibrate`` (:meth:`CalibrationRun.from_folder`) or
+from a fitted :class:`~hexcal.identification.Calibrator` in memory
+(:meth:`CalibrationRun.from_calibrator`); both go through the same ``result.json`` document.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..accuracy import default_box
+from ..errors import HexcalError, InputFileError
+from ..frames import invert, make_transform, twist_transform, vector_from_transform
+from ..io.measurement_file import read_measurements
+from ..io.model_file import read_model
+from ..io.results import parameter_unit_scales, result_document
+from ..io.units import Units
+from ..kinematics import forward_kinematics
+from ..measurements import PoseMeasurements
+from ..model import Hexapod
+from ..parameters import ParameterSpec
+
+__all__ = ["CalibrationRun", "resolve_result"]
+
+
+def resolve_result(path: Path) -> tuple[Path, Path]:
+    """``(result.json, calibrated.toml)`` of a calibration folder or of a ``result.json`` path."""
+    path = Path(path)
+    result = path / "result.json" if path.is_dir() else path
+    model = result.parent / "calibrated.toml"
+    for p in (result, model):
+        if not p.is_file():
+            raise HexcalError(f"{p}: not found; expected the output folder of 'hexcal calibrate' "
+                              "(calibrated.toml and result.json)")
+    return result, model
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationRun:
+    """Everything a report or accuracy map needs from one calibration.
+
+    Attributes
+    ----------
+    document : dict
+        The ``result.json`` content (model file units).
+    model, nominal : Hexapod
+        Calibrated and nominal models (SI). The nominal is the calibrated model with the
+        identified correction taken off (exact for joints, offsets, gains and frames; the home
+        pose is the calibrated one).
+    units : Units
+        The model file's units.
+    spec : ParameterSpec
+        The model parameters (frames, legs, gains) of the document.
+    covariance : ndarray, shape (P, P)
+        Covariance of those parameters, SI.
+    measurements : PoseMeasurements or None
+        The fitted poses (in the document's order), when known.
+    """
+
+    document: dict
+    model: Hexapod
+    nominal: Hexapod
+    units: Units
+    spec: ParameterSpec
+    covariance: np.ndarray
+    measurements: PoseMeasurements | None = None
+
+    # -- construction -----------------------------------------------------------------------
+    @classmethod
+    def from_document(cls, document: dict, model: Hexapod, units: Units, measurements=None, source="result.json"):
+        names = [p["name"] for p in document["parameters"]]
+        spec = ParameterSpec.for_model(model, gains="leg1.gain" in names)
+        try:
+            index = np.array([names.index(n) for n in spec.names])
+        except ValueError as exc:
+            raise InputFileError(source, f"parameter list lacks a model parameter ({exc})", key="parameters") from None
+        params = [document["parameters"][i] for i in index]
+        scale = parameter_unit_scales(spec.units, units)
+        nominal_values = np.array([p["nominal"] for p in params], dtype=float) * scale
+        estimate = np.array([p["estimate"] for p in params], dtype=float) * scale
+        cov = np.asarray(document["covariance"], dtype=float)
+        if cov.shape != (len(names), len(names)):
+            raise InputFileError(source, f"covariance is {cov.shape}, expected ({len(names)}, {len(names)})",
+                                 key="covariance")
+        cov = cov[np.ix_(index, index)] * np.outer(scale, scale)
+        nominal = _nominal(model, spec, nominal_values, estimate)
+        if measurements is not None:
+            ids = [r["id"] for r in document["residuals"]["after"]["per_pose"]]
+            where = {i: k for k, i in enumerate(measurements.ids)}
+            missing = [i for i in ids if i not in where]
+            if missing:
+                raise HexcalError(f"measurements lack the fitted pose ids {', '.join(missing[:5])}")
+            measurements = measurements.subset(np.array([where[i] for i in ids], dtype=int))
+        return cls(document, model, nominal, units, spec, cov, measurements)
+
+    @classmethod
+    def from_calibrator(cls, cal, units: Units, data: PoseMeasurements | None = None) -> "CalibrationRun":
+        """From a fitted calibrator (and the data it was fitted on)."""
+        return cls.from_document(json.loads(json.dumps(result_document(cal, units, cal.ids_))), cal.model_, units, data)
+
+    @classmethod
+    def from_folder(cls, path, measurements: Path | None = None, data_units: Units | None = None) -> "CalibrationRun":
+        """From a calibration folder (or its ``result.json``); measurements default to
+        ``measurements.csv`` beside it when that file exists."""
+        result, model_path = resolve_result(Path(path))
+        try:
+            document = json.loads(result.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise InputFileError(result, f"not valid JSON: {exc}") from None
+        for key in ("parameters", "covariance", "history", "residuals", "singular_values", "rank"):
+            if key not in document:
+                raise InputFileError(result, "missing; is this a result.json of 'hexcal calibrate'?", key=key)
+        mf = read_model(model_path)
+        if measurements is None and (result.parent / "measurements.csv").is_file():
+            measurements = result.parent / "measurements.csv"
+        data = None
+        if measurements is not None:
+            data = read_measurements(measurements, data_units or mf.units, mf.model.readings)
+        return cls.from_document(document, mf.model, mf.units, data, source=result)
+
+    # -- derived quantities -----------------------------------------------------------------
+    @property
+    def sigma(self) -> tuple[float, float]:
+        """Measurement standard deviations (position m, orientation rad) of the fit."""
+        s = self.document["sigma"]
+        return s["position"] * self.units.length_scale, s["orientation"] * self.units.angle_scale
+
+    @property
+    def fixed(self) -> np.ndarray:
+        by_name = {p["name"]: p.get("fixed", False) for p in self.document["parameters"]}
+        return np.array([bool(by_name[n]) for n in self.spec.names])
+
+    def measured_platform(self) -> np.ndarray | None:
+        """Platform poses ``T_A^B`` of the calibrated model at the fitted readings, or None."""
+        if self.measurements is None:
+            return None
+        fk = forward_kinematics(self.model, self.measurements.readings)
+        return fk.platform[fk.converged]
+
+    def workspace_box(self) -> tuple[float, float]:
+        """Half-widths (m, rad) of the box around home spanned by the measured poses (the region
+        the calibration covers), or the default box without measurements."""
+        T = self.measured_platform()
+        if T is None or not len(T):
+            return default_box(self.model)
+        off = _box_offsets(self.model, T)
+        return float(np.abs(off[:, :3]).max()), float(np.abs(off[:, 3:]).max())
+
+
+def _box_offsets(model: Hexapod, T: np.ndarray) -> np.ndarray:
+    """Box coordinates ``(N, 6)`` of platform poses ``T_A^B``, inverse of
+    :meth:`hexcal.accuracy.Workspace.platform`."""
+    rel = make_transform(T[:, :3, :3] @ model.home[:3, :3].T, T[:, :3, 3] - model.home[:3, 3])
+    return vector_from_transform(rel, "xyz")
+
+
+def _nominal(model: Hexapod, spec: ParameterSpec, nominal_values: np.ndarray, estimate: np.ndarray) -> Hexapod:
+    """Undo the identified correction ``estimate - nominal`` on the calibrated model."""
+    sl = spec.slices()
+    legs = nominal_values[sl["legs"]].reshape(6, 7)
+    corr = estimate - nominal_values
+    changes = {
+        "leg_offsets": legs[:, 0],
+        "platform_joints": legs[:, 1:4],
+        "base_joints": legs[:, 4:7],
+        "world_base": model.world_base @ invert(twist_transform(corr[sl["world_base"]])),
+        "platform_tool": model.platform_tool @ invert(twist_transform(corr[sl["platform_tool"]])),
+    }
+    if "gains" in sl:
+        changes["leg_gains"] = nominal_values[sl["gains"]]
+    return model.replace(name=model.name.removesuffix("-calibrated"), **changes)
+
