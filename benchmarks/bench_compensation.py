@@ -39,18 +39,29 @@ def main() -> None:
     nominal, truth, _ = paper_truth()
     rng = np.random.default_rng(0)
     P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
-    data = measure(truth, inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool), rng,
-                   sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)
+    data = measure(
+        truth,
+        inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool),
+        rng,
+        sigma_position=SIGMA_P,
+        sigma_orientation=SIGMA_O,
+    )
     model = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, data).model_
-    targets = model.world_base @ workspace_poses(model, N, rng, translation=0.3, rotation=np.radians(8.0)) @ model.platform_tool
+    targets = (
+        model.world_base
+        @ workspace_poses(model, N, rng, translation=0.3, rotation=np.radians(8.0))
+        @ model.platform_tool
+    )
     round_trip(truth, targets[:10], compensate(model, targets[:10]).readings)  # compile the forward kinematics
 
     t_full, comp = best_of(lambda: compensate(model, targets, nominal))
     t_plain, _ = best_of(lambda: compensate(model, targets))
     t_rt, rt = best_of(lambda: round_trip(truth, targets, comp.readings, comp.reachable), repeat=3)
     verdict = "ok" if t_full <= TARGET_S else "SLOWER THAN TARGET"
-    print(f"compensate {N:,} poses (with nominal correction): {t_full:.3f} s  (target <= {TARGET_S:.1f} s: {verdict}); "
-          f"{N / t_full:,.0f} poses/s")
+    print(
+        f"compensate {N:,} poses (with nominal correction): {t_full:.3f} s  (target <= {TARGET_S:.1f} s: {verdict}); "
+        f"{N / t_full:,.0f} poses/s"
+    )
     print(f"compensate {N:,} poses (no correction):           {t_plain:.3f} s")
     print(f"round trip {N:,} poses (forward kinematics):      {t_rt:.3f} s  ({int(rt.executed.sum()):,} executed)")
 

@@ -130,8 +130,12 @@ def _trial(seed):
     rng = np.random.default_rng(seed)
     platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
     readings = inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool)
-    data = measure(truth, readings, rng, sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION)
-    cal = Calibrator(sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION).fit(nominal, data)
+    data = measure(
+        truth, readings, rng, sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION
+    )
+    cal = Calibrator(sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION).fit(
+        nominal, data
+    )
     return compensation_trial(nominal, truth, cal, rng, n=1000)
 
 
@@ -163,9 +167,16 @@ def test_acceptance_fails_for_an_uncalibrated_model():
     nominal, truth, _ = paper_truth(3)
     rng = np.random.default_rng(3)
     platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
-    data = measure(truth, inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool), rng,
-                   sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION)
-    cal = Calibrator(sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION).fit(nominal, data)
+    data = measure(
+        truth,
+        inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool),
+        rng,
+        sigma_position=TRACKER_SIGMA_POSITION,
+        sigma_orientation=TRACKER_SIGMA_ORIENTATION,
+    )
+    cal = Calibrator(sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION).fit(
+        nominal, data
+    )
     cal.model_ = cal.model_.replace(base_joints=nominal.base_joints)  # spoil the calibration
     t = compensation_trial(nominal, truth, cal, rng, n=200)
     assert t.compensated.rms()[0] > 3 * t.predicted_rms[0]
@@ -184,15 +195,32 @@ def calibrated(tmp_path_factory):
     """A campaign in mm/deg, calibrated by the `calibrate` command."""
     d = tmp_path_factory.mktemp("cal")
     u = Units("mm", "deg", "xyz")
-    camp = simulate_campaign(docking_simulator(), np.random.default_rng(11), n_poses=40,
-                             sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION,
-                             translation=0.3, rotation=np.radians(8.0))
+    camp = simulate_campaign(
+        docking_simulator(),
+        np.random.default_rng(11),
+        n_poses=40,
+        sigma_position=TRACKER_SIGMA_POSITION,
+        sigma_orientation=TRACKER_SIGMA_ORIENTATION,
+        translation=0.3,
+        rotation=np.radians(8.0),
+    )
     write_model(d / "nominal.toml", camp.nominal, u)
     write_model(d / "truth.toml", camp.truth, u)
     write_measurements(d / "measurements.csv", camp.measurements, u)
     with pytest.raises(SystemExit) as info:
-        main(["calibrate", str(d / "nominal.toml"), str(d / "measurements.csv"), "--out", str(d / "out"),
-              "--sigma-position", "0.02", "--sigma-orientation", "0.005"])
+        main(
+            [
+                "calibrate",
+                str(d / "nominal.toml"),
+                str(d / "measurements.csv"),
+                "--out",
+                str(d / "out"),
+                "--sigma-position",
+                "0.02",
+                "--sigma-orientation",
+                "0.005",
+            ]
+        )
     assert info.value.code == 0
     return d, camp
 
@@ -216,8 +244,18 @@ def test_cli_compensate_rows_match_the_library(calibrated, capsys, tmp_path, rng
     cells[1:4] = [str(float(v) / 1000.0) for v in cells[1:4]]  # row t12: position written in metres
     lines[1 + 12] = ",".join(cells)
     (tmp_path / "targets.csv").write_text("\n".join(lines) + "\n")
-    code, out, err = run(["compensate", d / "out" / "calibrated.toml", tmp_path / "targets.csv", "-o", tmp_path / "cmd.csv",
-                          "--check", d / "truth.toml"], capsys)
+    code, out, err = run(
+        [
+            "compensate",
+            d / "out" / "calibrated.toml",
+            tmp_path / "targets.csv",
+            "-o",
+            tmp_path / "cmd.csv",
+            "--check",
+            d / "truth.toml",
+        ],
+        capsys,
+    )
     assert code == 0, err
     table = read_table(tmp_path / "cmd.csv")
     assert table.strings("id") == [f"t{k}" for k in range(30)]  # one row per input row, in order
@@ -244,15 +282,17 @@ def test_cli_compensate_rows_match_the_library(calibrated, capsys, tmp_path, rng
 
 
 def test_cli_compensate_refuses_a_model_without_calibration(calibrated, capsys, tmp_path, rng):
-    d, camp = calibrated
+    d, _ = calibrated
     mf = read_model(d / "nominal.toml")
     _targets_file(tmp_path / "targets.csv", mf.model, mf.units, 5, rng)
     code, _, err = run(["compensate", d / "nominal.toml", tmp_path / "targets.csv", "-o", tmp_path / "c.csv"], capsys)
     assert code == 1
     assert "nominal.toml: no [calibration] table" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "c.csv").exists()
-    code, _, err = run(["compensate", d / "nominal.toml", tmp_path / "targets.csv", "-o", tmp_path / "c.csv",
-                        "--allow-uncalibrated"], capsys)
+    code, _, err = run(
+        ["compensate", d / "nominal.toml", tmp_path / "targets.csv", "-o", tmp_path / "c.csv", "--allow-uncalibrated"],
+        capsys,
+    )
     assert code == 0 and "has no [calibration] table" in err
     table = read_table(tmp_path / "c.csv")
     assert table.strings("correction") == [""] * 5 and table.strings("reachable") == ["true"] * 5
@@ -264,7 +304,9 @@ def test_cli_compensate_bad_calibration_record(calibrated, capsys, tmp_path, rng
     (tmp_path / "broken.toml").write_text(text)
     mf = read_model(tmp_path / "broken.toml")
     _targets_file(tmp_path / "targets.csv", mf.model, mf.units, 3, rng)
-    code, _, err = run(["compensate", tmp_path / "broken.toml", tmp_path / "targets.csv", "-o", tmp_path / "c.csv"], capsys)
+    code, _, err = run(
+        ["compensate", tmp_path / "broken.toml", tmp_path / "targets.csv", "-o", tmp_path / "c.csv"], capsys
+    )
     assert code == 1 and "broken.toml: [calibration].parameters" in err
 
 
@@ -273,8 +315,20 @@ def test_cli_compensate_unit_override(calibrated, capsys, tmp_path, rng):
     d, _ = calibrated
     mf = read_model(d / "out" / "calibrated.toml")
     T = _targets_file(tmp_path / "t_si.csv", mf.model, Units("m", "rad", "xyz"), 8, rng)
-    code, _, err = run(["compensate", d / "out" / "calibrated.toml", tmp_path / "t_si.csv", "-o", tmp_path / "c.csv",
-                        "--length-unit", "m", "--angle-unit", "rad"], capsys)
+    code, _, err = run(
+        [
+            "compensate",
+            d / "out" / "calibrated.toml",
+            tmp_path / "t_si.csv",
+            "-o",
+            tmp_path / "c.csv",
+            "--length-unit",
+            "m",
+            "--angle-unit",
+            "rad",
+        ],
+        capsys,
+    )
     assert code == 0, err
     table = read_table(tmp_path / "c.csv")
     got = table.numbers([f"l{i}" for i in range(1, 7)])
@@ -287,10 +341,11 @@ def test_cli_compensate_long_trajectory(calibrated, capsys, tmp_path, rng):
     mf = read_model(d / "out" / "calibrated.toml")
     n = 25_000
     T = _targets_file(tmp_path / "traj.csv", mf.model, mf.units, n, rng)
-    code, _, err = run(["compensate", d / "out" / "calibrated.toml", tmp_path / "traj.csv", "-o", tmp_path / "c.csv"], capsys)
+    code, _, err = run(
+        ["compensate", d / "out" / "calibrated.toml", tmp_path / "traj.csv", "-o", tmp_path / "c.csv"], capsys
+    )
     assert code == 0, err
     table = read_table(tmp_path / "c.csv")
     assert len(table.rows) == n
     got = table.numbers(["l3"])[:, 0] * 1e-3
     np.testing.assert_allclose(got, compensate(mf.model, T).readings[:, 2], atol=1e-12)
-

@@ -36,9 +36,16 @@ UNITS = Units("mm", "deg", "xyz")
 def fitted(tmp_path_factory):
     """A calibrated docking simulator with large frame errors, its files and the calibrator."""
     d = tmp_path_factory.mktemp("fit")
-    camp = simulate_campaign(docking_simulator(), np.random.default_rng(5), n_poses=40, sigma_position=20e-6,
-                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8.0),
-                             error_scale={"frame_position": 0.05, "frame_angle": 0.05})
+    camp = simulate_campaign(
+        docking_simulator(),
+        np.random.default_rng(5),
+        n_poses=40,
+        sigma_position=20e-6,
+        sigma_orientation=np.radians(0.005),
+        translation=0.3,
+        rotation=np.radians(8.0),
+        error_scale={"frame_position": 0.05, "frame_angle": 0.05},
+    )
     cal = Calibrator(sigma_position=20e-6, sigma_orientation=np.radians(0.005)).fit(camp.nominal, camp.measurements)
     write_model(d / "calibrated.toml", cal.model_, UNITS, extra={"calibration": calibration_table(cal, UNITS, "m.csv")})
     write_result(d / "result.json", result_document(cal, UNITS, cal.ids_))
@@ -47,7 +54,11 @@ def fitted(tmp_path_factory):
 
 def random_tool_poses(model, n, seed):
     rng = np.random.default_rng(seed)
-    return model.world_base @ workspace_poses(model, n, rng, translation=0.3, rotation=np.radians(8.0)) @ model.platform_tool
+    return (
+        model.world_base
+        @ workspace_poses(model, n, rng, translation=0.3, rotation=np.radians(8.0))
+        @ model.platform_tool
+    )
 
 
 def parse_hal(text):
@@ -85,7 +96,9 @@ def test_linuxcnc_geometry_reproduces_leg_lengths(fitted, unit, scale):
     got = np.array([genhexkins_strut_lengths(base, plat, *xyz[k], *abc[k]) for k in range(len(T))])
     assert np.max(np.abs(got - expected)) <= 1e-9
     # joint = reading + HOME_OFFSET: the INI carries the leg offsets
-    offsets = [float(line.split("=")[1]) for line in linuxcnc_ini(model, unit).splitlines() if line.startswith("HOME_OFFSET")]
+    offsets = [
+        float(line.split("=")[1]) for line in linuxcnc_ini(model, unit).splitlines() if line.startswith("HOME_OFFSET")
+    ]
     np.testing.assert_allclose(np.array(offsets) * scale, model.leg_offsets, rtol=0, atol=1e-15)
     np.testing.assert_allclose(inverse_kinematics(model, T) / scale + np.array(offsets), expected, atol=1e-9)
 
@@ -97,8 +110,14 @@ def test_linuxcnc_without_frame_folding_fails_the_check(fitted):
     T = random_tool_poses(model, 50, 2)
     abc = Rotation.from_matrix(T[:, :3, :3]).as_euler("xyz", degrees=True)
     expected = joint_lengths(model, platform_pose(model, T)) * 1e3
-    got = np.array([genhexkins_strut_lengths(model.base_joints * 1e3, model.platform_joints * 1e3,
-                                             *(T[k, :3, 3] * 1e3), *abc[k]) for k in range(50)])
+    got = np.array(
+        [
+            genhexkins_strut_lengths(
+                model.base_joints * 1e3, model.platform_joints * 1e3, *(T[k, :3, 3] * 1e3), *abc[k]
+            )
+            for k in range(50)
+        ]
+    )
     assert np.max(np.abs(got - expected)) > 1.0
 
 
@@ -141,8 +160,12 @@ def run_c(header: str, T: np.ndarray, folder) -> tuple[np.ndarray, np.ndarray]:
     (folder / "model.h").write_text(header)
     (folder / "driver.c").write_text(DRIVER)
     exe = folder / "driver"
-    subprocess.run([_compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-o", str(exe), str(folder / "driver.c"), "-lm"],
-                   check=True, capture_output=True, text=True)
+    subprocess.run(
+        [_compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-o", str(exe), str(folder / "driver.c"), "-lm"],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     text = "\n".join(" ".join(repr(float(v)) for v in M.ravel()) for M in T) + "\n"
     res = subprocess.run([str(exe)], input=text, check=True, capture_output=True, text=True)
     rows = np.array([[float(v) for v in line.split()] for line in res.stdout.splitlines()])
@@ -184,11 +207,24 @@ def test_c_header_without_limits_compiles(tmp_path):
 def test_json_document_carries_model_parameters_and_covariance(fitted):
     d, cal, _ = fitted
     mf = read_model(d / "calibrated.toml")
-    doc = json.loads(json.dumps(json_document(mf.model, read_result(d / "result.json", mf.model),
-                                              read_calibration(mf, d / "calibrated.toml"))))
+    doc = json.loads(
+        json.dumps(
+            json_document(
+                mf.model, read_result(d / "result.json", mf.model), read_calibration(mf, d / "calibrated.toml")
+            )
+        )
+    )
     m = doc["model"]
-    rebuilt = Hexapod(m["base_joints"], m["platform_joints"], leg_offsets=m["leg_offsets"], world_base=m["world_base"],
-                      platform_tool=m["platform_tool"], home=m["home"], leg_min=m["leg_min"], leg_max=m["leg_max"])
+    rebuilt = Hexapod(
+        m["base_joints"],
+        m["platform_joints"],
+        leg_offsets=m["leg_offsets"],
+        world_base=m["world_base"],
+        platform_tool=m["platform_tool"],
+        home=m["home"],
+        leg_min=m["leg_min"],
+        leg_max=m["leg_max"],
+    )
     T = random_tool_poses(cal.model_, 20, 5)
     np.testing.assert_allclose(inverse_kinematics(rebuilt, T), inverse_kinematics(cal.model_, T), atol=1e-12)
     names = [p["name"] for p in doc["parameters"]]
@@ -197,8 +233,9 @@ def test_json_document_carries_model_parameters_and_covariance(fitted):
     np.testing.assert_allclose([p["correction"] for p in doc["parameters"]], cal.correction_, rtol=1e-9, atol=1e-15)
     ident = np.flatnonzero(cal.identifiable_)
     assert doc["covariance"]["names"] == [cal.names_[k] for k in ident]
-    np.testing.assert_allclose(doc["covariance"]["matrix"], cal.covariance_[np.ix_(ident, ident)], rtol=1e-12,
-                               atol=1e-30)
+    np.testing.assert_allclose(
+        doc["covariance"]["matrix"], cal.covariance_[np.ix_(ident, ident)], rtol=1e-12, atol=1e-30
+    )
     assert doc["units"]["length"] == "m" and "T_a_b" in doc["conventions"]["transforms"]
     assert doc["calibration"]["n_poses"] == 40
 
@@ -228,7 +265,7 @@ def _nominal_file(d, cal):
 
 
 def test_result_of_another_model_is_refused(fitted):
-    d, cal, camp = fitted
+    d, _, camp = fitted
     with pytest.raises(InputFileError, match="does not belong to this model"):
         read_result(d / "result.json", camp.nominal)
 
@@ -258,17 +295,26 @@ def run(args, capsys):
 
 
 def test_cli_export_formats(fitted, capsys, tmp_path):
-    d, cal, camp = fitted
+    d, _, _ = fitted
     model_path = d / "calibrated.toml"
     code, out, err = run(["export", model_path, "--format", "linuxcnc", "-o", tmp_path / "hex.hal"], capsys)
     assert code == 0, err
     lines = out.strip().splitlines()
-    assert lines[0].startswith("convention: machine world = {W}, machine platform frame = {D}") and "Rz(c)*Ry(b)*Rx(a)" in lines[0]
+    assert (
+        lines[0].startswith("convention: machine world = {W}, machine platform frame = {D}")
+        and "Rz(c)*Ry(b)*Rx(a)" in lines[0]
+    )
     assert len(lines) == 2 and (tmp_path / "hex.ini").exists()
-    assert sum(line.startswith("setp genhexkins.base.") for line in (tmp_path / "hex.hal").read_text().splitlines()) == 18
-    code, out, err = run(["export", model_path, "--format", "c-header", "-o", tmp_path / "m.h", "--length-unit", "model"], capsys)
+    assert (
+        sum(line.startswith("setp genhexkins.base.") for line in (tmp_path / "hex.hal").read_text().splitlines()) == 18
+    )
+    code, out, err = run(
+        ["export", model_path, "--format", "c-header", "-o", tmp_path / "m.h", "--length-unit", "model"], capsys
+    )
     assert code == 0 and "T_D^W as a row-major 4x4 matrix in mm" in out
-    code, out, err = run(["export", model_path, "--format", "json", "-o", tmp_path / "m.json", "--result", d / "result.json"], capsys)
+    code, out, err = run(
+        ["export", model_path, "--format", "json", "-o", tmp_path / "m.json", "--result", d / "result.json"], capsys
+    )
     assert code == 0 and "convention" not in out
     assert json.loads((tmp_path / "m.json").read_text())["covariance"] is not None
     code, _, err = run(["export", model_path, "--format", "json", "-o", tmp_path / "m2.json"], capsys)
@@ -277,21 +323,45 @@ def test_cli_export_formats(fitted, capsys, tmp_path):
 
 def test_cli_export_identity_frames_prints_no_convention(capsys, tmp_path):
     write_model(tmp_path / "nominal.toml", docking_simulator(), UNITS)
-    code, out, err = run(["export", tmp_path / "nominal.toml", "--format", "linuxcnc", "-o", tmp_path / "g.hal"], capsys)
+    code, out, err = run(
+        ["export", tmp_path / "nominal.toml", "--format", "linuxcnc", "-o", tmp_path / "g.hal"], capsys
+    )
     assert code == 0 and "convention" not in out
     assert "no [calibration] table" in err
 
 
 def test_cli_export_bad_inputs(fitted, capsys, tmp_path):
-    d, cal, camp = fitted
+    d, _, camp = fitted
     write_model(tmp_path / "nominal.toml", camp.nominal, UNITS)
-    code, _, err = run(["export", tmp_path / "nominal.toml", "--format", "json", "-o", tmp_path / "x.json",
-                        "--result", d / "result.json"], capsys)
+    code, _, err = run(
+        [
+            "export",
+            tmp_path / "nominal.toml",
+            "--format",
+            "json",
+            "-o",
+            tmp_path / "x.json",
+            "--result",
+            d / "result.json",
+        ],
+        capsys,
+    )
     assert code == 1 and "result.json: parameters: does not belong to this model" in err
     assert not (tmp_path / "x.json").exists()
     code, _, err = run(["export", d / "calibrated.toml", "--format", "linuxcnc", "-o", tmp_path / "x.ini"], capsys)
     assert code == 2 and "must not end in .ini" in err
     (tmp_path / "bad.json").write_text("{not json")
-    code, _, err = run(["export", d / "calibrated.toml", "--format", "json", "-o", tmp_path / "y.json",
-                        "--result", tmp_path / "bad.json"], capsys)
+    code, _, err = run(
+        [
+            "export",
+            d / "calibrated.toml",
+            "--format",
+            "json",
+            "-o",
+            tmp_path / "y.json",
+            "--result",
+            tmp_path / "bad.json",
+        ],
+        capsys,
+    )
     assert code == 1 and "bad.json: not valid JSON" in err

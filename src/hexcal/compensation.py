@@ -236,7 +236,10 @@ class CompensationTrial:
     def predicted_rms(self) -> tuple[float, float]:
         """Predicted RMS position (m) and orientation (rad) error over the executed targets."""
         ok = self.compensated.executed
-        return (float(np.sqrt(np.mean(self.predicted_position[ok]))), float(np.sqrt(np.mean(self.predicted_orientation[ok]))))
+        return (
+            float(np.sqrt(np.mean(self.predicted_position[ok]))),
+            float(np.sqrt(np.mean(self.predicted_orientation[ok]))),
+        )
 
     @property
     def improvement(self) -> tuple[float, float]:

@@ -118,7 +118,8 @@ def linuxcnc_hal(model: Hexapod, unit: str = "mm", ini_name: str | None = None) 
     lines = [
         f"# genhexkins geometry of the hexapod model {model.name!r}, written by hexcal {_hexcal_version()}.",
         f"# Machine units: {unit}. Convention: {GENHEXKINS_CONVENTION.format(unit=unit)}.",
-        "# base.N = T_B^W b_(N+1) (base joint in the world {W}); platform.N = (T_D^A)^-1 a_(N+1) (platform joint in {D}).",
+        "# base.N = T_B^W b_(N+1) (base joint in the world {W});",
+        "# platform.N = (T_D^A)^-1 a_(N+1) (platform joint in the tool frame {D}).",
         "# Joint N of genhexkins is the joint-to-joint length of leg N+1 (hexcal's legs are numbered 1..6).",
         "# Leg offsets have no genhexkins pin: they are the joints' HOME_OFFSET"
         + (f", see {ini_name}." if ini_name else " (INI snippet)."),
@@ -153,7 +154,8 @@ def linuxcnc_ini(model: Hexapod, unit: str = "mm") -> str:
         + ("l + offset." if model.readings == "length" else "gain * l + offset."),
         "# HOME_OFFSET is the joint position (strut length) LinuxCNC assigns at the home switch or index pulse:",
         "# with readings counted from the home switch (reading 0 there) it is the leg offset, as written below;",
-        "# if the switch sits at reading l_s, use " + ("l_s + offset." if model.readings == "length" else "gain * l_s + offset."),
+        "# if the switch sits at reading l_s, use "
+        + ("l_s + offset." if model.readings == "length" else "gain * l_s + offset."),
         "",
     ]
     for n in range(6):
@@ -162,7 +164,9 @@ def linuxcnc_ini(model: Hexapod, unit: str = "mm") -> str:
         lines.append(f"HOME_OFFSET = {_num(model.leg_offsets[n] / scale)}")
         if model.readings == "encoder":
             lines.append(f"# leg {n + 1}: gain {gains[n]:.9g} {unit} per count -> counts per {unit} below; your HAL")
-            lines.append("# file reads them as [JOINT_N]INPUT_SCALE / OUTPUT_SCALE (rename if it uses SCALE or STEP_SCALE)")
+            lines.append(
+                "# file reads them as [JOINT_N]INPUT_SCALE / OUTPUT_SCALE (rename if it uses SCALE or STEP_SCALE)"
+            )
             lines.append(f"INPUT_SCALE = {_num(1.0 / gains[n])}")
             lines.append(f"OUTPUT_SCALE = {_num(1.0 / gains[n])}")
         if model.leg_min is not None and model.leg_max is not None:
@@ -178,7 +182,8 @@ def _c_array(name: str, values: np.ndarray, comment: str) -> str:
     if values.ndim == 2:
         rows = ",\n".join("    {" + ", ".join(_c_double(v) for v in row) + "}" for row in values)
         return f"/* {comment} */\nstatic const double {name}[{values.shape[0]}][{values.shape[1]}] = {{\n{rows}\n}};\n"
-    return f"/* {comment} */\nstatic const double {name}[{values.shape[0]}] = {{{', '.join(_c_double(v) for v in values)}}};\n"
+    items = ", ".join(_c_double(v) for v in values)
+    return f"/* {comment} */\nstatic const double {name}[{values.shape[0]}] = {{{items}}};\n"
 
 
 def _c_double(v: float) -> str:
@@ -297,10 +302,16 @@ def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
     gains = isinstance(names, list) and any(str(n).endswith(".gain") for n in names)
     spec = ParameterSpec.for_model(mf.model, gains=gains)
     if names != list(spec.names):
-        raise InputFileError(path, f"expected the {spec.size} parameter names of this model, in order "
-                             f"({spec.names[0]}, {spec.names[1]}, ...)", key="[calibration].parameters")
-    if (not isinstance(values, list) or len(values) != spec.size
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)):
+        raise InputFileError(
+            path,
+            f"expected the {spec.size} parameter names of this model, in order ({spec.names[0]}, {spec.names[1]}, ...)",
+            key="[calibration].parameters",
+        )
+    if (
+        not isinstance(values, list)
+        or len(values) != spec.size
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
+    ):
         raise InputFileError(path, f"expected {spec.size} finite numbers", key="[calibration].correction")
     y = np.array(values, dtype=float) * parameter_unit_scales(spec.units, mf.units)
     info = {k: v for k, v in table.items() if k not in ("parameters", "correction")}
@@ -379,8 +390,9 @@ def read_result(path, model: Hexapod) -> ResultParameters:
     if bad.size:
         k = sl.start + bad[0]
         raise InputFileError(
-            path, f"does not belong to this model: {names[k]} is {estimate[k]:.9g} m in it and {own[k]:.9g} m in "
-            "the model", key="parameters",
+            path,
+            f"does not belong to this model: {names[k]} is {estimate[k]:.9g} m in it and {own[k]:.9g} m in the model",
+            key="parameters",
         )
     return ResultParameters(names, spec.units, nominal, estimate, std, flags["identifiable"], flags["fixed"], cov, doc)
 
@@ -389,18 +401,18 @@ def read_result(path, model: Hexapod) -> ResultParameters:
 JSON_CONVENTIONS = {
     "transforms": "4x4 homogeneous matrices as nested row lists; T_a_b maps coordinates in {b} to {a}: p_a = T_a_b p_b",
     "chain": "T_D^W = T_B^W . T_A^B . T_D^A with {W} the world (measuring instrument), {B} the base, {A} the "
-             "moving platform and {D} the tool (docking) frame; world_base = T_B^W, platform_tool = T_D^A, home = T_A^B",
+    "moving platform and {D} the tool (docking) frame; world_base = T_B^W, platform_tool = T_D^A, home = T_A^B",
     "joints": "base_joints[i] = b_i in {B}, platform_joints[i] = a_i in {A}; leg i+1 joins b_i to a_i",
     "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i]; leg_min <= L_i <= leg_max",
     "inverse_kinematics": "[R, t] = T_A^B = (T_B^W)^-1 T_D^W (T_D^A)^-1; L_i = |R a_i + t - b_i|; "
-                          "reading_i = (L_i - leg_offsets[i]) / leg_gains[i]",
+    "reading_i = (L_i - leg_offsets[i]) / leg_gains[i]",
     "parameters": "the seed paper's error vector y in its order (world_base, per leg offset/platform/base, "
-                  "platform_tool, optional gains). Frame entries are twists [x, y, z, rx, ry, rz] (rx, ry, rz a "
-                  "rotation vector) in the frame's own axes, relative to the nominal frame: "
-                  "T = T_nominal . [Rot(rx, ry, rz), (x, y, z)], so their nominal value is 0. Other entries are "
-                  "absolute values. correction = estimate - nominal",
+    "platform_tool, optional gains). Frame entries are twists [x, y, z, rx, ry, rz] (rx, ry, rz a "
+    "rotation vector) in the frame's own axes, relative to the nominal frame: "
+    "T = T_nominal . [Rot(rx, ry, rz), (x, y, z)], so their nominal value is 0. Other entries are "
+    "absolute values. correction = estimate - nominal",
     "covariance": "covariance of the corrections of the identifiable parameters, rows and columns in the order "
-                  "of 'names', SI units, in the gauge of the calibrated model; unidentifiable parameters are left out",
+    "of 'names', SI units, in the gauge of the calibrated model; unidentifiable parameters are left out",
 }
 
 
@@ -412,7 +424,9 @@ def _finite_or_none(x) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def json_document(model: Hexapod, result: ResultParameters | None = None, record: CalibrationRecord | None = None) -> dict:
+def json_document(
+    model: Hexapod, result: ResultParameters | None = None, record: CalibrationRecord | None = None
+) -> dict:
     """The generic JSON export: model, parameter vector and covariance, SI units.
 
     The parameter vector comes from ``result`` (with standard deviations and covariance), else from
@@ -448,19 +462,44 @@ def json_document(model: Hexapod, result: ResultParameters | None = None, record
     }
     if result is not None:
         doc["parameters"] = [
-            {"name": n, "kind": k, "nominal": float(nv), "estimate": float(ev), "correction": float(ev - nv),
-             "std": _finite_or_none(sd), "identifiable": bool(ok), "fixed": bool(fx)}
-            for n, k, nv, ev, sd, ok, fx in zip(result.names, result.kinds, result.nominal, result.estimate,
-                                                 result.std, result.identifiable, result.fixed)
+            {
+                "name": n,
+                "kind": k,
+                "nominal": float(nv),
+                "estimate": float(ev),
+                "correction": float(ev - nv),
+                "std": _finite_or_none(sd),
+                "identifiable": bool(ok),
+                "fixed": bool(fx),
+            }
+            for n, k, nv, ev, sd, ok, fx in zip(
+                result.names,
+                result.kinds,
+                result.nominal,
+                result.estimate,
+                result.std,
+                result.identifiable,
+                result.fixed,
+            )
         ]
         keep = np.flatnonzero(result.identifiable)
-        doc["covariance"] = {"names": [result.names[k] for k in keep],
-                             "matrix": _matrix(result.covariance[np.ix_(keep, keep)])}
+        doc["covariance"] = {
+            "names": [result.names[k] for k in keep],
+            "matrix": _matrix(result.covariance[np.ix_(keep, keep)]),
+        }
     elif record is not None:
         nominal = record.spec.reference_values(nominal_from_correction(model, record.spec, record.correction))
         doc["parameters"] = [
-            {"name": n, "kind": k, "nominal": float(nv), "estimate": float(nv + y), "correction": float(y),
-             "std": None, "identifiable": None, "fixed": None}
+            {
+                "name": n,
+                "kind": k,
+                "nominal": float(nv),
+                "estimate": float(nv + y),
+                "correction": float(y),
+                "std": None,
+                "identifiable": None,
+                "fixed": None,
+            }
             for n, k, nv, y in zip(record.names, record.spec.units, nominal, record.correction)
         ]
     return doc

@@ -15,7 +15,17 @@ from ..export import read_calibration
 from ..io.measurement_file import ids_of
 from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, read_table, write_table
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
-from .common import check_output_file, console, data_units, err_console, fmt_angle, fmt_length, load_model, model_argument, unit_options
+from .common import (
+    check_output_file,
+    console,
+    data_units,
+    err_console,
+    fmt_angle,
+    fmt_length,
+    load_model,
+    model_argument,
+    unit_options,
+)
 
 CHUNK = 10_000  # rows per compensation step
 PROGRESS_ROWS = 20_000  # show a progress bar from this many rows on
@@ -52,7 +62,9 @@ def _unit_hints(model, raw: np.ndarray, rows: np.ndarray, units: Units) -> dict[
                 continue
             alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]))
             for r in todo[alt.reachable]:
-                hints[int(r)] = f"reachable if the target were in {lu} and {au}: check the units (--length-unit, --angle-unit)"
+                hints[int(r)] = (
+                    f"reachable if the target were in {lu} and {au}: check the units (--length-unit, --angle-unit)"
+                )
             todo = todo[~alt.reachable]
     return hints
 
@@ -77,12 +89,26 @@ def _reading_scale(model, units: Units) -> float:
 @click.command("compensate")
 @model_argument
 @click.argument("targets_path", metavar="TARGETS.csv", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Command file to write (id, l1..l6, reachable, correction, dl1..dl6, status).")
-@click.option("--check", "truth_path", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="TRUTH.toml",
-              help="Execute the commands on this true model (forward kinematics) and report the residual pose errors.")
-@click.option("--allow-uncalibrated", is_flag=True,
-              help="Accept a model without a [calibration] table (e.g. a nominal model): plain inverse kinematics.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Command file to write (id, l1..l6, reachable, correction, dl1..dl6, status).",
+)
+@click.option(
+    "--check",
+    "truth_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="TRUTH.toml",
+    help="Execute the commands on this true model (forward kinematics) and report the residual pose errors.",
+)
+@click.option(
+    "--allow-uncalibrated",
+    is_flag=True,
+    help="Accept a model without a [calibration] table (e.g. a nominal model): plain inverse kinematics.",
+)
 @unit_options
 def compensate_command(model_path, targets_path, output, truth_path, allow_uncalibrated, length_unit, angle_unit):
     """Leg commands that put the tool frame {D} at each target of TARGETS.csv, by the calibrated model.
@@ -162,27 +188,43 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
         cols["check_orientation"] = blank(ori / units.angle_scale, executed)
     cols["status"] = status
     reading_unit = units.length if model.readings == "length" else "encoder units"
+    state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
     comments = [
-        f"hexcal compensate: model {model.name!r} ({'calibrated, ' + str(record.info.get('tool', '')) if record else 'NOT calibrated'})",
+        f"hexcal compensate: model {model.name!r} ({state})",
         f"targets {targets_path.name}: {n} rows, {int(good.sum())} valid, {int(reachable.sum())} reachable; "
         f"poses in {units.length}/{units.angle}/{units.euler}, commands in {reading_unit}",
     ]
     write_table(output, ("id",) + tuple(cols), [list(ids)] + list(cols.values()), comments)
 
     if record is None:
-        err_console.print(f"warning: {model_path} has no [calibration] table: the commands are its plain inverse kinematics", markup=False, soft_wrap=True)
+        err_console.print(
+            f"warning: {model_path} has no [calibration] table: the commands are its plain inverse kinematics",
+            markup=False,
+            soft_wrap=True,
+        )
     if not (model.leg_min is not None or model.leg_max is not None):
-        err_console.print(f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input", markup=False, soft_wrap=True)
+        err_console.print(
+            f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input",
+            markup=False,
+            soft_wrap=True,
+        )
     bad = [(i, p) for i, p in zip(ids, problems) if p]
     if bad:
-        err_console.print(f"warning: {len(bad)} of {n} rows are bad or out of reach (see the status column); first ones:", markup=False, soft_wrap=True)
+        err_console.print(
+            f"warning: {len(bad)} of {n} rows are bad or out of reach (see the status column); first ones:",
+            markup=False,
+            soft_wrap=True,
+        )
         for i, p in bad[:5]:
             err_console.print(f"  {i}: {p}", markup=False, soft_wrap=True)
     if has_corr and reachable.any():
         size = np.max(np.abs(correction[reachable]), axis=1)
         rms, top = _fmt_reading(np.sqrt(np.mean(size**2)), model, units), _fmt_reading(size.max(), model, units)
-        console.print(f"correction against the nominal commands (largest leg change per pose): RMS {rms}, max {top}",
-                      markup=False, soft_wrap=True)
+        console.print(
+            f"correction against the nominal commands (largest leg change per pose): RMS {rms}, max {top}",
+            markup=False,
+            soft_wrap=True,
+        )
     if truth is not None:
         _print_check(errors, executed, reachable, units, truth_path)
     console.print(f"wrote {n} rows to {output}", markup=False, soft_wrap=True)
@@ -201,11 +243,14 @@ def print_compensation_trial(trial, title: str = "Compensation") -> None:
     t.add_row("predicted", f"{pp * 1e3:.3g}", "", f"{np.degrees(po):.3g}", "")
     console.print(t)
     (cp, co), (ip, io) = trial.compensated.rms(), trial.improvement
-    console.print(f"compensated / predicted RMS: {cp / pp:.3f} (position), {co / po:.3f} (orientation); nominal / "
-                  f"compensated RMS: {ip:.0f}x (position), {io:.0f}x (orientation); {trial.n_unreachable} targets out of reach. "
-                  "Predicted = sqrt(mean trace J Cov J^T); one calibration is one draw of the parameter error, so "
-                  "the ratio scatters by 10-20% between campaigns",
-                  markup=False, soft_wrap=True)
+    console.print(
+        f"compensated / predicted RMS: {cp / pp:.3f} (position), {co / po:.3f} (orientation); nominal / "
+        f"compensated RMS: {ip:.0f}x (position), {io:.0f}x (orientation); {trial.n_unreachable} targets out of reach. "
+        "Predicted = sqrt(mean trace J Cov J^T); one calibration is one draw of the parameter error, so "
+        "the ratio scatters by 10-20% between campaigns",
+        markup=False,
+        soft_wrap=True,
+    )
 
 
 def _print_check(errors, executed, reachable, units, truth_path) -> None:
@@ -214,8 +259,13 @@ def _print_check(errors, executed, reachable, units, truth_path) -> None:
         t.add_column(col, justify="right")
     if executed.any():
         pos, ori = np.linalg.norm(errors[executed, :3], axis=1), np.linalg.norm(errors[executed, 3:], axis=1)
-        t.add_row(f"{int(executed.sum())} of {int(reachable.sum())} reachable", fmt_length(np.sqrt(np.mean(pos**2)), units),
-                  fmt_length(pos.max(), units), fmt_angle(np.sqrt(np.mean(ori**2)), units), fmt_angle(ori.max(), units))
+        t.add_row(
+            f"{int(executed.sum())} of {int(reachable.sum())} reachable",
+            fmt_length(np.sqrt(np.mean(pos**2)), units),
+            fmt_length(pos.max(), units),
+            fmt_angle(np.sqrt(np.mean(ori**2)), units),
+            fmt_angle(ori.max(), units),
+        )
     else:
         t.add_row(f"0 of {int(reachable.sum())} reachable", "-", "-", "-", "-")
     console.print(t)

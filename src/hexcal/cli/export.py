@@ -25,13 +25,29 @@ from .common import check_output_file, console, err_console, load_model, model_a
 
 @click.command("export")
 @model_argument
-@click.option("--format", "fmt", required=True, type=click.Choice(["linuxcnc", "json", "c-header"]),
-              help="linuxcnc: genhexkins HAL file (+ INI snippet beside it); json: generic, SI; c-header: arrays + C IK.")
+@click.option(
+    "--format",
+    "fmt",
+    required=True,
+    type=click.Choice(["linuxcnc", "json", "c-header"]),
+    help="linuxcnc: genhexkins HAL file (+ INI snippet beside it); json: generic, SI; c-header: arrays + C IK.",
+)
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="File to write.")
-@click.option("--result", "result_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              metavar="result.json", help="The calibration's result.json: parameter vector and covariance (json format).")
-@click.option("--length-unit", type=click.Choice(sorted(LENGTH_UNITS) + ["model"]), default="mm", show_default=True,
-              help="Machine length unit of the linuxcnc and c-header exports ('model': the model file's).")
+@click.option(
+    "--result",
+    "result_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="result.json",
+    help="The calibration's result.json: parameter vector and covariance (json format).",
+)
+@click.option(
+    "--length-unit",
+    type=click.Choice(sorted(LENGTH_UNITS) + ["model"]),
+    default="mm",
+    show_default=True,
+    help="Machine length unit of the linuxcnc and c-header exports ('model': the model file's).",
+)
 def export_command(model_path, fmt, output, result_path, length_unit):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
 
@@ -46,12 +62,17 @@ def export_command(model_path, fmt, output, result_path, length_unit):
     inputs = [p for p in (model_path, result_path) if p is not None]
     check_output_file(output, inputs)
     if record is None:
-        err_console.print(f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model", markup=False, soft_wrap=True)
+        err_console.print(
+            f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model",
+            markup=False,
+            soft_wrap=True,
+        )
     if fmt == "linuxcnc":
         ini = output.with_suffix(".ini")
         if ini == output:
-            raise click.BadParameter("the HAL file must not end in .ini (the INI snippet is written beside it)",
-                                     param_hint="--output")
+            raise click.BadParameter(
+                "the HAL file must not end in .ini (the INI snippet is written beside it)", param_hint="--output"
+            )
         check_output_file(ini, inputs)
         write_text(output, linuxcnc_hal(model, unit, ini.name))
         write_text(ini, linuxcnc_ini(model, unit))
@@ -66,7 +87,11 @@ def export_command(model_path, fmt, output, result_path, length_unit):
     else:
         result = None if result_path is None else read_result(result_path, model)
         if result is None:
-            err_console.print("warning: no --result result.json: the JSON has no standard deviations or covariance", markup=False, soft_wrap=True)
+            err_console.print(
+                "warning: no --result result.json: the JSON has no standard deviations or covariance",
+                markup=False,
+                soft_wrap=True,
+            )
         write_text(output, json.dumps(json_document(model, result, record), indent=1, allow_nan=False) + "\n")
         console.print(f"wrote {output} (SI units: m, rad)", markup=False, soft_wrap=True)
 
