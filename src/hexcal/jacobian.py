@@ -60,50 +60,75 @@ def _invert6(M, out):
     return True
 
 
+@numba.njit(cache=True, nogil=True)
+def _skew_into(v0, v1, v2, S):
+    S[0, 0], S[0, 1], S[0, 2] = 0.0, -v2, v1
+    S[1, 0], S[1, 1], S[1, 2] = v2, 0.0, -v0
+    S[2, 0], S[2, 1], S[2, 2] = -v1, v0, 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, G, u, uR, adU):
+    """One pose of :func:`_pose_blocks`, with ``T_D^A = [RV, pV]`` and ``SV = [pV]x``; ``M``, ``Minv``, ``C`` (6, 6) and ``S``
+    (3, 3) are scratch space."""
+    for i in range(6):
+        ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
+        ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
+        ra2 = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
+        l0, l1, l2 = ra0 + t[0] - base[i, 0], ra1 + t[1] - base[i, 1], ra2 + t[2] - base[i, 2]
+        L = np.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        u0, u1, u2 = l0 / L, l1 / L, l2 / L
+        u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
+        for k in range(3):
+            uR[i, k] = u0 * R[0, k] + u1 * R[1, k] + u2 * R[2, k]
+        M[i, 0], M[i, 1], M[i, 2] = u0, u1, u2
+        M[i, 3] = ra1 * u2 - ra2 * u1
+        M[i, 4] = ra2 * u0 - ra0 * u2
+        M[i, 5] = ra0 * u1 - ra1 * u0
+    if not _invert6(M, Minv):
+        G[:, :] = np.nan
+        adU[:, :] = np.nan
+        return
+    # C = Ad(V^-1) . blkdiag(R^T, R^T), with Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T]:
+    # the mixed twist of {A} in {B} seen as the body twist of {D}
+    A = RV.T @ R.T
+    B = -(RV.T @ SV) @ R.T
+    C[:, :] = 0.0
+    C[:3, :3] = A
+    C[3:, 3:] = A
+    C[:3, 3:] = B
+    G[:, :] = C @ Minv
+    # Ad(U^-1) for U = T V: R_U = R RV, p_U = R pV + t
+    RUt = (R @ RV).T
+    pU = R @ pV + t
+    _skew_into(pU[0], pU[1], pU[2], S)
+    adU[:, :] = 0.0
+    adU[:3, :3] = RUt
+    adU[3:, 3:] = RUt
+    adU[:3, 3:] = -(RUt @ S)
+
+
 @numba.njit(cache=True, parallel=True)
 def _pose_blocks(base, plat, T, V, G_out, u_out, uR_out, adU_out):
     """Per pose: ``G`` (leg-length change -> body twist of {D}), unit legs ``u``, rows ``u^T R``
-    and ``Ad((T V)^-1)``. Singular poses get NaN."""
+    and ``Ad((T V)^-1)``, in blocks of poses sharing scratch space. Singular poses get NaN."""
     n = T.shape[0]
-    RV = V[:3, :3]
-    pV = V[:3, 3]
-    for p in numba.prange(n):
-        R = T[p, :3, :3]
-        t = T[p, :3, 3]
+    RV = V[:3, :3].copy()
+    pV = V[:3, 3].copy()
+    SV = np.empty((3, 3))
+    _skew_into(V[0, 3], V[1, 3], V[2, 3], SV)
+    block = 256
+    for b in numba.prange((n + block - 1) // block):
         M = np.empty((6, 6))
         Minv = np.empty((6, 6))
-        for i in range(6):
-            ra = R @ plat[i]
-            leg = ra + t - base[i]
-            u = leg / np.sqrt(leg[0] ** 2 + leg[1] ** 2 + leg[2] ** 2)
-            u_out[p, i] = u
-            uR_out[p, i] = u @ R
-            M[i, 0], M[i, 1], M[i, 2] = u[0], u[1], u[2]
-            M[i, 3] = ra[1] * u[2] - ra[2] * u[1]
-            M[i, 4] = ra[2] * u[0] - ra[0] * u[2]
-            M[i, 5] = ra[0] * u[1] - ra[1] * u[0]
-        if not _invert6(M, Minv):
-            G_out[p] = np.nan
-            adU_out[p] = np.nan
-            continue
-        # body twist of {A}: [R^T dt; R^T dw]; then {D} through Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T]
-        C = np.zeros((6, 6))
-        RtA = RV.T @ R.T
-        sk = np.zeros((3, 3))
-        sk[0, 1], sk[0, 2], sk[1, 0], sk[1, 2], sk[2, 0], sk[2, 1] = -pV[2], pV[1], pV[2], -pV[0], -pV[1], pV[0]
-        C[:3, :3] = RtA
-        C[3:, 3:] = RtA
-        C[:3, 3:] = -(RV.T @ sk) @ R.T
-        G_out[p] = C @ Minv
-        # Ad(U^-1) for U = T V: R_U = R RV, p_U = R pV + t
-        RU = R @ RV
-        pU = R @ pV + t
-        sk[0, 1], sk[0, 2], sk[1, 0], sk[1, 2], sk[2, 0], sk[2, 1] = -pU[2], pU[1], pU[2], -pU[0], -pU[1], pU[0]
-        A = adU_out[p]
-        A[:, :] = 0.0
-        A[:3, :3] = RU.T
-        A[3:, 3:] = RU.T
-        A[:3, 3:] = -(RU.T @ sk)
+        C = np.empty((6, 6))
+        S = np.empty((3, 3))
+        R = np.empty((3, 3))
+        t = np.empty(3)
+        for p in range(b * block, min(n, (b + 1) * block)):
+            R[:, :] = T[p, :3, :3]
+            t[:] = T[p, :3, 3]
+            _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, G_out[p], u_out[p], uR_out[p], adU_out[p])
 
 
 def leg_to_tool(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
