@@ -233,3 +233,20 @@ def test_model_file_round_trip(tmp_path):
         assert back.units == u
         for name in ("base_joints", "platform_joints", "world_base", "platform_tool", "home", "leg_min", "leg_max"):
             assert np.allclose(getattr(back.model, name), getattr(m, name), atol=1e-12)
+
+
+def test_simulate_with_given_truth_and_actuator_sets(campaigns, capsys, tmp_path):
+    d = campaigns["mm"]
+    code, _, err = run(["simulate", "--model", d / "nominal.toml", "--truth", d / "truth.toml", "--legs", d / "measurements.csv",
+                        "--out", tmp_path / "again"], capsys)
+    assert code == 0, err
+    a = read_table(d / "measurements.csv")
+    b = read_table(tmp_path / "again" / "measurements.csv")
+    assert np.array_equal(a.numbers(LEG_COLUMNS), b.numbers(LEG_COLUMNS))
+    # noise-free now: the poses are the truth's forward kinematics of the same legs (mm, deg)
+    assert np.allclose(a.numbers(["x", "y", "z"]), b.numbers(["x", "y", "z"]), atol=0.2)
+    truth = read_model(d / "truth.toml").model
+    from hexcal.kinematics import forward_kinematics
+
+    T = forward_kinematics(truth, b.numbers(LEG_COLUMNS) * 1e-3).poses
+    assert np.allclose(T[:, :3, 3] * 1e3, b.numbers(["x", "y", "z"]), atol=1e-9)

@@ -7,10 +7,11 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..io.measurement_file import write_measurements
+from ..io.measurement_file import read_legs, write_measurements
 from ..io.model_file import write_model
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
 from ..model import docking_simulator, precision_hexapod
+from ..parameters import ParameterSpec
 from ..simulation import simulate_campaign
 from .common import console, load_model, prepare_output_dir
 
@@ -22,6 +23,10 @@ DESIGNS = {"docking-simulator": docking_simulator, "precision-hexapod": precisio
               help="Built-in nominal design (ignored with --model).")
 @click.option("--model", "model_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Nominal model file to simulate instead of a built-in design.")
+@click.option("--truth", "truth_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="True model file (same design as the nominal) instead of a seeded random truth.")
+@click.option("--legs", "legs_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Leg file (l1..l6) of given actuator sets, instead of random workspace poses.")
 @click.option("--poses", type=click.IntRange(1, 10_000_000), default=40, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--sigma-position", type=float, default=0.0, show_default=True, help="Noise, file length units.")
@@ -34,9 +39,14 @@ DESIGNS = {"docking-simulator": docking_simulator, "precision-hexapod": precisio
 @click.option("--euler", default=None, help="Euler sequence of the files written (scipy notation).")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--force", is_flag=True, help="Overwrite existing files in --out.")
-def simulate_command(design, model_path, poses, seed, sigma_position, sigma_orientation, joint_error, translation, rotation,
+def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sigma_position, sigma_orientation, joint_error, translation, rotation,
                      length_unit, angle_unit, euler, out, force):
-    """Write OUT/nominal.toml, OUT/truth.toml and OUT/measurements.csv for a seeded random truth."""
+    """Write OUT/nominal.toml, OUT/truth.toml and OUT/measurements.csv.
+
+    The truth is a seeded random perturbation of the nominal model, or --truth; the leg readings
+    are the nominal inverse kinematics of random workspace poses, or --legs. The true machine is
+    moved by forward kinematics and measured with Gaussian noise.
+    """
     if model_path is not None:
         mf = load_model(model_path)
         nominal, base_units = mf.model, mf.units
@@ -50,8 +60,12 @@ def simulate_command(design, model_path, poses, seed, sigma_position, sigma_orie
     files = ["nominal.toml", "truth.toml", "measurements.csv"]
     prepare_output_dir(out, files, force)
     height = float(nominal.home[2, 3])
+    correction = None
+    if truth_path is not None:
+        correction = ParameterSpec.for_model(nominal).difference(nominal, load_model(truth_path).model)
+    readings = None if legs_path is None else read_legs(legs_path, units, nominal.readings)[0]
     camp = simulate_campaign(
-        nominal, np.random.default_rng(seed), n_poses=poses,
+        nominal, np.random.default_rng(seed), n_poses=poses, readings=readings, correction=correction,
         sigma_position=sigma_position * ls, sigma_orientation=sigma_orientation * a,
         translation=0.05 * height if translation is None else translation * ls,
         rotation=np.radians(5.0) if rotation is None else rotation * a,
