@@ -46,6 +46,7 @@ import fnmatch
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -346,7 +347,7 @@ class Calibrator:
         return A, g
 
     def _rank_split(self, A):
-        lam, V = np.linalg.eigh(A)
+        lam, V = scipy.linalg.eigh(A, driver="evr")  # LAPACK MRRR: far faster than numpy's on small multi-threaded problems
         lam, V = lam[::-1], V[:, ::-1]
         s = np.sqrt(np.clip(lam, 0.0, None))
         rank = int(np.sum(s > self.rank_tol * s[0])) if s[0] > 0 else 0
@@ -392,7 +393,9 @@ class Calibrator:
             if self.targets_route == "registration":
                 from .registration import register_points
 
-                self.registration_ = register_points(data, self.sigma_point or self.sigma_position)
+                fk = forward_kinematics(model, data.readings)
+                self.registration_ = register_points(
+                    data, self.sigma_point or self.sigma_position, fk.poses if fk.all_converged else None)
                 data = self.registration_.measurements
         points = isinstance(data, PointMeasurements)
         labels = session_labels(data.sessions)

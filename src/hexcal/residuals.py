@@ -58,19 +58,19 @@ class ResidualSummary:
 
     @property
     def rms_position(self) -> float:
-        return float(np.sqrt(np.nanmean(self.position**2)))
+        return _rms(self.position)
 
     @property
     def rms_orientation(self) -> float:
-        return float("nan") if self.orientation is None else float(np.sqrt(np.nanmean(self.orientation**2)))
+        return _rms(self.orientation)
 
     @property
     def max_position(self) -> float:
-        return float(np.nanmax(self.position))
+        return _max(self.position)
 
     @property
     def max_orientation(self) -> float:
-        return float("nan") if self.orientation is None else float(np.nanmax(self.orientation))
+        return _max(self.orientation)
 
     @property
     def rms_legs(self) -> float:
@@ -79,6 +79,21 @@ class ResidualSummary:
     @property
     def max_legs(self) -> float:
         return float("nan") if self.legs is None else float(np.max(np.abs(self.legs)))
+
+
+def _finite(x):
+    return np.zeros(0) if x is None else x[np.isfinite(x)]
+
+
+def _rms(x) -> float:
+    """RMS over the finite entries (poses whose forward kinematics failed are NaN); NaN if none."""
+    x = _finite(x)
+    return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
+
+
+def _max(x) -> float:
+    x = _finite(x)
+    return float(np.max(x)) if x.size else float("nan")
 
 
 def session_index(sessions, labels) -> np.ndarray:

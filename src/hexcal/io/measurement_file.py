@@ -1,22 +1,41 @@
-"""Measurement, pose and leg files (CSV), converted to SI at this boundary.
+"""Measurement, pose, leg and point-target files (CSV), converted to SI at this boundary.
 
-* measurement file: ``l1 ... l6`` and ``x y z rx ry rz`` (optional ``id``);
+* measurement file: ``l1 ... l6``, ``x y z`` and an orientation (optional ``id``, ``session``);
 * pose file: ``x y z rx ry rz`` (optional ``id``), e.g. for ``hexcal ik``;
-* leg file: ``l1 ... l6`` (optional ``id``), e.g. for ``hexcal fk``.
+* leg file: ``l1 ... l6`` (optional ``id``, ``session``), e.g. for ``hexcal fk``;
+* point file: ``pose_id, target, x, y, z``: one row per target seen in a pose, joined by
+  ``pose_id`` to the ``id`` column of a leg file.
 
-Lengths and angles are in the model file's units and Euler sequence unless overridden.
+Orientation columns, exactly one set: ``rx ry rz`` (Euler angles in the ``[units].euler``
+sequence), ``qx qy qz qw`` (a unit quaternion; the order must be declared, ``"xyzw"`` scalar last
+or ``"wxyz"`` scalar first, and must match the header's column order: it is never guessed), or
+``r11 ... r33`` (a rotation matrix, row by row). Quaternions off unit norm by more than
+:data:`QUATERNION_TOLERANCE` and matrices off orthonormal by more than :data:`MATRIX_TOLERANCE`
+are errors; within tolerance they are normalised.
+
+Lengths and angles are in the model file's units unless overridden, or unless the header says
+``x [mm]``: one length unit and one angle unit per file, a mix is an error.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..errors import InputFileError
-from ..measurements import PoseMeasurements
-from .tables import LEG_COLUMNS, POSE_COLUMNS, Table, read_table, write_table
-from .units import Units
+from ..frames import make_transform
+from ..measurements import PointMeasurements, PoseMeasurements
+from .tables import LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, read_table, write_table
+from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
-__all__ = ["read_measurements", "read_poses", "read_legs", "write_measurements", "write_poses", "write_legs", "ids_of"]
+__all__ = [
+    "read_measurements", "read_poses", "read_legs", "read_points", "write_measurements", "write_poses",
+    "write_legs", "ids_of", "sessions_of", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
+]
+
+QUATERNION_ORDERS = ("xyzw", "wxyz")
+QUATERNION_TOLERANCE = 1e-3  # | ||q|| - 1 | above this is an error
+MATRIX_TOLERANCE = 1e-3  # max | R^T R - I | above this is an error
 
 
 def ids_of(table: Table) -> tuple[str, ...]:
@@ -34,35 +53,162 @@ def ids_of(table: Table) -> tuple[str, ...]:
     return tuple(ids)
 
 
+def sessions_of(table: Table) -> tuple[str, ...] | None:
+    """Session labels (column ``session``), or None when the file has no such column."""
+    if not table.has("session"):
+        return None
+    out = [s.strip() for s in table.strings("session")]
+    for name, line in zip(out, table.lines):
+        if not name:
+            raise InputFileError(table.path, "column 'session' is empty", line=line)
+    return tuple(out)
+
+
+def _file_units(table: Table, units: Units, length_columns, angle_columns) -> Units:
+    """The file's units: ``units``, unless the header annotates columns (``x [mm]``), which must
+    then agree with each other (one length unit and one angle unit per file)."""
+    out = {}
+    for kind, columns, known in (("length", length_columns, LENGTH_UNITS), ("angle", angle_columns, ANGLE_UNITS)):
+        found = {c: table.units[c] for c in columns if c in table.units}
+        for c, u in found.items():
+            if u not in known:
+                raise InputFileError(table.path, f"column '{c}': unknown {kind} unit {u!r} (expected one of {', '.join(known)})",
+                                     line=table.header_line)
+        if len(set(found.values())) > 1:
+            (c1, u1), *rest = found.items()
+            c2, u2 = next((c, u) for c, u in rest if u != u1)
+            raise InputFileError(table.path, f"mixed {kind} units: column '{c1}' is in {u1} but column '{c2}' in {u2}; "
+                                 "use one unit per file", line=table.header_line)
+        out[kind] = next(iter(found.values())) if found else None
+    return units.with_overrides(out["length"], out["angle"])
+
+
 def _readings(table: Table, units: Units, model_readings: str) -> np.ndarray:
     q = table.numbers(LEG_COLUMNS)
     return q * units.length_scale if model_readings == "length" else q
 
 
-def _poses(table: Table, units: Units) -> np.ndarray:
-    return units.pose_to_si(table.numbers(POSE_COLUMNS))
+def _orientation_columns(table: Table):
+    sets = [name for name, cols in (("euler", POSE_COLUMNS[3:]), ("quaternion", QUATERNION_COLUMNS), ("matrix", MATRIX_COLUMNS))
+            if any(c in table.header for c in cols)]
+    if len(sets) > 1:
+        raise InputFileError(table.path, f"orientation given twice ({' and '.join(sets)} columns): keep one set",
+                             line=table.header_line)
+    return sets[0] if sets else "euler"
 
 
-def read_measurements(path, units: Units, readings: str = "length") -> PoseMeasurements:
-    """Full-pose measurements: leg readings and measured tool poses, in SI."""
+def _rotations(table: Table, units: Units, quaternion: str | None) -> np.ndarray:
+    """Measured rotation matrices ``(N, 3, 3)`` from the one orientation column set of the file."""
+    kind = _orientation_columns(table)
+    if kind == "euler":
+        table.require(POSE_COLUMNS[3:], "measured orientation of {D} in {W}")
+        angles = table.numbers(POSE_COLUMNS[3:]) * units.angle_scale
+        return Rotation.from_euler(units.euler, angles).as_matrix()
+    if kind == "quaternion":
+        table.require(QUATERNION_COLUMNS, "measured orientation quaternion")
+        in_header = "".join(c[1] for c in sorted(QUATERNION_COLUMNS, key=table.header.index))
+        if quaternion is None:
+            raise InputFileError(
+                table.path, f"quaternion order not declared (the header lists q{',q'.join(in_header)}): pass "
+                "--quaternion-order xyzw (scalar last) or wxyz (scalar first), or set [units].quaternion in the "
+                "model file", line=table.header_line)
+        if quaternion not in QUATERNION_ORDERS:
+            raise InputFileError(table.path, f"unknown quaternion order {quaternion!r}: expected xyzw or wxyz")
+        if in_header != quaternion:
+            raise InputFileError(table.path, f"the header lists the quaternion as q{',q'.join(in_header)}, but the declared "
+                                 f"order is {quaternion}", line=table.header_line)
+        q = table.numbers(QUATERNION_COLUMNS)  # x, y, z, w whatever the file order
+        norm = np.linalg.norm(q, axis=1)
+        bad = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_TOLERANCE)
+        if bad.size:
+            raise InputFileError(table.path, f"quaternion norm is {norm[bad[0]]:.6g}, not 1 (tolerance "
+                                 f"{QUATERNION_TOLERANCE:g}): is this a unit quaternion?", line=table.lines[bad[0]])
+        return Rotation.from_quat(q / norm[:, None]).as_matrix()
+    table.require(MATRIX_COLUMNS, "measured rotation matrix, row by row")
+    R = table.numbers(MATRIX_COLUMNS).reshape(-1, 3, 3)
+    dev = np.max(np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)), axis=(1, 2))
+    bad = np.flatnonzero((dev > MATRIX_TOLERANCE) | (np.linalg.det(R) <= 0))
+    if bad.size:
+        raise InputFileError(table.path, f"r11..r33 is not a rotation matrix (|R^T R - I| = {dev[bad[0]]:.3g}, "
+                             f"det = {np.linalg.det(R[bad[0]]):.4g})", line=table.lines[bad[0]])
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+def _poses(table: Table, units: Units, quaternion: str | None = None) -> np.ndarray:
+    table.require(POSE_COLUMNS[:3], "measured position of {D} in {W}")
+    return make_transform(_rotations(table, units, quaternion), table.numbers(POSE_COLUMNS[:3]) * units.length_scale)
+
+
+def _units_for(table: Table, units: Units, readings: str) -> Units:
+    lengths = POSE_COLUMNS[:3] + (LEG_COLUMNS if readings == "length" else ())
+    return _file_units(table, units, lengths, POSE_COLUMNS[3:])
+
+
+def read_measurements(path, units: Units, readings: str = "length", quaternion: str | None = None) -> PoseMeasurements:
+    """Full-pose measurements: leg readings, measured tool poses and sessions, in SI.
+
+    ``quaternion`` declares the order of quaternion columns (``"xyzw"`` or ``"wxyz"``).
+    """
     table = read_table(path)
     table.require(LEG_COLUMNS, "leg readings")
-    table.require(POSE_COLUMNS, "measured pose of {D} in {W}")
-    return PoseMeasurements(_readings(table, units, readings), _poses(table, units), ids_of(table))
+    units = _units_for(table, units, readings)
+    return PoseMeasurements(_readings(table, units, readings), _poses(table, units, quaternion), ids_of(table),
+                            sessions_of(table))
+
+
+POINT_COLUMNS = ("pose_id", "target", "x", "y", "z")
+
+
+def read_points(points_path, legs_path, units: Units, readings: str = "length") -> PointMeasurements:
+    """Point-target measurements: the point file (``pose_id, target, x, y, z``) joined to the leg
+    file (``id, l1 ... l6``, optional ``session``). Every ``pose_id`` needs leg readings, every
+    pose at least one target, and a target appears at most once per pose."""
+    legs = read_table(legs_path)
+    legs.require(("id",) + LEG_COLUMNS, "pose ids and leg readings")
+    q = _readings(legs, _units_for(legs, units, readings), readings)
+    ids = ids_of(legs)
+    table = read_table(points_path)
+    table.require(POINT_COLUMNS, "one measured target position per row")
+    pu = _file_units(table, units, POINT_COLUMNS[2:], ())
+    pts = table.numbers(POINT_COLUMNS[2:]) * pu.length_scale
+    row_of = {name: i for i, name in enumerate(ids)}
+    names, index, seen = [], {}, {}
+    pose_index, target_index = [], []
+    for pid, tgt, line in zip(table.strings("pose_id"), table.strings("target"), table.lines):
+        pid, tgt = pid.strip(), tgt.strip()
+        if not tgt:
+            raise InputFileError(table.path, "column 'target' is empty", line=line)
+        if pid not in row_of:
+            raise InputFileError(table.path, f"pose_id {pid!r} has no leg readings in {legs.path}", line=line)
+        if (pid, tgt) in seen:
+            raise InputFileError(table.path, f"target {tgt!r} of pose {pid!r} appears twice (first on line "
+                                 f"{seen[pid, tgt]})", line=line)
+        seen[pid, tgt] = line
+        if tgt not in index:
+            index[tgt] = len(names)
+            names.append(tgt)
+        pose_index.append(row_of[pid])
+        target_index.append(index[tgt])
+    observed = set(pose_index)
+    for i, line in enumerate(legs.lines):
+        if i not in observed:
+            raise InputFileError(legs.path, f"pose {ids[i]!r} has leg readings but no target in {table.path}", line=line)
+    return PointMeasurements(q, ids, pose_index, target_index, pts, tuple(names), sessions_of(legs))
 
 
 def read_poses(path, units: Units) -> tuple[np.ndarray, tuple[str, ...]]:
     """Tool poses ``(N, 4, 4)`` and their ids."""
     table = read_table(path)
     table.require(POSE_COLUMNS, "pose of {D} in {W}")
-    return _poses(table, units), ids_of(table)
+    return _poses(table, _file_units(table, units, POSE_COLUMNS[:3], POSE_COLUMNS[3:])), ids_of(table)
 
 
 def read_legs(path, units: Units, readings: str = "length") -> tuple[np.ndarray, tuple[str, ...]]:
     """Leg readings ``(N, 6)`` (SI for length readings) and their ids."""
     table = read_table(path)
     table.require(LEG_COLUMNS, "leg readings")
-    return _readings(table, units, readings), ids_of(table)
+    return _readings(table, _units_for(table, units, readings), readings), ids_of(table)
 
 
 def _pose_columns(T, units: Units):
@@ -88,10 +234,12 @@ def write_legs(path, q, ids, units: Units, readings: str = "length", extra: dict
 
 
 def write_measurements(path, data: PoseMeasurements, units: Units, readings: str = "length", comments=()) -> None:
-    """Write a measurement file (ids, leg readings, measured poses) in file units."""
+    """Write a measurement file (ids, sessions when more than one, leg readings, measured poses) in file units."""
+    multi = len(set(data.sessions)) > 1
     write_table(
         path,
-        ("id",) + LEG_COLUMNS + POSE_COLUMNS,
-        [list(data.ids)] + _leg_columns(data.readings, units, readings) + _pose_columns(data.poses, units),
+        ("id",) + (("session",) if multi else ()) + LEG_COLUMNS + POSE_COLUMNS,
+        [list(data.ids)] + ([list(data.sessions)] if multi else []) + _leg_columns(data.readings, units, readings)
+        + _pose_columns(data.poses, units),
         comments,
     )

@@ -7,6 +7,12 @@ atomically. The pose and leg columns of hexcal's files are::
     id                  optional pose name
     l1 ... l6           leg readings (commanded joint-to-joint lengths, or encoder units)
     x y z rx ry rz      pose of {D} in {W}, in the model's units and Euler sequence
+    qx qy qz qw         or a unit quaternion (order declared, see :mod:`hexcal.io.measurement_file`)
+    r11 r12 ... r33     or a rotation matrix, row by row
+    session             optional session label (day, tracker placement, homing)
+
+A header cell may carry its unit in brackets, ``x [mm]`` or ``rx[deg]``; the column is then
+named ``x`` and :attr:`Table.units` records the unit.
 """
 
 from __future__ import annotations
@@ -14,7 +20,8 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +29,13 @@ import numpy as np
 from ..errors import InputFileError
 from .atomic import atomic_write
 
-__all__ = ["Table", "read_table", "write_table", "LEG_COLUMNS", "POSE_COLUMNS"]
+__all__ = ["Table", "read_table", "write_table", "LEG_COLUMNS", "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
 
 LEG_COLUMNS = tuple(f"l{i}" for i in range(1, 7))
 POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
+QUATERNION_COLUMNS = ("qx", "qy", "qz", "qw")
+MATRIX_COLUMNS = tuple(f"r{i}{j}" for i in range(1, 4) for j in range(1, 4))
+_UNIT = re.compile(r"^(.*?)\s*\[\s*([^\]]*?)\s*\]$")
 
 
 @dataclass(frozen=True)
@@ -36,6 +46,7 @@ class Table:
     header: tuple
     rows: list
     lines: list
+    units: dict = field(default_factory=dict)
 
     def has(self, *names) -> bool:
         return all(n in self.header for n in names)
@@ -96,7 +107,15 @@ def read_table(path) -> Table:
             continue
         cells = next(csv.reader([raw_line]))
         if header is None:
-            header = tuple(c.strip() for c in cells)
+            header, units = [], {}
+            for c in cells:
+                c = c.strip()
+                match = _UNIT.match(c)
+                if match:
+                    c = match.group(1).strip()
+                    units[c] = match.group(2)
+                header.append(c)
+            header = tuple(header)
             if any(not c for c in header):
                 raise InputFileError(path, "empty column name in the header row", line=line_no)
             if all(_is_number(c) for c in header):
@@ -113,7 +132,7 @@ def read_table(path) -> Table:
         raise InputFileError(path, "empty file: a header row and at least one data row are required")
     if not rows:
         raise InputFileError(path, "no data rows after the header")
-    return Table(str(path), header, rows, lines)
+    return Table(str(path), header, rows, lines, units)
 
 
 def _is_number(s: str) -> bool:
