@@ -264,7 +264,7 @@ def test_cli_compensate_rows_match_the_library(calibrated, capsys, tmp_path, rng
     status = table.strings("status")
     assert status[4] == "bad input: column rz: 'nan' is not a finite number"
     assert status[9].startswith("unreachable: leg 1 ") and "above its maximum" in status[9]
-    assert "reachable if the target were in m and deg" in status[12]
+    assert status[12].endswith("reachable if the lengths were in m: check --length-unit")
     assert all(s == "ok" for k, s in enumerate(status) if reach[k])
     assert "t4: bad input" in err and "3 of 30 rows" in err
     good = [k for k in range(30) if reach[k]]

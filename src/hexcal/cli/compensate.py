@@ -53,19 +53,22 @@ def _parse_targets(table) -> tuple[np.ndarray, list[str]]:
 
 
 def _unit_hints(model, raw: np.ndarray, rows: np.ndarray, units: Units) -> dict[int, str]:
-    """For unreachable rows, the first other length/angle unit in which the target would be reachable."""
+    """For unreachable rows, the nearest other reading of the units (one unit changed before two)
+    in which the target would be reachable."""
+    current = (units.length, units.angle)
+    others = [(lu, au) for lu in LENGTH_UNITS for au in ANGLE_UNITS if (lu, au) != current]
+    others.sort(key=lambda pair: (pair[0] != current[0]) + (pair[1] != current[1]))
     hints = {}
     todo = rows
-    for lu in LENGTH_UNITS:
-        for au in ANGLE_UNITS:
-            if (lu, au) == (units.length, units.angle) or todo.size == 0:
-                continue
-            alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]))
-            for r in todo[alt.reachable]:
-                hints[int(r)] = (
-                    f"reachable if the target were in {lu} and {au}: check the units (--length-unit, --angle-unit)"
-                )
-            todo = todo[~alt.reachable]
+    for lu, au in others:
+        if todo.size == 0:
+            break
+        alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]))
+        changed = [f"lengths were in {lu}"] * (lu != current[0]) + [f"angles were in {au}"] * (au != current[1])
+        options = ["--length-unit"] * (lu != current[0]) + ["--angle-unit"] * (au != current[1])
+        for r in todo[alt.reachable]:
+            hints[int(r)] = f"reachable if the {' and '.join(changed)}: check {', '.join(options)}"
+        todo = todo[~alt.reachable]
     return hints
 
 
