@@ -350,6 +350,10 @@ def test_cli_export_bad_inputs(fitted, capsys, tmp_path):
     assert not (tmp_path / "x.json").exists()
     code, _, err = run(["export", d / "calibrated.toml", "--format", "linuxcnc", "-o", tmp_path / "x.ini"], capsys)
     assert code == 2 and "must not end in .ini" in err
+    code, _, err = run(
+        ["export", d / "calibrated.toml", "--format", "json", "-o", tmp_path / "z.json", "--length-unit", "mm"], capsys
+    )
+    assert code == 2 and "always in SI" in err
     (tmp_path / "bad.json").write_text("{not json")
     code, _, err = run(
         [

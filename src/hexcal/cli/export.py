@@ -44,9 +44,8 @@ from .common import check_output_file, console, err_console, load_model, model_a
 @click.option(
     "--length-unit",
     type=click.Choice(sorted(LENGTH_UNITS) + ["model"]),
-    default="mm",
-    show_default=True,
-    help="Machine length unit of the linuxcnc and c-header exports ('model': the model file's).",
+    default=None,
+    help="Machine length unit of the linuxcnc and c-header exports ('model': the model file's) [default: mm].",
 )
 def export_command(model_path, fmt, output, result_path, length_unit):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
@@ -58,7 +57,11 @@ def export_command(model_path, fmt, output, result_path, length_unit):
     mf = load_model(model_path)
     model = mf.model
     record = read_calibration(mf, model_path)
-    unit = mf.units.length if length_unit == "model" else length_unit
+    if fmt == "json" and length_unit is not None:
+        raise click.UsageError(
+            "--length-unit applies to linuxcnc and c-header; the json export is always in SI (m, rad)"
+        )
+    unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
     inputs = [p for p in (model_path, result_path) if p is not None]
     check_output_file(output, inputs)
     if record is None:
