@@ -202,6 +202,10 @@ class Calibrator:
         poses (inverse kinematics only), for pose measurements.
     sigma_point : float or None
         Standard deviation of each measured target coordinate, m (default ``sigma_position``).
+    sigma_leg : float
+        Implicit formulation: standard deviation of leg-length noise not explained by the pose
+        measurement (reading resolution, leg-model error), m, added to the propagated pose
+        covariance (default 0).
     targets_route : {"direct", "registration"}
         How point targets are used (see the module docstring); default ``"direct"``.
     targets : dict or None
@@ -283,6 +287,7 @@ class Calibrator:
         align: bool = True,
         formulation: str = "forward",
         sigma_point: float | None = None,
+        sigma_leg: float = 0.0,
         targets_route: str = "direct",
         targets: dict | None = None,
         per_session=("world_base", "offsets"),
@@ -302,6 +307,7 @@ class Calibrator:
         self.align = align
         self.formulation = formulation
         self.sigma_point = sigma_point
+        self.sigma_leg = sigma_leg
         self.targets_route = targets_route
         self.targets = targets
         self.per_session = tuple(per_session)
@@ -325,6 +331,8 @@ class Calibrator:
         bad = [k for k in self.per_session if k not in ("world_base", "offsets")]
         if bad:
             raise IdentificationError(f"per_session: expected 'world_base' and/or 'offsets', got {bad[0]!r}")
+        if not (np.isfinite(self.sigma_leg) and self.sigma_leg >= 0):
+            raise IdentificationError(f"sigma_leg must be zero or positive, got {self.sigma_leg!r}")
         if not 0 < self.outlier_level < 0.5:
             raise IdentificationError(f"outlier_level must be in (0, 0.5), got {self.outlier_level!r}")
 
@@ -361,8 +369,9 @@ class Calibrator:
     def _problem(self, data, labels):
         if isinstance(data, PointMeasurements):
             return PointResiduals(data, labels, self.sigma_point or self.sigma_position)
-        cls = LegResiduals if self.formulation == "implicit" else PoseResiduals
-        return cls(data, labels, self.sigma_position, self.sigma_orientation)
+        if self.formulation == "implicit":
+            return LegResiduals(data, labels, self.sigma_position, self.sigma_orientation, self.sigma_leg)
+        return PoseResiduals(data, labels, self.sigma_position, self.sigma_orientation)
 
     def _initial_targets(self, model, data: PointMeasurements, labels) -> np.ndarray:
         """Target positions to start from: the given ones, or the mean of each target's measured
@@ -442,7 +451,8 @@ class Calibrator:
             self.progress(0, history[0]["rmspe"], history[0]["rmsoe"])
 
         self.alignment_ = None
-        if self.align and not points:
+        frames = np.array([n.startswith(("world_base.", "platform_tool.")) for n in spec.names])
+        if self.align and not points and not fixed[frames].any():
             fk = forward_kinematics(model, data.readings)
             if fk.all_converged:
                 aligned = state.replace(model=align_frames(model, data, fk.platform))

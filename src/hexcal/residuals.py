@@ -10,7 +10,8 @@ Every measurement type turns a :class:`~hexcal.parameters.CalibrationState` into
 * :class:`LegResiduals` (implicit formulation, Zhuang, Yan & Masory 1998): the actual leg length
   from the reading minus the inverse kinematics of the *measured* pose; no forward kinematics in
   the loop. The pose covariance ``C`` is propagated through the inverse kinematic Jacobian ``K``
-  (``Sigma_L = K C K^T``, 6x6 per pose) and the residuals are whitened with its Cholesky factor.
+  (``Sigma_L = K C K^T + sigma_leg^2 I``, 6x6 per pose, the second term for leg-reading and
+  leg-model noise) and the residuals are whitened with its Cholesky factor.
 * :class:`PointResiduals`: measured target positions in {W} minus ``T_D^W p_k``; 3 rows per
   observation. Its Jacobian is ``R_D (J_v - [p_k]x J_w)`` on the tool-twist Jacobian, plus ``R_D``
   on the target's own columns.
@@ -225,8 +226,10 @@ class LegResiduals(_Base):
 
     kind = "legs"
 
-    def __init__(self, data: PoseMeasurements, labels, sigma_position: float, sigma_orientation: float):
+    def __init__(self, data: PoseMeasurements, labels, sigma_position: float, sigma_orientation: float,
+                 sigma_leg: float = 0.0):
         super().__init__(data, labels)
+        self.sigma_leg = sigma_leg
         if data.covariance is not None:
             self.C = np.array(data.covariance)
         else:
@@ -278,7 +281,7 @@ class LegResiduals(_Base):
         return res, J, K
 
     def _whiten(self, K, sel):
-        return _whitener(K @ self.C[sel] @ np.swapaxes(K, 1, 2))
+        return _whitener(K @ self.C[sel] @ np.swapaxes(K, 1, 2) + self.sigma_leg**2 * np.eye(6))
 
     def evaluate(self, state, previous=None) -> Evaluation:
         spec = ParameterSpec.for_model(state.model, gains=False)

@@ -1,0 +1,109 @@
+"""Held-out validation: errors of a calibrated model on data it was not fitted to.
+
+* :func:`score`: per-pose errors of a model (or fitted state) on measurements: pose errors by
+  forward kinematics from the leg readings (position m, orientation rad) and leg-length residuals
+  (actual length from the reading minus the inverse kinematics of the measured pose), or point
+  errors for point targets.
+* :func:`refit_session`: re-estimate only the per-session nuisance parameters (world frame:
+  tracker or mocap placement; leg offsets: homing) on new data, the geometry kept: the model
+  of a new day.
+* :func:`cross_validate`: k-fold cross-validation of a calibrator's settings.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import IdentificationError
+from .identification import Calibrator
+from .measurements import PointMeasurements, PoseMeasurements, session_labels
+from .model import Hexapod
+from .parameters import CalibrationState
+from .residuals import PointResiduals, PoseResiduals, ResidualSummary
+
+__all__ = ["score", "refit_session", "cross_validate", "Fold", "CrossValidation", "folds"]
+
+
+def score(model, data) -> ResidualSummary:
+    """Held-out errors of ``model`` (a :class:`Hexapod`, or a :class:`CalibrationState` whose
+    sessions include every session of ``data``) on ``data``. Poses whose forward kinematics
+    does not converge have NaN pose errors (their leg residuals are still reported)."""
+    state = model if isinstance(model, CalibrationState) else CalibrationState(model, sessions=session_labels(data.sessions))
+    if isinstance(data, PointMeasurements):
+        if len(state.targets) != len(data.targets):
+            raise IdentificationError("point data need the calibrated target positions (a fitted state)")
+        problem = PointResiduals(data, state.sessions, 1.0)
+    else:
+        problem = PoseResiduals(data, state.sessions, 1.0, 1.0)
+    return problem.summary(state, problem.evaluate(state))
+
+
+def refit_session(model: Hexapod, data, per_session=("world_base", "offsets"), **settings) -> Calibrator:
+    """A calibrator fitted on ``data`` with only the nuisance parameters of ``per_session`` free
+    (``world_base.*`` and/or ``leg{i}.offset``, and their per-session shifts when ``data`` has
+    several sessions); everything else is held at ``model``'s values. ``settings`` go to
+    :class:`Calibrator` (sigmas, formulation, loss)."""
+    bad = [k for k in per_session if k not in ("world_base", "offsets")]
+    if bad or not per_session:
+        raise IdentificationError(f"per_session: expected 'world_base' and/or 'offsets', got {list(per_session)!r}")
+    fixed = ["base*", "platform*"]
+    fixed += [] if "world_base" in per_session else ["world_base.*"]
+    fixed += [] if "offsets" in per_session else ["leg?.offset"]
+    if model.readings == "encoder" and settings.get("gains") is not False:
+        fixed.append("leg?.gain")
+    settings = {**settings, "fixed": tuple(settings.get("fixed", ())) + tuple(fixed), "per_session": tuple(per_session),
+                "align": False, "gauge": "none"}
+    return Calibrator(**settings).fit(model, data)
+
+
+def folds(n: int, k: int, seed: int = 0) -> np.ndarray:
+    """Fold number ``(n,)`` of each of ``n`` poses for ``k``-fold cross-validation (seeded shuffle,
+    sizes differing by at most one)."""
+    if not 2 <= k <= n:
+        raise IdentificationError(f"cross-validation needs 2 <= K <= number of poses ({n}), got K = {k}")
+    out = np.empty(n, dtype=int)
+    out[np.random.default_rng(seed).permutation(n)] = np.arange(n) % k
+    return out
+
+
+@dataclass(frozen=True)
+class Fold:
+    """One fold: its number, the held-out pose ids and the held-out errors."""
+
+    fold: int
+    test_ids: tuple
+    n_train: int
+    errors: ResidualSummary
+
+
+@dataclass(frozen=True)
+class CrossValidation:
+    """Per-fold held-out errors and their pooled RMS over all held-out poses."""
+
+    folds: list
+    pooled: ResidualSummary
+
+    def mean(self, attribute: str) -> float:
+        """Mean over folds of a :class:`ResidualSummary` property, e.g. ``"rms_legs"``."""
+        return float(np.mean([getattr(f.errors, attribute) for f in self.folds]))
+
+
+def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0) -> CrossValidation:
+    """K-fold cross-validation: fit a copy of ``calibrator`` on K-1 folds, score the held-out one."""
+    fold_of = folds(len(data), k, seed)
+    out, parts = [], []
+    for f in range(k):
+        test = fold_of == f
+        cal = copy.copy(calibrator).fit(model, data.subset(~test))
+        held = data.subset(test)
+        missing = sorted(set(held.sessions) - set(cal.sessions_))
+        if missing:
+            raise IdentificationError(f"fold {f + 1}: session {missing[0]!r} has no pose left to fit; use fewer folds")
+        err = score(cal.state_, held)
+        out.append(Fold(f + 1, held.ids, int((~test).sum()), err))
+        parts.append(err)
+    cat = lambda a: None if getattr(parts[0], a) is None else np.concatenate([getattr(p, a) for p in parts])  # noqa: E731
+    return CrossValidation(out, ResidualSummary(cat("position"), cat("orientation"), cat("legs")))
