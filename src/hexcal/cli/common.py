@@ -45,13 +45,14 @@ def data_units(mf: ModelFile, length_unit, angle_unit) -> Units:
 
 
 def prepare_output_dir(out: Path, names: list[str], force: bool) -> Path:
-    """Create ``out`` if needed; refuse to overwrite any of ``names`` inside it without ``force``."""
+    """Check that ``out`` can take the outputs ``names``: refuse to overwrite any of them without
+    ``force``. Nothing is created here: the atomic writers create the folder with the first file,
+    so a run that fails before writing leaves no trace."""
     if out.exists() and not out.is_dir():
         raise HexcalError(f"{out}: exists and is not a folder")
     clash = [n for n in names if (out / n).exists()]
     if clash and not force:
         raise HexcalError(f"{out}: already holds {', '.join(clash)}; use --force to overwrite, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
     return out
 
 
