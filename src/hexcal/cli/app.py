@@ -31,9 +31,9 @@ def cli():
 
 
 def _register():
-    from . import calibrate, compensate, demo, export, kinematics, simulate
+    from . import accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate
 
-    for module in (calibrate, compensate, demo, export, kinematics, simulate):
+    for module in (accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate):
         for command in module.COMMANDS:
             cli.add_command(command)
 

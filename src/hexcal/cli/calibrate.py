@@ -72,9 +72,10 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
               help="How the 12 unobservable rigid motions are fixed.")
 @click.option("--max-iter", type=click.IntRange(1, 10000), default=50, show_default=True)
 @click.option("--force", is_flag=True, help="Overwrite existing outputs in --out.")
+@click.option("--report", "report", is_flag=True, help="Also write OUT/report.html and OUT/figures/ (see `hexcal report`).")
 @unit_options
 def calibrate_command(model_path, measurements_path, out, method, sigma_position, sigma_orientation, fixed, gauge,
-                      max_iter, force, length_unit, angle_unit):
+                      max_iter, force, length_unit, angle_unit, report=False):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z rx ry rz, optional id).
 
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
@@ -83,7 +84,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     mf = load_model(model_path)
     units = mf.units
     data = read_measurements(measurements_path, data_units(mf, length_unit, angle_unit), mf.model.readings)
-    prepare_output_dir(out, ["calibrated.toml", "result.json"], force)
+    prepare_output_dir(out, ["calibrated.toml", "result.json"] + (["report.html"] if report else []), force)
     sp = DEFAULT_SIGMA_POSITION if sigma_position is None else sigma_position * units.length_scale
     so = DEFAULT_SIGMA_ORIENTATION if sigma_orientation is None else sigma_orientation * units.angle_scale
     for name, v in (("--sigma-position", sp), ("--sigma-orientation", so)):
@@ -98,6 +99,11 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     write_result(out / "result.json", result_document(cal, units, cal.ids_))
     print_summary(cal, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
+    if report:
+        from ..report import CalibrationRun
+        from .report import make_report
+
+        make_report(CalibrationRun.from_calibrator(cal, units, data), out, None, None)
 
 
 COMMANDS = [calibrate_command]

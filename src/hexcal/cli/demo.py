@@ -17,10 +17,12 @@ from ..io.results import result_document, write_result
 from ..io.units import Units
 from ..kinematics import inverse_kinematics
 from ..paper import paper_readings, paper_truth
+from ..report import CalibrationRun
 from ..simulation import measure, workspace_poses
 from .calibrate import print_summary
 from .common import console, prepare_output_dir
 from .compensate import print_compensation_trial
+from .report import make_report
 
 DEMO_UNITS = Units("m", "deg", "xyz")
 TRACKER_SIGMA_POSITION = 20e-6  # m: laser tracker at a few metres (field notes, section 3)
@@ -70,6 +72,7 @@ def demo_command(out, seed):
     write_measurements(folder / "measurements.csv", data, DEMO_UNITS)
     write_model(folder / "calibrated.toml", cal.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS)
     write_result(folder / "result.json", result_document(cal, DEMO_UNITS, cal.ids_))
+    make_report(CalibrationRun.from_calibrator(cal, DEMO_UNITS, data), folder, None, None)
 
     console.rule("[bold]2. Laser-tracker noise (20 um, 0.005 deg) and 40 random poses")
     platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
@@ -92,6 +95,7 @@ def demo_command(out, seed):
     write_model(folder / "calibrated.toml", cal2.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS,
                 extra={"calibration": calibration_table(cal2, DEMO_UNITS, "measurements.csv")})
     write_result(folder / "result.json", result_document(cal2, DEMO_UNITS, cal2.ids_))
+    make_report(CalibrationRun.from_calibrator(cal2, DEMO_UNITS, noisy), folder, None, None)
     console.print(f"files written under {out}/")
 
 

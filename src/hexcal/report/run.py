@@ -105,9 +105,11 @@ class CalibrationRun:
         return cls.from_document(json.loads(json.dumps(result_document(cal, units, cal.ids_))), cal.model_, units, data)
 
     @classmethod
-    def from_folder(cls, path, measurements: Path | None = None, data_units: Units | None = None) -> "CalibrationRun":
+    def from_folder(cls, path, measurements: Path | None = None, length_unit: str | None = None,
+                    angle_unit: str | None = None) -> "CalibrationRun":
         """From a calibration folder (or its ``result.json``); measurements default to
-        ``measurements.csv`` beside it when that file exists."""
+        ``measurements.csv`` beside it when that file exists, read in the model's units unless
+        ``length_unit`` / ``angle_unit`` say otherwise."""
         result, model_path = resolve_result(Path(path))
         try:
             document = json.loads(result.read_text(encoding="utf-8"))
@@ -121,7 +123,7 @@ class CalibrationRun:
             measurements = result.parent / "measurements.csv"
         data = None
         if measurements is not None:
-            data = read_measurements(measurements, data_units or mf.units, mf.model.readings)
+            data = read_measurements(measurements, mf.units.with_overrides(length_unit, angle_unit), mf.model.readings)
         return cls.from_document(document, mf.model, mf.units, data, source=result)
 
     # -- derived quantities -----------------------------------------------------------------

@@ -1,0 +1,244 @@
+"""``hexcal accuracy`` (tolerance analysis at the design stage) and ``hexcal accuracy-map`` (the
+predicted uncertainty of a calibrated model over the workspace)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from .. import accuracy
+from ..errors import HexcalError
+from ..io.atomic import write_bytes, write_text
+from ..io.tables import write_table
+from ..io.tolerance_file import read_tolerances
+from ..parameters import ParameterSpec
+from ..report import CalibrationRun, resolve_result
+from ..report import figures
+from .common import check_output_file, console, err_console, load_model, model_argument, prepare_output_dir
+
+OUTPUTS = ["accuracy.csv", "sensitivity.csv", "accuracy.json", "accuracy.png", "accuracy.svg", "sensitivity.png",
+           "sensitivity.svg"]
+
+
+def _box_options(f):
+    f = click.option("--rotation", type=float, default=None,
+                     help="Workspace box half-width in rotation about each axis, model angle units "
+                          "[default: from the stroke limits].")(f)
+    f = click.option("--translation", type=float, default=None,
+                     help="Workspace box half-width in translation, model length units [default: from the stroke "
+                          "limits].")(f)
+    f = click.option("--seed", type=int, default=0, show_default=True, help="Seed of the Sobol sequences.")(f)
+    return f
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("machines"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False)
+
+
+def _summary_table(results, units) -> Table:
+    t = Table(title="Pose error over the workspace")
+    for col in ("method", "error", "RMS", "95th percentile", "max (worst pose 95%)", "worst pose: edge"):
+        t.add_column(col, justify="left" if col in ("method", "error") else "right")
+    for r in results:
+        for kind, s, scale, unit in (("position", r.position, units.length_scale, units.length),
+                                     ("orientation", r.orientation, units.angle_scale, units.angle)):
+            t.add_row(r.method, kind, f"{s.rms / scale:.4g} {unit}", f"{s.p95 / scale:.4g} {unit}",
+                      f"{s.max / scale:.4g} {unit}", f"{s.worst_edge:.2f}")
+    return t
+
+
+def _sensitivity_table(sens, tol, units, top) -> Table:
+    t = Table(title=f"Sensitivity: the {top} largest contributions to the mean squared position error")
+    for col in ("rank", "parameter", "tolerance (1 sigma)", "position share", "orientation share"):
+        t.add_column(col, justify="right" if col != "parameter" else "left")
+    unit = {"length": (units.length_scale, units.length), "angle": (units.angle_scale, units.angle),
+            "gain": (units.length_scale, f"{units.length}/reading")}
+    for rank, k in enumerate(sens.order[:top], 1):
+        s, u = unit[tol.spec.units[k]]
+        t.add_row(str(rank), sens.names[k], f"{tol.sigma[k] / s:.4g} {u}", f"{100 * sens.position_share[k]:.1f}%",
+                  f"{100 * sens.orientation_share[k]:.1f}%")
+    return t
+
+
+def _pose_columns(model, workspace, units):
+    """Tool pose columns ``x y z rx ry rz`` (model units) of the workspace poses."""
+    tool = model.world_base @ workspace.platform(model) @ model.platform_tool
+    v = units.pose_from_si(tool)
+    return [list(v[:, k]) for k in range(6)]
+
+
+@click.command("accuracy")
+@model_argument
+@click.option("--tolerances", "tolerances_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Tolerance file (TOML, see docs/accuracy.md).")
+@click.option("--method", type=click.Choice(["linear", "monte-carlo", "both"]), default="linear", show_default=True,
+              help="Linearised covariance propagation, Sobol quasi-Monte Carlo through the full kinematics, or both.")
+@click.option("--samples", type=click.IntRange(2, 10**7), default=4096, show_default=True,
+              help="Monte Carlo machines (powers of two balance the Sobol sequence best).")
+@click.option("--poses", type=click.IntRange(1, 10**8), default=None,
+              help="Workspace poses [default: 10000 linear, 100 with Monte Carlo].")
+@_box_options
+@click.option("--top", type=click.IntRange(1, 1000), default=10, show_default=True, help="Rows of the sensitivity table.")
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for accuracy.csv, sensitivity.csv, accuracy.json and figures (written at the end).")
+@click.option("--force", is_flag=True, help="Overwrite existing outputs in --out.")
+def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, translation, rotation, top, out, force):
+    """Pose error of machines built to the tolerances of TOL.toml, over the workspace of MODEL.toml.
+
+    Reports RMS, 95th percentile and maximum (worst pose's 95%) position and orientation errors,
+    where the worst pose lies, and which tolerances matter most.
+    """
+    mf = load_model(model_path)
+    model, units = mf.model, mf.units
+    spec = ParameterSpec.for_model(model)
+    tol = read_tolerances(tolerances_path, spec, units)
+    if out is not None:
+        prepare_output_dir(out, OUTPUTS, force)
+    n = poses if poses is not None else (10000 if method == "linear" else 100)
+    ws = accuracy.sample_workspace(
+        model, n, seed=seed,
+        translation=None if translation is None else translation * units.length_scale,
+        rotation=None if rotation is None else rotation * units.angle_scale,
+    )
+    console.print(f"workspace: {len(ws)} poses in +/-{ws.translation / units.length_scale:.4g} {units.length}, "
+                  f"+/-{ws.rotation / units.angle_scale:.4g} {units.angle} around home")
+    results = []
+    if method in ("linear", "both"):
+        with console.status("linearised propagation..."):
+            results.append(accuracy.linearised(model, tol, ws))
+    if method in ("monte-carlo", "both"):
+        console.print(f"Monte Carlo: {samples} machines x {len(ws)} poses through the full kinematics")
+        with _progress() as bar:
+            task = bar.add_task("Monte Carlo", total=samples)
+            results.append(accuracy.monte_carlo(model, tol, ws, samples, seed=seed,
+                                                progress=lambda done, total: bar.update(task, completed=done)))
+        if results[-1].n_failed:
+            err_console.print(f"warning: forward kinematics failed for {results[-1].n_failed} of "
+                              f"{samples * len(ws)} (machine, pose) pairs; they are left out of the figures")
+    sens = accuracy.sensitivity(model, tol, ws)
+    console.print(_summary_table(results, units))
+    worst = results[0].position.worst
+    off = ws.offsets[worst]
+    console.print(f"worst pose ({results[0].method}): translation {np.array2string(off[:3] / units.length_scale, precision=4)} "
+                  f"{units.length}, rotation {np.array2string(off[3:] / units.angle_scale, precision=4)} {units.angle} "
+                  f"from home ({results[0].position.worst_edge:.2f} of the way to the box edge)")
+    console.print(_sensitivity_table(sens, tol, units, top))
+    groups = sens.group_shares(spec)
+    console.print("by group (position / orientation share): " + ", ".join(
+        f"{g} {100 * p:.1f}% / {100 * o:.1f}%" for g, (p, o) in groups.items()))
+    if out is None:
+        return
+    # everything is computed: render, then write each file atomically
+    ls, a = units.length_scale, units.angle_scale
+    header, cols = ["pose", "x", "y", "z", "rx", "ry", "rz", "edge"], [list(range(1, len(ws) + 1))]
+    cols += _pose_columns(model, ws, units) + [list(ws.edge_fraction())]
+    for r in results:
+        tag = "linear" if r.method == "linear" else "mc"
+        header += [f"{tag}_position_rms", f"{tag}_position_p95", f"{tag}_orientation_rms", f"{tag}_orientation_p95"]
+        cols += [list(r.errors.position_rms / ls), list(r.errors.position_p95 / ls),
+                 list(r.errors.orientation_rms / a), list(r.errors.orientation_p95 / a)]
+    comments = [f"hexcal accuracy: per-pose tool error over the tolerance distribution, {units.length} and "
+                f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); edge = 0 at home, 1 at the box edge"]
+    rows = list(sens.order)
+    sens_cols = [[sens.names[k] for k in rows], [tol.sigma[k] / (a if spec.units[k] == "angle" else ls) for k in rows],
+                 [bool(tol.uniform[k]) for k in rows], [float(sens.position_share[k]) for k in rows],
+                 [float(sens.orientation_share[k]) for k in rows], [float(sens.position_gain[k]) for k in rows],
+                 [float(sens.orientation_gain[k]) for k in rows]]
+    document = {
+        "model": model.name, "tolerances": str(tolerances_path), "units": units.to_dict(),
+        "workspace": {"poses": len(ws), "translation": ws.translation / ls, "rotation": ws.rotation / a, "seed": seed},
+        "results": [{
+            "method": r.method, "samples": r.n_samples, "failed": r.n_failed,
+            **{kind: {"rms": s.rms / sc, "p95": s.p95 / sc, "max": s.max / sc, "worst_pose": s.worst + 1,
+                      "worst_offset": list(ws.offsets[s.worst, :3] / ls) + list(ws.offsets[s.worst, 3:] / a),
+                      "worst_edge": s.worst_edge}
+               for kind, s, sc in (("position", r.position, ls), ("orientation", r.orientation, a))},
+        } for r in results],
+        "groups": {g: {"position": p, "orientation": o} for g, (p, o) in groups.items()},
+    }
+    err_png, err_svg = figures.render(figures.error_distribution(results, units))
+    sens_png, sens_svg = figures.render(figures.sensitivity_bars(sens))
+    write_table(out / "accuracy.csv", header, cols, comments)
+    write_table(out / "sensitivity.csv", ["parameter", "sigma", "uniform", "position_share", "orientation_share",
+                                          "position_per_unit_si", "orientation_per_unit_si"], sens_cols,
+                ["hexcal accuracy: parameters by decreasing share of the mean squared position error; sigma in model "
+                 "units; *_per_unit_si = RMS error per unit parameter error (SI)"])
+    write_text(out / "accuracy.json", json.dumps(document, indent=1) + "\n")
+    for name, data in (("accuracy.png", err_png), ("accuracy.svg", err_svg), ("sensitivity.png", sens_png),
+                       ("sensitivity.svg", sens_svg)):
+        write_bytes(out / name, data)
+    console.print(f"wrote {', '.join(OUTPUTS)} in {out}/")
+
+
+@click.command("accuracy-map")
+@click.argument("calibration", metavar="CALIBRATED_DIR_OR_RESULT", type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="CSV to write.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also draw the map (PNG, or SVG by extension).")
+@click.option("--poses", type=click.IntRange(1, 10**7), default=2000, show_default=True,
+              help="Random (Sobol) workspace poses.")
+@click.option("--grid", type=click.IntRange(1, 200), default=None,
+              help="Instead, a regular grid of this many points per translation axis (orientation at home, plus "
+                   "+/- --rotation tilts when given).")
+@_box_options
+def accuracy_map_command(calibration, output, plot, poses, grid, seed, translation, rotation):
+    """Predicted pose uncertainty (1 sigma per axis and 95%) of a calibrated model over the workspace.
+
+    CALIBRATED_DIR_OR_RESULT is the output folder of `hexcal calibrate` (or its result.json): the
+    calibrated model and the parameter covariance are propagated to the tool pose. The default box
+    is the one spanned by the measured poses when measurements.csv is beside result.json.
+    """
+    if plot is not None and plot.suffix.lower() not in (".png", ".svg"):
+        raise click.BadParameter("expected a .png or .svg file name", param_hint="--plot")
+    run = CalibrationRun.from_folder(calibration)
+    model, units = run.model, run.units
+    result_json, model_path = resolve_result(calibration)
+    check_output_file(output, [result_json, model_path])
+    dt, dr = run.workspace_box()
+    dt = dt if translation is None else translation * units.length_scale
+    dr = dr if rotation is None else rotation * units.angle_scale
+    if grid is not None:
+        ws = accuracy.grid_workspace(model, grid, translation=dt, rotation=None if rotation is None else dr)
+    else:
+        ws = accuracy.sample_workspace(model, poses, translation=dt, rotation=dr, seed=seed)
+    amap = accuracy.accuracy_map(model, run.spec, run.covariance, ws.platform(model))
+    if not np.all(np.isfinite(amap.sigma_position)) or not np.all(np.isfinite(amap.sigma_orientation)):
+        raise HexcalError(f"{result_json}: the covariance gives non-finite uncertainties")
+    ls, a = units.length_scale, units.angle_scale
+    v = units.pose_from_si(amap.tool)
+    header = ["pose", "x", "y", "z", "rx", "ry", "rz", "sigma_x", "sigma_y", "sigma_z", "sigma_position",
+              "p95_position", "sigma_rx", "sigma_ry", "sigma_rz", "sigma_orientation", "p95_orientation"]
+    cols = [list(range(1, len(ws) + 1))] + [list(v[:, k]) for k in range(6)]
+    cols += [list(amap.sigma_xyz[:, k] / ls) for k in range(3)] + [list(amap.sigma_position / ls), list(amap.p95_position / ls)]
+    cols += [list(amap.sigma_rxyz[:, k] / a) for k in range(3)]
+    cols += [list(amap.sigma_orientation / a), list(amap.p95_orientation / a)]
+    comments = [f"hexcal accuracy-map of {model.name}: predicted tool pose uncertainty, {units.length} and "
+                f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); sigma_* along the world axes; "
+                "sigma_position = sqrt(trace) (RMS of the error magnitude); p95_* = 95% bound of the magnitude"]
+    fig = None
+    if plot is not None:
+        png, svg = figures.render(figures.accuracy_map(
+            amap.tool[:, :3, 3], amap.sigma_position, amap.sigma_orientation, units,
+            f"Predicted uncertainty of {model.name} ({len(ws)} poses)"))
+        fig = svg if plot.suffix.lower() == ".svg" else png
+    write_table(output, header, cols, comments)
+    if fig is not None:
+        write_bytes(plot, fig)
+    t = Table(title=f"Predicted uncertainty over {len(ws)} poses")
+    for col in ("", "RMS of 1 sigma", "median 95%", "worst 95%"):
+        t.add_column(col, justify="right")
+    for name, s, p, sc, unit in (("position", amap.sigma_position, amap.p95_position, ls, units.length),
+                                 ("orientation", amap.sigma_orientation, amap.p95_orientation, a, units.angle)):
+        t.add_row(name, f"{np.sqrt(np.mean(s ** 2)) / sc:.4g} {unit}", f"{np.median(p) / sc:.4g} {unit}",
+                  f"{p.max() / sc:.4g} {unit}")
+    console.print(t)
+    console.print(f"wrote {output}" + (f" and {plot}" if plot is not None else ""))
+
+
+COMMANDS = [accuracy_command, accuracy_map_command]

@@ -1,0 +1,66 @@
+"""``hexcal report DIR``: the calibration report of a ``hexcal calibrate`` output folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.table import Table
+
+from ..report import AccuracySpec, CalibrationRun, Report, build_report, write_report
+from .common import console, unit_options
+
+
+def spec_options(f):
+    """``--spec-position`` / ``--spec-orientation``: the optional accuracy requirement."""
+    f = click.option("--spec-orientation", type=float, default=None,
+                     help="Required orientation accuracy, model angle units (pass/fail in the summary).")(f)
+    f = click.option("--spec-position", type=float, default=None,
+                     help="Required position accuracy, model length units (pass/fail in the summary).")(f)
+    return f
+
+
+def accuracy_spec(units, position, orientation) -> AccuracySpec | None:
+    for name, v in (("--spec-position", position), ("--spec-orientation", orientation)):
+        if v is not None and not v > 0:
+            raise click.BadParameter("must be positive", param_hint=name)
+    if position is None and orientation is None:
+        return None
+    return AccuracySpec(None if position is None else position * units.length_scale,
+                        None if orientation is None else orientation * units.angle_scale)
+
+
+def make_report(run: CalibrationRun, folder: Path, position, orientation) -> Report:
+    """Build and write ``folder/report.html``, then print the terminal summary."""
+    with console.status("drawing the report..."):
+        report = build_report(run, accuracy_spec(run.units, position, orientation))
+    path = write_report(report, folder)
+    t = Table(title="Calibration report")
+    t.add_column("")
+    t.add_column("value", justify="right")
+    for name, value in report.facts:
+        t.add_row(name, str(value))
+    for check, value, limit, ok in report.checks:
+        t.add_row(check, f"{value} (limit {limit}) " + ("[green]pass[/green]" if ok else "[red]FAIL[/red]"))
+    console.print(t)
+    if report.passed is not None:
+        console.print("[bold green]PASS[/bold green]" if report.passed else "[bold red]FAIL[/bold red]",
+                      "against the accuracy spec")
+    console.print(f"wrote {path} and {len(report.figures)} figures in {folder / 'figures'}/")
+    return report
+
+
+@click.command("report")
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--measurements", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The measurement file of the fit [default: DIR/measurements.csv when present].")
+@spec_options
+@unit_options
+def report_command(folder, measurements, spec_position, spec_orientation, length_unit, angle_unit):
+    """Write DIR/report.html (self-contained, opens offline) and DIR/figures/*.png|svg for the
+    calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`)."""
+    run = CalibrationRun.from_folder(folder, measurements, length_unit, angle_unit)
+    make_report(run, folder, spec_position, spec_orientation)
+
+
+COMMANDS = [report_command]

@@ -1,0 +1,396 @@
+"""Accuracy analysis: linearised propagation against the identification Jacobian, quasi-Monte
+Carlo against brute force and against the linearisation (small and large tolerances), the
+sensitivity ranking against one-at-a-time perturbation, the accuracy map against the
+calibrator's predicted covariance, the tolerance file and the commands (including Ctrl-C)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hexcal import accuracy as acc
+from hexcal.cli import main
+from hexcal.errors import InputFileError
+from hexcal.frames import make_transform, position_orientation_errors
+from hexcal.identification import Calibrator
+from hexcal.io.model_file import write_model
+from hexcal.io.tables import read_table
+from hexcal.io.tolerance_file import read_tolerances
+from hexcal.io.units import Units
+from hexcal.jacobian import pose_jacobian
+from hexcal.kinematics import forward_kinematics, joint_lengths
+from hexcal.model import docking_simulator, precision_hexapod
+from hexcal.parameters import ParameterSpec
+from hexcal.simulation import simulate_campaign
+
+TOL_TOML = """
+[units]
+length = "mm"
+angle = "deg"
+[defaults]
+joints = 0.05
+offsets = 0.02
+frame_position = 0.1
+frame_angle = 0.01
+[parameters]
+"base3.z" = 0.2
+"leg*.offset" = { bounds = 0.05 }
+"""
+
+
+def realistic(spec, scale=1.0):
+    """Machining-class tolerances: 0.1 mm joints and offsets, 0.2 mm / 0.01 deg frames."""
+    sigma = np.array([(np.radians(0.01) if n.split(".")[1].startswith("r") else 2e-4)
+                      if n.startswith(("world_base", "platform_tool")) else 1e-4 for n in spec.names])
+    return acc.Tolerances(spec, sigma * scale, np.zeros(spec.size, bool))
+
+
+def general_model(rng):
+    """A docking simulator with non-identity frames and encoder readings (gains in the spec)."""
+    m = docking_simulator()
+    wb = make_transform(Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix(), [0.1, 0.2, 0.3])
+    pt = make_transform(Rotation.from_rotvec([0.2, 0.1, -0.3]).as_matrix(), [0.05, -0.1, 0.3])
+    m = m.replace(world_base=wb, platform_tool=pt, readings="encoder", leg_gains=np.full(6, 1e-3),
+                  leg_offsets=rng.normal(0, 0.01, 6))
+    return m
+
+
+def brute_force_errors(model, tol, ws, y):
+    """Error magnitudes (S, N) of machines ``y`` through spec.apply and forward_kinematics."""
+    P0 = ws.platform(model)
+    D0 = model.world_base @ P0 @ model.platform_tool
+    q = model.readings_for(joint_lengths(model, P0))
+    pe, oe = [], []
+    for row in y:
+        fk = forward_kinematics(tol.spec.apply(model, row), q, P0)
+        p, o = position_orientation_errors(D0, fk.poses)
+        pe.append(p)
+        oe.append(o)
+    return np.array(pe), np.array(oe)
+
+
+def test_linear_covariance_equals_pose_jacobian_propagation(rng):
+    model = general_model(rng)
+    spec = ParameterSpec.for_model(model)
+    assert "leg1.gain" in spec.names
+    tol = acc.Tolerances(spec, rng.uniform(0.5, 2.0, spec.size) * 1e-4, np.zeros(spec.size, bool))
+    ws = acc.sample_workspace(model, 300, seed=4)
+    Cp, Co, ok, colsq = acc._propagate(model, tol, ws)
+    assert ok.all()
+    P = ws.platform(model)
+    J = pose_jacobian(model, spec, P, model.readings_for(joint_lengths(model, P)))
+    C = J @ np.diag(tol.sigma**2) @ np.swapaxes(J, 1, 2)
+    np.testing.assert_allclose(Cp, C[:, :3, :3], rtol=0, atol=1e-12 * np.abs(C[:, :3, :3]).max())
+    np.testing.assert_allclose(Co, C[:, 3:, 3:], rtol=0, atol=1e-12 * np.abs(C[:, 3:, 3:]).max())
+    expected = np.stack([(J[:, :3] ** 2).sum(1).mean(0), (J[:, 3:] ** 2).sum(1).mean(0)], axis=1)
+    np.testing.assert_allclose(colsq, expected, rtol=1e-10, atol=1e-14)
+
+
+def test_box_poses_follow_the_scipy_xyz_convention_and_stay_in_stroke():
+    model = precision_hexapod()
+    ws = acc.sample_workspace(model, 500, seed=2)
+    assert len(ws) == 500
+    assert np.all(np.abs(ws.offsets[:, :3]) <= ws.translation) and np.all(np.abs(ws.offsets[:, 3:]) <= ws.rotation)
+    P = ws.platform(model)
+    R = Rotation.from_euler("xyz", ws.offsets[:, 3:]).as_matrix() @ model.home[:3, :3]
+    np.testing.assert_allclose(P[:, :3, :3], R, atol=1e-14)
+    L = joint_lengths(model, P)
+    assert np.all(L >= model.leg_min) and np.all(L <= model.leg_max)
+    again = acc.sample_workspace(model, 500, seed=2)
+    np.testing.assert_array_equal(again.offsets, ws.offsets)
+    grid = acc.grid_workspace(model, 5, rotation=0.01)
+    assert len(grid) <= 5**3 * 7 and np.all(joint_lengths(model, grid.platform(model)) <= model.leg_max)
+
+
+def test_batched_perturbation_equals_spec_apply(rng):
+    model = general_model(rng)
+    spec = ParameterSpec.for_model(model)
+    y = rng.normal(0, 1e-2, (4, spec.size))
+    arrays = acc.perturbed_arrays(model, spec, y)
+    for s in range(4):
+        m = spec.apply(model, y[s])
+        for key in ("world_base", "platform_tool", "base_joints", "platform_joints", "leg_offsets", "leg_gains"):
+            np.testing.assert_allclose(arrays[key][s], getattr(m, key), atol=1e-15, err_msg=key)
+
+
+def test_monte_carlo_equals_brute_force_forward_kinematics(rng):
+    model = general_model(rng)
+    spec = ParameterSpec.for_model(model)
+    sigma = rng.uniform(0.5, 2.0, spec.size) * 1e-3
+    sigma[spec.slices()["gains"]] = 1e-7  # m per count, of gains of 1e-3
+    tol = acc.Tolerances(spec, sigma, rng.random(spec.size) < 0.5)
+    ws = acc.sample_workspace(model, 20, seed=5)
+    n = 32
+    res = acc.monte_carlo(model, tol, ws, n, seed=9, chunk=7)
+    pe, oe = brute_force_errors(model, tol, ws, tol.sample(n, seed=9))
+    np.testing.assert_allclose(res.errors.position_rms, np.sqrt(np.mean(pe**2, axis=0)), rtol=1e-9)
+    np.testing.assert_allclose(res.errors.orientation_rms, np.sqrt(np.mean(oe**2, axis=0)), rtol=1e-9)
+    np.testing.assert_allclose(res.errors.position_p95, np.quantile(pe, 0.95, axis=0), rtol=1e-9)
+    assert res.n_failed == 0 and res.n_samples == n
+
+
+def test_sobol_samples_have_the_stated_distributions():
+    spec = ParameterSpec.for_model(docking_simulator())
+    sigma = np.full(spec.size, 2e-3)
+    sigma[:6] = 0.0
+    uniform = np.arange(spec.size) % 2 == 0
+    y = acc.Tolerances(spec, sigma, uniform).sample(4096, seed=1)
+    assert np.all(y[:, :6] == 0)
+    np.testing.assert_allclose(y[:, 6:].std(axis=0), 2e-3, rtol=0.02)
+    assert np.all(np.abs(y[:, uniform]) <= np.sqrt(3) * 2e-3 + 1e-15)
+    np.testing.assert_allclose(np.abs(y[:, uniform][:, 3:]).max(axis=0), np.sqrt(3) * 2e-3, rtol=0.01)
+
+
+@pytest.mark.parametrize("lam", [(1, 1, 1), (1, 0.3, 0.05), (1, 0.5, 0), (1, 0.02, 0.0), (2, 1, 0.2)])
+def test_norm_quantile_of_a_gaussian_error(lam):
+    rng = np.random.default_rng(3)
+    z = rng.standard_normal((2_000_000, 3)) * np.sqrt(lam)
+    Q = Rotation.random(random_state=4).as_matrix()
+    C = Q @ np.diag(lam) @ Q.T
+    exact = np.quantile(np.linalg.norm(z, axis=1), 0.95)
+    assert abs(acc.norm_quantile(C[None])[0] / exact - 1) < 0.01
+
+
+def test_pooled_quantile_of_a_mixture():
+    rng = np.random.default_rng(5)
+    C = np.array([np.diag(rng.uniform(0.1, 2.0, 3)) for _ in range(40)])
+    z = rng.standard_normal((40, 50_000, 3)) * np.sqrt(np.diagonal(C, axis1=1, axis2=2))[:, None, :]
+    exact = np.quantile(np.linalg.norm(z, axis=2), 0.95)
+    assert abs(acc._pooled_quantile(C) / exact - 1) < 0.01
+
+
+def test_linearised_and_monte_carlo_agree_for_small_tolerances():
+    model = docking_simulator()
+    spec = ParameterSpec.for_model(model)
+    ws = acc.sample_workspace(model, 64, seed=3)
+    tol = realistic(spec)
+    lin, mc = acc.linearised(model, tol, ws), acc.monte_carlo(model, tol, ws, 4096, seed=1)
+    for kind in ("position", "orientation"):
+        a, b = getattr(lin, kind), getattr(mc, kind)
+        assert abs(b.rms / a.rms - 1) < 0.01, kind
+        assert abs(b.p95 / a.p95 - 1) < 0.05, kind
+        assert abs(b.max / a.max - 1) < 0.05, kind
+    # per pose as well, and the worst pose lies towards the workspace edge, as the paper expects
+    np.testing.assert_allclose(mc.errors.position_rms, lin.errors.position_rms, rtol=0.05)
+    assert lin.position.worst_edge > 0.8 and mc.position.worst_edge > 0.8
+
+
+def test_linearisation_diverges_for_large_frame_tolerances():
+    """Frame angle errors move the tool by 2 sin(theta/2) |p|, not theta |p|: the linearisation
+    overestimates the position error more and more as the angle tolerances grow."""
+    model = docking_simulator()
+    spec = ParameterSpec.for_model(model)
+    ws = acc.sample_workspace(model, 32, seed=3)
+    angles = np.array([n.startswith(("world_base.r", "platform_tool.r")) for n in spec.names])
+    ratios = []
+    for s in (1e-3, 0.1, 0.3, 0.6):
+        tol = acc.Tolerances(spec, np.where(angles, s, 0.0), np.zeros(spec.size, bool))
+        lin, mc = acc.linearised(model, tol, ws), acc.monte_carlo(model, tol, ws, 2048, seed=1)
+        assert mc.n_failed == 0
+        ratios.append(mc.position.rms / lin.position.rms)
+    print("Monte Carlo / linearised RMS position error at 0.001, 0.1, 0.3, 0.6 rad:", np.round(ratios, 4))
+    assert abs(ratios[0] - 1) < 0.01 and abs(ratios[1] - 1) < 0.01  # agree up to 0.1 rad (6 deg)
+    assert ratios[3] < 0.95  # more than 5% apart at 0.6 rad
+    assert np.all(np.diff(ratios[1:]) < 0)
+
+
+def test_sensitivity_ranking_matches_one_at_a_time_perturbation():
+    model = precision_hexapod()
+    spec = ParameterSpec.for_model(model)
+    rng = np.random.default_rng(8)
+    sigma = 1e-5 * 10 ** rng.uniform(0, 1.5, spec.size)  # distinct tolerances, 10 um to 0.3 mm
+    sigma[[k for k, n in enumerate(spec.names) if ".r" in n]] *= 0.1  # rad
+    tol = acc.Tolerances(spec, sigma, np.zeros(spec.size, bool))
+    ws = acc.sample_workspace(model, 200, seed=6)
+    sens = acc.sensitivity(model, tol, ws)
+    # brute force: perturb each parameter alone by +/- sigma through the full kinematics
+    y = np.concatenate([np.diag(sigma), -np.diag(sigma)])
+    pe, oe = brute_force_errors(model, tol, ws, y)
+    msp = (pe**2).mean(axis=1).reshape(2, -1).mean(axis=0)
+    mso = (oe**2).mean(axis=1).reshape(2, -1).mean(axis=0)
+    np.testing.assert_allclose(sens.position_share, msp / msp.sum(), atol=2e-4)
+    np.testing.assert_allclose(sens.orientation_share, mso / mso.sum(), atol=2e-4)
+    brute_order = np.argsort(-msp)
+    np.testing.assert_array_equal(sens.order[:15], brute_order[:15])
+    assert abs(sum(p for p, _ in sens.group_shares(spec).values()) - 1) < 1e-12
+
+
+def test_accuracy_map_equals_the_calibrators_predicted_covariance():
+    nominal = docking_simulator()
+    camp = simulate_campaign(nominal, np.random.default_rng(2), n_poses=30, sigma_position=2e-5,
+                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8))
+    cal = Calibrator(sigma_position=2e-5, sigma_orientation=np.radians(0.005)).fit(nominal, camp.measurements)
+    ws = acc.sample_workspace(cal.model_, 50, seed=1)
+    P = ws.platform(cal.model_)
+    amap = acc.accuracy_map(cal.model_, cal.spec_, cal.covariance_, P)
+    q = cal.model_.readings_for(joint_lengths(cal.model_, P))
+    C = cal.predicted_covariance(q)
+    np.testing.assert_allclose(amap.sigma_position, np.sqrt(np.trace(C[:, :3, :3], axis1=1, axis2=2)), rtol=1e-6)
+    np.testing.assert_allclose(amap.sigma_orientation, np.sqrt(np.trace(C[:, 3:, 3:], axis1=1, axis2=2)), rtol=1e-6)
+    np.testing.assert_allclose((amap.sigma_xyz**2).sum(axis=1), amap.sigma_position**2, rtol=1e-10)
+    assert np.all(amap.p95_position > amap.sigma_position)  # 95% of a 3-D error is beyond its RMS
+    # accuracy against number of poses: all poses reproduce the calibrator's Cramer-Rao figure
+    Pm = forward_kinematics(cal.model_, camp.measurements.readings).platform
+    n, rp, ro = acc.accuracy_vs_poses(cal.model_, cal.spec_, Pm, 2e-5, np.radians(0.005), P, [8, 15, 30])
+    np.testing.assert_allclose(rp[-1], np.sqrt(np.mean(np.trace(C[:, :3, :3], axis1=1, axis2=2))), rtol=1e-3)
+    assert rp[0] > rp[1] > rp[2] and ro[0] > ro[1] > ro[2]
+
+
+# -- tolerance file -----------------------------------------------------------------------------
+
+
+def test_tolerance_file_groups_overrides_bounds_and_units(tmp_path):
+    path = tmp_path / "tol.toml"
+    path.write_text(TOL_TOML)
+    spec = ParameterSpec.for_model(docking_simulator())
+    tol = read_tolerances(path, spec, Units("m", "rad"))
+    by = dict(zip(spec.names, tol.sigma))
+    assert by["base1.x"] == pytest.approx(5e-5) and by["platform6.z"] == pytest.approx(5e-5)
+    assert by["base3.z"] == pytest.approx(2e-4)
+    assert by["leg2.offset"] == pytest.approx(5e-5 / np.sqrt(3)) and tol.uniform[spec.index("leg2.offset")]
+    assert by["world_base.y"] == pytest.approx(1e-4) and by["platform_tool.rz"] == pytest.approx(np.radians(0.01))
+    assert not tol.uniform[spec.index("base3.z")]
+    # without [units], the model's units apply
+    path.write_text("[defaults]\njoints = 0.1\n")
+    assert read_tolerances(path, spec, Units("mm", "deg")).sigma[spec.index("base2.y")] == pytest.approx(1e-4)
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[defaults]\njoint = 1\n", "defaults.joint"),
+    ("[parameters]\n\"bse1.x\" = 1\n", "parameters.bse1.x"),
+    ("[defaults]\njoints = -1\n", "defaults.joints"),
+    ("[defaults]\njoints = \"a\"\n", "defaults.joints"),
+    ("[parameters]\n\"base1.x\" = { bounds = [-1, 2] }\n", "parameters.base1.x.bounds"),
+    ("[parameters]\n\"base1.x\" = { width = 1 }\n", "parameters.base1.x"),
+    ("[units]\nlength = \"km\"\n[defaults]\njoints = 1\n", "units.length"),
+    ("[tolerance]\njoints = 1\n", "tolerance"),
+])
+def test_tolerance_file_errors_name_file_and_key(tmp_path, text, key):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(InputFileError) as info:
+        read_tolerances(path, ParameterSpec.for_model(docking_simulator()), Units())
+    assert str(path) in str(info.value) and key in str(info.value)
+
+
+def test_tolerance_file_that_is_all_zero_or_not_toml(tmp_path):
+    spec = ParameterSpec.for_model(docking_simulator())
+    for text in ("[defaults]\njoints = 0\n", "joints = = 1"):
+        path = tmp_path / "t.toml"
+        path.write_text(text)
+        with pytest.raises(InputFileError, match="t.toml"):
+            read_tolerances(path, spec, Units())
+
+
+# -- commands -----------------------------------------------------------------------------------
+
+
+def run(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return info.value.code, out.out, out.err
+
+
+@pytest.fixture
+def model_files(tmp_path):
+    model = tmp_path / "model.toml"
+    write_model(model, docking_simulator(), Units("mm", "deg", "xyz"))
+    tol = tmp_path / "tol.toml"
+    tol.write_text(TOL_TOML)
+    return model, tol
+
+
+def test_accuracy_command_writes_the_library_figures(model_files, tmp_path, capsys):
+    model, tol = model_files
+    out = tmp_path / "acc"
+    code, text, err = run(["accuracy", model, "--tolerances", tol, "--method", "both", "--samples", "256",
+                           "--poses", "40", "--out", out], capsys)
+    assert code == 0, err
+    assert "Sensitivity" in text and "world_base.rx" in text
+    doc = json.loads((out / "accuracy.json").read_text())
+    m = docking_simulator()
+    spec = ParameterSpec.for_model(m)
+    t = read_tolerances(tol, spec, Units("mm", "deg"))
+    ws = acc.sample_workspace(m, 40, seed=0)
+    lin = acc.linearised(m, t, ws)
+    assert doc["results"][0]["method"] == "linear"
+    assert doc["results"][0]["position"]["rms"] == pytest.approx(lin.position.rms * 1e3, rel=1e-12)
+    assert doc["results"][1]["samples"] == 256
+    table = read_table(out / "accuracy.csv")
+    np.testing.assert_allclose(table.numbers(["linear_position_rms"])[:, 0], lin.errors.position_rms * 1e3, rtol=1e-12)
+    assert table.has("mc_position_p95") and len(table.rows) == 40
+    sens = read_table(out / "sensitivity.csv")
+    assert sens.strings("parameter")[0] in ("world_base.rx", "world_base.ry")
+    assert (out / "accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # outputs are not clobbered without --force
+    code, _, err = run(["accuracy", model, "--tolerances", tol, "--out", out], capsys)
+    assert code == 1 and "--force" in err
+
+
+def test_accuracy_command_bad_tolerances_is_one_line(model_files, tmp_path, capsys):
+    model, _ = model_files
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[defaults]\nframes = 1\n")
+    code, _, err = run(["accuracy", model, "--tolerances", bad], capsys)
+    assert code == 1 and err.count("\n") == 1 and "defaults.frames" in err and "bad.toml" in err
+
+
+def test_accuracy_map_command(tmp_path, capsys):
+    nominal = docking_simulator()
+    u = Units("mm", "deg", "xyz")
+    model = tmp_path / "nominal.toml"
+    write_model(model, nominal, u)
+    camp = simulate_campaign(nominal, np.random.default_rng(3), n_poses=25, sigma_position=2e-5,
+                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8))
+    from hexcal.io.measurement_file import write_measurements
+
+    meas = tmp_path / "measurements.csv"
+    write_measurements(meas, camp.measurements, u)
+    d = tmp_path / "cal"
+    code, _, err = run(["calibrate", model, meas, "--out", d, "--sigma-position", "0.02",
+                        "--sigma-orientation", "0.005"], capsys)
+    assert code == 0, err
+    out = tmp_path / "map.csv"
+    code, text, err = run(["accuracy-map", d, "-o", out, "--poses", "60", "--plot", tmp_path / "map.png",
+                           "--translation", "200", "--rotation", "5"], capsys)
+    assert code == 0, err
+    table = read_table(out)
+    assert len(table.rows) == 60
+    cal = Calibrator(sigma_position=2e-5, sigma_orientation=np.radians(0.005)).fit(nominal, camp.measurements)
+    ws = acc.sample_workspace(cal.model_, 60, translation=0.2, rotation=np.radians(5), seed=0)
+    amap = acc.accuracy_map(cal.model_, cal.spec_, cal.covariance_, ws.platform(cal.model_))
+    np.testing.assert_allclose(table.numbers(["sigma_position"])[:, 0], amap.sigma_position * 1e3, rtol=1e-6)
+    np.testing.assert_allclose(table.numbers(["p95_orientation"])[:, 0], np.degrees(amap.p95_orientation), rtol=1e-6)
+    assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
+    code, _, err = run(["accuracy-map", tmp_path / "nowhere", "-o", out], capsys)
+    assert code == 1 and err.count("\n") == 1 and "nowhere" in err
+
+
+def test_ctrl_c_during_monte_carlo_leaves_no_output(model_files, tmp_path):
+    model, tol = model_files
+    out = tmp_path / "acc"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from hexcal.cli import main; main()", "accuracy", str(model), "--tolerances", str(tol), "--method",
+         "monte-carlo", "--samples", "2000000", "--poses", "100", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "COLUMNS": "120", "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.monotonic() + 60
+    line = ""
+    while "Monte Carlo:" not in line and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line and proc.poll() is not None:
+            break
+    assert "Monte Carlo:" in line, proc.stderr.read()
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert not out.exists() or list(out.iterdir()) == []  # no partial file, not even a temporary one
