@@ -250,3 +250,29 @@ def test_simulate_with_given_truth_and_actuator_sets(campaigns, capsys, tmp_path
 
     T = forward_kinematics(truth, b.numbers(LEG_COLUMNS) * 1e-3).poses
     assert np.allclose(T[:, :3, 3] * 1e3, b.numbers(["x", "y", "z"]), atol=1e-9)
+
+
+def test_outputs_are_byte_identical_across_runs(campaigns, capsys, tmp_path):
+    d = campaigns["mm"]
+    for k in ("a", "b"):
+        code, _, err = run(["calibrate", d / "nominal.toml", d / "measurements.csv", "--out", tmp_path / k], capsys)
+        assert code == 0, err
+    for name in ("calibrated.toml", "result.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def test_internal_error_gives_exit_3_a_hint_and_a_log(campaigns, capsys, tmp_path, monkeypatch):
+    import hexcal.identification
+
+    def boom(self, *a, **k):
+        raise RuntimeError("planted failure")
+
+    monkeypatch.setattr(hexcal.identification.Calibrator, "fit", boom)
+    monkeypatch.chdir(tmp_path)
+    d = campaigns["si"]
+    code, _, err = run(["calibrate", d / "nominal.toml", d / "measurements.csv", "--out", tmp_path / "o"], capsys)
+    assert code == 3
+    assert "internal error" in err and "please report it" in err and "Traceback" not in err
+    logs = list(tmp_path.glob("hexcal-crash-*.log"))
+    assert len(logs) == 1 and "planted failure" in logs[0].read_text() and "Traceback" in logs[0].read_text()
+    assert not (tmp_path / "o").exists()
