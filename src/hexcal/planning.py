@@ -427,6 +427,11 @@ class Plan:
         Of the planned poses together with the existing ones.
     accuracy : Accuracy
         Predicted accuracy over the workspace (the candidate pool).
+    random_indices : Observability
+        Median, over 5 seeded draws, of the indices of ``n`` random feasible candidates (with the
+        existing poses): the baseline the plan improves on.
+    random_accuracy : Accuracy
+        The same baseline's predicted accuracy (medians).
     curve : ndarray (n, 5)
         Per prefix of k poses: ``k``, RMS position (m), RMS orientation (rad) of the plan, and of
         random feasible sets of the same size (median of 5 draws); NaN where not identifiable.
@@ -443,6 +448,8 @@ class Plan:
     criterion: str
     indices: Observability
     accuracy: Accuracy
+    random_indices: Observability
+    random_accuracy: Accuracy
     curve: np.ndarray
     pool: CandidatePool
     info: InformationModel
@@ -485,17 +492,28 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     Xall = Xp if fixed is None else np.concatenate([fixed, Xp])
     F = info.information(Xall)
     tool, readings = commanded(model, chosen)
-    curve = _curve(info, X, Xp, fixed, test, seed)
-    return Plan(chosen, tool, readings, criterion, info.indices(Xall), info.accuracy(F, test), curve, pool, info,
-                sel["greedy_loss"], sel["loss"], sel["exchanges"])
+    draws = _random_draws(len(X), n, seed)
+    rand_sets = [X[d] if fixed is None else np.concatenate([fixed, X[d]]) for d in draws]
+    rand_ind = [info.indices(R) for R in rand_sets]
+    rand_acc = [info.accuracy(info.information(R), test) for R in rand_sets]
+    median = lambda cls, items: cls(*np.median([list(vars(x).values()) for x in items], axis=0))  # noqa: E731
+    random_indices = median(Observability, rand_ind)
+    random_indices = Observability(len(Xall), int(random_indices.rank), *list(vars(random_indices).values())[2:])
+    curve = _curve(info, X, Xp, fixed, test, draws)
+    return Plan(chosen, tool, readings, criterion, info.indices(Xall), info.accuracy(F, test), random_indices,
+                median(Accuracy, rand_acc), curve, pool, info, sel["greedy_loss"], sel["loss"], sel["exchanges"])
 
 
-def _curve(info, X, Xp, fixed, test, seed, draws: int = 5) -> np.ndarray:
+def _random_draws(size: int, n: int, seed: int, draws: int = 5) -> list[np.ndarray]:
+    """Seeded random sets of ``n`` distinct candidate indices (the random-feasible baseline)."""
+    rng = np.random.default_rng([seed, 1])
+    return [rng.permutation(size)[:n] for _ in range(draws)]
+
+
+def _curve(info, X, Xp, fixed, test, perms) -> np.ndarray:
     """Predicted RMS accuracy of each prefix of the plan, and of random feasible sets of that size."""
     r = X.shape[-1]
     F0 = np.zeros((r, r)) if fixed is None else info.information(fixed)
-    rng = np.random.default_rng([seed, 1])
-    perms = [rng.permutation(len(X))[: len(Xp)] for _ in range(draws)]
     Mp = np.einsum("tir,tis->rs", test[:, :3], test[:, :3]) / len(test)
     Mo = np.einsum("tir,tis->rs", test[:, 3:], test[:, 3:]) / len(test)
 
@@ -504,7 +522,11 @@ def _curve(info, X, Xp, fixed, test, seed, draws: int = 5) -> np.ndarray:
         return (np.nan, np.nan) if Finv is None else (np.sqrt(np.sum(Finv * Mp)), np.sqrt(np.sum(Finv * Mo)))
 
     rows = []
+    m = 0 if fixed is None else len(fixed)
     for k in range(1, len(Xp) + 1):
+        if 6 * (k + m) < r:
+            rows.append([k, np.nan, np.nan, np.nan, np.nan])
+            continue
         planned = rms(F0 + info.information(Xp[:k]))
         rand = np.array([rms(F0 + info.information(X[p[:k]])) for p in perms])
         rows.append([k, *planned, *np.median(rand, axis=0)])

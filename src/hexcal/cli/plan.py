@@ -1,0 +1,182 @@
+"""``hexcal plan``: choose the measurement poses that give the best calibration, safely reachable."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import click
+import numpy as np
+from rich.table import Table
+
+from ..errors import HexcalError
+from ..io.atomic import write_bytes
+from ..io.measurement_file import read_legs
+from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, write_table
+from ..io.workspace_file import read_limits
+from ..kinematics import forward_kinematics
+from ..planning import CRITERIA, Plan, plan_poses
+from .common import (
+    DEFAULT_SIGMA_ORIENTATION,
+    DEFAULT_SIGMA_POSITION,
+    check_output_file,
+    console,
+    data_units,
+    fmt_angle,
+    fmt_length,
+    load_model,
+    model_argument,
+    unit_options,
+)
+
+
+def _existing_poses(model, path: Path, units) -> np.ndarray:
+    """Platform poses ``T_A^B`` of already measured leg readings (nominal forward kinematics)."""
+    q, ids = read_legs(path, units, model.readings)
+    fk = forward_kinematics(model, q)
+    if not fk.all_converged:
+        bad = [ids[i] for i in np.flatnonzero(~fk.converged)]
+        raise HexcalError(f"{path}: forward kinematics of the nominal model did not converge for pose ids {', '.join(bad[:10])}")
+    return fk.platform
+
+
+def _write_plan(path: Path, plan: Plan, units, readings: str, comments: list[str]) -> list[str]:
+    width = len(str(len(plan.poses)))
+    ids = [f"P{i + 1:0{width}d}" for i in range(len(plan.poses))]
+    v = units.pose_from_si(plan.tool_poses)
+    q = plan.readings / (units.length_scale if readings == "length" else 1.0)
+    write_table(path, ("id",) + POSE_COLUMNS + LEG_COLUMNS, [ids] + [v[:, k] for k in range(6)] + [q[:, k] for k in range(6)],
+                comments)
+    return ids
+
+
+def _plot(path: Path, plan: Plan, units, n_existing: int) -> None:
+    """Predicted RMS accuracy against the number of poses, planned vs random feasible (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    c = plan.curve
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    for ax, col, scale, label in ((axes[0], 1, units.length_scale, f"RMS position error [{units.length}]"),
+                                  (axes[1], 2, units.angle_scale, f"RMS orientation error [{units.angle}]")):
+        ax.plot(c[:, 0], c[:, col] / scale, "o-", ms=3, label=f"planned ({plan.criterion})")
+        ax.plot(c[:, 0], c[:, col + 2] / scale, "s--", ms=3, label="random feasible (median of 5)")
+        ax.set_yscale("log")
+        ax.set_xlabel("planned poses" + (f" (after {n_existing} measured)" if n_existing else ""))
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle("Predicted held-out accuracy over the workspace")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes(path, buf.getvalue())
+
+
+def _print(plan: Plan, units, n_existing: int) -> None:
+    pool = plan.pool
+    console.print(
+        f"workspace box: +/-{fmt_length(pool.translation, units)}, +/-{fmt_angle(pool.rotation, units)} around home; "
+        f"{pool.feasibility.summary()}; {len(pool)} used as candidates"
+    )
+    t = Table(title=f"Planned {len(plan.poses)} poses" + (f" + {n_existing} measured" if n_existing else "")
+              + f" (criterion {plan.criterion}, {plan.exchanges} exchange excursions)")
+    for col in ("", "planned", "random feasible (median of 5)", "better is"):
+        t.add_column(col, justify="right")
+    p, r = plan.indices, plan.random_indices
+    for name, key, better in (("O1 (D-optimality)", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"),
+                              ("condition number", "condition", "smaller"), ("E: min singular value", "e", "larger"),
+                              ("O4: noise amplification", "o4", "larger"), ("A: mean variance", "a", "smaller")):
+        t.add_row(name, f"{getattr(p, key):.4g}", f"{getattr(r, key):.4g}", better)
+    a, b = plan.accuracy, plan.random_accuracy
+    for name, key, fmt in (("RMS position error", "rms_position", fmt_length), ("max position error", "max_position", fmt_length),
+                           ("RMS orientation error", "rms_orientation", fmt_angle),
+                           ("max orientation error", "max_orientation", fmt_angle)):
+        t.add_row(f"predicted {name}", fmt(getattr(a, key), units), fmt(getattr(b, key), units), "smaller")
+    console.print(t)
+
+
+@click.command("plan")
+@model_argument
+@click.option("--poses", "n_poses", required=True, type=click.IntRange(1, 100_000), help="Number of poses to plan.")
+@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Plan file (CSV); the plot is written next to it with the suffix .png.")
+@click.option("--translation", type=float, default=None,
+              help="Workspace half-range of translations, model length units [default: the stroke box].")
+@click.option("--rotation", type=float, default=None,
+              help="Workspace half-range of rotations, model angle units [default: the stroke box].")
+@click.option("--criterion", type=click.Choice(CRITERIA), default="accuracy", show_default=True,
+              help="accuracy: predicted workspace accuracy (I-optimal); D, A, E: optimal design criteria.")
+@click.option("--candidates", type=click.IntRange(1, 1_000_000), default=5000, show_default=True,
+              help="Feasible candidate poses to choose from.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the Sobol sample and the random baseline.")
+@click.option("--existing", "existing_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Poses already measured (a measurement or leg file, columns l1..l6): plan poses to add to them.")
+@click.option("--sigma-position", type=float, default=None,
+              help="Std. dev. of measured positions, model length units [default: 10 um].")
+@click.option("--sigma-orientation", type=float, default=None,
+              help="Std. dev. of measured orientations, model angle units [default: 0.01 deg].")
+@click.option("--force", is_flag=True, help="Overwrite an existing plan and plot.")
+@unit_options
+def plan_command(model_path, n_poses, out, translation, rotation, criterion, candidates, seed, existing_path,
+                 sigma_position, sigma_orientation, force, length_unit, angle_unit):
+    """Plan N measurement poses for MODEL.toml and write them to PLAN.csv.
+
+    Columns: id, x y z rx ry rz (commanded pose of {D} in {W}) and l1..l6 (commanded leg readings),
+    in the model's units and Euler sequence. Candidates are cut by the strokes and the optional
+    [limits] table of the model file (see docs/planning.md). Also prints the observability indices
+    and the predicted accuracy, and writes PLAN.png (predicted accuracy against number of poses).
+    """
+    mf = load_model(model_path)
+    units = mf.units
+    limits = read_limits(mf, model_path)
+    plot_path = out.with_suffix(".png")
+    inputs = [model_path] + ([existing_path] if existing_path else [])
+    for path in (out, plot_path):
+        check_output_file(path, inputs)
+        if path.exists() and not force:
+            raise HexcalError(f"{path}: already exists; use --force to overwrite, or choose another -o")
+    if out.suffix.lower() == ".png":
+        raise click.BadParameter("the plan is a CSV file; the plot gets the .png name", param_hint="--out")
+    sp = DEFAULT_SIGMA_POSITION if sigma_position is None else sigma_position * units.length_scale
+    so = DEFAULT_SIGMA_ORIENTATION if sigma_orientation is None else sigma_orientation * units.angle_scale
+    for name, v in (("--sigma-position", sp), ("--sigma-orientation", so)):
+        if not v > 0:
+            raise click.BadParameter("must be positive", param_hint=name)
+    for name, v in (("--translation", translation), ("--rotation", rotation)):
+        if v is not None and not v >= 0:
+            raise click.BadParameter("must be a non-negative half-range", param_hint=name)
+    existing = None
+    if existing_path is not None:
+        existing = _existing_poses(mf.model, existing_path, data_units(mf, length_unit, angle_unit))
+    with console.status("planning..."):
+        plan = plan_poses(
+            mf.model, n_poses, limits=limits,
+            translation=None if translation is None else translation * units.length_scale,
+            rotation=None if rotation is None else rotation * units.angle_scale,
+            criterion=criterion, candidates=candidates, seed=seed, existing=existing,
+            sigma_position=sp, sigma_orientation=so,
+        )
+    n_existing = 0 if existing is None else len(existing)
+    a = plan.accuracy
+    comments = [
+        f"planned by hexcal plan: {n_poses} poses, criterion {criterion}, seed {seed}, {candidates} candidates"
+        + (f", added to {n_existing} measured poses in {existing_path.name}" if n_existing else ""),
+        f"workspace box +/-{_box(plan, units)}; sigma {fmt_length(sp, units)}, {fmt_angle(so, units)}",
+        f"predicted RMS error over the workspace: {fmt_length(a.rms_position, units)}, {fmt_angle(a.rms_orientation, units)}",
+        f"units {units.length}/{units.angle}/{units.euler}; x y z rx ry rz: commanded pose of {{D}} in {{W}}; "
+        "l1..l6: commanded leg readings",
+    ]
+    _write_plan(out, plan, units, mf.model.readings, comments)
+    _plot(plot_path, plan, units, n_existing)
+    _print(plan, units, n_existing)
+    console.print(f"wrote {out} and {plot_path}")
+
+
+def _box(plan: Plan, units) -> str:
+    return f"{fmt_length(plan.pool.translation, units)}, +/-{fmt_angle(plan.pool.rotation, units)}"
+
+
+COMMANDS = [plan_command]
