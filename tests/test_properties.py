@@ -19,7 +19,7 @@ from hexcal.measurements import PoseMeasurements
 from hexcal.model import Hexapod
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-EULER = ["xyz", "zyx", "xzy", "yxz", "XYZ", "ZYX", "ZXZ", "xyx"]
+EULER = ["xyz", "zyx", "xzy", "yxz", "XYZ", "ZYX", "YZX", "zxy"]  # Tait-Bryan: no gimbal lock at identity
 finite = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False, allow_infinity=False)
 units_st = st.builds(Units, st.sampled_from(["m", "mm", "um"]), st.sampled_from(["rad", "deg"]), st.sampled_from(EULER))
 
@@ -123,6 +123,20 @@ def test_corrupted_measurement_files_give_one_line_errors(c, tmp_path, capsys):
     assert info.value.code == 1, err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and "internal error" not in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("seq", ["xyx", "ZYZ"])
+def test_proper_euler_sequences_round_trip_to_their_gimbal_lock_threshold(seq, tmp_path):
+    """Proper Euler sequences are degenerate at a zero middle angle; scipy then fixes the third angle
+    to zero, which costs up to its 1e-7 rad detection threshold (documented in conventions.md)."""
+    from hexcal.model import docking_simulator
+
+    m = docking_simulator().replace(world_base=transform_from_vector([0, 0, 0, 0, 0, 1e-9]),
+                                    platform_tool=transform_from_vector([0, 0, 0, 0.3, 0.2, 0.1]))
+    write_model(tmp_path / "m.toml", m, Units("m", "rad", seq))
+    back = read_model(tmp_path / "m.toml").model
+    assert np.allclose(back.world_base, m.world_base, atol=1e-7)
+    assert np.allclose(back.platform_tool, m.platform_tool, atol=1e-12)
 
 
 @pytest.mark.parametrize("transform", ["bom", "crlf", "bom+crlf"])

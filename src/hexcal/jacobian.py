@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from .frames import pose_error
-from .kinematics import forward_kinematics
+from .kinematics import forward_kinematics, lu6, lu6_solve
 from .model import Hexapod
 from .parameters import ParameterSpec
 
@@ -28,35 +28,16 @@ __all__ = ["pose_jacobian", "leg_to_tool", "finite_difference_jacobian"]
 
 
 @numba.njit(cache=True, nogil=True)
-def _invert6(M, out):
-    """Inverse of a 6x6 matrix by Gauss-Jordan elimination with partial pivoting (M is overwritten).
-    Returns False for a (near-)singular matrix: a pivot below 1e-14 of the largest entry."""
-    scale = 0.0
-    for i in range(6):
-        for j in range(6):
-            out[i, j] = 1.0 if i == j else 0.0
-            scale = max(scale, abs(M[i, j]))
-    for k in range(6):
-        p = k
-        for i in range(k + 1, 6):
-            if abs(M[i, k]) > abs(M[p, k]):
-                p = i
-        if abs(M[p, k]) <= 1e-14 * scale:
-            return False
-        for j in range(6):
-            M[k, j], M[p, j] = M[p, j], M[k, j]
-            out[k, j], out[p, j] = out[p, j], out[k, j]
-        d = M[k, k]
-        for j in range(6):
-            M[k, j] /= d
-            out[k, j] /= d
+def _invert6(M, out, perm, e, col):
+    """Inverse of a 6x6 matrix (``M`` is overwritten by its LU factors); False when singular."""
+    if not lu6(M, perm):
+        return False
+    for j in range(6):
+        e[:] = 0.0
+        e[j] = 1.0
+        lu6_solve(M, perm, e, col)
         for i in range(6):
-            if i != k:
-                f = M[i, k]
-                if f != 0.0:
-                    for j in range(6):
-                        M[i, j] -= f * M[k, j]
-                        out[i, j] -= f * out[k, j]
+            out[i, j] = col[i]
     return True
 
 
@@ -68,7 +49,7 @@ def _skew_into(v0, v1, v2, S):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, G, u, uR, adU):
+def _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, perm, e, col, G, u, uR, adU):
     """One pose of :func:`_pose_blocks`, with ``T_D^A = [RV, pV]`` and ``SV = [pV]x``; ``M``, ``Minv``, ``C`` (6, 6) and ``S``
     (3, 3) are scratch space."""
     for i in range(6):
@@ -85,7 +66,7 @@ def _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, G, u, uR, adU):
         M[i, 3] = ra1 * u2 - ra2 * u1
         M[i, 4] = ra2 * u0 - ra0 * u2
         M[i, 5] = ra0 * u1 - ra1 * u0
-    if not _invert6(M, Minv):
+    if not _invert6(M, Minv, perm, e, col):
         G[:, :] = np.nan
         adU[:, :] = np.nan
         return
@@ -123,12 +104,15 @@ def _pose_blocks(base, plat, T, V, G_out, u_out, uR_out, adU_out):
         Minv = np.empty((6, 6))
         C = np.empty((6, 6))
         S = np.empty((3, 3))
+        perm = np.empty(6, dtype=np.int64)
+        e = np.empty(6)
+        col = np.empty(6)
         R = np.empty((3, 3))
         t = np.empty(3)
         for p in range(b * block, min(n, (b + 1) * block)):
             R[:, :] = T[p, :3, :3]
             t[:] = T[p, :3, 3]
-            _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, G_out[p], u_out[p], uR_out[p], adU_out[p])
+            _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, perm, e, col, G_out[p], u_out[p], uR_out[p], adU_out[p])
 
 
 def leg_to_tool(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -100,13 +100,13 @@ class FKResult:
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
-def _solve6(M, rhs, out):
-    """Solve the 6x6 system M x = rhs by LU with partial pivoting (M, rhs overwritten).
-
-    Returns False when a pivot is below 1e-14 of the largest entry: a (near-)singular pose.
-    """
+def lu6(M, perm):
+    """LU factorisation of a 6x6 matrix with partial pivoting, in place (``perm`` receives the row
+    order). Returns False when a pivot is below 1e-14 of the largest entry: a (near-)singular
+    matrix, i.e. a singular pose for the kinematic Jacobian."""
     scale = 0.0
     for i in range(6):
+        perm[i] = i
         for j in range(6):
             scale = max(scale, abs(M[i, j]))
     if scale == 0.0:
@@ -121,22 +121,32 @@ def _solve6(M, rhs, out):
         if p != k:
             for j in range(6):
                 M[k, j], M[p, j] = M[p, j], M[k, j]
-            rhs[k], rhs[p] = rhs[p], rhs[k]
+            perm[k], perm[p] = perm[p], perm[k]
         for i in range(k + 1, 6):
             f = M[i, k] / M[k, k]
-            for j in range(k, 6):
+            M[i, k] = f
+            for j in range(k + 1, 6):
                 M[i, j] -= f * M[k, j]
-            rhs[i] -= f * rhs[k]
-    for k in range(5, -1, -1):
-        s = rhs[k]
-        for j in range(k + 1, 6):
-            s -= M[k, j] * out[j]
-        out[k] = s / M[k, k]
     return True
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
-def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx):
+def lu6_solve(LU, perm, rhs, out):
+    """Solve ``M x = rhs`` (6,) from the factors of :func:`lu6`; ``out`` receives x."""
+    for i in range(6):
+        s = rhs[perm[i]]
+        for j in range(i):
+            s -= LU[i, j] * out[j]
+        out[i] = s
+    for i in range(5, -1, -1):
+        s = out[i]
+        for j in range(i + 1, 6):
+            s -= LU[i, j] * out[j]
+        out[i] = s / LU[i, i]
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx, perm):
     """Newton iterations for one pose; ``R`` (3, 3) and ``t`` (3,) are updated in place.
 
     Returns (converged, iterations, largest leg residual).
@@ -163,8 +173,9 @@ def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx):
             worst = max(worst, abs(f[i]))
         if not np.isfinite(worst) or worst > 1e6:
             return False, it, worst
-        if not _solve6(M, f, dx):
+        if not lu6(M, perm):
             return False, it, worst
+        lu6_solve(M, perm, f, dx)
         t[0] += dx[0]
         t[1] += dx[1]
         t[2] += dx[2]
@@ -203,13 +214,14 @@ def _fk_kernel(base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv,
         M = np.empty((6, 6))
         f = np.empty(6)
         dx = np.empty(6)
+        perm = np.empty(6, dtype=np.int64)
         R = np.empty((3, 3))
         t = np.empty(3)
         for p in range(b * block, min(n, (b + 1) * block)):
             p0 = p if T0.shape[0] > 1 else 0
             R[:, :] = T0[p0, :3, :3]
             t[:] = T0[p0, :3, 3]
-            ok, it, worst = _fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx)
+            ok, it, worst = _fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx, perm)
             conv[p] = ok
             iters[p] = it
             resid[p] = worst
