@@ -47,7 +47,7 @@ from scipy.stats import qmc
 from .errors import HexcalError
 from .frames import make_transform, twist_transform
 from .jacobian import pose_jacobian
-from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, _solve6, joint_lengths
+from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, joint_lengths, lu6, lu6_solve
 from .model import Hexapod
 from .parameters import ParameterSpec
 
@@ -395,10 +395,10 @@ def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace
 
 @numba.njit(cache=True, nogil=True)
 def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh, th, off,
-                   w, v, Cp, Co, colsq):
+                   w, v, perm, Cp, Co, colsq):
     """Pose error covariance blocks of one box pose; returns False when unreachable or singular.
 
-    ``w`` (8, 6, 6) and ``v`` (12, 6) are scratch space; ``colsq`` (60, 2) receives each Jacobian
+    ``w`` (8, 6, 6), ``v`` (12, 6) and ``perm`` (6,) are scratch space; ``colsq`` (60, 2) receives each Jacobian
     column's squared position and orientation norms (columns in
     :class:`~hexcal.parameters.ParameterSpec` order).
     """
@@ -434,12 +434,13 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
         for k in range(3):
             uR[i, k] = u[i, 0] * R[0, k] + u[i, 1] * R[1, k] + u[i, 2] * R[2, k]
     # M^-1 column by column (mixed twist of {A} in {B} per unit leg change: the paper's J_p)
+    M[:, :] = Ms
+    if not lu6(M, perm):
+        return False
     for j in range(6):
-        M[:, :] = Ms
         rhs[:] = 0.0
         rhs[j] = 1.0
-        if not _solve6(M, rhs, x):
-            return False
+        lu6_solve(M, perm, rhs, x)
         for r in range(6):
             Minv[r, j] = x[r]
     # B = blockdiag(R^T, R^T) M^-1, then G = Ad(V^-1) B: body twist of {D} per unit leg change
@@ -528,10 +529,11 @@ def _propagate_kernel(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, ga
     for b in numba.prange(nb):
         w = np.zeros((8, 6, 6))
         v = np.zeros((12, 6))
+        perm = np.empty(6, dtype=np.int64)
         colsq = np.zeros((60, 2))
         for p in range(b * block, min(n, (b + 1) * block)):
             good = _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax,
-                                  Rh, th, offs[p], w, v, Cp[p], Co[p], colsq)
+                                  Rh, th, offs[p], w, v, perm, Cp[p], Co[p], colsq)
             ok[p] = good
             if good:
                 sens[b] += colsq
@@ -667,6 +669,7 @@ def _mc_kernel(Wr, Wt, Vr, Vt, base, plat, offsets, gains, readings, P0, D0t, D0
         M = np.empty((6, 6))
         f = np.empty(6)
         dx = np.empty(6)
+        perm = np.empty(6, dtype=np.int64)
         R = np.empty((3, 3))
         t = np.empty(3)
         lengths = np.empty(6)
@@ -675,7 +678,7 @@ def _mc_kernel(Wr, Wt, Vr, Vt, base, plat, offsets, gains, readings, P0, D0t, D0
                 lengths[i] = gains[s, i] * readings[k, i] + offsets[s, i]
             R[:, :] = P0[k, :3, :3]
             t[:] = P0[k, :3, 3]
-            ok, it, worst = _fk_one(base[s], plat[s], lengths, R, t, tol, max_iter, M, f, dx)
+            ok, it, worst = _fk_one(base[s], plat[s], lengths, R, t, tol, max_iter, M, f, dx, perm)
             if not ok:
                 perr[s, k] = np.nan
                 oerr[s, k] = np.nan

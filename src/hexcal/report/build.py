@@ -47,16 +47,22 @@ class Report:
 
 
 def _outliers(run: CalibrationRun) -> set:
-    """Ids flagged by the fit, or (when the document has none) poses whose after-calibration
-    residual, normalised by the stated sigmas, fails a chi-square(6) test at :data:`OUTLIER_LEVEL`."""
+    """Ids flagged by the fit when the document lists them; otherwise poses whose normalised
+    after-calibration residual ``r^2 = (p / sigma_p)^2 + (o / sigma_o)^2`` exceeds the chi-square(6)
+    bound at :data:`OUTLIER_LEVEL`, with the sigmas inflated by the robust residual scale
+    ``median(r^2) / median(chi2(6))`` when that is above 1 (least squares spreads a blunder over
+    every pose, so the stated sigmas alone would flag them all)."""
     doc = run.document
     if doc.get("outliers"):
         return {o["id"] if isinstance(o, dict) else str(o) for o in doc["outliers"]}
-    u = run.units
     sp, so = doc["sigma"]["position"], doc["sigma"]["orientation"]
-    limit = stats.chi2.ppf(1.0 - OUTLIER_LEVEL, 6)
-    return {r["id"] for r in doc["residuals"]["after"]["per_pose"]
-            if (r["position"] / sp) ** 2 + (r["orientation"] / so) ** 2 > limit} if sp > 0 and so > 0 and u else set()
+    per_pose = doc["residuals"]["after"]["per_pose"]
+    if not (sp > 0 and so > 0) or not per_pose:
+        return set()
+    r2 = np.array([(r["position"] / sp) ** 2 + (r["orientation"] / so) ** 2 for r in per_pose])
+    scale = max(1.0, float(np.median(r2)) / stats.chi2.ppf(0.5, 6))
+    limit = stats.chi2.ppf(1.0 - OUTLIER_LEVEL, 6) * scale
+    return {r["id"] for r, v in zip(per_pose, r2) if v > limit}
 
 
 def _exaggeration(run: CalibrationRun) -> float:
@@ -146,7 +152,7 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed:
     sections.append(("residuals", "Residuals per pose", html.figure(
         png, "residuals per pose", "Position and orientation error of each measured pose with the nominal and the "
         f"calibrated model; a cross marks an outlier (normalised residual beyond the {100 * (1 - OUTLIER_LEVEL):.1f}% "
-        "chi-square bound).", "residuals") + note))
+        "chi-square bound, at the robust residual scale).", "residuals") + note))
 
     # -- parameters -----------------------------------------------------------------------------
     params = doc["parameters"]

@@ -1,0 +1,189 @@
+"""The calibration report: contents, numbers, pass/fail, the commands, and a real browser
+(headless Chromium) that must load every figure offline with no console error."""
+
+import base64
+import json
+import re
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexcal.cli import main
+from hexcal.identification import Calibrator
+from hexcal.io.measurement_file import write_measurements
+from hexcal.io.model_file import write_model
+from hexcal.io.units import Units
+from hexcal.model import docking_simulator
+from hexcal.report import CalibrationRun
+from hexcal.report.build import _outliers
+from hexcal.simulation import simulate_campaign
+
+UNITS = Units("mm", "deg", "xyz")
+SIGMA_P, SIGMA_O = 2e-5, np.radians(0.005)
+FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
+OUTLIER = "17"
+CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+
+
+def run(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return info.value.code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def campaign():
+    nominal = docking_simulator()
+    camp = simulate_campaign(nominal, np.random.default_rng(21), n_poses=30, sigma_position=SIGMA_P,
+                             sigma_orientation=SIGMA_O, translation=0.3, rotation=np.radians(8))
+    data = camp.measurements
+    poses = data.poses.copy()
+    poses[int(OUTLIER) - 1, :3, 3] += [2e-3, 0, 0]  # a 2 mm blunder (100 sigma)
+    return nominal, type(data)(data.readings, poses, data.ids)
+
+
+@pytest.fixture(scope="module")
+def calibrated(campaign, tmp_path_factory):
+    """A folder written by `hexcal calibrate --report`."""
+    nominal, data = campaign
+    d = tmp_path_factory.mktemp("report")
+    write_model(d / "nominal.toml", nominal, UNITS)
+    write_measurements(d / "measurements.csv", data, UNITS)
+    with pytest.raises(SystemExit) as info:
+        main(["calibrate", str(d / "nominal.toml"), str(d / "measurements.csv"), "--out", str(d / "cal"),
+              "--sigma-position", "0.02", "--sigma-orientation", "0.005", "--report"])
+    assert info.value.code == 0
+    shutil.copy(d / "measurements.csv", d / "cal" / "measurements.csv")
+    return d / "cal"
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", data[16:24])
+
+
+def test_report_is_one_self_contained_file_with_every_section(calibrated):
+    text = (calibrated / "report.html").read_text(encoding="utf-8")
+    assert "Content-Security-Policy" in text and "default-src 'none'" in text
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", text, re.I)
+    assert "<script" not in text.lower() and "@import" not in text
+    images = re.findall(r'<img src="data:image/png;base64,([^"]+)"', text)
+    assert len(images) == len(FIGURES) == len(re.findall(r"<img ", text))
+    for name in FIGURES:
+        png = (calibrated / "figures" / f"{name}.png").read_bytes()
+        assert base64.b64encode(png).decode() in images, name
+        w, h = png_size(png)
+        assert w > 300 and h > 200
+        assert (calibrated / "figures" / f"{name}.svg").read_text().lstrip().startswith("<?xml")
+    for title in ("Summary", "Convergence", "Residuals per pose", "Parameters", "Identifiability",
+                  "Accuracy against number of poses", "Predicted accuracy map", "Nominal against calibrated hexapod"):
+        assert f">{title}</h2>" in text, title
+
+
+def test_report_numbers_come_from_the_calibration(calibrated):
+    text = (calibrated / "report.html").read_text(encoding="utf-8")
+    doc = json.loads((calibrated / "result.json").read_text())
+    assert doc["rank"] == 42
+    assert "<td class=\"name\">rank</td><td>42</td>" in text
+    assert text.count("<tr><td class=\"name\">base") == 18 and text.count("<tr><td class=\"name\">leg") == 6
+    for item in doc["unidentifiable"]:
+        assert item["description"].replace("{", "{") in text.replace("&#x27;", "'")
+    flagged = re.search(r"Outliers: ([^<]*)</p>", text).group(1).split(", ")
+    assert OUTLIER in flagged and len(flagged) <= 3  # the planted blunder (least squares smears it a little)
+    worst = max(doc["residuals"]["after"]["per_pose"], key=lambda r: r["position"])
+    assert worst["id"] == OUTLIER
+    after = doc["residuals"]["after"]
+    assert f"{after['max_position']:.4g}" in text
+
+
+def test_no_outlier_is_flagged_on_clean_data(campaign):
+    nominal, _ = campaign
+    camp = simulate_campaign(nominal, np.random.default_rng(5), n_poses=30, sigma_position=SIGMA_P,
+                             sigma_orientation=SIGMA_O, translation=0.3, rotation=np.radians(8))
+    cal = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, camp.measurements)
+    assert _outliers(CalibrationRun.from_calibrator(cal, UNITS, camp.measurements)) == set()
+
+
+def test_report_command_pass_and_fail_against_a_spec(calibrated, capsys):
+    code, out, err = run(["report", calibrated, "--spec-position", "10", "--spec-orientation", "1"], capsys)
+    assert code == 0, err
+    assert "PASS" in out and 'class="verdict pass"' in (calibrated / "report.html").read_text()
+    code, out, err = run(["report", calibrated, "--spec-position", "0.001"], capsys)
+    assert code == 0, err
+    assert "FAIL" in out and 'class="verdict fail"' in (calibrated / "report.html").read_text()
+
+
+def test_report_of_a_missing_folder_is_one_line(tmp_path, capsys):
+    code, _, err = run(["report", tmp_path / "nothing"], capsys)
+    assert code == 1 and err.count("\n") == 1 and "nothing" in err
+
+
+def test_run_from_folder_rebuilds_the_nominal_model_and_covariance(calibrated, campaign):
+    nominal, data = campaign
+    run_ = CalibrationRun.from_folder(calibrated)
+    for key in ("base_joints", "platform_joints", "leg_offsets", "world_base", "platform_tool"):
+        np.testing.assert_allclose(getattr(run_.nominal, key), getattr(nominal, key), atol=1e-9, err_msg=key)
+    cal = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, data)
+    np.testing.assert_allclose(run_.covariance, cal.covariance_, rtol=1e-4, atol=1e-6 * np.abs(cal.covariance_).max())
+    assert run_.measurements.ids == cal.ids_
+    t, r = run_.workspace_box()
+    assert 0.25 < t < 0.45 and np.radians(6) < r < np.radians(10)
+
+
+def _chrome(profile: Path):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+              "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={profile}",
+              "--window-size=1200,1000"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+
+
+def open_offline(driver, page: Path, screenshot: Path) -> dict:
+    """Load ``page`` with the network emulated offline; return what the browser saw."""
+    driver.set_network_conditions(offline=True, latency=0, download_throughput=0, upload_throughput=0)
+    driver.get(page.as_uri())
+    images = driver.execute_script(
+        "return Array.from(document.images).map(i => ({src: i.src.slice(0, 30), complete: i.complete, "
+        "width: i.naturalWidth}))")
+    height = driver.execute_script("return document.documentElement.scrollHeight")
+    driver.set_window_size(1200, min(height, 16000))
+    driver.save_screenshot(str(screenshot))
+    errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    requests = [json.loads(e["message"])["message"] for e in driver.get_log("performance")]
+    urls = [m["params"]["request"]["url"] for m in requests if m["method"] == "Network.requestWillBeSent"]
+    remote = [u for u in urls if not u.startswith(("file:", "data:", "chrome:", "about:", "devtools:"))]
+    return {"images": images, "errors": errors, "remote": remote, "height": height}
+
+
+@pytest.mark.skipif(CHROMIUM is None or CHROMEDRIVER is None,
+                    reason="needs Debian's chromium and chromium-driver (.ci/run installs them)")
+def test_report_renders_in_a_real_browser_offline(calibrated, tmp_path):
+    driver = _chrome(tmp_path / "profile")
+    try:
+        seen = open_offline(driver, calibrated / "report.html", tmp_path / "report.png")
+        assert len(seen["images"]) == len(FIGURES)
+        assert all(i["complete"] and i["width"] > 0 for i in seen["images"]), seen["images"]
+        assert seen["errors"] == []
+        assert seen["remote"] == []
+        assert seen["height"] > 3000  # every section laid out
+        w, h = png_size((tmp_path / "report.png").read_bytes())
+        assert w >= 1000 and h >= 3000
+        # the same checks catch a page that needs the network
+        bad = tmp_path / "bad.html"
+        text = (calibrated / "report.html").read_text(encoding="utf-8")
+        bad.write_text(text.replace("<figure>", '<figure><img src="https://example.com/x.png">', 1), encoding="utf-8")
+        seen = open_offline(driver, bad, tmp_path / "bad.png")
+        assert any(i["width"] == 0 for i in seen["images"])
+        assert seen["errors"]  # blocked by the page's Content-Security-Policy
+    finally:
+        driver.quit()
