@@ -47,12 +47,15 @@ class Registration:
         Per-pose RMS distance between measured and registered target positions, m.
     chi2 : ndarray, shape (N,)
         Per-pose sum of squared fit residuals over ``sigma^2``; expected ``3 n_k - 6``.
+    names : tuple of str
+        Target names, in the order of ``targets``.
     """
 
     measurements: PoseMeasurements
     targets: np.ndarray
     rms: np.ndarray
     chi2: np.ndarray
+    names: tuple = ()
 
 
 def kabsch_batch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -129,4 +132,4 @@ def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: n
     info = np.einsum("nk,kai,kaj->nij", seen, A, A)
     cov = sigma**2 * np.linalg.inv(info)
     pm = PoseMeasurements(data.readings, poses, data.ids, data.sessions, cov)
-    return Registration(pm, shape, rms, sq / sigma**2)
+    return Registration(pm, shape, rms, sq / sigma**2, data.targets)

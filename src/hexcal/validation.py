@@ -54,6 +54,8 @@ def refit_session(model: Hexapod, data, per_session=("world_base", "offsets"), *
     fixed += [] if "offsets" in per_session else ["leg?.offset"]
     if model.readings == "encoder" and settings.get("gains") is not False:
         fixed.append("leg?.gain")
+    if isinstance(data, PointMeasurements):
+        fixed.append("target*")
     settings = {**settings, "fixed": tuple(settings.get("fixed", ())) + tuple(fixed), "per_session": tuple(per_session),
                 "align": False, "gauge": "none"}
     return Calibrator(**settings).fit(model, data)

@@ -31,9 +31,9 @@ def cli():
 
 
 def _register():
-    from . import accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate
+    from . import accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate, validate
 
-    for module in (accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate):
+    for module in (accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate, validate):
         for command in module.COMMANDS:
             cli.add_command(command)
 

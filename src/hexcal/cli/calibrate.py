@@ -1,4 +1,4 @@
-"""``hexcal calibrate``: fit a model to full-pose measurements."""
+"""``hexcal calibrate``: fit a model to pose, leg or point-target measurements."""
 
 from __future__ import annotations
 
@@ -9,14 +9,11 @@ from rich.table import Table
 
 from ..export import calibration_table
 from ..identification import Calibrator
-from ..io.measurement_file import read_measurements
 from ..io.model_file import write_model
-from ..io.results import result_document, write_result
+from ..io.results import cross_validation_document, result_document, write_result
+from ..validation import cross_validate
 from .common import (
-    DEFAULT_SIGMA_ORIENTATION,
-    DEFAULT_SIGMA_POSITION,
     console,
-    data_units,
     err_console,
     fmt_angle,
     fmt_length,
@@ -25,6 +22,7 @@ from .common import (
     prepare_output_dir,
     unit_options,
 )
+from .measurement_options import calibrator_settings, load_data, measurement_options
 
 
 def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
@@ -37,13 +35,7 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
         hist.add_row(str(h["iteration"]), f"{h['rmspe'] / units.length_scale:.4g}", f"{h['rmsoe'] / units.angle_scale:.4g}")
     console.print(hist)
     b, a = cal.residuals_before_, cal.residuals_after_
-    t = Table(title="Fit residuals")
-    for col in ("", "RMS position", "max position", "RMS orientation", "max orientation"):
-        t.add_column(col, justify="right")
-    for name, s in (("before", b), ("after", a)):
-        t.add_row(name, fmt_length(s.rms_position, units), fmt_length(s.max_position, units),
-                  fmt_angle(s.rms_orientation, units), fmt_angle(s.max_orientation, units))
-    console.print(t)
+    console.print(residual_table("Fit residuals", (("before", b), ("after", a)), units))
     console.print(
         f"poses {cal.n_poses_}, parameters {len(cal.names_)}, rank {cal.rank_} "
         f"({len(cal.names_) - cal.rank_ - int(cal.fixed_.sum())} unidentifiable combinations fixed by the "
@@ -53,6 +45,46 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
     if cal.excluded_:
         err_console.print(f"warning: {len(cal.excluded_)} poses excluded (forward kinematics did not converge): "
                           f"{', '.join(cal.excluded_[:10])}")
+    if cal.outliers_:
+        listed = ", ".join(f"{o['id']} ({o['standardized_residual']:.3g})" for o in cal.outliers_[:20])
+        err_console.print(f"warning: {len(cal.outliers_)} outlier poses flagged and left out of the final fit "
+                          f"(id and standardized residual): {listed}")
+
+
+def targets_table(cal: Calibrator, units) -> dict:
+    """``{"targets": {name: [x, y, z]}}`` (target positions in {D}, model units) for calibrated.toml
+    when point targets were fitted directly; ``{}`` otherwise."""
+    if not len(cal.targets_):
+        return {}
+    names = [n[len("target"):-2] for n in cal.names_[cal.spec_.slices()["targets"]][::3]]
+    return {"targets": {k: [float(v / units.length_scale) for v in p] for k, p in zip(names, cal.targets_)}}
+
+
+def residual_table(title: str, rows, units) -> Table:
+    """Position, orientation and leg-residual RMS/max per row of ``(name, ResidualSummary)``;
+    columns with no data (e.g. orientation for point targets) are left out."""
+    import math
+
+    def has(attr):
+        return any(not math.isnan(getattr(s, attr)) for _, s in rows)
+
+    cols = [("RMS position", "rms_position", fmt_length), ("max position", "max_position", fmt_length),
+            ("RMS orientation", "rms_orientation", fmt_angle), ("max orientation", "max_orientation", fmt_angle),
+            ("RMS leg residual", "rms_legs", fmt_length), ("max leg residual", "max_legs", fmt_length)]
+    cols = [c for c in cols if has(c[1])]
+    t = Table(title=title)
+    t.add_column("", justify="right")
+    for name, _, _ in cols:
+        t.add_column(name, justify="right")
+    for name, s in rows:
+        t.add_row(name, *[fmt(getattr(s, attr), units) for _, attr, fmt in cols])
+    return t
+
+
+def print_cross_validation(cv, units) -> None:
+    """Held-out errors of each fold and their mean."""
+    rows = [(f"fold {f.fold} ({len(f.test_ids)} poses)", f.errors) for f in cv.folds] + [("all held-out poses", cv.pooled)]
+    console.print(residual_table(f"{len(cv.folds)}-fold cross-validation: held-out errors", rows, units))
 
 
 @click.command("calibrate")
@@ -62,10 +94,9 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
               help="Output folder for calibrated.toml and result.json.")
 @click.option("--method", type=click.Choice(["lm", "paper"]), default="lm", show_default=True,
               help="Levenberg-Marquardt, or the paper's iterative least squares (Gauss-Newton, Eq. 31 stop).")
-@click.option("--sigma-position", type=float, default=None,
-              help="Std. dev. of measured positions, model length units [default: 10 um].")
-@click.option("--sigma-orientation", type=float, default=None,
-              help="Std. dev. of measured orientations, model angle units [default: 0.01 deg].")
+@measurement_options
+@click.option("--cv", "cv", type=click.IntRange(2, None), default=None, metavar="K",
+              help="Also run K-fold cross-validation and report each fold's held-out errors and the mean.")
 @click.option("--fix", "fixed", multiple=True, metavar="PATTERN",
               help="Hold parameters at nominal, by name or pattern (e.g. 'base*'); repeatable.")
 @click.option("--gauge", type=click.Choice(["nominal", "none"]), default="nominal", show_default=True,
@@ -75,29 +106,36 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
 @click.option("--report", "report", is_flag=True, help="Also write OUT/report.html and OUT/figures/ (see `hexcal report`).")
 @unit_options
 def calibrate_command(model_path, measurements_path, out, method, sigma_position, sigma_orientation, fixed, gauge,
-                      max_iter, force, length_unit, angle_unit, report=False):
-    """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z rx ry rz, optional id).
+                      max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
+                      formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
+                      loss="linear", cv=None):
+    """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
+    r11..r33; optional id and session), or on point targets with --points.
 
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
     OUT/result.json (parameters, standard deviations, rank, history, residuals).
     """
     mf = load_model(model_path)
     units = mf.units
-    data = read_measurements(measurements_path, data_units(mf, length_unit, angle_unit), mf.model.readings)
+    data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
     prepare_output_dir(out, ["calibrated.toml", "result.json"] + (["report.html"] if report else []), force)
-    sp = DEFAULT_SIGMA_POSITION if sigma_position is None else sigma_position * units.length_scale
-    so = DEFAULT_SIGMA_ORIENTATION if sigma_orientation is None else sigma_orientation * units.angle_scale
-    for name, v in (("--sigma-position", sp), ("--sigma-orientation", so)):
-        if not v > 0:
-            raise click.BadParameter("must be positive", param_hint=name)
-    cal = Calibrator(method=method, sigma_position=sp, sigma_orientation=so, fixed=fixed, gauge=gauge,
-                     max_iter=max_iter)
+    settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
+                                   targets_route, per_session, loss, model_path)
+    cal = Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
     with console.status("calibrating..."):
         cal.fit(mf.model, data)
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
-                extra={"calibration": calibration_table(cal, units, measurements_path.name)})
-    write_result(out / "result.json", result_document(cal, units, cal.ids_))
+                extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets_table(cal, units)})
+    document = result_document(cal, units, cal.ids_)
+    if cv:
+        with console.status(f"{cv}-fold cross-validation..."):
+            cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
+                                       mf.model, data, cv)
+        document["cross_validation"] = cross_validation_document(cv_result, units)
+    write_result(out / "result.json", document)
     print_summary(cal, units)
+    if cv:
+        print_cross_validation(cv_result, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
     if report:
         from ..report import CalibrationRun

@@ -30,7 +30,7 @@ from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
 __all__ = [
     "read_measurements", "read_poses", "read_legs", "read_points", "write_measurements", "write_poses",
-    "write_legs", "ids_of", "sessions_of", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
+    "write_legs", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
 QUATERNION_ORDERS = ("xyzw", "wxyz")
@@ -243,3 +243,23 @@ def write_measurements(path, data: PoseMeasurements, units: Units, readings: str
         + _pose_columns(data.poses, units),
         comments,
     )
+
+
+def model_file_settings(raw: dict, path="model file") -> dict:
+    """Measurement settings a model file may carry (its :attr:`ModelFile.raw` table):
+    ``[units].quaternion`` (``"xyzw"`` or ``"wxyz"``) and ``[sessions].per_session`` (a list of
+    ``"world_base"``, ``"offsets"``). Missing keys give None."""
+    out = {"quaternion": None, "per_session": None}
+    q = raw.get("units", {}).get("quaternion") if isinstance(raw.get("units"), dict) else None
+    if q is not None:
+        if q not in QUATERNION_ORDERS:
+            raise InputFileError(path, f"expected 'xyzw' or 'wxyz', got {q!r}", key="[units].quaternion")
+        out["quaternion"] = q
+    sessions = raw.get("sessions", {})
+    if isinstance(sessions, dict) and "per_session" in sessions:
+        ps = sessions["per_session"]
+        if not isinstance(ps, list) or any(k not in ("world_base", "offsets") for k in ps):
+            raise InputFileError(path, f"expected a list of 'world_base' and/or 'offsets', got {ps!r}",
+                                 key="[sessions].per_session")
+        out["per_session"] = tuple(ps)
+    return out

@@ -6,6 +6,14 @@ Keys: ``n_poses``, ``n_parameters``, ``rank``, ``iterations``, ``converged``, ``
 unidentifiable), ``unidentifiable``, ``singular_values``, ``residuals`` (``before`` / ``after``
 summaries and per-pose errors), ``excluded`` (pose ids), ``covariance`` (of the parameter
 corrections, model units, order of ``parameters``) and ``units``.
+
+Measurement-type keys: ``measurement`` (``"pose"``, ``"legs"``: implicit formulation, or
+``"points"``), ``formulation``, ``loss``, ``sessions`` (labels, reference first),
+``outliers`` (``{id, session, standardized_residual}``), ``residual_scale``, ``targets``
+(``{name: [x, y, z]}`` in {D}, when point targets were used) and ``registration`` (per-pose rigid
+fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose
+``legs`` RMS when leg residuals exist; values that were not measured are null. ``hexcal calibrate
+--cv K`` adds ``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``).
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ from ..identification import Calibrator, ResidualSummary
 from .atomic import write_text
 from .units import Units
 
-__all__ = ["result_document", "write_result", "parameter_unit_scales"]
+__all__ = ["result_document", "write_result", "parameter_unit_scales", "summary_document", "cross_validation_document"]
 
 
 def parameter_unit_scales(kinds, units: Units) -> np.ndarray:
@@ -27,17 +35,35 @@ def parameter_unit_scales(kinds, units: Units) -> np.ndarray:
     return np.array([table[k] for k in kinds])
 
 
-def _summary(s: ResidualSummary, ids, units: Units) -> dict:
+def summary_document(s: ResidualSummary, ids, units: Units) -> dict:
+    """A residual summary in file units: RMS/max values and per-pose errors (null where not measured)."""
     ls, a = units.length_scale, units.angle_scale
+    n = len(ids)
+    orient = s.orientation if s.orientation is not None else np.full(n, np.nan)
+    legs = np.sqrt(np.mean(s.legs**2, axis=1)) if s.legs is not None else None
+    out = {
+        "rms_position": _num(s.rms_position / ls),
+        "max_position": _num(s.max_position / ls),
+        "rms_orientation": _num(s.rms_orientation / a),
+        "max_orientation": _num(s.max_orientation / a),
+    }
+    if legs is not None:
+        out["rms_legs"] = _num(s.rms_legs / ls)
+        out["max_legs"] = _num(s.max_legs / ls)
+    out["per_pose"] = [
+        {"id": i, "position": _num(p / ls), "orientation": _num(o / a), **({"legs": _num(legs[k] / ls)} if legs is not None else {})}
+        for k, (i, p, o) in enumerate(zip(ids, s.position, orient))
+    ]
+    return out
+
+
+def cross_validation_document(cv, units: Units) -> dict:
+    """The ``cross_validation`` entry: per-fold held-out summaries and the pooled one."""
+    ids = [i for f in cv.folds for i in f.test_ids]
     return {
-        "rms_position": s.rms_position / ls,
-        "max_position": s.max_position / ls,
-        "rms_orientation": s.rms_orientation / a,
-        "max_orientation": s.max_orientation / a,
-        "per_pose": [
-            {"id": i, "position": float(p / ls), "orientation": float(o / a)}
-            for i, p, o in zip(ids, s.position, s.orientation)
-        ],
+        "folds": [{"fold": f.fold, "n_train": f.n_train, "test_ids": list(f.test_ids),
+                   "errors": summary_document(f.errors, f.test_ids, units)} for f in cv.folds],
+        "pooled": summary_document(cv.pooled, ids, units),
     }
 
 
@@ -76,18 +102,40 @@ def result_document(cal: Calibrator, units: Units, ids) -> dict:
         "gauge": cal.gauge,
         "sigma": {"position": cal.sigma_position / ls, "orientation": cal.sigma_orientation / a},
         "variance_factor": cal.variance_factor_,
-        "history": [{"iteration": h["iteration"], "rmspe": h["rmspe"] / ls, "rmsoe": h["rmsoe"] / a} for h in cal.history_],
+        "history": [{"iteration": h["iteration"], "rmspe": _num(h["rmspe"] / ls), "rmsoe": _num(h["rmsoe"] / a),
+                     "rmsle": _num(h.get("rmsle", np.nan) / ls)} for h in cal.history_],
         "parameters": params,
         "unidentifiable": cal.unidentifiable_,
         "singular_values": [float(s) for s in cal.singular_values_],
         "residuals": {
-            "before": _summary(cal.residuals_before_, ids, units),
-            "after": _summary(cal.residuals_after_, ids, units),
+            "before": summary_document(cal.residuals_before_, ids, units),
+            "after": summary_document(cal.residuals_after_, ids, units),
         },
         "excluded": list(cal.excluded_),
         "covariance": (cal.covariance_ / np.outer(scale, scale)).tolist(),
         "units": units.to_dict(),
+        **_measurement_entries(cal, units),
     }
+
+
+def _measurement_entries(cal: Calibrator, units: Units) -> dict:
+    ls = units.length_scale
+    out = {
+        "measurement": cal.kind_,
+        "formulation": cal.formulation,
+        "loss": cal.loss,
+        "sessions": list(cal.sessions_),
+        "outliers": cal.outliers_,
+        "residual_scale": _num(cal.residual_scale_),
+    }
+    if len(cal.targets_):
+        names = [n[len("target"):-2] for n in cal.names_[cal.spec_.slices()["targets"]][::3]]
+        out["targets"] = {k: [float(v / ls) for v in p] for k, p in zip(names, cal.targets_)}
+    if cal.registration_ is not None:
+        reg = cal.registration_
+        out["targets"] = {k: [float(v / ls) for v in p] for k, p in zip(reg.names, reg.targets)}
+        out["registration"] = [{"id": i, "rms": float(r / ls)} for i, r in zip(reg.measurements.ids, reg.rms)]
+    return out
 
 
 def write_result(path, document: dict) -> None:

@@ -1,0 +1,79 @@
+"""Options shared by ``calibrate`` and ``validate``: measurement types, sessions, weights, loss."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..io.measurement_file import QUATERNION_ORDERS, model_file_settings, read_measurements, read_points
+from .common import DEFAULT_SIGMA_ORIENTATION, DEFAULT_SIGMA_POSITION, data_units
+
+
+def measurement_options(f):
+    """``--points``, ``--quaternion-order``, ``--formulation``, sigmas, ``--per-session``, ``--loss``."""
+    options = [
+        click.option("--points", "points_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                     help="Point-target file (pose_id, target, x, y, z); MEASUREMENTS.csv then holds the leg "
+                          "readings (id, l1..l6, optional session)."),
+        click.option("--quaternion-order", type=click.Choice(QUATERNION_ORDERS), default=None,
+                     help="Order of quaternion columns: xyzw (scalar last) or wxyz (scalar first) "
+                          "[default: the model file's [units].quaternion]."),
+        click.option("--formulation", type=click.Choice(["forward", "implicit"]), default="forward", show_default=True,
+                     help="Pose residuals through forward kinematics, or leg-length residuals of the measured poses."),
+        click.option("--sigma-position", type=float, default=None,
+                     help="Std. dev. of measured positions, model length units [default: 10 um]."),
+        click.option("--sigma-orientation", type=float, default=None,
+                     help="Std. dev. of measured orientations, model angle units [default: 0.01 deg]."),
+        click.option("--sigma-point", type=float, default=None,
+                     help="Std. dev. of measured target coordinates, model length units [default: --sigma-position]."),
+        click.option("--sigma-leg", type=float, default=None,
+                     help="Implicit formulation: leg-length noise besides the pose noise, model length units [default: 0]."),
+        click.option("--targets-route", type=click.Choice(["direct", "registration"]), default="direct", show_default=True,
+                     help="Point targets: fit the points directly, or register a pose per measurement first (>= 3 targets)."),
+        click.option("--per-session", default=None, metavar="LIST",
+                     help="Comma list of per-session parameters: world_base, offsets "
+                          "[default: the model file's [sessions].per_session, else both]."),
+        click.option("--loss", type=click.Choice(["linear", "huber", "cauchy"]), default="linear", show_default=True,
+                     help="Least squares, or a robust loss that flags and drops outlier poses."),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def per_session_kinds(mf, text, model_path="model file") -> tuple:
+    if text is None:
+        return model_file_settings(mf.raw, model_path)["per_session"] or ("world_base", "offsets")
+    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
+    bad = [k for k in kinds if k not in ("world_base", "offsets")]
+    if bad or not kinds:
+        raise click.BadParameter(f"expected world_base and/or offsets, got {text!r}", param_hint="--per-session")
+    return kinds
+
+
+def load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path="model file"):
+    """Pose or point measurements in SI, as the files and options say."""
+    units = data_units(mf, length_unit, angle_unit)
+    if points_path is not None:
+        return read_points(points_path, measurements_path, units, mf.model.readings)
+    order = quaternion_order or model_file_settings(mf.raw, model_path)["quaternion"]
+    return read_measurements(measurements_path, units, mf.model.readings, order)
+
+
+def calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation, targets_route,
+                        per_session, loss, model_path="model file") -> dict:
+    """Keyword settings of :class:`~hexcal.identification.Calibrator` from the options (SI)."""
+    units = mf.units
+    sp = DEFAULT_SIGMA_POSITION if sigma_position is None else sigma_position * units.length_scale
+    so = DEFAULT_SIGMA_ORIENTATION if sigma_orientation is None else sigma_orientation * units.angle_scale
+    spt = None if sigma_point is None else sigma_point * units.length_scale
+    sl = 0.0 if sigma_leg is None else sigma_leg * units.length_scale
+    for name, v in (("--sigma-position", sp), ("--sigma-orientation", so), ("--sigma-point", spt)):
+        if v is not None and not v > 0:
+            raise click.BadParameter("must be positive", param_hint=name)
+    if not sl >= 0:
+        raise click.BadParameter("must be zero or positive", param_hint="--sigma-leg")
+    return {"sigma_position": sp, "sigma_orientation": so, "sigma_point": spt, "sigma_leg": sl,
+            "formulation": formulation, "targets_route": targets_route, "per_session": per_session_kinds(mf, per_session, model_path),
+            "loss": loss}
