@@ -219,6 +219,7 @@ def test_sensitivity_ranking_matches_one_at_a_time_perturbation():
     brute_order = np.argsort(-msp)
     np.testing.assert_array_equal(sens.order[:15], brute_order[:15])
     assert abs(sum(p for p, _ in sens.group_shares(spec).values()) - 1) < 1e-12
+    np.testing.assert_array_equal(acc.linearised(model, tol, ws).sensitivity.position_share, sens.position_share)
 
 
 def test_accuracy_map_equals_the_calibrators_predicted_covariance():

@@ -222,13 +222,17 @@ def default_box(model: Hexapod) -> tuple[float, float]:
     return 0.1 * float(np.linalg.norm(model.home[:3, 3])), np.radians(5.0)
 
 
-def _reachable(model: Hexapod, offsets: np.ndarray) -> np.ndarray:
-    L = joint_lengths(model, _box_poses(model, offsets))
-    ok = np.all(np.isfinite(L), axis=1)
-    if model.leg_min is not None:
-        ok &= np.all(L >= model.leg_min, axis=1)
-    if model.leg_max is not None:
-        ok &= np.all(L <= model.leg_max, axis=1)
+def _reachable(model: Hexapod, offsets: np.ndarray, chunk: int = 16384) -> np.ndarray:
+    """Which box poses keep every leg inside the stroke limits, (N,) bool (in cache-sized blocks)."""
+    ok = np.empty(len(offsets), dtype=bool)
+    for s in range(0, len(offsets), chunk):
+        L = joint_lengths(model, _box_poses(model, offsets[s : s + chunk]))
+        good = np.all(np.isfinite(L), axis=1)
+        if model.leg_min is not None:
+            good &= np.all(L >= model.leg_min, axis=1)
+        if model.leg_max is not None:
+            good &= np.all(L <= model.leg_max, axis=1)
+        ok[s : s + chunk] = good
     return ok
 
 
@@ -246,16 +250,19 @@ def sample_workspace(
         raise HexcalError("workspace: need at least one pose and non-negative box half-widths")
     width = np.array([translation] * 3 + [rotation] * 3)
     sobol = qmc.Sobol(6, scramble=True, seed=seed)
-    out, drawn = [], 0
+    out, drawn, kept = [], 0, 0
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*balance properties.*")
-        while sum(len(o) for o in out) < n:
-            m = max(1024, 2 * (n - sum(len(o) for o in out)))
+        while kept < n:
+            # the next draw is sized by the acceptance rate so far (the Sobol sequence continues)
+            rate = kept / drawn if drawn else 1.0
+            if drawn >= 10**4 and rate < 1e-3:
+                raise HexcalError("workspace: almost no pose of the box is inside the stroke limits; shrink the box")
+            m = max(1024, int(np.ceil((n - kept) / max(rate, 1e-3) * (1.1 if drawn else 1.0))))
             offsets = (2.0 * sobol.random(m) - 1.0) * width
             drawn += m
             out.append(offsets[_reachable(model, offsets)])
-            if drawn > 50 * n + 10**5 and sum(len(o) for o in out) < n // 10 + 1:
-                raise HexcalError("workspace: almost no pose of the box is inside the stroke limits; shrink the box")
+            kept += len(out[-1])
     return Workspace(np.concatenate(out)[:n], translation, rotation)
 
 
@@ -373,6 +380,8 @@ class AccuracyResult:
         Machines drawn (0 for the linearised method).
     n_failed : int
         (machine, pose) pairs whose forward kinematics did not converge, left out of the figures.
+    sensitivity : Sensitivity or None
+        The sensitivity ranking on the same poses (the linearised method computes it on the way).
     """
 
     method: str
@@ -382,6 +391,7 @@ class AccuracyResult:
     orientation: WorkspaceSummary
     n_samples: int = 0
     n_failed: int = 0
+    sensitivity: "Sensitivity | None" = None
 
 
 def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace: Workspace) -> WorkspaceSummary:
@@ -584,7 +594,7 @@ def linearised(model: Hexapod, tolerances: Tolerances, workspace: Workspace) -> 
     Gaussian and uniform tolerances enter through their variances; per-pose 95% errors assume
     the linearised error is Gaussian (:func:`norm_quantile`).
     """
-    Cp, Co, ok, _ = _propagate(model, tolerances, workspace)
+    Cp, Co, ok, colsq = _propagate(model, tolerances, workspace)
     if not ok.any():
         raise HexcalError("accuracy: no workspace pose is reachable and non-singular")
     errors = PoseErrors(
@@ -596,6 +606,7 @@ def linearised(model: Hexapod, tolerances: Tolerances, workspace: Workspace) -> 
         _summary(np.sqrt(np.nanmean(errors.position_rms**2)), _pooled_quantile(Cp[ok]), errors.position_p95, workspace),
         _summary(np.sqrt(np.nanmean(errors.orientation_rms**2)), _pooled_quantile(Co[ok]), errors.orientation_p95,
                  workspace),
+        sensitivity=_ranking(colsq, tolerances),
     )
 
 
@@ -649,6 +660,11 @@ def sensitivity(model: Hexapod, tolerances: Tolerances, workspace: Workspace) ->
     _, _, ok, colsq = _propagate(model, tolerances, workspace)
     if not ok.any():
         raise HexcalError("accuracy: no workspace pose is reachable and non-singular")
+    return _ranking(colsq, tolerances)
+
+
+def _ranking(colsq: np.ndarray, tolerances: Tolerances) -> Sensitivity:
+    """Shares and ranking from the mean squared Jacobian column norms ``(P, 2)``."""
     contrib = colsq * tolerances.sigma[:, None] ** 2
     total = contrib.sum(axis=0)
     share = np.divide(contrib, total, out=np.zeros_like(contrib), where=total > 0)

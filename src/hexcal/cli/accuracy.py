@@ -121,7 +121,7 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
         if results[-1].n_failed:
             err_console.print(f"warning: forward kinematics failed for {results[-1].n_failed} of "
                               f"{samples * len(ws)} (machine, pose) pairs; they are left out of the figures")
-    sens = accuracy.sensitivity(model, tol, ws)
+    sens = results[0].sensitivity or accuracy.sensitivity(model, tol, ws)
     console.print(_summary_table(results, units))
     worst = results[0].position.worst
     off = ws.offsets[worst]
