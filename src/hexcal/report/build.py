@@ -148,7 +148,7 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed:
     outliers = _outliers(run)
     png = add("residuals", figures.residuals(b["per_pose"], a["per_pose"], outliers, u))
     note = (f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(outliers)))}</p>" if outliers else
-            "<p class=\"note\">No outlier: every pose passes the chi-square test at the stated sigmas.</p>")
+            "<p class=\"note\">No outlier: every pose passes the chi-square test at the robust residual scale.</p>")
     sections.append(("residuals", "Residuals per pose", html.figure(
         png, "residuals per pose", "Position and orientation error of each measured pose with the nominal and the "
         f"calibrated model; a cross marks an outlier (normalised residual beyond the {100 * (1 - OUTLIER_LEVEL):.1f}% "
