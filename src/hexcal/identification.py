@@ -471,10 +471,14 @@ class Calibrator:
                     break
                 weights = new
                 state, ev = self._solve(problem, state, ev, free, scale, weights, history)
-            self._flag(problem, ev, weights)
-            weights = (~self._outlier_mask).astype(float)
-            state, ev = self._solve(problem, state, ev, free, scale, weights, history)
-            self._flag(problem, ev, weights)
+            # flag and refit until the flags are those of the fit without the flagged poses
+            for _ in range(5):
+                self._flag(problem, ev, weights)
+                clean = (~self._outlier_mask).astype(float)
+                if np.array_equal(clean, weights):
+                    break
+                weights = clean
+                state, ev = self._solve(problem, state, ev, free, scale, weights, history)
         self.weights_ = weights
         self.n_iter_, self.converged_, self.history_ = self._it, self._converged, history
         self._finish(nominal_state, state, ev, problem, free, scale, weights)
@@ -486,7 +490,8 @@ class Calibrator:
         cost = self._cost(problem, ev, weights)
         damping = None
         self._converged = False
-        while self._it < self.max_iter:
+        limit = self._it + self.max_iter  # each solve (robust reweighting rounds too) gets max_iter iterations
+        while self._it < limit:
             A, g = self._normal_equations(problem, state, ev, free, scale, weights)
             s, V, rank = self._rank_split(A)
             if damping is None:
