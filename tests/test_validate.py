@@ -1,0 +1,202 @@
+"""`hexcal validate` (with --refit-session), `hexcal calibrate --cv`, point-target files, and the
+bad-input cases of the measurement files: each a one-line error naming the file, exit 1."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hexcal.cli import main
+from hexcal.io.model_file import write_model
+from hexcal.io.units import Units
+from test_measurement_types import SIGMA, SIGMA_O, TARGETS, readings, truth_state
+from hexcal.targets import measure_sessions, measure_targets
+
+MM = Units("mm", "deg", "xyz")
+
+
+def run(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return info.value.code, out.out, out.err
+
+
+def write_poses_file(path, data, quaternion="xyzw"):
+    """A measurement file in mm with quaternion columns in the given order."""
+    q = Rotation.from_matrix(data.poses[:, :3, :3]).as_quat()
+    qcols = {"xyzw": [0, 1, 2, 3], "wxyz": [3, 0, 1, 2]}[quaternion]
+    names = ["q" + "xyzw"[k] for k in qcols]
+    lines = ["id,session,l1,l2,l3,l4,l5,l6,x,y,z," + ",".join(names)]
+    for i, (pid, s) in enumerate(zip(data.ids, data.sessions)):
+        vals = list(data.readings[i] * 1e3) + list(data.poses[i, :3, 3] * 1e3) + list(q[i, qcols])
+        lines.append(",".join([pid, s] + [repr(float(v)) for v in vals]))
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.fixture(scope="module")
+def days(tmp_path_factory):
+    """A nominal model file, and two days of pose measurements with re-homing and a moved tracker."""
+    d = tmp_path_factory.mktemp("days")
+    nominal, truth, rng = truth_state(1000, sessions=("1", "2"))
+    write_model(d / "nominal.toml", nominal, MM)
+    q = readings(nominal, 90, rng)
+    day1 = measure_sessions(truth, q[:60], ["1"] * 60, rng, sigma_position=SIGMA, sigma_orientation=SIGMA_O)
+    day2 = measure_sessions(truth, q[60:], ["2"] * 30, rng, sigma_position=SIGMA, sigma_orientation=SIGMA_O)
+    write_poses_file(d / "day1.csv", day1)
+    write_poses_file(d / "day2.csv", day2, "wxyz")
+    return d
+
+
+def test_calibrate_then_validate_a_new_day_with_session_refit(days, tmp_path, capsys):
+    sig = ["--sigma-position", SIGMA * 1e3, "--sigma-orientation", np.degrees(SIGMA_O)]
+    code, out, err = run(["calibrate", days / "nominal.toml", days / "day1.csv", "--out", tmp_path / "cal",
+                          "--quaternion-order", "xyzw", "--cv", 3, *sig], capsys)
+    assert code == 0, err
+    assert "3-fold cross-validation" in out and "rank 42" in out
+    doc = json.loads((tmp_path / "cal" / "result.json").read_text())
+    cv = doc["cross_validation"]
+    assert [f["fold"] for f in cv["folds"]] == [1, 2, 3] and sum(len(f["test_ids"]) for f in cv["folds"]) == 60
+    assert cv["pooled"]["rms_position"] < 0.05  # mm: held-out, tens of um
+    assert doc["measurement"] == "pose" and doc["outliers"] == []
+
+    cal = tmp_path / "cal" / "calibrated.toml"
+    code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--nominal",
+                          days / "nominal.toml", "--out", tmp_path / "v0", *sig], capsys)
+    assert code == 0, err
+    plain = json.loads((tmp_path / "v0" / "validation.json").read_text())["errors"]
+    code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--refit-session",
+                          "--nominal", days / "nominal.toml", "--out", tmp_path / "v1", *sig], capsys)
+    assert code == 0, err
+    assert "session parameters re-fitted" in out
+    refit = json.loads((tmp_path / "v1" / "validation.json").read_text())["errors"]
+    after, before = refit["after (calibrated)"], refit["before (nominal)"]
+    # a new day: without the refit the moved tracker and re-homing dominate; with it, the geometry
+    # from day 1 predicts day 2 to the tens of micrometres
+    assert plain["after (calibrated)"]["rms_position"] > 1.0
+    assert after["rms_position"] < 0.05 and after["rms_legs"] < 0.05
+    assert before["rms_position"] > 1.5 * after["rms_position"]  # the joint errors are small (0.2 mm)
+    assert len(after["per_pose"]) == 30 and after["per_pose"][0]["id"] == "1"
+
+
+def test_points_files_calibrate_and_validate(tmp_path, capsys):
+    nominal, truth, rng = truth_state(1100)
+    q = readings(nominal, 60, rng)
+    data = measure_targets(truth, q, rng, sigma=SIGMA, names=("A", "B", "C"))
+    write_model(tmp_path / "nominal.toml", nominal, MM)
+    legs = ["id," + ",".join(f"l{i}" for i in range(1, 7))] + [
+        ",".join([pid] + [repr(float(v)) for v in r * 1e3]) for pid, r in zip(data.ids, data.readings)]
+    (tmp_path / "legs.csv").write_text("\n".join(legs) + "\n")
+    pts = ["pose_id,target,x [mm],y [mm],z [mm]"] + [
+        ",".join([data.ids[i], data.targets[k]] + [repr(float(v)) for v in p * 1e3])
+        for i, k, p in zip(data.pose_index, data.target_index, data.points)]
+    (tmp_path / "points.csv").write_text("\n".join(pts) + "\n")
+    shapes = []
+    for route in ("direct", "registration"):
+        code, out, err = run(["calibrate", tmp_path / "nominal.toml", tmp_path / "legs.csv", "--points",
+                              tmp_path / "points.csv", "--targets-route", route, "--out", tmp_path / route,
+                              "--sigma-position", SIGMA * 1e3], capsys)
+        assert code == 0, err
+        doc = json.loads((tmp_path / route / "result.json").read_text())
+        assert set(doc["targets"]) == {"A", "B", "C"}
+        assert doc["rank"] == (45 if route == "direct" else 42)
+        assert doc["residuals"]["after"]["rms_orientation"] is None or route == "registration"
+        p = np.array([doc["targets"][k] for k in "ABC"])
+        shapes.append(np.linalg.norm(p[:, None] - p[None], axis=-1))  # distances: the same in every gauge
+    true = np.linalg.norm(TARGETS[:, None] - TARGETS[None], axis=-1) * 1e3
+    assert np.allclose(shapes[0], true, atol=0.02) and np.allclose(shapes[1], true, atol=0.02)
+    code, out, err = run(["validate", tmp_path / "direct" / "calibrated.toml", tmp_path / "legs.csv", "--points",
+                          tmp_path / "points.csv", "--out", tmp_path / "v"], capsys)
+    assert code == 0, err
+    after = json.loads((tmp_path / "v" / "validation.json").read_text())["errors"]["after (calibrated)"]
+    assert after["rms_position"] < 0.03  # mm: the fit's own data, ~ sigma
+
+
+def _bad(tmp_path, capsys, model, files, extra=()):
+    code, out, err = run(["calibrate", model, *files, "--out", tmp_path / "o", *extra], capsys)
+    assert code == 1, (out, err)
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+    return err
+
+
+def _edit(src, dst, fn):
+    lines = src.read_text().splitlines()
+    dst.write_text("\n".join(fn(lines)) + "\n")
+    return dst
+
+
+def test_quaternion_not_unit_norm(days, tmp_path, capsys):
+    def scale(lines):
+        cells = lines[3].split(",")
+        cells[-4:] = [repr(float(c) * 1.01) for c in cells[-4:]]
+        return lines[:3] + [",".join(cells)] + lines[4:]
+    f = _edit(days / "day1.csv", tmp_path / "q.csv", scale)
+    err = _bad(tmp_path, capsys, days / "nominal.toml", [f], ["--quaternion-order", "xyzw"])
+    assert f"{f}:4:" in err and "quaternion norm is 1.01" in err
+
+
+def test_quaternion_order_must_be_declared_and_match_the_header(days, tmp_path, capsys):
+    err = _bad(tmp_path, capsys, days / "nominal.toml", [days / "day1.csv"])
+    assert "quaternion order not declared" in err and "--quaternion-order" in err
+    err = _bad(tmp_path, capsys, days / "nominal.toml", [days / "day2.csv"], ["--quaternion-order", "xyzw"])
+    assert "qw,qx,qy,qz" in err and "declared order is xyzw" in err
+
+
+def test_mixed_units_in_the_header(days, tmp_path, capsys):
+    f = _edit(days / "day1.csv", tmp_path / "mixed.csv",
+              lambda lines: [lines[0].replace(",x,y,z,", ",x [mm],y [m],z [mm],")] + lines[1:])
+    err = _bad(tmp_path, capsys, days / "nominal.toml", [f], ["--quaternion-order", "xyzw"])
+    assert f"{f}:1:" in err and "mixed length units" in err and "'y' in m" in err
+
+
+def test_duplicate_pose_ids(days, tmp_path, capsys):
+    f = _edit(days / "day1.csv", tmp_path / "dup.csv", lambda lines: lines + [lines[5]])
+    err = _bad(tmp_path, capsys, days / "nominal.toml", [f], ["--quaternion-order", "xyzw"])
+    assert "duplicate id '5'" in err
+
+
+@pytest.fixture
+def point_files(tmp_path):
+    nominal, truth, rng = truth_state(1200)
+    q = readings(nominal, 12, rng)
+    data = measure_targets(truth, q, rng, sigma=SIGMA)
+    write_model(tmp_path / "nominal.toml", nominal, Units("m", "rad", "xyz"))
+    legs = ["id,l1,l2,l3,l4,l5,l6"] + [",".join([p] + [repr(float(v)) for v in r]) for p, r in zip(data.ids, data.readings)]
+    pts = ["pose_id,target,x,y,z"] + [",".join([data.ids[i], data.targets[k]] + [repr(float(v)) for v in p])
+                                      for i, k, p in zip(data.pose_index, data.target_index, data.points)]
+    (tmp_path / "legs.csv").write_text("\n".join(legs) + "\n")
+    (tmp_path / "points.csv").write_text("\n".join(pts) + "\n")
+    return tmp_path
+
+
+def test_target_seen_in_too_few_poses(point_files, capsys):
+    d = point_files
+    _edit(d / "points.csv", d / "few.csv", lambda lines: lines + [f"3,T9,0.01,0.02,0.2", "4,T9,0.01,0.02,0.2"])
+    err = _bad(d, capsys, d / "nominal.toml", [d / "legs.csv", "--points", d / "few.csv"])
+    assert "target 'T9' is seen in 2 poses" in err and "at least 3" in err
+
+
+def test_pose_id_with_no_leg_readings(point_files, capsys):
+    d = point_files
+    _edit(d / "points.csv", d / "orphan.csv", lambda lines: lines + ["99,1,0.01,0.02,0.2"])
+    err = _bad(d, capsys, d / "nominal.toml", [d / "legs.csv", "--points", d / "orphan.csv"])
+    assert "orphan.csv:" in err and "pose_id '99' has no leg readings" in err
+
+
+def test_pose_with_legs_but_no_target_and_duplicate_observation(point_files, capsys):
+    d = point_files
+    _edit(d / "points.csv", d / "missing.csv", lambda lines: [l for l in lines if not l.startswith("7,")])
+    err = _bad(d, capsys, d / "nominal.toml", [d / "legs.csv", "--points", d / "missing.csv"])
+    assert "legs.csv:8:" in err and "pose '7' has leg readings but no target" in err
+    _edit(d / "points.csv", d / "twice.csv", lambda lines: lines + [lines[1]])
+    err = _bad(d, capsys, d / "nominal.toml", [d / "legs.csv", "--points", d / "twice.csv"])
+    assert "appears twice" in err
+
+
+def test_rotation_matrix_that_is_not_a_rotation(days, tmp_path, capsys):
+    header = "id,l1,l2,l3,l4,l5,l6,x,y,z," + ",".join(f"r{i}{j}" for i in range(1, 4) for j in range(1, 4))
+    (tmp_path / "m.csv").write_text(header + "\n1,1,1,1,1,1,1,0,0,200,1,0,0,0,1,0,0,0,1.2\n")
+    err = _bad(tmp_path, capsys, days / "nominal.toml", [tmp_path / "m.csv"])
+    assert "m.csv:2:" in err and "not a rotation matrix" in err
