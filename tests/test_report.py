@@ -117,6 +117,19 @@ def test_report_command_pass_and_fail_against_a_spec(calibrated, capsys):
     assert "FAIL" in out and 'class="verdict fail"' in (calibrated / "report.html").read_text()
 
 
+def test_report_without_measurements_explains_the_missing_curve(calibrated, tmp_path, capsys):
+    d = tmp_path / "bare"
+    d.mkdir()
+    for name in ("result.json", "calibrated.toml"):
+        shutil.copy(calibrated / name, d / name)
+    code, out, err = run(["report", d], capsys)
+    assert code == 0, err
+    text = (d / "report.html").read_text(encoding="utf-8")
+    assert len(re.findall(r"<img ", text)) == len(FIGURES) - 1
+    assert "Full-pose measurements were not available" in text
+    assert not (d / "figures" / "accuracy_vs_poses.png").exists()
+
+
 def test_report_of_a_missing_folder_is_one_line(tmp_path, capsys):
     code, _, err = run(["report", tmp_path / "nothing"], capsys)
     assert code == 1 and err.count("\n") == 1 and "nothing" in err

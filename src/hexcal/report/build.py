@@ -47,17 +47,22 @@ class Report:
 
 
 def _outliers(run: CalibrationRun) -> set:
-    """Ids flagged by the fit when the document lists them; otherwise poses whose normalised
-    after-calibration residual ``r^2 = (p / sigma_p)^2 + (o / sigma_o)^2`` exceeds the chi-square(6)
-    bound at :data:`OUTLIER_LEVEL`, with the sigmas inflated by the robust residual scale
-    ``median(r^2) / median(chi2(6))`` when that is above 1 (least squares spreads a blunder over
-    every pose, so the stated sigmas alone would flag them all)."""
+    """Poses to mark as outliers.
+
+    A robust fit (``loss`` other than ``"linear"`` in the document) lists its own. Otherwise a pose
+    is marked when its normalised after-calibration residual ``r^2 = (p / sigma_p)^2 +
+    (o / sigma_o)^2`` exceeds the chi-square(6) bound at :data:`OUTLIER_LEVEL`, with the sigmas
+    inflated by the robust residual scale ``median(r^2) / median(chi2(6))`` when that is above 1
+    (least squares spreads a blunder over every pose, so the stated sigmas alone would flag them
+    all). Poses without both a position and an orientation residual are not tested.
+    """
     doc = run.document
-    if doc.get("outliers"):
-        return {o["id"] if isinstance(o, dict) else str(o) for o in doc["outliers"]}
+    if doc.get("loss", "linear") != "linear":
+        return {o["id"] if isinstance(o, dict) else str(o) for o in doc.get("outliers") or []}
     sp, so = doc["sigma"]["position"], doc["sigma"]["orientation"]
-    per_pose = doc["residuals"]["after"]["per_pose"]
-    if not (sp > 0 and so > 0) or not per_pose:
+    per_pose = [r for r in doc["residuals"]["after"]["per_pose"]
+                if r.get("position") is not None and r.get("orientation") is not None]
+    if not (sp and so and sp > 0 and so > 0) or not per_pose:
         return set()
     r2 = np.array([(r["position"] / sp) ** 2 + (r["orientation"] / so) ** 2 for r in per_pose])
     scale = max(1.0, float(np.median(r2)) / stats.chi2.ppf(0.5, 6))
@@ -147,8 +152,9 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed:
     # -- residuals ------------------------------------------------------------------------------
     outliers = _outliers(run)
     png = add("residuals", figures.residuals(b["per_pose"], a["per_pose"], outliers, u))
+    robust = doc.get("loss", "linear") != "linear"
     note = (f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(outliers)))}</p>" if outliers else
-            "<p class=\"note\">No outlier: every pose passes the chi-square test at the robust residual scale.</p>")
+            f"<p class=\"note\">No outlier: {'the robust fit flagged none' if robust else 'every pose passes the chi-square test at the robust residual scale'}.</p>")
     sections.append(("residuals", "Residuals per pose", html.figure(
         png, "residuals per pose", "Position and orientation error of each measured pose with the nominal and the "
         f"calibrated model; a cross marks an outlier (normalised residual beyond the {100 * (1 - OUTLIER_LEVEL):.1f}% "
@@ -203,8 +209,8 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed:
                            f"{_fmt(doc['sigma']['orientation'])} {A}): mean over random subsets of the measured poses, "
                            "then the measured poses plus random workspace poses.", "accuracy_vs_poses")
     else:
-        body = '<p class="note">The measurements were not available (pass <code>--measurements</code>), so this ' \
-               'curve could not be computed.</p>'
+        body = '<p class="note">Full-pose measurements were not available (pass <code>--measurements</code>), so ' \
+               'this curve could not be computed.</p>'
     sections.append(("poses", "Accuracy against number of poses", body))
 
     # -- accuracy map -----------------------------------------------------------------------------

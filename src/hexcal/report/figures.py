@@ -47,9 +47,12 @@ def render(fig: Figure, dpi: int = 110) -> tuple[bytes, bytes]:
 
 
 def _positive(v) -> np.ndarray:
-    """Values for a log axis: zeros (exact fits) shown at the smallest positive double."""
-    v = np.asarray(v, dtype=float)
-    return np.where(v > 0, v, np.finfo(float).tiny)
+    """Values for a log axis: missing values (None) become NaN (not drawn) and zeros (exact fits)
+    are drawn a decade below the smallest positive value."""
+    v = np.array([np.nan if x is None else x for x in np.ravel(v)], dtype=float).reshape(np.shape(v))
+    pos = v[v > 0]
+    floor = pos.min() / 10.0 if pos.size else 1.0
+    return np.where(np.isnan(v) | (v > 0), v, floor)
 
 
 def convergence(history: list[dict], units: Units) -> Figure:
@@ -131,17 +134,17 @@ def parameters(names, correction, std, identifiable, kinds, units: Units) -> Fig
 
 def singular_values(s, rank: int) -> Figure:
     """Singular value spectrum of the column-scaled identification Jacobian, rank gap marked."""
-    s = np.asarray(s, float)
+    s = _positive(np.asarray(s, float))
     fig = _figure(7.0, 3.4)
     ax = fig.add_subplot()
     k = np.arange(1, len(s) + 1)
-    ax.semilogy(k[:rank], _positive(s[:rank]), "o", color=BLUE, ms=4, label=f"identifiable ({rank})")
+    ax.semilogy(k[:rank], s[:rank], "o", color=BLUE, ms=4, label=f"identifiable ({rank})")
     if len(s) > rank:
-        ax.semilogy(k[rank:], _positive(s[rank:]), "o", color=RED, ms=4, label=f"null space ({len(s) - rank})")
+        ax.semilogy(k[rank:], s[rank:], "o", color=RED, ms=4, label=f"null space ({len(s) - rank})")
         ax.axvline(rank + 0.5, color=GREY, ls="--")
-        gap = s[rank - 1] / max(s[rank], np.finfo(float).tiny) if rank > 0 else np.inf
-        ax.annotate(f"rank gap: {gap:.1e}", (rank + 0.5, np.sqrt(_positive(s[rank - 1]) * _positive(s[rank]))),
-                    xytext=(8, 0), textcoords="offset points", fontsize=9)
+        if rank > 0:
+            ax.annotate(f"rank gap: {s[rank - 1] / s[rank]:.1e}", (rank + 0.5, np.sqrt(s[rank - 1] * s[rank])),
+                        xytext=(8, 0), textcoords="offset points", fontsize=9)
     ax.set_xlabel("index")
     ax.set_ylabel("singular value (scaled Jacobian)")
     ax.grid(True, which="both", alpha=0.3)

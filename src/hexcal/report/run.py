@@ -60,7 +60,7 @@ class CalibrationRun:
     covariance : ndarray, shape (P, P)
         Covariance of those parameters, SI.
     measurements : PoseMeasurements or None
-        The fitted poses (in the document's order), when known.
+        The fitted poses (in the document's order), when known and when the fit used full poses.
     """
 
     document: dict
@@ -90,6 +90,8 @@ class CalibrationRun:
                                  key="covariance")
         cov = cov[np.ix_(index, index)] * np.outer(scale, scale)
         nominal = _nominal(model, spec, nominal_values, estimate)
+        if not isinstance(measurements, PoseMeasurements):
+            measurements = None  # point targets carry no tool pose to draw or weigh
         if measurements is not None:
             ids = [r["id"] for r in document["residuals"]["after"]["per_pose"]]
             where = {i: k for k, i in enumerate(measurements.ids)}
@@ -119,11 +121,15 @@ class CalibrationRun:
             if key not in document:
                 raise InputFileError(result, "missing; is this a result.json of 'hexcal calibrate'?", key=key)
         mf = read_model(model_path)
-        if measurements is None and (result.parent / "measurements.csv").is_file():
-            measurements = result.parent / "measurements.csv"
+        data_units = mf.units.with_overrides(length_unit, angle_unit)
         data = None
         if measurements is not None:
-            data = read_measurements(measurements, mf.units.with_overrides(length_unit, angle_unit), mf.model.readings)
+            data = read_measurements(measurements, data_units, mf.model.readings)
+        elif (result.parent / "measurements.csv").is_file():
+            try:
+                data = read_measurements(result.parent / "measurements.csv", data_units, mf.model.readings)
+            except InputFileError:
+                data = None  # not a pose file: the report does without the measurements
         return cls.from_document(document, mf.model, mf.units, data, source=result)
 
     # -- derived quantities -----------------------------------------------------------------
