@@ -124,15 +124,12 @@ def figures(out: Path) -> str:
 | design geometry, 108 set, 6-fold CV held-out | {line(dcv)[2:]}
 | calibrated, 108 set, 6-fold CV held-out | {line(cv)[2:]}
 | calibrated, 108 set, fit residuals | {line(cal['residuals']['after'])[2:]}
-| nominal, 60 set, session refit | {line(before)[2:]}
+| nominal design (upstream gains), 60 set, session refit | {line(before)[2:]}
 | calibrated on 108, 60 set, session refit | {line(after)[2:]}
 
 - 6-fold cross-validation on the 108 set: held-out RMS leg residual per fold {folds} mm.
-- Fit: rank {cal['rank']} of {cal['n_parameters']} parameters, {cal['iterations']} iterations,
-  {'converged' if cal['converged'] else 'not converged'}.
+- Fit: rank {cal['rank']} of {cal['n_parameters']} parameters, {cal['iterations']} iterations, {'converged' if cal['converged'] else 'not converged'}.
 - Encoder gains (mm/rev): {gains}; leg offsets at zero revolutions (mm): {offsets}.
-- Pose errors are by forward kinematics from the leg readings against the mocap pose; leg
-  residuals are the actual lengths from the readings minus the inverse kinematics of the mocap pose.
 """
 
 
