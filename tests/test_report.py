@@ -117,6 +117,23 @@ def test_report_command_pass_and_fail_against_a_spec(calibrated, capsys):
     assert "FAIL" in out and 'class="verdict fail"' in (calibrated / "report.html").read_text()
 
 
+def test_report_with_a_measurement_plan(calibrated, campaign, tmp_path, capsys):
+    from hexcal.io.measurement_file import write_legs
+    from hexcal.kinematics import inverse_kinematics
+    from hexcal.simulation import workspace_poses
+
+    nominal, _ = campaign
+    T = workspace_poses(nominal, 20, np.random.default_rng(4), translation=0.3, rotation=np.radians(8))
+    q = inverse_kinematics(nominal, nominal.world_base @ T @ nominal.platform_tool)
+    plan = tmp_path / "plan.csv"
+    write_legs(plan, q, [f"P{i}" for i in range(20)], UNITS)
+    code, _, err = run(["report", calibrated, "--plan", plan], capsys)
+    assert code == 0, err
+    assert "the first n poses of the measurement plan" in (calibrated / "report.html").read_text()
+    code, _, err = run(["report", calibrated, "--plan", tmp_path / "none.csv"], capsys)
+    assert code == 1 and "none.csv" in err and err.count("\n") == 1
+
+
 def test_report_without_measurements_explains_the_missing_curve(calibrated, tmp_path, capsys):
     d = tmp_path / "bare"
     d.mkdir()

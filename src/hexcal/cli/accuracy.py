@@ -81,7 +81,7 @@ def _pose_columns(model, workspace, units):
               help="Linearised covariance propagation, Sobol quasi-Monte Carlo through the full kinematics, or both.")
 @click.option("--samples", type=click.IntRange(2, 10**7), default=4096, show_default=True,
               help="Monte Carlo machines (powers of two balance the Sobol sequence best).")
-@click.option("--poses", type=click.IntRange(1, 10**8), default=None,
+@click.option("--poses", type=click.IntRange(1, 10**7), default=None,
               help="Workspace poses [default: 10000 linear, 100 with Monte Carlo].")
 @_box_options
 @click.option("--top", type=click.IntRange(1, 1000), default=10, show_default=True, help="Rows of the sensitivity table.")

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
+from ..io.measurement_file import read_legs
 from ..report import AccuracySpec, CalibrationRun, Report, build_report, write_report
 from .common import console, unit_options
 
@@ -30,10 +31,11 @@ def accuracy_spec(units, position, orientation) -> AccuracySpec | None:
                         None if orientation is None else orientation * units.angle_scale)
 
 
-def make_report(run: CalibrationRun, folder: Path, position, orientation) -> Report:
-    """Build and write ``folder/report.html``, then print the terminal summary."""
+def make_report(run: CalibrationRun, folder: Path, position, orientation, plan=None) -> Report:
+    """Build and write ``folder/report.html``, then print the terminal summary. ``plan``: leg
+    readings ``(K, 6)`` of a measurement plan, in planned order."""
     with console.status("drawing the report..."):
-        report = build_report(run, accuracy_spec(run.units, position, orientation))
+        report = build_report(run, accuracy_spec(run.units, position, orientation), plan=plan)
     path = write_report(report, folder)
     t = Table(title="Calibration report")
     t.add_column("")
@@ -54,13 +56,19 @@ def make_report(run: CalibrationRun, folder: Path, position, orientation) -> Rep
 @click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--measurements", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The measurement file of the fit [default: DIR/measurements.csv when present].")
+@click.option("--plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="A measurement plan (PLAN.csv of `hexcal plan`): its predicted accuracy against the number of "
+                   "poses joins that figure.")
 @spec_options
 @unit_options
-def report_command(folder, measurements, spec_position, spec_orientation, length_unit, angle_unit):
+def report_command(folder, measurements, plan_path, spec_position, spec_orientation, length_unit, angle_unit):
     """Write DIR/report.html (self-contained, opens offline) and DIR/figures/*.png|svg for the
     calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`)."""
     run = CalibrationRun.from_folder(folder, measurements, length_unit, angle_unit)
-    make_report(run, folder, spec_position, spec_orientation)
+    plan = None
+    if plan_path is not None:
+        plan = read_legs(plan_path, run.units.with_overrides(length_unit, angle_unit), run.model.readings)[0]
+    make_report(run, folder, spec_position, spec_orientation, plan)
 
 
 COMMANDS = [report_command]

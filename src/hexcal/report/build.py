@@ -15,6 +15,7 @@ from scipy import stats
 
 from .. import accuracy
 from ..io.atomic import write_bytes, write_text
+from ..kinematics import forward_kinematics
 from . import figures, html
 from .run import CalibrationRun
 
@@ -86,9 +87,13 @@ def _fmt(v, scale=1.0, digits=4) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v / scale:.{digits}g}"
 
 
-def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed: int = 0,
+def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=None, seed: int = 0,
                  map_poses: int = MAP_POSES) -> Report:
-    """Compute and draw the report of ``run`` (nothing is written)."""
+    """Compute and draw the report of ``run`` (nothing is written).
+
+    ``plan`` is an optional measurement plan: leg readings ``(K, 6)`` in planned order (as written
+    by ``hexcal plan``); its curve joins the accuracy-against-poses figure.
+    """
     doc, u = run.document, run.units
     L, A = u.length, u.angle
     figs = {}
@@ -191,23 +196,32 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, seed:
 
     # -- accuracy against number of poses ---------------------------------------------------------
     T = run.measured_platform()
+    sp, so = run.sigma
+    rank = int(doc["rank"])
+    first = max(1, -(-rank // 6))
+    plan_curve = None
+    if plan is not None:
+        fk = forward_kinematics(run.model, np.asarray(plan, dtype=float))
+        Tp = fk.platform[fk.converged]
+        if len(Tp) >= first:
+            plan_curve = accuracy.accuracy_vs_poses(run.model, run.spec, Tp, sp, so, ws.platform(run.model)[:300],
+                                                    np.arange(first, len(Tp) + 1), measured=0, free=~run.fixed)
     if T is not None and len(T) >= 2:
         n_meas = len(T)
         extra = accuracy.sample_workspace(run.model, max(0, FIGURE4_MAX - n_meas) or 1, translation=translation,
                                           rotation=rotation, seed=seed + 1)
         pool = np.concatenate([T, extra.platform(run.model)]) if n_meas < FIGURE4_MAX else T
-        rank = int(doc["rank"])
-        first = max(1, -(-rank // 6))
         sizes = np.unique(np.linspace(first, len(pool), min(30, len(pool) - first + 1)).round().astype(int))
         sizes = np.union1d(sizes, [n_meas])
-        sp, so = run.sigma
         n, rp, ro = accuracy.accuracy_vs_poses(run.model, run.spec, pool, sp, so, ws.platform(run.model)[:300],
                                                sizes, measured=n_meas, free=~run.fixed, seed=seed)
-        png = add("accuracy_vs_poses", figures.accuracy_vs_poses(n, rp, ro, n_meas, u))
+        png = add("accuracy_vs_poses", figures.accuracy_vs_poses(n, rp, ro, n_meas, u, plan_curve))
         body = html.figure(png, "accuracy against number of poses", "Predicted RMS error over the workspace of a "
                            f"calibration on n poses, for the fit's sigmas ({_fmt(doc['sigma']['position'])} {L}, "
                            f"{_fmt(doc['sigma']['orientation'])} {A}): mean over random subsets of the measured poses, "
-                           "then the measured poses plus random workspace poses.", "accuracy_vs_poses")
+                           "then the measured poses plus random workspace poses"
+                           + (", and the first n poses of the measurement plan." if plan_curve is not None else "."),
+                           "accuracy_vs_poses")
     else:
         body = '<p class="note">Full-pose measurements were not available (pass <code>--measurements</code>), so ' \
                'this curve could not be computed.</p>'

@@ -153,9 +153,10 @@ def singular_values(s, rank: int) -> Figure:
     return fig
 
 
-def accuracy_vs_poses(n, position, orientation, measured: int, units: Units) -> Figure:
+def accuracy_vs_poses(n, position, orientation, measured: int, units: Units, plan=None) -> Figure:
     """Predicted RMS pose error of a calibration against the number of poses (the paper's
-    Figure 4); sizes above ``measured`` use extra random workspace poses (dashed)."""
+    Figure 4); sizes above ``measured`` use extra random workspace poses (dashed). ``plan`` is an
+    optional ``(n, position, orientation)`` curve of a measurement plan's first n poses."""
     n = np.asarray(n)
     fig = _figure(7.5, 3.2)
     for col, values, label, color in ((1, position / units.length_scale, f"RMS position error [{units.length}]", BLUE),
@@ -168,6 +169,9 @@ def accuracy_vs_poses(n, position, orientation, measured: int, units: Units) -> 
             j = np.flatnonzero(~m)
             j = np.concatenate([[j[0] - 1], j]) if j[0] > 0 else j
             ax.semilogy(n[j], _positive(values[j]), "--", color=color, label="plus random workspace poses")
+        if plan is not None:
+            scale = units.length_scale if col == 1 else units.angle_scale
+            ax.semilogy(plan[0], _positive(plan[col] / scale), "s-", color=GREY, ms=3, label="measurement plan (in order)")
         ax.axvline(measured, color=GREY, lw=0.8, ls=":")
         ax.set_xlabel("number of poses")
         ax.set_ylabel(label)
