@@ -59,6 +59,8 @@ def test_calibrate_then_validate_a_new_day_with_session_refit(days, tmp_path, ca
     cv = doc["cross_validation"]
     assert [f["fold"] for f in cv["folds"]] == [1, 2, 3] and sum(len(f["test_ids"]) for f in cv["folds"]) == 60
     assert cv["pooled"]["rms_position"] < 0.05  # mm: held-out, tens of um
+    assert cv["mean"]["rms_position"] == pytest.approx(np.mean([f["errors"]["rms_position"] for f in cv["folds"]]))
+    assert "mean over folds: RMS position" in out
     assert doc["measurement"] == "pose" and doc["outliers"] == []
 
     cal = tmp_path / "cal" / "calibrated.toml"

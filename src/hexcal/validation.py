@@ -89,8 +89,10 @@ class CrossValidation:
     pooled: ResidualSummary
 
     def mean(self, attribute: str) -> float:
-        """Mean over folds of a :class:`ResidualSummary` property, e.g. ``"rms_legs"``."""
-        return float(np.mean([getattr(f.errors, attribute) for f in self.folds]))
+        """Mean over folds of a :class:`ResidualSummary` property, e.g. ``"rms_legs"`` (NaN when
+        not measured)."""
+        values = [getattr(f.errors, attribute) for f in self.folds]
+        return float("nan") if any(np.isnan(values)) else float(np.mean(values))
 
 
 def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0) -> CrossValidation:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+import numpy as np
 from rich.table import Table
 
 from ..export import calibration_table
@@ -27,12 +28,17 @@ from .measurement_options import calibrator_settings, load_data, measurement_opt
 
 def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
     """The terminal summary of a fit: convergence table and before/after errors."""
-    hist = Table(title=f"{title}: convergence (RMSPE, RMSOE per iteration)")
+    legs = any(np.isfinite(h.get("rmsle", np.nan)) for h in cal.history_)
+    hist = Table(title=f"{title}: convergence (RMSPE, RMSOE{', RMS leg residual' if legs else ''} per iteration)")
     hist.add_column("iteration", justify="right")
     hist.add_column(f"RMSPE [{units.length}]", justify="right")
     hist.add_column(f"RMSOE [{units.angle}]", justify="right")
+    if legs:
+        hist.add_column(f"RMS leg [{units.length}]", justify="right")
     for h in cal.history_:
-        hist.add_row(str(h["iteration"]), f"{h['rmspe'] / units.length_scale:.4g}", f"{h['rmsoe'] / units.angle_scale:.4g}")
+        cells = [f"{h['rmspe'] / units.length_scale:.4g}", f"{h['rmsoe'] / units.angle_scale:.4g}"]
+        cells += [f"{h['rmsle'] / units.length_scale:.4g}"] if legs else []
+        hist.add_row(str(h["iteration"]), *[c.replace("nan", "-") for c in cells])
     console.print(hist)
     b, a = cal.residuals_before_, cal.residuals_after_
     console.print(residual_table("Fit residuals", (("before", b), ("after", a)), units))
@@ -85,6 +91,10 @@ def print_cross_validation(cv, units) -> None:
     """Held-out errors of each fold and their mean."""
     rows = [(f"fold {f.fold} ({len(f.test_ids)} poses)", f.errors) for f in cv.folds] + [("all held-out poses", cv.pooled)]
     console.print(residual_table(f"{len(cv.folds)}-fold cross-validation: held-out errors", rows, units))
+    means = [(label, cv.mean(attr), fmt) for label, attr, fmt in (
+        ("RMS position", "rms_position", fmt_length), ("RMS orientation", "rms_orientation", fmt_angle),
+        ("RMS leg residual", "rms_legs", fmt_length)) if np.isfinite(cv.mean(attr))]
+    console.print("mean over folds: " + ", ".join(f"{label} {fmt(v, units)}" for label, v, fmt in means))
 
 
 @click.command("calibrate")

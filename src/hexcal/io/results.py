@@ -13,7 +13,8 @@ Measurement-type keys: ``measurement`` (``"pose"``, ``"legs"``: implicit formula
 (``{name: [x, y, z]}`` in {D}, when point targets were used) and ``registration`` (per-pose rigid
 fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose
 ``legs`` RMS when leg residuals exist; values that were not measured are null. ``hexcal calibrate
---cv K`` adds ``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``).
+--cv K`` adds ``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, and
+``mean``: the mean over folds of their RMS values).
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def cross_validation_document(cv, units: Units) -> dict:
         "folds": [{"fold": f.fold, "n_train": f.n_train, "test_ids": list(f.test_ids),
                    "errors": summary_document(f.errors, f.test_ids, units)} for f in cv.folds],
         "pooled": summary_document(cv.pooled, ids, units),
+        "mean": {key: _num(cv.mean(key) / (units.angle_scale if "orientation" in key else units.length_scale))
+                 for key in ("rms_position", "rms_orientation", "rms_legs")},
     }
 
 
