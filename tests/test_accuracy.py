@@ -44,11 +44,11 @@ frame_angle = 0.01
 """
 
 
-def realistic(spec, scale=1.0):
+def realistic(spec):
     """Machining-class tolerances: 0.1 mm joints and offsets, 0.2 mm / 0.01 deg frames."""
     sigma = np.array([(np.radians(0.01) if n.split(".")[1].startswith("r") else 2e-4)
                       if n.startswith(("world_base", "platform_tool")) else 1e-4 for n in spec.names])
-    return acc.Tolerances(spec, sigma * scale, np.zeros(spec.size, bool))
+    return acc.Tolerances(spec, sigma, np.zeros(spec.size, bool))
 
 
 def general_model(rng):

@@ -107,15 +107,6 @@ class Tolerances:
         object.__setattr__(self, "sigma", sigma)
         object.__setattr__(self, "uniform", uniform)
 
-    @property
-    def bounds(self) -> np.ndarray:
-        """Half-width of the uniform errors ``sqrt(3) sigma`` (NaN for Gaussian ones)."""
-        return np.where(self.uniform, np.sqrt(3.0) * self.sigma, np.nan)
-
-    def scaled(self, factor: float) -> "Tolerances":
-        """The same tolerances multiplied by ``factor``."""
-        return Tolerances(self.spec, self.sigma * factor, self.uniform)
-
     def sample(self, n: int, seed: int = 0) -> np.ndarray:
         """``n`` parameter error vectors ``(n, P)`` from a scrambled Sobol sequence (seeded).
 

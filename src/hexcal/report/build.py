@@ -83,8 +83,13 @@ def _exaggeration(run: CalibrationRun) -> float:
     return float(max(m * e for m in (1, 2, 5) if m * e <= raw))
 
 
-def _fmt(v, scale=1.0, digits=4) -> str:
-    return "n/a" if v is None or not np.isfinite(v) else f"{v / scale:.{digits}g}"
+def _fmt(v, digits=4) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{digits}g}"
+
+
+def _si(value, scale):
+    """A ``result.json`` value (model units, or null when not measured) in SI, or None."""
+    return None if value is None else value * scale
 
 
 def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=None, seed: int = 0,
@@ -113,14 +118,14 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     checks = []
     if spec is not None:
         for label, value, limit, scale, unit in (
-            ("max position residual after calibration", a["max_position"] * u.length_scale, spec.position,
+            ("max position residual after calibration", _si(a["max_position"], u.length_scale), spec.position,
              u.length_scale, L),
             ("worst predicted 95% position uncertainty", worst_p95_p, spec.position, u.length_scale, L),
-            ("max orientation residual after calibration", a["max_orientation"] * u.angle_scale, spec.orientation,
+            ("max orientation residual after calibration", _si(a["max_orientation"], u.angle_scale), spec.orientation,
              u.angle_scale, A),
             ("worst predicted 95% orientation uncertainty", worst_p95_o, spec.orientation, u.angle_scale, A),
         ):
-            if limit is not None:
+            if limit is not None and value is not None and np.isfinite(value):
                 checks.append((label, f"{value / scale:.4g} {unit}", f"{limit / scale:.4g} {unit}", bool(value <= limit)))
     passed = all(c[3] for c in checks) if checks else None
     facts = [
