@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy import special, stats
+from scipy import linalg, special, stats
 from scipy.optimize import brentq
 from scipy.stats import qmc
 
@@ -859,7 +859,7 @@ def accuracy_vs_poses(
     Mo = np.einsum("nij,nik->jk", Jt[:, 3:], Jt[:, 3:]) / len(Jt)
 
     def rank_and_pinv(A):
-        lam, V = np.linalg.eigh(A)
+        lam, V = linalg.eigh(A)  # scipy's: numpy's is slowed down by thread contention after numba kernels
         keep = lam > (rank_tol**2) * lam.max()
         return int(keep.sum()), (V[:, keep] / lam[keep]) @ V[:, keep].T
 

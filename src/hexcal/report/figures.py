@@ -42,6 +42,7 @@ def render(fig: Figure, dpi: int = 110) -> tuple[bytes, bytes]:
     """``(png, svg)`` bytes of a figure."""
     png, svg = io.BytesIO(), io.BytesIO()
     fig.savefig(png, format="png", dpi=dpi)
+    fig.set_layout_engine("none")  # keep the layout just computed: the SVG needs no second pass
     fig.savefig(svg, format="svg", metadata={"Date": None})
     return png.getvalue(), svg.getvalue()
 
