@@ -211,3 +211,17 @@ def test_pose_columns_quaternion_and_matrix_give_the_same_fit(tmp_path):
     assert np.allclose(a.poses, data.poses, atol=1e-12)
     assert np.allclose(b.poses, data.poses, atol=1e-12) and np.allclose(c.poses, data.poses, atol=1e-12)
     assert isinstance(b, PoseMeasurements)
+
+
+def test_registration_fit_residuals_point_at_a_knocked_target():
+    from hexcal.measurements import PointMeasurements
+    from hexcal.registration import register_points
+
+    nominal, truth, rng = truth_state(510, targets=np.vstack([TARGETS, [[0.0, 0.0, 0.03]]]))
+    data = measure_targets(truth, readings(nominal, 30, rng), rng, sigma=SIGMA)
+    pts = np.array(data.points)
+    pts[(data.pose_index == 7) & (data.target_index == 1)] += [0.0, 3e-4, 0.0]  # 0.3 mm knock
+    knocked = PointMeasurements(data.readings, data.ids, data.pose_index, data.target_index, pts, data.targets)
+    reg = register_points(knocked, SIGMA)
+    assert reg.suspect() == ("8",)
+    assert np.all(reg.dof == 6) and np.median(reg.chi2) < 10  # chi-square with 3 x 4 - 6 = 6 dof

@@ -56,6 +56,16 @@ class Registration:
     rms: np.ndarray
     chi2: np.ndarray
     names: tuple = ()
+    dof: np.ndarray | None = None
+
+    def suspect(self, level: float = 1e-3) -> tuple:
+        """Ids of poses whose registration misfit exceeds the ``1 - level`` chi-square quantile
+        (``3 n_k - 6`` degrees of freedom): a target knocked or mis-assigned in that pose."""
+        from scipy.stats import chi2
+
+        dof = np.maximum(self.dof, 1)
+        bad = (self.dof > 0) & (self.chi2 > chi2.isf(level, dof))
+        return tuple(self.measurements.ids[i] for i in np.flatnonzero(bad))
 
 
 def kabsch_batch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -132,4 +142,4 @@ def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: n
     info = np.einsum("nk,kai,kaj->nij", seen, A, A)
     cov = sigma**2 * np.linalg.inv(info)
     pm = PoseMeasurements(data.readings, poses, data.ids, data.sessions, cov)
-    return Registration(pm, shape, rms, sq / sigma**2, data.targets)
+    return Registration(pm, shape, rms, sq / sigma**2, data.targets, 3 * seen.sum(axis=1).astype(int) - 6)

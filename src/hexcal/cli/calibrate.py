@@ -51,6 +51,13 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
     if cal.excluded_:
         err_console.print(f"warning: {len(cal.excluded_)} poses excluded (forward kinematics did not converge): "
                           f"{', '.join(cal.excluded_[:10])}")
+    if len(cal.sessions_) > 1:
+        console.print(f"sessions: {cal.sessions_[0]} (reference), {', '.join(cal.sessions_[1:])}; per-session "
+                      f"parameters: {', '.join(cal.per_session)}")
+    if cal.registration_ is not None and cal.registration_.suspect():
+        bad = cal.registration_.suspect()
+        err_console.print(f"warning: {len(bad)} poses fit the target constellation badly (registration chi-square "
+                          f"beyond its 0.999 quantile): {', '.join(bad[:20])}")
     if cal.outliers_:
         listed = ", ".join(f"{o['id']} ({o['standardized_residual']:.3g})" for o in cal.outliers_[:20])
         err_console.print(f"warning: {len(cal.outliers_)} outlier poses flagged and left out of the final fit "
