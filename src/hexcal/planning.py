@@ -22,9 +22,10 @@ invariant and is the Cramer-Rao floor of the held-out error of a calibration on 
 Pose selection (:func:`select_poses`) is greedy, then DETMAX-style exchange (add the best
 candidate, remove the least useful pose, repeat while the criterion improves; Mitchell 1974).
 Every candidate is scored at once by the rank-6 Woodbury / determinant-lemma update of ``F``.
-Criteria (all minimised): ``"accuracy"`` the mean predicted variance over the workspace in units
-of the measurement noise, ``trace(F^-1 M)`` with ``M`` the mean ``X^T X`` of the workspace poses
-(I-optimality); ``"D"`` ``-log det F``; ``"A"`` ``trace F^-1``; ``"E"`` ``-lambda_min(F)``.
+Criteria (all minimised): ``"accuracy"`` the predicted mean squared position and orientation
+errors over the workspace, each relative to what uniform random poses would give
+(:func:`accuracy_weights`), ``trace(F^-1 M)`` (I-optimality); ``"D"`` ``-log det F``; ``"A"``
+``trace F^-1``; ``"E"`` ``-lambda_min(F)``.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ __all__ = [
     "Plan",
     "candidate_pool",
     "select_poses",
+    "accuracy_weights",
     "plan_poses",
     "commanded",
 ]
@@ -158,8 +160,8 @@ class InformationModel:
     def indices(self, X: np.ndarray) -> Observability:
         """Observability indices of the pose set with rows ``X`` ``(N, 6, r)``."""
         s = np.linalg.svd(X.reshape(-1, X.shape[-1]), compute_uv=False)
-        r, m = len(s), X.shape[0] * 6
-        rank = int(np.sum(s > 1e-10 * s[0])) if s[0] > 0 else 0
+        r, m = X.shape[-1], X.shape[0] * 6
+        rank = int(np.sum(s > 1e-10 * s[0])) if len(s) and s[0] > 0 else 0
         if rank < r:
             return Observability(len(X), rank, 0.0, 0.0, np.inf, 0.0, 0.0, np.inf)
         logs = np.mean(np.log(s))
@@ -199,19 +201,24 @@ def commanded(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, 
 # -- candidate pool -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CandidatePool:
-    """Feasible candidate poses sampled from a workspace box.
+    """Feasible candidate poses from a workspace box.
 
     Attributes
     ----------
     poses : ndarray (K, 4, 4)
-        Feasible platform poses ``T_A^B`` (nominal model).
+        Feasible candidate platform poses ``T_A^B`` (nominal model): the sample, then the
+        boundary poses.
+    sample : ndarray (S, 4, 4)
+        The feasible Sobol poses alone: a uniform sample of the feasible workspace, over which
+        accuracies are predicted and random baselines drawn.
     feasibility : Feasibility
-        Constraint check of every sampled pose (feasible or not).
+        Constraint check of every Sobol pose drawn (feasible or not).
     translation, rotation : float
         Half-ranges of the box, m and rad.
     """
 
     poses: np.ndarray
+    sample: np.ndarray
     feasibility: Feasibility
     translation: float
     rotation: float
@@ -221,13 +228,18 @@ class CandidatePool:
 
 
 def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None = None, translation: float | None = None,
-                   rotation: float | None = None, seed: int = 0, max_draws: int | None = None) -> CandidatePool:
-    """Up to ``size`` feasible poses from a scrambled Sobol sample (``scipy.stats.qmc.Sobol``,
-    seeded) of the box around home, cut by the strokes and ``limits``.
+                   rotation: float | None = None, seed: int = 0, boundary: bool = True,
+                   max_draws: int | None = None) -> CandidatePool:
+    """Up to ``size`` feasible candidate poses in the box around home, cut by the strokes and ``limits``.
 
-    The box defaults to :func:`hexcal.workspace.stroke_box`. Sobol points are drawn in powers of
-    two until ``size`` are feasible or ``max_draws`` (default ``64 * size``, at least 65536) have
-    been drawn. No feasible pose at all is an error naming the constraints that removed them.
+    Feasible points of a scrambled Sobol sequence (``scipy.stats.qmc.Sobol``, seeded) of the box
+    are drawn in powers of two until enough are found or ``max_draws`` (default ``64 * size``, at
+    least 65536) have been drawn; no feasible pose at all is an error naming the constraints that
+    removed them. With ``boundary`` (default), half the pool is the sample and the other half its
+    points pushed outward from home, along their ray in box coordinates, to the edge of the
+    feasible set (bisection, 14 steps; every pushed pose is checked feasible). Informative poses
+    lie on that edge, which a sample of the interior seldom reaches. The box defaults to
+    :func:`hexcal.workspace.stroke_box`.
     """
     if translation is None or rotation is None:
         t0, r0 = stroke_box(model)
@@ -235,15 +247,16 @@ def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None 
         rotation = r0 if rotation is None else rotation
     if not (translation >= 0 and rotation >= 0) or translation + rotation == 0:
         raise HexcalError("workspace box: the translation and rotation half-ranges must be non-negative, not both zero")
+    want = (size + 1) // 2 if boundary else size
     max_draws = max_draws or max(64 * size, 65536)
     sobol = qmc.Sobol(6, scramble=True, seed=np.random.default_rng(seed))
-    poses, flags = [], []
+    units, flags = [], []
     drawn, found = 0, 0
-    batch = 1 << max(8, int(np.ceil(np.log2(max(size, 1)))))
-    while found < size and drawn < max_draws:
-        T = box_poses(model, sobol.random(batch), translation, rotation)
-        f = check_poses(model, limits, T)
-        poses.append(T[f.ok])
+    batch = 1 << max(8, int(np.ceil(np.log2(max(want, 1)))))
+    while found < want and drawn < max_draws:
+        u = sobol.random(batch)
+        f = check_poses(model, limits, box_poses(model, u, translation, rotation))
+        units.append(u[f.ok])
         flags.append(f.violations)
         drawn += batch
         found += int(f.ok.sum())
@@ -252,7 +265,36 @@ def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None 
     if found == 0:
         raise HexcalError(f"no feasible candidate pose in the workspace box: {feas.summary()}; relax those limits or "
                           "change the box (--translation / --rotation)")
-    return CandidatePool(np.concatenate(poses)[:size], feas, float(translation), float(rotation))
+    u = 2.0 * np.concatenate(units)[:want] - 1.0  # offsets in [-1, 1]^6
+    sample = box_poses(model, 0.5 + 0.5 * u, translation, rotation)
+    poses = sample
+    if boundary:
+        lo = np.ones(len(u))
+        hi = 1.0 / np.maximum(np.max(np.abs(u), axis=1), 1e-12)  # the box edge along the ray
+        for _ in range(14):
+            mid = 0.5 * (lo + hi)
+            ok = check_poses(model, limits, box_poses(model, 0.5 + 0.5 * u * mid[:, None], translation, rotation)).ok
+            lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+        moved = lo > 1.0 + 1e-3
+        edge = box_poses(model, 0.5 + 0.5 * u[moved] * lo[moved, None], translation, rotation)
+        poses = np.concatenate([sample, edge[: size - len(sample)]])
+    return CandidatePool(poses, sample, feas, float(translation), float(rotation))
+
+
+def accuracy_weights(X: np.ndarray, test_rows_si: np.ndarray) -> np.ndarray:
+    """``M`` ``(r, r)`` of the ``"accuracy"`` criterion ``trace(F^-1 M)``.
+
+    ``M = M_p / c_p + M_o / c_o``: ``M_p``, ``M_o`` are the mean ``J^T J`` of the position and
+    orientation rows of the workspace poses (SI rows ``(T, 6, r)``), so ``trace(F^-1 M_p)`` is the
+    predicted mean squared position error; ``c_p = trace(F_u^-1 M_p)`` with ``F_u`` the mean
+    information per candidate ``X`` ``(K, 6, r)``, i.e. the same error for one uniformly drawn
+    pose. Each term is the error variance relative to a random design of the same size, so
+    position and orientation count equally whatever their units and noise levels.
+    """
+    Fu_inv = np.linalg.inv(InformationModel.information(X) / len(X))
+    Mp = np.einsum("tir,tis->rs", test_rows_si[:, :3], test_rows_si[:, :3]) / len(test_rows_si)
+    Mo = np.einsum("tir,tis->rs", test_rows_si[:, 3:], test_rows_si[:, 3:]) / len(test_rows_si)
+    return Mp / np.sum(Fu_inv * Mp) + Mo / np.sum(Fu_inv * Mo)
 
 
 # -- selection ----------------------------------------------------------------------------------
@@ -274,67 +316,94 @@ def _batch_logdet(S: np.ndarray) -> np.ndarray:
     return np.where(sign > 0, logdet, -np.inf)
 
 
-def _add_gain(F, Finv, X, criterion, M) -> np.ndarray:
-    """Decrease of the criterion ``(K,)`` when each pose with rows ``X`` ``(K, 6, r)`` is added."""
-    B = X @ Finv
-    S = np.eye(6) + B @ np.swapaxes(X, 1, 2)
+def _times(X: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``X @ A`` for rows ``(K, 6, r)`` and ``A`` ``(r, r)``, as one matrix product."""
+    return (X.reshape(-1, X.shape[-1]) @ A).reshape(X.shape)
+
+
+def _rank6_terms(Finv, X, criterion, M, sign):
+    """``S = I +/- X F^-1 X^T`` and, for the trace criteria, ``T = B N B^T`` with ``B = X F^-1``
+    and ``N = I`` ("A") or ``M`` ("accuracy"): the Woodbury pieces of adding (+) or removing (-)."""
+    B = _times(X, Finv)
+    S = np.eye(6) + sign * np.einsum("kir,kjr->kij", B, X)
     if criterion == "D":
-        return _batch_logdet(S)
+        return S, None
+    C = B if criterion == "A" else _times(B, M)
+    return S, np.einsum("kir,kjr->kij", C, B)
+
+
+IMPROVEMENT = 1e-6  # relative decrease of the criterion an exchange must bring to be kept
+E_EXACT = 32  # candidates per batch of exact eigenvalue evaluations for "E"
+E_BATCHES = 4
+
+
+def _add_gain(F, Finv, X, criterion, M, allowed=None) -> np.ndarray:
+    """Decrease of the criterion ``(K,)`` when each pose with rows ``X`` ``(K, 6, r)`` is added;
+    ``-inf`` where ``allowed`` (bool ``(K,)``) is False.
+
+    For ``"E"`` the entries are upper bounds (Rayleigh-Ritz on the six lowest eigenvectors of
+    ``F``), made exact in decreasing order, :data:`E_EXACT` at a time, until no bound exceeds the
+    best exact gain (at most :data:`E_BATCHES` batches; the bounds left are capped below the best
+    exact gain), so the largest entry is always an exact one."""
+    allowed = np.ones(len(X), dtype=bool) if allowed is None else allowed
     if criterion == "E":
         lam, V = np.linalg.eigh(F)
-        low = V[:, :6]
-        Y = X @ low  # first-order model of the six smallest eigenvalues
-        small = np.linalg.eigvalsh(np.diag(lam[:6]) + np.swapaxes(Y, 1, 2) @ Y)[:, 0] - lam[0]
-        top = np.argsort(-small)[:16]  # refine the most promising exactly
-        small[top] = np.array([np.linalg.eigvalsh(F + X[k].T @ X[k])[0] for k in top]) - lam[0]
-        return small
-    C = B if criterion == "A" else B @ M
-    return np.trace(np.linalg.solve(S, C @ np.swapaxes(B, 1, 2)), axis1=1, axis2=2)
+        Y = X @ V[:, :6]
+        gain = np.linalg.eigvalsh(np.diag(lam[:6]) + np.swapaxes(Y, 1, 2) @ Y)[:, 0] - lam[0]
+        gain[~allowed] = -np.inf
+        order = np.argsort(-gain)
+        exact = np.zeros(len(X), dtype=bool)
+        best = -np.inf
+        for b in range(E_BATCHES):
+            top = order[b * E_EXACT:(b + 1) * E_EXACT]
+            top = top[np.isfinite(gain[top]) & (gain[top] > best)]
+            if not len(top):
+                break
+            gain[top] = np.linalg.eigvalsh(F + np.swapaxes(X[top], 1, 2) @ X[top])[:, 0] - lam[0]
+            exact[top] = True
+            best = max(best, gain[top].max())
+        return np.where(exact | (gain < best), gain, np.nextafter(best, -np.inf))
+    S, T = _rank6_terms(Finv, X, criterion, M, +1.0)
+    if criterion == "D":
+        return np.where(allowed, _batch_logdet(S), -np.inf)
+    return np.where(allowed, np.trace(np.linalg.solve(S, T), axis1=1, axis2=2), -np.inf)
 
 
 def _remove_cost(F, Finv, X, criterion, M) -> np.ndarray:
-    """Increase of the criterion ``(n,)`` when each pose with rows ``X`` ``(n, 6, r)`` is removed."""
-    B = X @ Finv
-    S = np.eye(6) - B @ np.swapaxes(X, 1, 2)
-    if criterion == "D":
-        return -_batch_logdet(S)
+    """Increase of the criterion ``(n,)`` when each pose with rows ``X`` ``(n, 6, r)`` is removed
+    (``inf`` where the information would become singular)."""
     if criterion == "E":
-        return np.array([-np.linalg.eigvalsh(F - x.T @ x)[0] for x in X]) + np.linalg.eigvalsh(F)[0]
-    C = B if criterion == "A" else B @ M
-    with np.errstate(all="ignore"):
-        try:
-            out = np.trace(np.linalg.solve(S, C @ np.swapaxes(B, 1, 2)), axis1=1, axis2=2)
-        except np.linalg.LinAlgError:
-            out = np.array([_remove_one(S[k], C[k], B[k]) for k in range(len(X))])
-    out[~np.isfinite(out) | (np.linalg.eigvalsh(S)[:, 0] <= 1e-12)] = np.inf
+        return np.linalg.eigvalsh(F)[0] - np.linalg.eigvalsh(F - np.swapaxes(X, 1, 2) @ X)[:, 0]
+    S, T = _rank6_terms(Finv, X, criterion, M, -1.0)
+    singular = np.linalg.eigvalsh(S)[:, 0] <= 1e-12
+    S[singular] = np.eye(6)
+    out = -_batch_logdet(S) if criterion == "D" else np.trace(np.linalg.solve(S, T), axis1=1, axis2=2)
+    out[singular | ~np.isfinite(out)] = np.inf
     return out
-
-
-def _remove_one(S, C, B) -> float:
-    try:
-        return float(np.trace(np.linalg.solve(S, C @ B.T)))
-    except np.linalg.LinAlgError:
-        return np.inf
 
 
 def select_poses(X: np.ndarray, n: int, *, criterion: str = "accuracy", workspace: np.ndarray | None = None,
                  fixed: np.ndarray | None = None, exchange: bool = True, max_exchanges: int | None = None,
-                 max_depth: int = 4) -> dict:
+                 max_depth: int = 4, shortlist: int = 1000) -> dict:
     """Choose ``n`` of the candidates with rows ``X`` ``(K, 6, r)`` (distinct poses).
 
     Parameters
     ----------
     criterion : {"accuracy", "D", "A", "E"}
     workspace : ndarray (r, r), optional
-        ``M``, the mean ``X^T X`` of the workspace poses, for ``"accuracy"`` (default: of the candidates).
+        ``M`` of the ``"accuracy"`` criterion (:func:`accuracy_weights`; default: the mean
+        ``X^T X`` of the candidates, i.e. the predicted variance over them in units of the noise).
     fixed : ndarray (m, 6, r), optional
         Rows of poses already measured: kept, counted in every criterion, never exchanged.
     exchange : bool
         Run the DETMAX-style exchange after the greedy pass (default True).
     max_exchanges : int, optional
-        Limit on exchange excursions (default ``20 n``).
+        Limit on exchange steps, excursions and swaps (default ``4 n``).
     max_depth : int
         Deepest DETMAX excursion (poses added and removed at once) tried before stopping.
+    shortlist : int
+        Each exchange round considers the ``shortlist`` candidates with the largest gains at the
+        current set (recomputed over all candidates every round).
 
     Returns a dict: ``index`` (n,) candidate indices in measurement order (each prefix chosen
     greedily, so stopping early keeps a good set), ``greedy_loss``, ``loss``, ``exchanges``.
@@ -353,32 +422,34 @@ def select_poses(X: np.ndarray, n: int, *, criterion: str = "accuracy", workspac
     chosen: list[int] = []
     free = np.ones(K, dtype=bool)
 
-    def add_best(F, Finv, crit=criterion):
-        gain = _add_gain(F, Finv, X, crit, M)
-        gain[~free] = -np.inf
-        return int(np.argmax(gain))
+    def add_best(F, allowed, crit=criterion, among=None):
+        if among is None:
+            return int(np.argmax(_add_gain(F, np.linalg.inv(F), X, crit, M, allowed)))
+        return int(among[np.argmax(_add_gain(F, np.linalg.inv(F), X[among], crit, M, allowed[among]))])
 
     rows = 0 if fixed is None else 6 * len(fixed)
     for _ in range(n):
         # D-optimal picks until the information has full rank: the other criteria are dominated by
         # the ridge before that
-        k = add_best(F, np.linalg.inv(F), criterion if rows >= r else "D")
+        k = add_best(F, free, criterion if rows >= r else "D")
         rows += 6
         chosen.append(k)
         free[k] = False
         F = F + X[k].T @ X[k]
-    greedy_loss = loss = _loss(F - ridge, criterion, M) if n * 6 + len(F0) >= r else _loss(F, criterion, M)
+    greedy_loss = loss = _loss(F - ridge if rows >= r else F, criterion, M)
     steps = 0
-    if exchange:
+    limit = max_exchanges or 4 * n
+    while exchange and steps < limit:
+        # exchanges consider the candidates with the largest gains at the current set
+        gain = _add_gain(F, np.linalg.inv(F), X, criterion, M, free)
+        among = np.argsort(-gain)[:shortlist] if shortlist < K else None
         # DETMAX excursions: add d best candidates, then remove the d least useful poses; keep the
         # result if the criterion improved (then start again at d = 1), else try a deeper excursion
-        depth, limit = 1, max_exchanges or 20 * n
+        depth = 1
         while depth <= max_depth and steps < limit:
             trial, F_t, free_t = list(chosen), F, free.copy()
             for _ in range(depth):
-                gain = _add_gain(F_t, np.linalg.inv(F_t), X, criterion, M)
-                gain[~free_t] = -np.inf
-                k = int(np.argmax(gain))
+                k = add_best(F_t, free_t, among=among)
                 trial.append(k)
                 free_t[k] = False
                 F_t = F_t + X[k].T @ X[k]
@@ -389,10 +460,27 @@ def select_poses(X: np.ndarray, n: int, *, criterion: str = "accuracy", workspac
                 F_t = F_t - X[j].T @ X[j]
             new_loss = _loss(F_t - ridge, criterion, M)
             steps += 1
-            if new_loss < loss - 1e-9 * abs(loss) and sorted(trial) != sorted(chosen):
+            if new_loss < loss - IMPROVEMENT * abs(loss) and sorted(trial) != sorted(chosen):
                 chosen, F, free, loss, depth = trial, F_t, free_t, new_loss, 1
             else:
                 depth += 1
+        # Fedorov pass: replace each pose, least useful first, by the best candidate without it
+        cost = _remove_cost(F, np.linalg.inv(F), X[chosen], criterion, M)
+        swapped = False
+        for j in [chosen[i] for i in np.argsort(cost)]:
+            F_minus = F - X[j].T @ X[j]
+            k = add_best(F_minus, free, among=among)
+            F_t = F_minus + X[k].T @ X[k]
+            new_loss = _loss(F_t - ridge, criterion, M)
+            steps += 1
+            if new_loss < loss - IMPROVEMENT * abs(loss):
+                chosen[chosen.index(j)] = k
+                free[j], free[k] = True, False
+                F, loss, swapped = F_t, new_loss, True
+            if steps >= limit:
+                break
+        if not swapped:
+            break
     order = _greedy_order(X[chosen], criterion, M, F0 + ridge)
     return {"index": np.array(chosen)[order], "greedy_loss": float(greedy_loss), "loss": float(loss), "exchanges": steps}
 
@@ -402,8 +490,7 @@ def _greedy_order(X: np.ndarray, criterion: str, M: np.ndarray, F: np.ndarray) -
     left = list(range(len(X)))
     order = []
     while left:
-        gain = _add_gain(F, np.linalg.inv(F), X[left], criterion, M)
-        k = left.pop(int(np.argmax(gain)))
+        k = left.pop(int(np.argmax(_add_gain(F, np.linalg.inv(F), X[left], criterion, M))))
         order.append(k)
         F = F + X[k].T @ X[k]
     return order
@@ -426,10 +513,10 @@ class Plan:
     indices : Observability
         Of the planned poses together with the existing ones.
     accuracy : Accuracy
-        Predicted accuracy over the workspace (the candidate pool).
+        Predicted accuracy over the workspace (the pool's uniform sample).
     random_indices : Observability
-        Median, over 5 seeded draws, of the indices of ``n`` random feasible candidates (with the
-        existing poses): the baseline the plan improves on.
+        Median, over 5 seeded draws, of the indices of ``n`` random feasible poses of the uniform
+        sample (with the existing poses): the baseline the plan improves on.
     random_accuracy : Accuracy
         The same baseline's predicted accuracy (medians).
     curve : ndarray (n, 5)
@@ -476,30 +563,32 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     if len(existing) + n < MIN_POSES:
         raise HexcalError(f"{len(existing) + n} poses give too few equations for the 42 identifiable parameter "
                           f"combinations: plan at least {MIN_POSES - len(existing)} poses")
-    info = InformationModel(model, pool.poses, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
+    info = InformationModel(model, pool.sample, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
     X = info.rows(pool.poses)
-    M = info.information(X) / len(X)
-    if np.linalg.eigvalsh(M)[0] <= 1e-12 * np.trace(M):
+    Fu = info.information(X) / len(X)
+    if np.linalg.eigvalsh(Fu)[0] <= 1e-12 * np.trace(Fu):
         raise HexcalError("the workspace box is too small to identify the parameters: widen --translation / --rotation")
+    Xs = info.rows(pool.sample)  # the uniform workspace sample: accuracy and random baseline
+    test = info.rows(pool.sample, weighted=False)
     fixed = info.rows(existing) if len(existing) else None
-    sel = select_poses(X, n, criterion=criterion, workspace=M, fixed=fixed)
+    sel = select_poses(X, n, criterion=criterion, workspace=accuracy_weights(Xs, test), fixed=fixed)
     chosen = pool.poses[sel["index"]]
     check = check_poses(model, limits, chosen)
     if not check.ok.all():  # the pool holds only feasible poses: this would be a bug
         raise RuntimeError(f"planned pose {int(np.argmin(check.ok))} breaks {check.reasons(int(np.argmin(check.ok)))}")
-    test = info.rows(pool.poses, weighted=False)
     Xp = X[sel["index"]]
     Xall = Xp if fixed is None else np.concatenate([fixed, Xp])
     F = info.information(Xall)
     tool, readings = commanded(model, chosen)
-    draws = _random_draws(len(X), n, seed)
-    rand_sets = [X[d] if fixed is None else np.concatenate([fixed, X[d]]) for d in draws]
+    base = Xs if n <= len(Xs) else X  # random poses of the uniform sample (of the pool if it is too small)
+    draws = _random_draws(len(base), n, seed)
+    rand_sets = [base[d] if fixed is None else np.concatenate([fixed, base[d]]) for d in draws]
     rand_ind = [info.indices(R) for R in rand_sets]
     rand_acc = [info.accuracy(info.information(R), test) for R in rand_sets]
     median = lambda cls, items: cls(*np.median([list(vars(x).values()) for x in items], axis=0))  # noqa: E731
     random_indices = median(Observability, rand_ind)
     random_indices = Observability(len(Xall), int(random_indices.rank), *list(vars(random_indices).values())[2:])
-    curve = _curve(info, X, Xp, fixed, test, draws)
+    curve = _curve(info, base, Xp, fixed, test, draws)
     return Plan(chosen, tool, readings, criterion, info.indices(Xall), info.accuracy(F, test), random_indices,
                 median(Accuracy, rand_acc), curve, pool, info, sel["greedy_loss"], sel["loss"], sel["exchanges"])
 

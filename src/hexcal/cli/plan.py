@@ -82,20 +82,22 @@ def _print(plan: Plan, units, n_existing: int) -> None:
         f"{pool.feasibility.summary()}; {len(pool)} used as candidates"
     )
     t = Table(title=f"Planned {len(plan.poses)} poses" + (f" + {n_existing} measured" if n_existing else "")
-              + f" (criterion {plan.criterion}, {plan.exchanges} exchange excursions)")
-    for col in ("", "planned", "random feasible (median of 5)", "better is"):
-        t.add_column(col, justify="right")
+              + f" (criterion {plan.criterion}, {plan.exchanges} exchange steps)")
+    for col in ("", "planned", "random (median of 5)", "better"):
+        t.add_column(col, justify="right", no_wrap=True)
     p, r = plan.indices, plan.random_indices
-    for name, key, better in (("O1 (D-optimality)", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"),
-                              ("condition number", "condition", "smaller"), ("E: min singular value", "e", "larger"),
-                              ("O4: noise amplification", "o4", "larger"), ("A: mean variance", "a", "smaller")):
+    for name, key, better in (("O1", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"), ("condition", "condition", "smaller"),
+                              ("E (min sing. value)", "e", "larger"), ("O4 (noise ampl.)", "o4", "larger"),
+                              ("A (mean variance)", "a", "smaller")):
         t.add_row(name, f"{getattr(p, key):.4g}", f"{getattr(r, key):.4g}", better)
     a, b = plan.accuracy, plan.random_accuracy
-    for name, key, fmt in (("RMS position error", "rms_position", fmt_length), ("max position error", "max_position", fmt_length),
-                           ("RMS orientation error", "rms_orientation", fmt_angle),
-                           ("max orientation error", "max_orientation", fmt_angle)):
-        t.add_row(f"predicted {name}", fmt(getattr(a, key), units), fmt(getattr(b, key), units), "smaller")
+    for name, key, fmt in (("RMS position", "rms_position", fmt_length), ("max position", "max_position", fmt_length),
+                           ("RMS orientation", "rms_orientation", fmt_angle),
+                           ("max orientation", "max_orientation", fmt_angle)):
+        t.add_row(name, fmt(getattr(a, key), units), fmt(getattr(b, key), units), "smaller")
     console.print(t)
+    console.print("indices of the scaled identification Jacobian (see docs/planning.md); errors: predicted held-out "
+                  "errors over the workspace")
 
 
 @click.command("plan")
