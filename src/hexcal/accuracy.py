@@ -461,7 +461,7 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
     for j in range(6):
         for r in range(6):
             a = var_wb[j] * Ad[r, j]
-            for s in range(6):
+            for s in range(3 * (r // 3), 3 * (r // 3) + 3):  # the position and orientation blocks only
                 C[r, s] += a * Ad[s, j]
         colsq[j, 0] = Ad[0, j] ** 2 + Ad[1, j] ** 2 + Ad[2, j] ** 2
         colsq[j, 1] = Ad[3, j] ** 2 + Ad[4, j] ** 2 + Ad[5, j] ** 2
@@ -479,7 +479,7 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
         colsq[54 + i, 0], colsq[54 + i, 1] = gp * q[i] ** 2, go * q[i] ** 2
         for r in range(6):
             a = vL * G[r, i]
-            for s in range(6):
+            for s in range(3 * (r // 3), 3 * (r // 3) + 3):
                 C[r, s] += a * G[s, i]
     # platform_tool twist: identity columns
     for j in range(6):
