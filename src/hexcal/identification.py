@@ -226,6 +226,8 @@ class Calibrator:
         The calibrated model (in the chosen gauge; the reference session's frame and offsets).
     state_ : CalibrationState
         The model plus target positions and per-session shifts.
+    targets_ : ndarray, shape (K, 3)
+        Target positions in {D}, m (K = 0 without point targets).
     spec_ : ParameterSpec
     names_ : tuple of str, length P
     nominal_values_, estimate_values_ : ndarray, shape (P,)
@@ -264,6 +266,8 @@ class Calibrator:
         Per pose, the RMS of its whitened residuals in units of the robust residual scale.
     outliers_ : list of dict
         ``{"id", "session", "standardized_residual"}`` of the flagged poses.
+    weights_ : ndarray, shape (N,)
+        Weight of each pose in the final solve (0 for flagged outliers, else 1).
     residual_scale_ : float
         Robust scale of the whitened residuals (near 1 when the sigmas are right).
     registration_ : Registration or None
