@@ -152,6 +152,22 @@ def test_report_of_a_missing_folder_is_one_line(tmp_path, capsys):
     assert code == 1 and err.count("\n") == 1 and "nothing" in err
 
 
+@pytest.mark.parametrize("damage", ["not json", "no covariance", "no nominal"])
+def test_report_of_a_damaged_result_is_one_line(calibrated, tmp_path, capsys, damage):
+    d = tmp_path / "damaged"
+    d.mkdir()
+    shutil.copy(calibrated / "calibrated.toml", d / "calibrated.toml")
+    doc = json.loads((calibrated / "result.json").read_text())
+    if damage == "no covariance":
+        del doc["covariance"]
+    elif damage == "no nominal":
+        del doc["parameters"][3]["nominal"]
+    (d / "result.json").write_text("{oops" if damage == "not json" else json.dumps(doc))
+    code, _, err = run(["report", d], capsys)
+    assert code == 1 and err.count("\n") == 1 and "result.json" in err
+    assert not (d / "report.html").exists()
+
+
 def test_run_from_folder_rebuilds_the_nominal_model_and_covariance(calibrated, campaign):
     nominal, data = campaign
     run_ = CalibrationRun.from_folder(calibrated)

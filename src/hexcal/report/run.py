@@ -130,7 +130,13 @@ class CalibrationRun:
                 data = read_measurements(result.parent / "measurements.csv", data_units, mf.model.readings)
             except InputFileError:
                 data = None  # not a pose file: the report does without the measurements
-        return cls.from_document(document, mf.model, mf.units, data, source=result)
+        try:
+            return cls.from_document(document, mf.model, mf.units, data, source=result)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            if isinstance(exc, HexcalError):
+                raise
+            raise InputFileError(result, f"malformed entry ({type(exc).__name__}: {exc}); is this a result.json of "
+                                         "'hexcal calibrate'?") from None
 
     # -- derived quantities -----------------------------------------------------------------
     @property
