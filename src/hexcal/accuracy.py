@@ -511,9 +511,8 @@ def _adjoint_inverse(Rm, p, out):
         for s in range(3):
             out[r, s] = Rm[s, r]
             out[3 + r, 3 + s] = Rm[s, r]
-    # -R^T [p]x : column s of [p]x is p x e_s
+    # (R^T [p]x)[r, s] = R[:, r] . (p x e_s) = (R[:, r] x p)[s]
     for r in range(3):
-        # row r of -R^T [p]x is -(R[:, r] x ... ): (R^T [p]x)[r, s] = R[:, r] . (p x e_s)
         c0, c1, c2 = Rm[0, r], Rm[1, r], Rm[2, r]
         out[r, 3] = -(c1 * p[2] - c2 * p[1])
         out[r, 4] = -(c2 * p[0] - c0 * p[2])
