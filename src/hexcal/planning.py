@@ -234,8 +234,8 @@ def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None 
 
     Feasible points of a scrambled Sobol sequence (``scipy.stats.qmc.Sobol``, seeded) of the box
     are drawn in powers of two until enough are found or ``max_draws`` (default ``64 * size``, at
-    least 65536) have been drawn; no feasible pose at all is an error naming the constraints that
-    removed them. With ``boundary`` (default), half the pool is the sample and the other half its
+    least 65536) have been drawn; no feasible pose among the first 65536 is an error naming the
+    constraints that removed them. With ``boundary`` (default), half the pool is the sample and the other half its
     points pushed outward from home, along their ray in box coordinates, to the edge of the
     feasible set (bisection, 14 steps; every pushed pose is checked feasible). Informative poses
     lie on that edge, which a sample of the interior seldom reaches. The box defaults to
@@ -253,7 +253,7 @@ def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None 
     units, flags = [], []
     drawn, found = 0, 0
     batch = 1 << max(8, int(np.ceil(np.log2(max(want, 1)))))
-    while found < want and drawn < max_draws:
+    while found < want and drawn < max_draws and not (found == 0 and drawn >= 65536):
         u = sobol.random(batch)
         f = check_poses(model, limits, box_poses(model, u, translation, rotation))
         units.append(u[f.ok])
