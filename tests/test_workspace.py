@@ -253,3 +253,10 @@ def test_bad_limits_name_the_file_and_key(tmp_path, text, key):
     with pytest.raises(InputFileError) as info:
         read_limits(read_model(path), path)
     assert str(path) in str(info.value) and key in str(info.value)
+
+
+def test_angle_limits_are_checked_in_file_units(tmp_path):
+    path = tmp_path / "model.toml"
+    path.write_text(model_to_toml(precision_hexapod(), Units("mm", "deg", "XYZ")) + "[limits]\nbase_joint_angle = 200\n")
+    with pytest.raises(InputFileError, match=r"\[limits\].base_joint_angle: must be an angle above 0 and at most 180 deg, got 200"):
+        read_limits(read_model(path), path)

@@ -585,12 +585,16 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     rand_sets = [base[d] if fixed is None else np.concatenate([fixed, base[d]]) for d in draws]
     rand_ind = [info.indices(R) for R in rand_sets]
     rand_acc = [info.accuracy(info.information(R), test) for R in rand_sets]
-    median = lambda cls, items: cls(*np.median([list(vars(x).values()) for x in items], axis=0))  # noqa: E731
-    random_indices = median(Observability, rand_ind)
+    random_indices = _median(Observability, rand_ind)
     random_indices = Observability(len(Xall), int(random_indices.rank), *list(vars(random_indices).values())[2:])
     curve = _curve(info, base, Xp, fixed, test, draws)
     return Plan(chosen, tool, readings, criterion, info.indices(Xall), info.accuracy(F, test), random_indices,
-                median(Accuracy, rand_acc), curve, pool, info, sel["greedy_loss"], sel["loss"], sel["exchanges"])
+                _median(Accuracy, rand_acc), curve, pool, info, sel["greedy_loss"], sel["loss"], sel["exchanges"])
+
+
+def _median(cls, items):
+    """Field-wise median of a list of dataclass instances (``Observability`` or ``Accuracy``)."""
+    return cls(*np.median([list(vars(x).values()) for x in items], axis=0))
 
 
 def _random_draws(size: int, n: int, seed: int, draws: int = 5) -> list[np.ndarray]:

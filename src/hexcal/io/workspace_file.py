@@ -49,9 +49,19 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
     if unknown:
         raise InputFileError(path, f"unknown key (expected one of {', '.join(LIMIT_KEYS)})", key=f"[limits].{unknown[0]}")
     ls, angle = mf.units.length_scale, mf.units.angle_scale
+    half_turn = f"{np.pi / angle:.6g} {mf.units.angle}"
+
+    def half_angle(key, value):
+        v = _scalar(path, key, value)
+        if not 0 < v * angle <= np.pi:
+            raise InputFileError(path, f"must be an angle above 0 and at most {half_turn}, got {v!r}", key=key)
+        return v * angle
+
     kw = {}
-    for key, scale in (("base_joint_angle", angle), ("platform_joint_angle", angle), ("leg_diameter", ls),
-                       ("clearance", ls), ("max_condition", 1.0)):
+    for key in ("base_joint_angle", "platform_joint_angle"):
+        if key in raw:
+            kw[key] = half_angle(f"[limits].{key}", raw[key])
+    for key, scale in (("leg_diameter", ls), ("clearance", ls), ("max_condition", 1.0)):
         if key in raw:
             kw[key] = _scalar(path, f"[limits].{key}", raw[key]) * scale
     for key in ("base_axes", "platform_axes"):
@@ -74,7 +84,7 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
         if "axis" in tr:
             kw["target_axis"] = _numbers(path, "[limits.tracker].axis", tr["axis"], (3,))
         if "cone" in tr:
-            kw["tracker_cone"] = _scalar(path, "[limits.tracker].cone", tr["cone"]) * angle
+            kw["tracker_cone"] = half_angle("[limits.tracker].cone", tr["cone"])
     try:
         return WorkspaceLimits(**kw)
     except ValueError as exc:
