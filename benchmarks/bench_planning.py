@@ -5,8 +5,9 @@ Run: ``python -m benchmarks.bench_planning`` (``--quick`` skips the calibration 
 * Speed: ``plan_poses(model, 30, candidates=5000)`` end to end (stroke box, Sobol pool with
   boundary poses, Jacobians, greedy + exchange, indices, baseline and curve), per criterion, best
   of 3 after a warm-up. Target: <= 10 s.
-* Predicted: RMS position / orientation error over 500 held-out workspace poses of the plan and of
-  random feasible poses (mean square over 10 draws), sigma = 10 um / 0.01 deg.
+* Predicted: RMS position / orientation error over 500 held-out workspace poses of the plan, of a
+  plain greedy D-optimal pick from the same candidates, and of random feasible poses (mean square
+  over 10 draws), sigma = 10 um / 0.01 deg.
 * Calibrated: seeded truths (3 mm joint errors scaled to the machine), noisy campaigns on the plan
   and on random feasible poses, ``Calibrator().fit``, held-out error of the calibrated model
   against the truth (mean square over the seeds).
@@ -24,7 +25,7 @@ from hexcal.identification import Calibrator
 from hexcal.kinematics import forward_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
-from hexcal.planning import CRITERIA, candidate_pool, commanded, plan_poses
+from hexcal.planning import CRITERIA, candidate_pool, commanded, plan_poses, select_poses
 from hexcal.simulation import measure, random_errors
 
 SP, SO = 1e-5, np.radians(0.01)
@@ -51,9 +52,12 @@ def predicted(plans, pool, test, draws=10):
     X = info.rows(pool.sample)
     rng = np.random.default_rng(11)
     out = {}
+    Xpool = info.rows(pool.poses)
     for n, plan in plans.items():
         a = info.accuracy(info.information(info.rows(plan.poses)), rows)
         out[f"plan {n}"] = np.array([a.rms_position**2, a.rms_orientation**2])
+        g = info.accuracy(info.information(Xpool[select_poses(Xpool, n, criterion="D", exchange=False)["index"]]), rows)
+        out[f"greedy D {n}"] = np.array([g.rms_position**2, g.rms_orientation**2])
     for n in (15, 30, 60):
         acc = [info.accuracy(info.information(X[rng.choice(len(X), n, replace=False)]), rows) for _ in range(draws)]
         out[f"random {n}"] = np.mean([[a.rms_position**2, a.rms_orientation**2] for a in acc], axis=0)
@@ -105,12 +109,17 @@ def main(argv):
             results.append((f"calibrated ({SEEDS} seeds)", calibrated(model, plans, pool, test)))
         for title, r in results:
             print(f"  {title}: held-out RMS position, orientation")
-            for k in ("plan 15", "random 15", "plan 30", "random 30", "random 60"):
-                print(f"    {k:10s} {fmt(r[k])}")
+            for k in ("plan 15", "greedy D 15", "random 15", "plan 30", "greedy D 30", "random 30", "random 60"):
+                if k in r:
+                    print(f"    {k:11s} {fmt(r[k])}")
             for n in (15, 30):
                 p, q = r[f"plan {n}"], r[f"random {n}"]
                 print(f"    n={n}: random/plan RMS ratio position {np.sqrt(q[0] / p[0]):.2f}, orientation "
                       f"{np.sqrt(q[1] / p[1]):.2f} (target >= 1.5)")
+                if f"greedy D {n}" in r:
+                    g = r[f"greedy D {n}"]
+                    print(f"    n={n}: random/greedy-D RMS ratio position {np.sqrt(q[0] / g[0]):.2f}, orientation "
+                          f"{np.sqrt(q[1] / g[1]):.2f}")
             p, q = r["plan 30"], r["random 60"]
             print(f"    plan 30 vs random 60: position {np.sqrt(q[0] / p[0]):.3f}x, orientation "
                   f"{np.sqrt(q[1] / p[1]):.3f}x better (target >= 1)")

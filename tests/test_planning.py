@@ -383,3 +383,25 @@ def test_plan_command_errors_name_the_constraint(tmp_path, capsys):
     code, _, err = run(["plan", model_path, "--poses", 100, "-o", tmp_path / "p.csv", "--candidates", 40], capsys)
     assert code == 1 and "asked for 100 poses but only 40" in err
     assert not (tmp_path / "p.csv").exists() and not (tmp_path / "p.png").exists()
+
+
+def test_criterion_and_exchange_beat_a_plain_greedy_d_pick(case):
+    """The default (accuracy criterion, exchange) predicts a lower held-out error than a greedy
+    D-optimal pick from the same candidates."""
+    for c in case.values():
+        info = c["info"]
+        X = info.rows(c["pool"].poses)
+        greedy_d = select_poses(X, 30, criterion="D", exchange=False)["index"]
+        test = info.rows(c["test"], weighted=False)
+        a_d = info.accuracy(info.information(X[greedy_d]), test)
+        a = info.accuracy(info.information(info.rows(c["plans"][30].poses)), test)
+        assert combined([a.rms_position**2, a.rms_orientation**2]) < combined([a_d.rms_position**2, a_d.rms_orientation**2])
+        assert a.rms_position < a_d.rms_position
+
+
+def test_encoder_models_need_more_poses():
+    m = precision_hexapod().replace(readings="encoder", leg_gains=np.full(6, 1e-6))
+    with pytest.raises(HexcalError, match="48 identifiable parameter combinations: plan at least 8 poses"):
+        plan_poses(m, 7, candidates=200)
+    plan = plan_poses(m, 10, candidates=500)
+    assert plan.info.rank == 48 and plan.indices.rank == 48

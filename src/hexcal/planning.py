@@ -58,7 +58,7 @@ __all__ = [
 ]
 
 CRITERIA = ("accuracy", "D", "A", "E")
-MIN_POSES = 7  # 6 n rows must cover the 42 identifiable combinations
+GAUGE = 12  # exact null directions of full-pose data (identification.gauge_directions)
 
 
 @dataclass(frozen=True)
@@ -555,14 +555,15 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     """
     if n < 1:
         raise HexcalError(f"number of poses must be at least 1, got {n}")
+    existing = np.zeros((0, 4, 4)) if existing is None else np.asarray(existing, dtype=float).reshape(-1, 4, 4)
+    r = ParameterSpec.for_model(model).size - GAUGE
+    if 6 * (len(existing) + n) < r:
+        raise HexcalError(f"{len(existing) + n} poses give too few equations for the {r} identifiable parameter "
+                          f"combinations: plan at least {-(-r // 6) - len(existing)} poses")
     pool = candidate_pool(model, candidates, limits=limits, translation=translation, rotation=rotation, seed=seed)
     if n > len(pool):
         raise HexcalError(f"asked for {n} poses but only {len(pool)} feasible candidates were found "
                           f"({pool.feasibility.summary()}); plan fewer poses, raise --candidates or relax the limits")
-    existing = np.zeros((0, 4, 4)) if existing is None else np.asarray(existing, dtype=float).reshape(-1, 4, 4)
-    if len(existing) + n < MIN_POSES:
-        raise HexcalError(f"{len(existing) + n} poses give too few equations for the 42 identifiable parameter "
-                          f"combinations: plan at least {MIN_POSES - len(existing)} poses")
     info = InformationModel(model, pool.sample, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
     X = info.rows(pool.poses)
     Fu = info.information(X) / len(X)
