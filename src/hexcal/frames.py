@@ -60,7 +60,7 @@ def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of rigid transforms ``(..., 4, 4)``, using ``R^T`` rather than a general inverse."""
     T = np.asarray(T, dtype=float)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+    return make_transform(Rt, -(Rt @ T[..., :3, 3, None])[..., 0])
 
 
 def check_euler(seq: str) -> str:
@@ -143,7 +143,7 @@ def pose_error(T_predicted: np.ndarray, T_measured: np.ndarray) -> np.ndarray:
     T_predicted = np.asarray(T_predicted, dtype=float)
     T_measured = np.asarray(T_measured, dtype=float)
     Rpt = np.swapaxes(T_predicted[..., :3, :3], -1, -2)
-    dt = np.einsum("...ij,...j->...i", Rpt, T_measured[..., :3, 3] - T_predicted[..., :3, 3])
+    dt = (Rpt @ (T_measured[..., :3, 3] - T_predicted[..., :3, 3])[..., None])[..., 0]
     dR = Rpt @ T_measured[..., :3, :3]
     return np.concatenate([dt, rotvec_from_matrix(dR)], axis=-1)
 

@@ -53,7 +53,7 @@ from scipy.stats import chi2
 from .errors import IdentificationError, KinematicsError
 from .frames import adjoint_inverse, invert, make_transform, pose_error, position_orientation_errors
 from .jacobian import pose_jacobian
-from .kinematics import forward_kinematics
+from .kinematics import blas_single_threaded, forward_kinematics
 from .measurements import PointMeasurements, PoseMeasurements, session_labels
 from .model import Hexapod
 from .parameters import CalibrationState, ParameterSpec
@@ -184,8 +184,8 @@ class Calibrator:
         Iteration limit (default 50).
     tol : float
         Eq. 31's epsilon for ``method="paper"``: stop when no parameter changed by more than ``tol``
-        (SI units) in the last step (default 1e-10). ``method="lm"`` stops when a step changes the
-        weighted residuals by less than 1e-6 (a millionth of the measurement sigmas).
+        (SI units) in the last step (default 1e-10). ``method="lm"`` stops when the Gauss-Newton step
+        would change the weighted residuals by less than 1e-6 (a millionth of the measurement sigmas).
     rank_tol : float
         A scaled singular value below ``rank_tol`` times the largest one counts as zero (default 1e-6).
     gauge : {"nominal", "none"}
@@ -353,7 +353,9 @@ class Calibrator:
         for s in range(0, problem.n, CHUNK):
             rows = problem.rows(s, s + CHUNK)
             sw = np.sqrt(weights[problem.group[rows]])
-            J = problem.jacobian(self.spec_, state, ev, s, s + CHUNK)[:, free] * (sw[:, None] / scale)
+            J = problem.jacobian(self.spec_, state, ev, s, s + CHUNK)
+            J = J if free.all() else J[:, free]
+            J *= sw[:, None] / scale  # a fresh array: scaled in place
             A += J.T @ J
             g += J.T @ (ev.r[rows] * sw)
         return A, g
@@ -396,6 +398,7 @@ class Calibrator:
             out[k] = local[sel].mean(axis=0) if sel.any() else 0.0
         return state.targets + out
 
+    @blas_single_threaded
     def fit(self, model: Hexapod, data) -> "Calibrator":
         """Calibrate ``model`` (the nominal) on ``data`` (:class:`~hexcal.measurements.PoseMeasurements`
         or :class:`~hexcal.measurements.PointMeasurements`); returns ``self``."""
@@ -501,8 +504,14 @@ class Calibrator:
             if damping is None:
                 damping = 1e-12 * s[0] ** 2 if self.method == "lm" else 0.0
             Vr, lam = V[:, :rank], s[:rank] ** 2
+            gr = Vr.T @ g
+            if self.method == "lm" and np.sqrt(np.sum(gr**2 / lam)) <= 1e-6:
+                # the Gauss-Newton step would move the predictions by less than a millionth of the
+                # measurement sigmas: converged (unit-free, and decided before rounding-level steps)
+                self._converged = True
+                break
             while True:
-                z = Vr @ ((Vr.T @ g) / (lam + damping))
+                z = Vr @ (gr / (lam + damping))
                 dy = np.zeros(spec.size)
                 dy[free] = z / scale
                 trial = spec.apply(state, dy)
@@ -530,9 +539,7 @@ class Calibrator:
             history.append(self._history_entry(self._it, problem.summary(state, ev, brief=True)))
             if self.progress:
                 self.progress(self._it, history[-1]["rmspe"], history[-1]["rmsoe"])
-            # paper: Eq. 31 on the parameter change; LM: the step moved the predictions by less than
-            # a millionth of the measurement sigmas (unit-free, and clear of rounding noise)
-            if (np.max(np.abs(dy)) <= self.tol) if self.method == "paper" else np.sqrt(z @ (A @ z)) <= 1e-6:
+            if self.method == "paper" and np.max(np.abs(dy)) <= self.tol:  # Eq. 31
                 self._converged = True
                 break
         return state, ev

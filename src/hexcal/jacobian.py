@@ -20,11 +20,11 @@ import numba
 import numpy as np
 
 from .frames import pose_error
-from .kinematics import forward_kinematics, lu6, lu6_solve
+from .kinematics import BLOCK, forward_kinematics, lu6, lu6_solve, run_batched
 from .model import Hexapod
 from .parameters import ParameterSpec
 
-__all__ = ["pose_jacobian", "leg_to_tool", "finite_difference_jacobian"]
+__all__ = ["pose_jacobian", "finite_difference_jacobian"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -42,16 +42,12 @@ def _invert6(M, out, perm, e, col):
 
 
 @numba.njit(cache=True, nogil=True)
-def _skew_into(v0, v1, v2, S):
-    S[0, 0], S[0, 1], S[0, 2] = 0.0, -v2, v1
-    S[1, 0], S[1, 1], S[1, 2] = v2, 0.0, -v0
-    S[2, 0], S[2, 1], S[2, 2] = -v1, v0, 0.0
+def _jacobian_one(base, plat, R, t, V, q, M, Minv, C, perm, e, col, u, uR, J, c_world, c_legs, c_tool, c_gain):
+    """The core columns of one pose's Jacobian ``J`` (6, P), written at the given column offsets
+    (``c_gain < 0``: no gain columns). ``M``, ``Minv``, ``C`` (6, 6), ``u``, ``uR`` (6, 3) are scratch.
 
-
-@numba.njit(cache=True, nogil=True)
-def _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, perm, e, col, G, u, uR, adU):
-    """One pose of :func:`_pose_blocks`, with ``T_D^A = [RV, pV]`` and ``SV = [pV]x``; ``M``, ``Minv``, ``C`` (6, 6) and ``S``
-    (3, 3) are scratch space."""
+    Explicit loops throughout: small matrix products inside a kernel would each call BLAS.
+    """
     for i in range(6):
         ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
         ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
@@ -67,67 +63,84 @@ def _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, perm, e, col, G, u,
         M[i, 4] = ra2 * u0 - ra0 * u2
         M[i, 5] = ra0 * u1 - ra1 * u0
     if not _invert6(M, Minv, perm, e, col):
-        G[:, :] = np.nan
-        adU[:, :] = np.nan
+        J[:, :] = np.nan
         return
-    # C = Ad(V^-1) . blkdiag(R^T, R^T), with Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T]:
-    # the mixed twist of {A} in {B} seen as the body twist of {D}
-    A = RV.T @ R.T
-    B = -(RV.T @ SV) @ R.T
-    C[:, :] = 0.0
-    C[:3, :3] = A
-    C[3:, 3:] = A
-    C[:3, 3:] = B
-    G[:, :] = C @ Minv
-    # Ad(U^-1) for U = T V: R_U = R RV, p_U = R pV + t
-    RUt = (R @ RV).T
-    pU = R @ pV + t
-    _skew_into(pU[0], pU[1], pU[2], S)
-    adU[:, :] = 0.0
-    adU[:3, :3] = RUt
-    adU[3:, 3:] = RUt
-    adU[:3, 3:] = -(RUt @ S)
+    # C = Ad(V^-1) . blkdiag(R^T, R^T) takes the mixed twist of {A} in {B} to the body twist of {D}.
+    # With V = [RV, pV]: Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T], and [pV]x w = pV x w.
+    for i in range(3):
+        for j in range(3):
+            a = 0.0  # (RV^T R^T)_ij = sum_k RV_ki R_jk
+            for k in range(3):
+                a += V[k, i] * R[j, k]
+            C[i, j] = a
+            C[i + 3, j + 3] = a
+            C[i + 3, j] = 0.0
+        for j in range(3):
+            # column j of [pV]x R^T is pV x (R^T e_j) = pV x R[j, :]
+            w0 = V[1, 3] * R[j, 2] - V[2, 3] * R[j, 1]
+            w1 = V[2, 3] * R[j, 0] - V[0, 3] * R[j, 2]
+            w2 = V[0, 3] * R[j, 1] - V[1, 3] * R[j, 0]
+            C[i, j + 3] = -(V[0, i] * w0 + V[1, i] * w1 + V[2, i] * w2)
+    # G = C Minv: leg-length changes -> body twist of {D}; then the columns of J_s (Eq. 10)
+    for r in range(6):
+        for i in range(6):
+            g = 0.0
+            for k in range(6):
+                g += C[r, k] * Minv[k, i]
+            c = c_legs + 7 * i
+            J[r, c] = g  # leg offset
+            for k in range(3):
+                J[r, c + 1 + k] = -g * uR[i, k]  # platform joint a_i: -u_i^T R
+                J[r, c + 4 + k] = g * u[i, k]  # base joint b_i: u_i^T
+            if c_gain >= 0:
+                J[r, c_gain + i] = g * q[i]
+    # Ad(U^-1) for U = T_A^B V: R_U = R RV, p_U = R pV + t; Ad(U^-1) = [R_U^T, -R_U^T [p_U]x; 0, R_U^T]
+    p0 = R[0, 0] * V[0, 3] + R[0, 1] * V[1, 3] + R[0, 2] * V[2, 3] + t[0]
+    p1 = R[1, 0] * V[0, 3] + R[1, 1] * V[1, 3] + R[1, 2] * V[2, 3] + t[1]
+    p2 = R[2, 0] * V[0, 3] + R[2, 1] * V[1, 3] + R[2, 2] * V[2, 3] + t[2]
+    for i in range(3):
+        for j in range(3):
+            a = 0.0  # (R_U^T)_ij = (R RV)_ji
+            for k in range(3):
+                a += R[j, k] * V[k, i]
+            C[i, j] = a  # scratch: R_U^T
+    for i in range(3):
+        for j in range(3):
+            J[i, c_world + j] = C[i, j]
+            J[i + 3, c_world + j + 3] = C[i, j]
+            J[i + 3, c_world + j] = 0.0
+        # row i of -R_U^T [p_U]x: -(R_U^T)_i. (p_U x e_j)
+        r0, r1, r2 = C[i, 0], C[i, 1], C[i, 2]
+        J[i, c_world + 3] = -(r1 * p2 - r2 * p1)
+        J[i, c_world + 4] = -(r2 * p0 - r0 * p2)
+        J[i, c_world + 5] = -(r0 * p1 - r1 * p0)
+    for i in range(6):
+        for j in range(6):
+            J[i, c_tool + j] = 1.0 if i == j else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _jacobian_range(start, stop, base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain):
+    """:func:`_jacobian_one` for poses ``start..stop-1``, sharing scratch space."""
+    M = np.empty((6, 6))
+    Minv = np.empty((6, 6))
+    C = np.empty((6, 6))
+    perm = np.empty(6, dtype=np.int64)
+    e = np.empty(6)
+    col = np.empty(6)
+    u = np.empty((6, 3))
+    uR = np.empty((6, 3))
+    for p in range(start, stop):
+        _jacobian_one(base, plat, T[p, :3, :3], T[p, :3, 3], V, q[p], M, Minv, C, perm, e, col, u, uR, J[p],
+                      c_world, c_legs, c_tool, c_gain)
 
 
 @numba.njit(cache=True, parallel=True)
-def _pose_blocks(base, plat, T, V, G_out, u_out, uR_out, adU_out):
-    """Per pose: ``G`` (leg-length change -> body twist of {D}), unit legs ``u``, rows ``u^T R``
-    and ``Ad((T V)^-1)``, in blocks of poses sharing scratch space. Singular poses get NaN."""
+def _jacobian_parallel(base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain):
+    """:func:`_jacobian_range` over blocks of poses on all cores."""
     n = T.shape[0]
-    RV = V[:3, :3].copy()
-    pV = V[:3, 3].copy()
-    SV = np.empty((3, 3))
-    _skew_into(V[0, 3], V[1, 3], V[2, 3], SV)
-    block = 256
-    for b in numba.prange((n + block - 1) // block):
-        M = np.empty((6, 6))
-        Minv = np.empty((6, 6))
-        C = np.empty((6, 6))
-        S = np.empty((3, 3))
-        perm = np.empty(6, dtype=np.int64)
-        e = np.empty(6)
-        col = np.empty(6)
-        R = np.empty((3, 3))
-        t = np.empty(3)
-        for p in range(b * block, min(n, (b + 1) * block)):
-            R[:, :] = T[p, :3, :3]
-            t[:] = T[p, :3, 3]
-            _pose_block(base, plat, R, t, RV, pV, SV, M, Minv, C, S, perm, e, col, G_out[p], u_out[p], uR_out[p], adU_out[p])
-
-
-def leg_to_tool(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per pose, the map from leg-length changes to the body twist of {D}.
-
-    Returns ``G`` ``(N, 6, 6)`` with ``xi_D = G dL``, the unit leg vectors ``u`` ``(N, 6, 3)`` in
-    {B}, the rows ``u_i^T R`` ``(N, 6, 3)`` and ``Ad(U^-1)`` ``(N, 6, 6)`` with ``U = T_A^B T_D^A``.
-    """
-    T = np.ascontiguousarray(T_base_platform, dtype=float)
-    n = T.shape[0]
-    G, adU = np.empty((n, 6, 6)), np.empty((n, 6, 6))
-    u, uR = np.empty((n, 6, 3)), np.empty((n, 6, 3))
-    _pose_blocks(np.ascontiguousarray(model.base_joints), np.ascontiguousarray(model.platform_joints), T,
-                 np.ascontiguousarray(model.platform_tool), G, u, uR, adU)
-    return G, u, uR, adU
+    for b in numba.prange((n + BLOCK - 1) // BLOCK):
+        _jacobian_range(b * BLOCK, min(n, (b + 1) * BLOCK), base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain)
 
 
 def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarray, readings: np.ndarray) -> np.ndarray:
@@ -138,23 +151,22 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     model : Hexapod
         The model at which to linearise (its current parameter values).
     spec : ParameterSpec
+        Columns of blocks other than the core ones (world_base, legs, platform_tool, gains) are
+        left zero for the caller to fill.
     T_base_platform : ndarray, shape (N, 4, 4)
         Platform poses ``T_A^B`` solved by forward kinematics for ``readings``.
     readings : ndarray, shape (N, 6)
         Leg readings (needed for the encoder-gain columns).
     """
-    G, u, uR, adU = leg_to_tool(model, T_base_platform)
-    n = G.shape[0]
+    T = np.ascontiguousarray(T_base_platform, dtype=float)
+    q = np.ascontiguousarray(np.broadcast_to(np.asarray(readings, dtype=float), (T.shape[0], 6)))
+    n = T.shape[0]
     J = np.zeros((n, 6, spec.size))
     sl = spec.slices()
-    J[:, :, sl["world_base"]] = adU
-    legs = J[:, :, sl["legs"]].reshape(n, 6, 6, 7)  # pose row, leg, field (a view into J)
-    legs[..., 0] = G  # leg offset: dL_i = d offset_i
-    legs[..., 1:4] = -G[..., None] * uR[:, None, :, :]  # platform joint: the -u_i^T R row of J_s
-    legs[..., 4:7] = G[..., None] * u[:, None, :, :]  # base joint: the u_i^T row of J_s
-    J[:, :, sl["platform_tool"]] = np.eye(6)
-    if "gains" in sl:
-        J[:, :, sl["gains"]] = G * np.asarray(readings, dtype=float)[:, None, :]
+    c_gain = sl["gains"].start if "gains" in sl else -1
+    run_batched(_jacobian_range, _jacobian_parallel, n, np.ascontiguousarray(model.base_joints),
+                np.ascontiguousarray(model.platform_joints), T, np.ascontiguousarray(model.platform_tool), q, J,
+                sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start, c_gain)
     return J
 
 

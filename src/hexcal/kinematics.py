@@ -14,10 +14,12 @@ batch-first: poses ``(N, 4, 4)``, readings ``(N, 6)``. Lengths in metres, angles
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .frames import invert, make_transform
 from .model import Hexapod
@@ -30,10 +32,13 @@ __all__ = [
     "forward_kinematics",
     "kinematic_jacobian",
     "condition_number",
+    "blas_single_threaded",
 ]
 
 DEFAULT_TOL = 1e-12  # m, on the leg-length residual
 DEFAULT_MAX_ITER = 30
+BLOCK = 256  # poses per parallel work item
+PARALLEL_MIN = 4096  # smallest batch worth the thread pool
 
 
 def _as_poses(T) -> tuple[np.ndarray, bool]:
@@ -58,7 +63,8 @@ def platform_pose(model: Hexapod, T_world_tool) -> np.ndarray:
 def joint_lengths(model: Hexapod, T_base_platform) -> np.ndarray:
     """Actual joint-to-joint lengths ``(N, 6)`` (m) for platform poses ``T_A^B`` ``(N, 4, 4)``."""
     T = np.asarray(T_base_platform, dtype=float)
-    legs = np.einsum("...jk,ik->...ij", T[..., :3, :3], model.platform_joints) + T[..., None, :3, 3] - model.base_joints
+    ra = np.swapaxes(T[..., :3, :3] @ model.platform_joints.T, -1, -2)  # R a_i, (..., 6, 3)
+    legs = ra + T[..., None, :3, 3] - model.base_joints
     return np.linalg.norm(legs, axis=-1)
 
 
@@ -200,50 +206,80 @@ def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx, perm):
     return False, it, worst
 
 
-@numba.njit(cache=True, parallel=True, fastmath=False)
-def _fk_kernel(base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv, iters, resid):
-    """Forward kinematics of poses in blocks (one scratch allocation per block).
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _fk_range(start, stop, base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv, iters, resid):
+    """Forward kinematics of poses ``start..stop-1``, sharing one set of scratch arrays.
 
     ``T0`` holds one starting guess per pose, or a single one ``(1, 4, 4)`` for all.
-
     Writes ``T_A^B`` to ``P_out`` and ``T_D^W = W . T_A^B . V`` to ``D_out`` (NaN if not converged).
     """
+    M = np.empty((6, 6))
+    f = np.empty(6)
+    dx = np.empty(6)
+    perm = np.empty(6, dtype=np.int64)
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    for p in range(start, stop):
+        p0 = p if T0.shape[0] > 1 else 0
+        R[:, :] = T0[p0, :3, :3]
+        t[:] = T0[p0, :3, 3]
+        ok, it, worst = _fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx, perm)
+        conv[p] = ok
+        iters[p] = it
+        resid[p] = worst
+        if not ok:
+            P_out[p] = np.nan
+            D_out[p] = np.nan
+            continue
+        P = P_out[p]
+        P[:3, :3] = R
+        P[:3, 3] = t
+        P[3, :3] = 0.0
+        P[3, 3] = 1.0
+        D = D_out[p]
+        for i in range(4):
+            for j in range(4):
+                s = 0.0
+                for k in range(4):
+                    wp = 0.0
+                    for m in range(4):
+                        wp += W[i, m] * P[m, k]
+                    s += wp * V[k, j]
+                D[i, j] = s
+
+
+@numba.njit(cache=True, parallel=True)
+def _fk_parallel(base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv, iters, resid):
+    """:func:`_fk_range` over blocks of poses on all cores."""
     n = lengths.shape[0]
-    block = 256
-    for b in numba.prange((n + block - 1) // block):
-        M = np.empty((6, 6))
-        f = np.empty(6)
-        dx = np.empty(6)
-        perm = np.empty(6, dtype=np.int64)
-        R = np.empty((3, 3))
-        t = np.empty(3)
-        for p in range(b * block, min(n, (b + 1) * block)):
-            p0 = p if T0.shape[0] > 1 else 0
-            R[:, :] = T0[p0, :3, :3]
-            t[:] = T0[p0, :3, 3]
-            ok, it, worst = _fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx, perm)
-            conv[p] = ok
-            iters[p] = it
-            resid[p] = worst
-            if not ok:
-                P_out[p] = np.nan
-                D_out[p] = np.nan
-                continue
-            P = P_out[p]
-            P[:3, :3] = R
-            P[:3, 3] = t
-            P[3, :3] = 0.0
-            P[3, 3] = 1.0
-            D = D_out[p]
-            for i in range(4):
-                for j in range(4):
-                    s = 0.0
-                    for k in range(4):
-                        wp = 0.0
-                        for m in range(4):
-                            wp += W[i, m] * P[m, k]
-                        s += wp * V[k, j]
-                    D[i, j] = s
+    for b in numba.prange((n + BLOCK - 1) // BLOCK):
+        _fk_range(b * BLOCK, min(n, (b + 1) * BLOCK), base, plat, lengths, T0, W, V, tol, max_iter,
+                  P_out, D_out, conv, iters, resid)
+
+
+def blas_single_threaded(fn):
+    """Decorator: run ``fn`` with BLAS on one thread.
+
+    Work that alternates the multi-core compiled kernels with BLAS calls on small matrices (normal
+    equations, 54 x 54 decompositions) otherwise stalls: the two thread pools fight for the cores
+    and each hand-over costs milliseconds. The kernels keep all cores.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def run_batched(kernel_range, kernel_parallel, n: int, *args) -> None:
+    """Run a batch kernel serially for small batches and on all cores for large ones: starting the
+    thread pool costs more than a few thousand poses take, and small fits alternate with BLAS."""
+    if n >= PARALLEL_MIN:
+        kernel_parallel(*args)
+    else:
+        kernel_range(0, n, *args)
 
 
 def forward_kinematics(
@@ -282,7 +318,8 @@ def forward_kinematics(
     iters = np.zeros(n, dtype=np.int64)
     resid = np.zeros(n)
     if n:
-        _fk_kernel(
+        run_batched(
+            _fk_range, _fk_parallel, n,
             np.ascontiguousarray(model.base_joints),
             np.ascontiguousarray(model.platform_joints),
             lengths, init, np.ascontiguousarray(model.world_base), np.ascontiguousarray(model.platform_tool),
@@ -300,7 +337,7 @@ def kinematic_jacobian(model: Hexapod, T_base_platform) -> np.ndarray:
     This is the inverse of the paper's ``J_p`` (Eq. 9).
     """
     T, single = _as_poses(T_base_platform)
-    ra = np.einsum("njk,ik->nij", T[:, :3, :3], model.platform_joints)
+    ra = np.swapaxes(T[:, :3, :3] @ model.platform_joints.T, 1, 2)
     legs = ra + T[:, None, :3, 3] - model.base_joints
     u = legs / np.linalg.norm(legs, axis=-1, keepdims=True)
     M = np.concatenate([u, np.cross(ra, u)], axis=-1)

@@ -129,10 +129,13 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
     ``sess`` ``(n,)`` is each pose's session index; core columns come from
     :func:`hexcal.jacobian.pose_jacobian` with the session's model.
     """
+    groups = _groups(sess)
+    if len(groups) == 1 and groups[0][0] == 0:  # one session: the core columns are all there is
+        return pose_jacobian(state.session_model(0), spec, T_base_platform, readings)
     n = len(readings)
     J = np.zeros((n, 6, spec.size))
     sl = spec.slices()
-    for s, idx in _groups(sess):
+    for s, idx in groups:
         m = state.session_model(s)
         J[idx] = pose_jacobian(m, spec, T_base_platform[idx], readings[idx])
         if s == 0:
@@ -198,22 +201,27 @@ class PoseResiduals(_Base):
 
     def __init__(self, data: PoseMeasurements, labels, sigma_position: float, sigma_orientation: float):
         super().__init__(data, labels)
-        if data.covariance is not None:
-            self.W = _whitener(data.covariance)
-        else:
-            self.W = np.broadcast_to(np.diag(1.0 / np.repeat([sigma_position, sigma_orientation], 3)), (self.n, 6, 6))
+        # per-pose whitening matrices when the poses carry covariances, else per-component weights
+        self.W = None if data.covariance is None else _whitener(data.covariance)
+        self.w = 1.0 / np.repeat([sigma_position, sigma_orientation], 3)
+
+    def _whiten(self, x, sel=slice(None)):
+        """Whitened rows of ``x`` ``(n, 6)`` or ``(n, 6, P)`` for the poses ``sel``."""
+        if self.W is None:  # in place: x is always a fresh array here
+            x *= self.w if x.ndim == 2 else self.w[:, None]
+            return x
+        return np.einsum("nij,nj...->ni...", self.W[sel], x)
 
     def evaluate(self, state, previous: Evaluation | None = None) -> Evaluation:
         init = None if previous is None else previous.cache["platform"]
         platform, poses, ok = _fk(state, self.data.readings, self.sess, init)
-        e = pose_error(poses, self.data.poses)
-        r = np.einsum("nij,nj->ni", self.W, e).ravel()
+        r = self._whiten(pose_error(poses, self.data.poses)).ravel()
         return Evaluation(r, ok, {"platform": platform, "poses": poses})
 
     def jacobian(self, spec, state, ev, start, stop) -> np.ndarray:
         sel = slice(start, stop)
         J = tool_jacobian(spec, state, ev.cache["platform"][sel], self.data.readings[sel], self.sess[sel])
-        return np.einsum("nij,njp->nip", self.W[sel], J).reshape(-1, spec.size)
+        return self._whiten(J, sel).reshape(-1, spec.size)
 
     def summary(self, state, ev, brief: bool = False) -> ResidualSummary:
         p, o = position_orientation_errors(ev.cache["poses"], self.data.poses)
