@@ -94,8 +94,8 @@ def main(argv):
         plans = {}
         for criterion in CRITERIA:
             t, plan = best_of(lambda: plan_poses(model, 30, candidates=5000, criterion=criterion, seed=0))
-            print(f"  {criterion:9s} {t:6.2f} s   {plan.exchanges:4d} exchange steps   greedy {plan.greedy_loss:.5g} -> "
-                  f"{plan.loss:.5g}   {'ok' if t <= TARGET_S else 'SLOW'}")
+            print(f"  {criterion:9s} {t:6.2f} s   {plan.exchanges:4d} exchange steps   "
+                  f"greedy {plan.greedy_loss:.5g} -> {plan.loss:.5g}   {'ok' if t <= TARGET_S else 'SLOW'}")
             if criterion == "accuracy":
                 plans[30] = plan
         t0 = time.perf_counter()

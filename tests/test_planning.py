@@ -21,9 +21,7 @@ from hexcal.kinematics import forward_kinematics, inverse_kinematics, joint_leng
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
 from hexcal.planning import (
-    InformationModel,
     _add_gain,
-    _inverse,
     _loss,
     _remove_cost,
     accuracy_weights,
@@ -45,7 +43,8 @@ def case():
     out = {}
     for name, design in DESIGNS.items():
         m = design()
-        plans = {n: plan_poses(m, n, candidates=3000, seed=0, sigma_position=SP, sigma_orientation=SO) for n in (15, 30)}
+        plans = {n: plan_poses(m, n, candidates=3000, seed=0, sigma_position=SP, sigma_orientation=SO)
+                 for n in (15, 30)}
         pool = plans[30].pool
         test = candidate_pool(m, 300, translation=pool.translation, rotation=pool.rotation, seed=99).poses
         out[name] = {"model": m, "plans": plans, "pool": pool, "info": plans[30].info, "test": test}
@@ -363,7 +362,8 @@ def test_plan_command_writes_a_ready_plan(tmp_path, capsys):
     assert code == 1 and "--force" in err
     # measure a few more: the plan file is also a leg file
     more = tmp_path / "more.csv"
-    code, stdout, err = run(["plan", model_path, "--poses", 4, "-o", more, "--candidates", 1500, "--existing", out], capsys)
+    code, stdout, err = run(["plan", model_path, "--poses", 4, "-o", more, "--candidates", 1500, "--existing", out],
+                            capsys)
     assert code == 0, err
     assert "+ 12 measured" in stdout
     extra = units.pose_to_si(read_table(more).numbers(["x", "y", "z", "rx", "ry", "rz"]))
@@ -395,7 +395,8 @@ def test_criterion_and_exchange_beat_a_plain_greedy_d_pick(case):
         test = info.rows(c["test"], weighted=False)
         a_d = info.accuracy(info.information(X[greedy_d]), test)
         a = info.accuracy(info.information(info.rows(c["plans"][30].poses)), test)
-        assert combined([a.rms_position**2, a.rms_orientation**2]) < combined([a_d.rms_position**2, a_d.rms_orientation**2])
+        planned = combined([a.rms_position**2, a.rms_orientation**2])
+        assert planned < combined([a_d.rms_position**2, a_d.rms_orientation**2])
         assert a.rms_position < a_d.rms_position
 
 

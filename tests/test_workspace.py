@@ -221,7 +221,8 @@ def test_limits_table_in_file_units(tmp_path):
     path = tmp_path / "model.toml"
     path.write_text(model_to_toml(precision_hexapod(), Units("mm", "deg", "XYZ")) + LIMITS_MM)
     lim = read_limits(read_model(path), path)
-    assert lim.base_joint_angle == pytest.approx(np.radians(30)) and lim.platform_joint_angle == pytest.approx(np.radians(40))
+    assert lim.base_joint_angle == pytest.approx(np.radians(30))
+    assert lim.platform_joint_angle == pytest.approx(np.radians(40))
     assert lim.leg_diameter == pytest.approx(0.0125) and lim.clearance == pytest.approx(0.002)
     assert lim.max_condition == 25
     np.testing.assert_allclose(lim.base_axes[0], [0, 0, 1])
@@ -257,6 +258,8 @@ def test_bad_limits_name_the_file_and_key(tmp_path, text, key):
 
 def test_angle_limits_are_checked_in_file_units(tmp_path):
     path = tmp_path / "model.toml"
-    path.write_text(model_to_toml(precision_hexapod(), Units("mm", "deg", "XYZ")) + "[limits]\nbase_joint_angle = 200\n")
-    with pytest.raises(InputFileError, match=r"\[limits\].base_joint_angle: must be an angle above 0 and at most 180 deg, got 200"):
+    body = model_to_toml(precision_hexapod(), Units("mm", "deg", "XYZ"))
+    path.write_text(body + "[limits]\nbase_joint_angle = 200\n")
+    message = r"\[limits\].base_joint_angle: must be an angle above 0 and at most 180 deg, got 200"
+    with pytest.raises(InputFileError, match=message):
         read_limits(read_model(path), path)

@@ -5,8 +5,9 @@ prepared once per model and workspace (:class:`InformationModel`):
 
 1. rows are weighted by ``1 / sigma`` (position rows by ``1/sigma_position``, orientation rows by
    ``1/sigma_orientation``), so a row is a measurement in units of its noise;
-2. columns are scaled to unit RMS norm per pose *over the candidate pool* (``scale_j =
-   ||J_w[:, :, j]|| / sqrt(K)``), the same scaling for every pose set, so sets can be compared;
+2. columns are scaled to unit RMS norm per pose *over a uniform sample of the feasible workspace*
+   (``scale_j = ||J_w[:, :, j]|| / sqrt(K)``), the same scaling for every pose set, so sets can be
+   compared;
 3. the 12 exact gauge directions (:func:`hexcal.identification.gauge_directions`: rigid motions of
    {B} against the base joints and of {D} against the platform joints) are projected out: ``Q``
    ``(P, r)`` is an orthonormal basis of their orthogonal complement in scaled coordinates, and a
@@ -20,7 +21,8 @@ predicted covariance of a test pose is ``J_t S^-1 Q F^-1 Q^T S^-1 J_t^T``, which
 invariant and is the Cramer-Rao floor of the held-out error of a calibration on that set.
 
 Pose selection (:func:`select_poses`) is greedy, then DETMAX-style exchange (add the best
-candidate, remove the least useful pose, repeat while the criterion improves; Mitchell 1974).
+candidates, remove the least useful poses, repeat while the criterion improves; Mitchell 1974)
+alternating with Fedorov swap passes.
 Every candidate is scored at once by the rank-6 Woodbury / determinant-lemma update of ``F``.
 Criteria (all minimised): ``"accuracy"`` the predicted mean squared position and orientation
 errors over the workspace, each relative to what uniform random poses would give
@@ -113,7 +115,7 @@ class InformationModel:
     model : Hexapod
         The nominal model (where the Jacobian is linearised).
     reference : ndarray, shape (K, 4, 4)
-        Platform poses ``T_A^B`` that fix the column scaling (the candidate pool).
+        Platform poses ``T_A^B`` that fix the column scaling (the uniform workspace sample).
     sigma_position, sigma_orientation : float
         Measurement standard deviations, m and rad.
     spec : ParameterSpec, optional
@@ -178,7 +180,8 @@ class InformationModel:
             return Accuracy(np.inf, np.inf, np.inf, np.inf)
         var = np.einsum("tir,rs,tis->ti", test_rows_si, Finv, test_rows_si)
         pos, ori = np.sqrt(var[:, :3].sum(axis=1)), np.sqrt(var[:, 3:].sum(axis=1))
-        return Accuracy(float(np.sqrt(np.mean(pos**2))), float(pos.max()), float(np.sqrt(np.mean(ori**2))), float(ori.max()))
+        return Accuracy(float(np.sqrt(np.mean(pos**2))), float(pos.max()),
+                        float(np.sqrt(np.mean(ori**2))), float(ori.max()))
 
 
 def _inverse(F: np.ndarray) -> np.ndarray | None:
@@ -227,18 +230,18 @@ class CandidatePool:
         return len(self.poses)
 
 
-def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None = None, translation: float | None = None,
-                   rotation: float | None = None, seed: int = 0, boundary: bool = True,
-                   max_draws: int | None = None) -> CandidatePool:
+def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None = None,
+                   translation: float | None = None, rotation: float | None = None, seed: int = 0,
+                   boundary: bool = True, max_draws: int | None = None) -> CandidatePool:
     """Up to ``size`` feasible candidate poses in the box around home, cut by the strokes and ``limits``.
 
     Feasible points of a scrambled Sobol sequence (``scipy.stats.qmc.Sobol``, seeded) of the box
     are drawn in powers of two until enough are found or ``max_draws`` (default ``64 * size``, at
     least 65536) have been drawn; no feasible pose among the first 65536 is an error naming the
-    constraints that removed them. With ``boundary`` (default), half the pool is the sample and the other half its
-    points pushed outward from home, along their ray in box coordinates, to the edge of the
-    feasible set (bisection, 14 steps; every pushed pose is checked feasible). Informative poses
-    lie on that edge, which a sample of the interior seldom reaches. The box defaults to
+    constraints that removed them. With ``boundary`` (default), half the pool is the sample and
+    the other half its points pushed outward from home, along their ray in box coordinates, to
+    the edge of the feasible set (bisection, 14 steps; every pushed pose is checked feasible).
+    Informative poses lie on that edge, which a sample of the interior seldom reaches. The box defaults to
     :func:`hexcal.workspace.stroke_box`.
     """
     if translation is None or rotation is None:
@@ -482,7 +485,8 @@ def select_poses(X: np.ndarray, n: int, *, criterion: str = "accuracy", workspac
         if not swapped:
             break
     order = _greedy_order(X[chosen], criterion, M, F0 + ridge)
-    return {"index": np.array(chosen)[order], "greedy_loss": float(greedy_loss), "loss": float(loss), "exchanges": steps}
+    return {"index": np.array(chosen)[order], "greedy_loss": float(greedy_loss), "loss": float(loss),
+            "exchanges": steps}
 
 
 def _greedy_order(X: np.ndarray, criterion: str, M: np.ndarray, F: np.ndarray) -> list[int]:

@@ -296,7 +296,8 @@ def _reach(model: Hexapod, direction: np.ndarray, upper: float) -> float:
     """Largest s in [0, upper] with every pose along ``s * direction`` (unit-cube offsets of a
     pure axis motion) inside the strokes: a fine scan, then bisection on the first violation."""
     def inside(s):
-        return ~check_poses(model, None, box_poses(model, 0.5 + 0.5 * np.outer(s, direction), upper, upper)).violations["stroke"]
+        T = box_poses(model, 0.5 + 0.5 * np.outer(s, direction), upper, upper)
+        return ~check_poses(model, None, T).violations["stroke"]
 
     grid = np.linspace(0.0, 1.0, 201)
     ok = inside(grid)

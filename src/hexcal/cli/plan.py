@@ -36,7 +36,8 @@ def _existing_poses(model, path: Path, units) -> np.ndarray:
     fk = forward_kinematics(model, q)
     if not fk.all_converged:
         bad = [ids[i] for i in np.flatnonzero(~fk.converged)]
-        raise HexcalError(f"{path}: forward kinematics of the nominal model did not converge for pose ids {', '.join(bad[:10])}")
+        raise HexcalError(f"{path}: forward kinematics of the nominal model did not converge for pose ids "
+                          f"{', '.join(bad[:10])}")
     return fk.platform
 
 
@@ -45,8 +46,8 @@ def _write_plan(path: Path, plan: Plan, units, readings: str, comments: list[str
     ids = [f"P{i + 1:0{width}d}" for i in range(len(plan.poses))]
     v = units.pose_from_si(plan.tool_poses)
     q = plan.readings / (units.length_scale if readings == "length" else 1.0)
-    write_table(path, ("id",) + POSE_COLUMNS + LEG_COLUMNS, [ids] + [v[:, k] for k in range(6)] + [q[:, k] for k in range(6)],
-                comments)
+    columns = [ids] + [v[:, k] for k in range(6)] + [q[:, k] for k in range(6)]
+    write_table(path, ("id",) + POSE_COLUMNS + LEG_COLUMNS, columns, comments)
     return ids
 
 
@@ -86,9 +87,9 @@ def _print(plan: Plan, units, n_existing: int) -> None:
     for col in ("", "planned", "random (median of 5)", "better"):
         t.add_column(col, justify="right", no_wrap=True)
     p, r = plan.indices, plan.random_indices
-    for name, key, better in (("O1", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"), ("condition", "condition", "smaller"),
-                              ("E (min sing. value)", "e", "larger"), ("O4 (noise ampl.)", "o4", "larger"),
-                              ("A (mean variance)", "a", "smaller")):
+    for name, key, better in (("O1", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"),
+                              ("condition", "condition", "smaller"), ("E (min sing. value)", "e", "larger"),
+                              ("O4 (noise ampl.)", "o4", "larger"), ("A (mean variance)", "a", "smaller")):
         t.add_row(name, f"{getattr(p, key):.4g}", f"{getattr(r, key):.4g}", better)
     a, b = plan.accuracy, plan.random_accuracy
     for name, key, fmt in (("RMS position", "rms_position", fmt_length), ("max position", "max_position", fmt_length),
@@ -113,7 +114,8 @@ def _print(plan: Plan, units, n_existing: int) -> None:
               help="accuracy: predicted workspace accuracy (I-optimal); D, A, E: optimal design criteria.")
 @click.option("--candidates", type=click.IntRange(1, 1_000_000), default=5000, show_default=True,
               help="Feasible candidate poses to choose from.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the Sobol sample and the random baseline.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the Sobol sample and the random baseline.")
 @click.option("--existing", "existing_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Poses already measured (a measurement or leg file, columns l1..l6): plan poses to add to them.")
 @click.option("--sigma-position", type=float, default=None,
@@ -167,7 +169,8 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
         f"planned by hexcal plan: {n_poses} poses, criterion {criterion}, seed {seed}, {candidates} candidates"
         + (f", added to {n_existing} measured poses in {existing_path.name}" if n_existing else ""),
         f"workspace box +/-{_box(plan, units)}; sigma {fmt_length(sp, units)}, {fmt_angle(so, units)}",
-        f"predicted RMS error over the workspace: {fmt_length(a.rms_position, units)}, {fmt_angle(a.rms_orientation, units)}",
+        f"predicted RMS error over the workspace: {fmt_length(a.rms_position, units)}, "
+        f"{fmt_angle(a.rms_orientation, units)}",
         f"units {units.length}/{units.angle}/{units.euler}; x y z rx ry rz: commanded pose of {{D}} in {{W}}; "
         "l1..l6: commanded leg readings",
     ]

@@ -47,7 +47,8 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
         raise InputFileError(path, "expected a table", key="[limits]")
     unknown = [k for k in raw if k not in LIMIT_KEYS]
     if unknown:
-        raise InputFileError(path, f"unknown key (expected one of {', '.join(LIMIT_KEYS)})", key=f"[limits].{unknown[0]}")
+        raise InputFileError(path, f"unknown key (expected one of {', '.join(LIMIT_KEYS)})",
+                             key=f"[limits].{unknown[0]}")
     ls, angle = mf.units.length_scale, mf.units.angle_scale
     half_turn = f"{np.pi / angle:.6g} {mf.units.angle}"
 
@@ -75,7 +76,8 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
             raise InputFileError(path, "expected a table", key="[limits.tracker]")
         bad = [k for k in tr if k not in TRACKER_KEYS]
         if bad:
-            raise InputFileError(path, f"unknown key (expected one of {', '.join(TRACKER_KEYS)})", key=f"[limits.tracker].{bad[0]}")
+            raise InputFileError(path, f"unknown key (expected one of {', '.join(TRACKER_KEYS)})",
+                                 key=f"[limits.tracker].{bad[0]}")
         if "position" not in tr:
             raise InputFileError(path, "missing (the tracker position in {W})", key="[limits.tracker].position")
         kw["tracker_position"] = _numbers(path, "[limits.tracker].position", tr["position"], (3,)) * ls
@@ -89,5 +91,6 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
         return WorkspaceLimits(**kw)
     except ValueError as exc:
         name = str(exc).split(":")[0]
-        key = {"target_axis": "[limits.tracker].axis", "tracker_cone": "[limits.tracker].cone"}.get(name, f"[limits].{name}")
+        keys = {"target_axis": "[limits.tracker].axis", "tracker_cone": "[limits.tracker].cone"}
+        key = keys.get(name, f"[limits].{name}")
         raise InputFileError(path, str(exc).split(": ", 1)[-1], key=key) from None
