@@ -13,6 +13,7 @@ from hexcal.cli import main
 from hexcal.errors import HexcalError
 from hexcal.frames import position_orientation_errors
 from hexcal.identification import Calibrator
+from hexcal.io.measurement_file import read_measurements
 from hexcal.io.model_file import model_to_toml, read_model
 from hexcal.io.tables import read_table
 from hexcal.io.units import Units
@@ -357,6 +358,13 @@ def test_plan_command_writes_a_ready_plan(tmp_path, capsys):
     T = np.linalg.inv(mf.model.world_base) @ poses @ np.linalg.inv(mf.model.platform_tool)
     assert check_poses(mf.model, read_limits(mf, model_path), T).ok.all()
     assert (tmp_path / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # once measured, the same columns make a measurement file
+    assert len(read_measurements(out, units, "length")) == 12
+    # the same command gives the same plan, byte for byte
+    again = tmp_path / "again.csv"
+    code, _, err = run(["plan", model_path, "--poses", 12, "-o", again, "--candidates", 1500, "--seed", 2], capsys)
+    assert code == 0, err
+    assert again.read_bytes() == out.read_bytes()
     # no silent overwrite
     code, _, err = run(["plan", model_path, "--poses", 12, "-o", out, "--candidates", 1500], capsys)
     assert code == 1 and "--force" in err
