@@ -128,9 +128,11 @@ def align_frames(model: Hexapod, data: PoseMeasurements, platform: np.ndarray, i
     Ra, ta = platform[:, :3, :3], platform[:, :3, 3]
     Rm, tm = data.poses[:, :3, :3], data.poses[:, :3, 3]
     RV = model.platform_tool[:3, :3]
+    # K[i, j, k, l] = sum_n Rm[n, i, j] Ra[n, k, l], once: each alternation is then O(1) in n
+    K = (Rm.reshape(-1, 9).T @ Ra.reshape(-1, 9)).reshape(3, 3, 3, 3)
     for _ in range(iterations):
-        RW = _nearest_rotation(np.einsum("nij,nkj->ik", Rm, Ra @ RV))
-        RV = _nearest_rotation(np.einsum("nji,njk->ik", RW @ Ra, Rm))
+        RW = _nearest_rotation(np.einsum("ijkl,lj->ik", K, RV))  # sum_n Rm (Ra RV)^T
+        RV = _nearest_rotation(np.einsum("lkji,lj->ik", K, RW))  # sum_n (RW Ra)^T Rm
     # t_m = RW (Ra p_V + t_a) + t_W: linear in (t_W, p_V)
     n = len(data)
     A = np.zeros((3 * n, 6))
@@ -346,7 +348,12 @@ class Calibrator:
 
     def _normal_equations(self, problem, state, ev, free, scale, weights):
         """``A = Js^T Js`` and ``g = Js^T r`` of the whitened, column-scaled Jacobian ``Js`` of the
-        free parameters (rows weighted by their pose's robust weight), in blocks of :data:`CHUNK` poses."""
+        free parameters (rows weighted by their pose's robust weight), in blocks of :data:`CHUNK` poses.
+
+        The last result is kept: the solver's final iteration and the covariance share it."""
+        cached = getattr(self, "_normal_cache", None)
+        if cached is not None and cached[0] is state and cached[1] is weights and cached[2] is scale:
+            return cached[3], cached[4]
         P = int(free.sum())
         A = np.zeros((P, P))
         g = np.zeros(P)
@@ -358,6 +365,7 @@ class Calibrator:
             J *= sw[:, None] / scale  # a fresh array: scaled in place
             A += J.T @ J
             g += J.T @ (ev.r[rows] * sw)
+        self._normal_cache = (state, weights, scale, A, g)
         return A, g
 
     def _rank_split(self, A):
@@ -448,10 +456,6 @@ class Calibrator:
                 f"parameter combinations need: measure at least {int(np.ceil(needed / per))} poses"
             )
         weights = np.ones(problem.n)
-        # column scaling, fixed for the whole fit: unit-norm columns at the nominal model
-        scale = np.sqrt(np.diag(self._normal_equations(problem, state, ev, free, np.ones(int(free.sum())), weights)[0]))
-        scale[scale == 0] = 1.0
-
         self.residuals_before_ = problem.summary(state, ev)
         history = [self._history_entry(0, self.residuals_before_)]
         if self.progress:
@@ -467,6 +471,13 @@ class Calibrator:
                 if ev_aligned.ok.all() and self._cost(problem, ev_aligned, weights) < self._cost(problem, ev, weights):
                     state, ev = aligned, ev_aligned
                     self.alignment_ = problem.summary(state, ev)
+
+        # column scaling, fixed for the whole fit: unit-norm columns where the iterations start;
+        # the unscaled normal equations found on the way serve the first iteration
+        A, g = self._normal_equations(problem, state, ev, free, np.ones(int(free.sum())), weights)
+        scale = np.sqrt(np.diag(A))
+        scale[scale == 0] = 1.0
+        self._normal_cache = (state, weights, scale, A / np.outer(scale, scale), g / scale)
 
         self._it, self._converged = 0, False
         state, ev = self._solve(problem, state, ev, free, scale, weights, history)
