@@ -51,7 +51,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from .errors import IdentificationError, KinematicsError
-from .frames import adjoint_inverse, invert, make_transform, pose_error, position_orientation_errors
+from .frames import adjoint_inverse, invert, make_transform, pose_error, position_orientation_errors, skew
 from .jacobian import pose_jacobian
 from .kinematics import blas_single_threaded, forward_kinematics
 from .measurements import PointMeasurements, PoseMeasurements, session_labels
@@ -88,23 +88,21 @@ def gauge_directions(model: Hexapod, spec: ParameterSpec, targets: np.ndarray | 
     sl = spec.slices()
     out = {}
     legs = np.arange(sl["legs"].start, sl["legs"].stop).reshape(6, 7)
+
+    def moved(points):
+        """``(n, 3, 6)``: points move by ``-(v + w x p) = [-I, [p]x] [v; w]`` under the twist [v; w]."""
+        return np.concatenate([np.broadcast_to(-np.eye(3), (len(points), 3, 3)), skew(points)], axis=2)
+
     for key, joints, cols in (("base", model.base_joints, legs[:, 4:7]), ("platform", model.platform_joints, legs[:, 1:4])):
         N = np.zeros((spec.size, 6))
-        for k in range(6):
-            g = np.zeros(6)
-            g[k] = 1.0
-            # joints move by -(v + w x p)
-            N[cols, k] = -(g[:3] + np.cross(g[3:], joints))
+        N[cols] = moved(joints)
         if key == "base":
             N[sl["world_base"], :] = np.eye(6)
         elif "targets" in sl:
             R, t = model.platform_tool[:3, :3], model.platform_tool[:3, 3]
             q = np.asarray(targets).reshape(-1, 3) @ R.T + t
             cols_t = np.arange(sl["targets"].start, sl["targets"].stop).reshape(-1, 3)
-            for k in range(6):
-                g = np.zeros(6)
-                g[k] = 1.0
-                N[cols_t, k] = -(g[:3] + np.cross(g[3:], q)) @ R
+            N[cols_t] = R.T @ moved(q)  # back in {D}
         else:
             N[sl["platform_tool"], :] = -adjoint_inverse(model.platform_tool)
         out[key] = N

@@ -40,7 +40,7 @@ def _frozen(array, shape, name, default=None) -> np.ndarray:
 def _check_transform(T, name) -> np.ndarray:
     T = _frozen(T, (4, 4), name, np.eye(4))
     R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-9 or np.linalg.det(R) < 0 or np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-12:
         raise ValueError(f"{name}: not a rigid transform (rotation must be orthonormal, right-handed)")
     return T
 
