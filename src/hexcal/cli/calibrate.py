@@ -125,7 +125,7 @@ def print_cross_validation(cv, units) -> None:
 def calibrate_command(model_path, measurements_path, out, method, sigma_position, sigma_orientation, fixed, gauge,
                       max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
                       formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
-                      loss="linear", cv=None):
+                      loss="linear", cv=None, outlier_level=1e-3):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
     r11..r33; optional id and session), or on point targets with --points.
 
@@ -137,7 +137,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
     prepare_output_dir(out, ["calibrated.toml", "result.json"] + (["report.html"] if report else []), force)
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
-                                   targets_route, per_session, loss, model_path)
+                                   targets_route, per_session, loss, model_path, outlier_level)
     cal = Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
     with console.status("calibrating..."):
         cal.fit(mf.model, data)

@@ -36,6 +36,10 @@ def measurement_options(f):
                           "[default: the model file's [sessions].per_session, else both]."),
         click.option("--loss", type=click.Choice(["linear", "huber", "cauchy"]), default="linear", show_default=True,
                      help="Least squares, or a robust loss that flags and drops outlier poses."),
+        click.option("--outlier-level", type=click.FloatRange(0, 0.5, min_open=True, max_open=True), default=1e-3,
+                     show_default=True,
+                     help="Robust loss: a pose is an outlier when its chi-square tail probability is below this. "
+                          "Expect about level x poses false flags: use 1e-6 for large campaigns."),
     ]
     for option in reversed(options):
         f = option(f)
@@ -62,7 +66,7 @@ def load_data(mf, measurements_path, points_path, quaternion_order, length_unit,
 
 
 def calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation, targets_route,
-                        per_session, loss, model_path="model file") -> dict:
+                        per_session, loss, model_path="model file", outlier_level=1e-3) -> dict:
     """Keyword settings of :class:`~hexcal.identification.Calibrator` from the options (SI)."""
     units = mf.units
     sp = DEFAULT_SIGMA_POSITION if sigma_position is None else sigma_position * units.length_scale
@@ -76,4 +80,4 @@ def calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigm
         raise click.BadParameter("must be zero or positive", param_hint="--sigma-leg")
     return {"sigma_position": sp, "sigma_orientation": so, "sigma_point": spt, "sigma_leg": sl,
             "formulation": formulation, "targets_route": targets_route, "per_session": per_session_kinds(mf, per_session, model_path),
-            "loss": loss}
+            "loss": loss, "outlier_level": outlier_level}

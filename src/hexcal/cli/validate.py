@@ -61,7 +61,7 @@ def _state(model_path, data, refit: bool, settings: dict):
 @unit_options
 def validate_command(model_path, measurements_path, nominal_path, refit_session, points_path, quaternion_order,
                      formulation, sigma_position, sigma_orientation, sigma_point, sigma_leg, targets_route, per_session,
-                     loss, per_pose, out, force, length_unit, angle_unit):
+                     loss, per_pose, out, force, length_unit, angle_unit, outlier_level=1e-3):
     """Held-out errors of CALIBRATED.toml on MEASUREMENTS.csv (data it was not fitted to).
 
     Pose errors come from forward kinematics of the leg readings (position and orientation);
@@ -75,7 +75,7 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     if out is not None:
         prepare_output_dir(out, ["validation.json"], force)
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
-                                   targets_route, per_session, loss, model_path)
+                                   targets_route, per_session, loss, model_path, outlier_level)
     rows, refits = [], {}
     with console.status("validating..."):
         for name, path in (("before (nominal)", nominal_path), ("after (calibrated)", model_path)):
