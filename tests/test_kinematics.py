@@ -116,3 +116,27 @@ def test_condition_number_grows_near_singularity():
     assert c[0] == pytest.approx(home)
     assert c[-1] > 50 * home
     assert np.all(np.diff(c) > 0)
+
+
+def test_near_and_across_singularities_fk_never_returns_a_wrong_pose(rng):
+    """Sweep the platform through the z-rotation singularity (near 90 deg): every converged solution
+    reproduces the legs and lies in the home assembly mode (same sign of det M), the mode the machine
+    cannot leave without crossing a singularity; poses generated across it are never returned."""
+    model = docking_simulator()
+    home_sign = np.sign(np.linalg.det(kinematic_jacobian(model, model.home)))
+    angles = np.radians(np.linspace(0.0, 130.0, 400))
+    T = np.array([make_transform(transform_from_vector([0, 0, 0, 0.02, -0.01, a])[:3, :3],
+                                 model.home[:3, 3] + rng.normal(scale=0.01, size=3)) for a in angles])
+    q = inverse_kinematics(model, T)
+    sign = np.sign(np.linalg.det(kinematic_jacobian(model, T)))
+    fk = forward_kinematics(model, q)
+    ok = fk.converged
+    assert ok[:100].all()  # well inside the workspace
+    across = sign != home_sign
+    assert across.sum() > 100  # the sweep does cross the singularity
+    assert not np.any(np.all(np.abs(fk.poses[across] - T[across]) < 1e-6, axis=(1, 2)))  # never the far-side pose
+    assert np.max(np.abs(inverse_kinematics(model, fk.poses[ok]) - q[ok])) < 1e-9
+    assert np.all(np.sign(np.linalg.det(kinematic_jacobian(model, fk.platform[ok]))) == home_sign)
+    assert np.all(np.isnan(fk.poses[~ok]))
+    same = ok & (sign == home_sign)
+    assert np.max(np.abs(fk.poses[same] - T[same])) < 1e-9

@@ -151,14 +151,31 @@ def lu6_solve(LU, perm, rhs, out):
         out[i] = s / LU[i, i]
 
 
+@numba.njit(cache=True, nogil=True)
+def _det_sign(LU, perm):
+    """Sign of the determinant of the matrix factored by :func:`lu6`."""
+    sign = 1.0
+    for i in range(6):
+        if LU[i, i] < 0.0:
+            sign = -sign
+    for i in range(6):  # parity of the row permutation: its number of inversions
+        for j in range(i + 1, 6):
+            if perm[i] > perm[j]:
+                sign = -sign
+    return sign
+
+
 @numba.njit(cache=True, fastmath=False, nogil=True)
 def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx, perm):
     """Newton iterations for one pose; ``R`` (3, 3) and ``t`` (3,) are updated in place.
 
-    Returns (converged, iterations, largest leg residual).
+    Returns (converged, iterations, largest leg residual). A solution whose kinematic Jacobian
+    has the other determinant sign than at the starting guess lies across a singularity, in
+    another assembly mode: it is reported as not converged rather than returned.
     """
     worst = np.inf
     it = 0
+    start_sign = 0.0
     while it < max_iter:
         it += 1
         worst = 0.0
@@ -181,6 +198,11 @@ def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx, perm):
             return False, it, worst
         if not lu6(M, perm):
             return False, it, worst
+        sign = _det_sign(M, perm)
+        if start_sign == 0.0:
+            start_sign = sign
+        if worst <= tol and sign != start_sign:
+            return False, it, worst  # converged into another assembly mode
         lu6_solve(M, perm, f, dx)
         t[0] += dx[0]
         t[1] += dx[1]
