@@ -53,11 +53,12 @@ from scipy.stats import chi2
 from .errors import IdentificationError, KinematicsError
 from .frames import adjoint_inverse, invert, make_transform, pose_error, position_orientation_errors, skew
 from .jacobian import pose_jacobian
-from .kinematics import blas_single_threaded, forward_kinematics
+from .kinematics import blas_single_threaded, forward_kinematics, inverse_kinematics
 from .measurements import PointMeasurements, PoseMeasurements, session_labels
 from .model import Hexapod
 from .parameters import CalibrationState, ParameterSpec
 from .residuals import LegResiduals, PointResiduals, PoseResiduals, ResidualSummary, session_index, tool_jacobian
+from .simulation import workspace_poses
 
 __all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "check_points", "CHUNK"]
 
@@ -637,6 +638,9 @@ class Calibrator:
         std[~free] = 0.0
         self.std_ = std
         self.unidentifiable_ = self._describe_null(null, applied, current)
+        self.suggested_poses_ = None
+        if problem.kind == "pose" and len(self.unidentifiable_) > 6 * len(applied):
+            self.suggested_poses_ = self._suggest_poses(current, problem, V[:, rank:], applied, free, scale)
 
         self.nominal_values_ = spec.reference_values(nominal)
         self.correction_ = spec.difference(nominal, current)
@@ -681,6 +685,45 @@ class Calibrator:
         if not changes:
             return state
         return state.replace(model=model.replace(home=home, **changes), targets=targets)
+
+    def _suggest_poses(self, state, problem, null_scaled, applied, free, scale, n_candidates=2000):
+        """Poses that would make the data see the directions it cannot (beyond the gauge).
+
+        From a seeded sample of workspace poses (a box as large as the measured poses' spread, and
+        at least 5% of the home height and 5 deg), greedily choose the poses that maximise the
+        log-determinant of the information they add on the unseen directions. Returns
+        ``{"poses": T_D^W (k, 4, 4), "readings": (k, 6), "directions": d}``.
+        """
+        model = state.model
+        gauge = gauge_directions(model, self.spec_, state.targets)
+        Ng = np.hstack([gauge[k][free] * scale[:, None] for k in applied]) if applied else np.zeros((int(free.sum()), 0))
+        rest = null_scaled - (np.linalg.qr(Ng)[0] @ (np.linalg.qr(Ng)[0].T @ null_scaled) if Ng.shape[1] else 0.0)
+        U, sv, _ = np.linalg.svd(rest, full_matrices=False)
+        Nx = U[:, sv > 1e-6]
+        d = Nx.shape[1]
+        if d == 0:
+            return None
+        platform = problem.evaluate(state).cache["platform"]
+        home = model.home
+        height = abs(float(home[2, 3])) or 1.0
+        spread_t = float(np.max(np.abs(platform[:, :3, 3] - home[:3, 3])))
+        spread_r = float(np.max(np.linalg.norm(Rotation.from_matrix(
+            np.swapaxes(home[:3, :3], 0, 1) @ platform[:, :3, :3]).as_rotvec(), axis=1)))
+        P = workspace_poses(model, n_candidates, np.random.default_rng(0), translation=max(spread_t, 0.05 * height),
+                            rotation=max(spread_r, np.radians(5.0)))
+        tool = model.world_base @ P @ model.platform_tool
+        readings = inverse_kinematics(model, tool)
+        w = self._weights()
+        Y = (pose_jacobian(model, self.spec_, P, readings)[:, :, free] * w[None, :, None] / scale) @ Nx  # (K, 6, d)
+        F = 1e-9 * np.eye(d)
+        chosen = []
+        for _ in range(max(3, -(-d // 6) + 2)):
+            gain = np.linalg.slogdet(F + np.swapaxes(Y, 1, 2) @ Y)[1]
+            gain[chosen] = -np.inf
+            k = int(np.argmax(gain))
+            chosen.append(k)
+            F = F + Y[k].T @ Y[k]
+        return {"poses": tool[chosen], "readings": readings[chosen], "directions": d}
 
     def _describe_null(self, null, applied, state) -> list[dict]:
         """Name the unidentifiable directions: the gauge motions, then any other lost direction by

@@ -62,6 +62,18 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
         listed = ", ".join(f"{o['id']} ({o['standardized_residual']:.3g})" for o in cal.outliers_[:20])
         err_console.print(f"warning: {len(cal.outliers_)} outlier poses flagged and left out of the final fit "
                           f"(id and standardized residual): {listed}")
+    if cal.suggested_poses_ is not None:
+        sp = cal.suggested_poses_
+        err_console.print(f"warning: the data cannot see {sp['directions']} parameter combinations beyond the gauge "
+                          "(listed in result.json under 'unidentifiable'); the model is the best fit of the rest. "
+                          f"Measuring these {len(sp['poses'])} poses would show them (also in result.json under "
+                          "'suggested_poses'; or plan more with `hexcal plan --existing`):")
+        t = Table()
+        for c in ("x", "y", "z", "rx", "ry", "rz"):
+            t.add_column(f"{c} [{units.length if c in 'xyz' else units.angle}]", justify="right")
+        for p in units.pose_from_si(sp["poses"]):
+            t.add_row(*(f"{v:.6g}" for v in p))
+        err_console.print(t)
 
 
 def targets_table(cal: Calibrator, units) -> dict:
@@ -141,14 +153,15 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     cal = Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
     with console.status("calibrating..."):
         cal.fit(mf.model, data)
-    write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
-                extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets_table(cal, units)})
     document = result_document(cal, units, cal.ids_)
     if cv:
         with console.status(f"{cv}-fold cross-validation..."):
             cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
                                        mf.model, data, cv)
         document["cross_validation"] = cross_validation_document(cv_result, units)
+    # both files at the end, so that a failed cross-validation leaves no partial output
+    write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
+                extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets_table(cal, units)})
     write_result(out / "result.json", document)
     print_summary(cal, units)
     if cv:

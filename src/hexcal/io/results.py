@@ -9,7 +9,8 @@ corrections, model units, order of ``parameters``) and ``units``.
 
 Measurement-type keys: ``measurement`` (``"pose"``, ``"legs"``: implicit formulation, or
 ``"points"``), ``formulation``, ``loss``, ``sessions`` (labels, reference first),
-``outliers`` (``{id, session, standardized_residual}``), ``residual_scale``, ``targets``
+``outliers`` (``{id, session, standardized_residual}``), ``residual_scale``, ``suggested_poses``
+(poses that would let the data see the directions it cannot, or null), ``targets``
 (``{name: [x, y, z]}`` in {D}, when point targets were used) and ``registration`` (per-pose rigid
 fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose
 ``legs`` RMS when leg residuals exist; values that were not measured are null. ``hexcal calibrate
@@ -75,6 +76,19 @@ def _num(x):
     return None if not np.isfinite(x) else x
 
 
+def suggested_poses_document(cal, units: Units) -> dict | None:
+    """The poses that would let the data see its unseen directions (``null`` when none): the
+    number of directions, and per pose the tool pose ``x y z rx ry rz`` and readings ``l1 ... l6``."""
+    sp = getattr(cal, "suggested_poses_", None)
+    if sp is None:
+        return None
+    v = units.pose_from_si(sp["poses"])
+    q = sp["readings"] / (units.length_scale if cal.model_.readings == "length" else 1.0)
+    keys = ("x", "y", "z", "rx", "ry", "rz")
+    return {"directions": int(sp["directions"]),
+            "poses": [dict(zip(keys, map(float, p))) | {f"l{i + 1}": float(r[i]) for i in range(6)} for p, r in zip(v, q)]}
+
+
 def result_document(cal: Calibrator, units: Units, ids) -> dict:
     """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids."""
     scale = parameter_unit_scales(cal.spec_.units, units)
@@ -130,6 +144,7 @@ def _measurement_entries(cal: Calibrator, units: Units) -> dict:
         "sessions": list(cal.sessions_),
         "outliers": cal.outliers_,
         "residual_scale": _num(cal.residual_scale_),
+        "suggested_poses": suggested_poses_document(cal, units),
     }
     if len(cal.targets_):
         names = [n[len("target"):-2] for n in cal.names_[cal.spec_.slices()["targets"]][::3]]
