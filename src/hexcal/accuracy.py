@@ -46,8 +46,8 @@ from scipy.stats import qmc
 
 from .errors import HexcalError
 from .frames import make_transform, twist_transform
-from .jacobian import pose_jacobian
-from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, joint_lengths, lu6, lu6_solve
+from .jacobian import _invert6, pose_jacobian
+from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, joint_lengths
 from .model import Hexapod
 from .parameters import ParameterSpec
 
@@ -436,14 +436,8 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
             uR[i, k] = u[i, 0] * R[0, k] + u[i, 1] * R[1, k] + u[i, 2] * R[2, k]
     # M^-1 column by column (mixed twist of {A} in {B} per unit leg change: the paper's J_p)
     M[:, :] = Ms
-    if not lu6(M, perm):
+    if not _invert6(M, Minv, perm, rhs, x):
         return False
-    for j in range(6):
-        rhs[:] = 0.0
-        rhs[j] = 1.0
-        lu6_solve(M, perm, rhs, x)
-        for r in range(6):
-            Minv[r, j] = x[r]
     # B = blockdiag(R^T, R^T) M^-1, then G = Ad(V^-1) B: body twist of {D} per unit leg change
     for j in range(6):
         for r in range(3):

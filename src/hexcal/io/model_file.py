@@ -29,7 +29,7 @@ from ..model import Hexapod
 from .atomic import write_text
 from .units import Units
 
-__all__ = ["ModelFile", "read_model", "write_model", "model_to_toml"]
+__all__ = ["ModelFile", "read_model", "read_toml", "write_model", "model_to_toml"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,11 @@ def _numbers(path, key, value, shape):
         arr = None
     if arr is None or arr.shape != shape:
         got = f"{len(value)} entries" if isinstance(value, list) else type(value).__name__
+        if len(shape) == 2 and isinstance(value, list) and len(value) == shape[0]:
+            row = next((i for i, r in enumerate(value) if not isinstance(r, list) or len(r) != shape[1]), None)
+            if row is not None:
+                r = value[row]
+                got = f"row {row + 1} has {len(r)} entries" if isinstance(r, list) else f"row {row + 1} is {r!r}"
         what = f"{shape[0]} rows of {shape[1]} numbers" if len(shape) == 2 else f"{shape[0]} numbers"
         raise InputFileError(path, f"expected {what}, got {got}", key=key)
     flat = arr.ravel()
@@ -60,18 +65,25 @@ def _numbers(path, key, value, shape):
     return arr.astype(float)
 
 
-def read_model(path) -> ModelFile:
-    """Read and validate a model file; every problem names the file and the key."""
-    path = Path(path)
+def read_toml(path) -> dict:
+    """The TOML table of a file (read-only), with one-line errors for a missing or invalid file."""
     try:
         with open(path, "rb") as f:
-            raw = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
         raise InputFileError(path, "no such file") from None
+    except IsADirectoryError:
+        raise InputFileError(path, "is a directory, not a file") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(path, f"not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise InputFileError(path, "not a UTF-8 text file") from None
+
+
+def read_model(path) -> ModelFile:
+    """Read and validate a model file; every problem names the file and the key."""
+    path = Path(path)
+    raw = read_toml(path)
 
     def table(name):
         value = raw.get(name, {})
@@ -122,6 +134,8 @@ def read_model(path) -> ModelFile:
             readings=readings,
             name=name,
         )
+    except InputFileError:
+        raise
     except ValueError as exc:
         raise InputFileError(path, str(exc)) from None
     return ModelFile(model, units, raw)

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import fnmatch
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +35,7 @@ import numpy as np
 from ..accuracy import Tolerances, parameter_group
 from ..errors import InputFileError
 from ..parameters import ParameterSpec
+from .model_file import read_toml
 from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
 __all__ = ["read_tolerances", "GROUPS"]
@@ -76,15 +76,7 @@ def _number(path, key, v) -> float:
 def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances:
     """Read a tolerance file for the parameters of ``spec``; returns SI :class:`Tolerances`."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except FileNotFoundError:
-        raise InputFileError(path, "no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputFileError(path, f"not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise InputFileError(path, "not a UTF-8 text file") from None
+    raw = read_toml(path)
     for key in raw:
         if key not in ("units", "defaults", "parameters"):
             raise InputFileError(path, "unknown key; expected [units], [defaults] or [parameters]", key=key)
