@@ -107,7 +107,9 @@ def measure(
     """Measurements of the true machine at leg readings ``(N, 6)``, with Gaussian noise."""
     fk = forward_kinematics(truth, readings)
     if not fk.all_converged:
-        raise KinematicsError("the true machine cannot reach some of the commanded leg readings")
+        bad = np.flatnonzero(~fk.converged) + 1
+        raise KinematicsError(f"the true machine cannot reach the commanded leg readings of {len(bad)} rows (forward "
+                              f"kinematics did not converge): rows {', '.join(map(str, bad[:10]))}")
     n = len(readings)
     noise = np.column_stack([rng.normal(0, sigma_position, (n, 3)), rng.normal(0, sigma_orientation, (n, 3))])
     poses = fk.poses @ twist_transform(np.column_stack([np.zeros((n, 3)), noise[:, 3:]]))

@@ -51,7 +51,8 @@ def ik_command(model_path, poses_path, output, length_unit, angle_unit):
 @model_argument
 @click.argument("legs_path", metavar="LEGS.csv", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Pose file to write.")
-@click.option("--tol", type=float, default=1e-12, show_default=True, help="Leg residual tolerance, metres.")
+@click.option("--tol", type=click.FloatRange(min=0, min_open=True), default=1e-12, show_default=True,
+              help="Leg residual tolerance, metres.")
 @unit_options
 def fk_command(model_path, legs_path, output, tol, length_unit, angle_unit):
     """Tool poses (x y z rx ry rz of {D} in {W}) for the leg readings l1..l6 of LEGS.csv.
