@@ -1,7 +1,14 @@
-"""``hexcal compensate``: leg commands of a calibrated model for target poses, with a per-row report."""
+"""``hexcal compensate``: leg commands of a calibrated model for target poses, with a per-row report.
+
+The targets are read, compensated and written a chunk at a time (:func:`~hexcal.io.tables.iter_table`,
+:class:`~hexcal.io.tables.TableWriter`), so a trajectory of millions of rows runs in bounded memory;
+rows are independent, so the output does not depend on the chunk size.
+"""
 
 from __future__ import annotations
 
+import itertools
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import click
@@ -13,7 +20,7 @@ from ..compensation import compensate, nominal_from_correction, round_trip
 from ..errors import HexcalError
 from ..export import read_calibration
 from ..io.measurement_file import ids_of
-from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, read_table, write_table
+from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
 from .common import (
     check_output_file,
@@ -27,8 +34,8 @@ from .common import (
     unit_options,
 )
 
-CHUNK = 10_000  # rows per compensation step
-PROGRESS_ROWS = 20_000  # show a progress bar from this many rows on
+CHUNK = CHUNK_ROWS  # rows read, compensated and written per step
+PROGRESS_ROWS = 20_000  # show a progress bar from this many rows on (estimated from the first chunk)
 
 
 def _parse_targets(table) -> tuple[np.ndarray, list[str]]:
@@ -89,6 +96,88 @@ def _reading_scale(model, units: Units) -> float:
     return units.length_scale if model.readings == "length" else 1.0
 
 
+@dataclass
+class _Spread:
+    """Count, RMS and maximum of a quantity, accumulated over the chunks of a run."""
+
+    count: int = 0
+    sumsq: float = 0.0
+    max: float = -np.inf
+
+    def add(self, values: np.ndarray) -> None:
+        if values.size:
+            self.count += values.size
+            self.sumsq += float(np.sum(values**2))
+            self.max = max(self.max, float(values.max()))
+
+    @property
+    def rms(self) -> float:
+        return float(np.sqrt(self.sumsq / self.count))
+
+
+@dataclass
+class _Run:
+    """Totals of a compensation run, for the file's comments and the terminal summary."""
+
+    rows: int = 0
+    valid: int = 0
+    reachable: int = 0
+    bad: int = 0
+    first_bad: list = field(default_factory=list)  # (id, problem) of the first few bad rows
+    correction: _Spread = field(default_factory=_Spread)  # largest leg change per reachable pose (SI readings)
+    position: _Spread = field(default_factory=_Spread)  # round-trip errors of the executed poses, m
+    orientation: _Spread = field(default_factory=_Spread)  # and rad
+
+
+def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run) -> list:
+    """The output columns for one chunk of targets (rows are independent); adds to the totals."""
+    raw, problems = _parse_targets(table)
+    n = len(ids)
+    good = np.all(np.isfinite(raw), axis=1)
+    T = np.full((n, 4, 4), np.nan)
+    T[good] = units.pose_to_si(raw[good])
+    comp = compensate(model, T, nominal)
+    readings, excess, reachable = comp.readings, comp.excess, comp.reachable
+    correction = comp.correction if comp.correction is not None else np.full((n, 6), np.nan)
+    errors, executed = np.full((n, 6), np.nan), np.zeros(n, dtype=bool)
+    if truth is not None:
+        rt = round_trip(truth, T, readings, reachable)
+        errors, executed = rt.errors, rt.executed
+
+    out_of_reach = np.flatnonzero(good & ~reachable)
+    hints = _unit_hints(model, raw, out_of_reach, units) if out_of_reach.size else {}
+    for r in out_of_reach:
+        problems[r] = _limit_text(excess[r], units) + (f"; {hints[r]}" if r in hints else "")
+    if truth is not None:
+        for r in np.flatnonzero(reachable & ~executed):
+            problems[r] = "the true machine's forward kinematics did not converge for these commands"
+
+    has_corr = nominal is not None
+    run.rows += n
+    run.valid += int(good.sum())
+    run.reachable += int(reachable.sum())
+    for i, p in zip(ids, problems):
+        if p:
+            run.bad += 1
+            if len(run.first_bad) < 5:
+                run.first_bad.append((i, p))
+    size = np.max(np.abs(correction), axis=1)
+    if has_corr:
+        run.correction.add(size[reachable])
+    pos, ori = np.linalg.norm(errors[:, :3], axis=1), np.linalg.norm(errors[:, 3:], axis=1)
+    run.position.add(pos[executed])
+    run.orientation.add(ori[executed])
+
+    rs = _reading_scale(model, units)
+    blank = lambda values, keep: np.ma.masked_array(values, mask=~keep)  # noqa: E731  (empty cells)
+    cols = [list(ids)] + [blank(readings[:, i] / rs, reachable) for i in range(6)]
+    cols += [reachable, blank(size / rs, reachable & has_corr)]
+    cols += [blank(correction[:, i] / rs, reachable & has_corr) for i in range(6)]
+    if truth is not None:
+        cols += [blank(pos / units.length_scale, executed), blank(ori / units.angle_scale, executed)]
+    return cols + [[p or "ok" for p in problems]]
+
+
 @click.command("compensate")
 @model_argument
 @click.argument("targets_path", metavar="TARGETS.csv", type=click.Path(dir_okay=False, path_type=Path))
@@ -139,65 +228,35 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
         if truth.readings != model.readings:
             raise HexcalError(f"{truth_path}: readings are {truth.readings!r}, but {model_path} has {model.readings!r}")
     units = data_units(mf, length_unit, angle_unit)
-    table = read_table(targets_path)
-    table.require(POSE_COLUMNS, "target pose of {D} in {W}")
-    ids = ids_of(table)
+    read = {"bytes": 0, "size": 1}
+    chunks = iter_table(targets_path, CHUNK, progress=lambda done, size: read.update(bytes=done, size=size))
+    first = next(chunks)
+    first.require(POSE_COLUMNS, "target pose of {D} in {W}")
+    seen = {}  # id -> line, for duplicates across chunks
+    first_ids = ids_of(first, seen)
     check_output_file(output, [p for p in (model_path, targets_path, truth_path) if p is not None])
 
-    raw, problems = _parse_targets(table)
-    n = len(ids)
-    good = np.all(np.isfinite(raw), axis=1)
-    T = np.full((n, 4, 4), np.nan)
-    readings = np.full((n, 6), np.nan)
-    correction = np.full((n, 6), np.nan)
-    excess = np.full((n, 6), np.nan)
-    reachable = np.zeros(n, dtype=bool)
-    errors = np.full((n, 6), np.nan)
-    executed = np.zeros(n, dtype=bool)
-    with Progress(console=err_console, transient=True, disable=n < PROGRESS_ROWS) as progress:
-        task = progress.add_task("compensating", total=n)
-        for s in range(0, n, CHUNK):
-            sel = slice(s, min(n, s + CHUNK))
-            T[sel][good[sel]] = units.pose_to_si(raw[sel][good[sel]])
-            comp = compensate(model, T[sel], nominal)
-            readings[sel], excess[sel], reachable[sel] = comp.readings, comp.excess, comp.reachable
-            if comp.correction is not None:
-                correction[sel] = comp.correction
-            if truth is not None:
-                rt = round_trip(truth, T[sel], comp.readings, comp.reachable)
-                errors[sel], executed[sel] = rt.errors, rt.executed
-            progress.advance(task, sel.stop - sel.start)
-
-    out_of_reach = np.flatnonzero(good & ~reachable)
-    hints = _unit_hints(model, raw, out_of_reach, units) if out_of_reach.size else {}
-    for r in out_of_reach:
-        problems[r] = _limit_text(excess[r], units) + (f"; {hints[r]}" if r in hints else "")
-    if truth is not None:
-        for r in np.flatnonzero(reachable & ~executed):
-            problems[r] = "the true machine's forward kinematics did not converge for these commands"
-    status = [p or "ok" for p in problems]
-
-    rs = _reading_scale(model, units)
-    blank = lambda values, keep: [float(v) if k else "" for v, k in zip(values, keep)]  # noqa: E731
-    has_corr = nominal is not None
-    cols = {name: blank(readings[:, i] / rs, reachable) for i, name in enumerate(LEG_COLUMNS)}
-    cols["reachable"] = list(reachable)
-    cols["correction"] = blank(np.max(np.abs(correction), axis=1) / rs, reachable & has_corr)
-    for i in range(6):
-        cols[f"dl{i + 1}"] = blank(correction[:, i] / rs, reachable & has_corr)
-    if truth is not None:
-        pos, ori = np.linalg.norm(errors[:, :3], axis=1), np.linalg.norm(errors[:, 3:], axis=1)
-        cols["check_position"] = blank(pos / units.length_scale, executed)
-        cols["check_orientation"] = blank(ori / units.angle_scale, executed)
-    cols["status"] = status
-    reading_unit = units.length if model.readings == "length" else "encoder units"
-    state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
-    comments = [
-        f"hexcal compensate: model {model.name!r} ({state})",
-        f"targets {targets_path.name}: {n} rows, {int(good.sum())} valid, {int(reachable.sum())} reachable; "
-        f"poses in {units.length}/{units.angle}/{units.euler}, commands in {reading_unit}",
-    ]
-    write_table(output, ("id",) + tuple(cols), [list(ids)] + list(cols.values()), comments)
+    header = ("id",) + LEG_COLUMNS + ("reachable", "correction") + tuple(f"dl{i + 1}" for i in range(6))
+    header += ("check_position", "check_orientation") * (truth is not None) + ("status",)
+    estimated_rows = len(first.rows) * read["size"] / max(read["bytes"], 1)
+    run = _Run()
+    with (
+        TableWriter(output, header) as writer,
+        Progress(console=err_console, transient=True, disable=estimated_rows < PROGRESS_ROWS) as progress,
+    ):
+        task = progress.add_task("compensating", total=read["size"])
+        for table in itertools.chain([first], chunks):
+            ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
+            writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
+            progress.update(task, completed=read["bytes"])
+        reading_unit = units.length if model.readings == "length" else "encoder units"
+        state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
+        writer.close([
+            f"hexcal compensate: model {model.name!r} ({state})",
+            f"targets {targets_path.name}: {run.rows} rows, {run.valid} valid, {run.reachable} reachable; "
+            f"poses in {units.length}/{units.angle}/{units.euler}, commands in {reading_unit}",
+        ])
+    n = run.rows
 
     if record is None:
         err_console.print(
@@ -211,25 +270,23 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
             markup=False,
             soft_wrap=True,
         )
-    bad = [(i, p) for i, p in zip(ids, problems) if p]
-    if bad:
+    if run.bad:
         err_console.print(
-            f"warning: {len(bad)} of {n} rows are bad or out of reach (see the status column); first ones:",
+            f"warning: {run.bad} of {n} rows are bad or out of reach (see the status column); first ones:",
             markup=False,
             soft_wrap=True,
         )
-        for i, p in bad[:5]:
+        for i, p in run.first_bad:
             err_console.print(f"  {i}: {p}", markup=False, soft_wrap=True)
-    if has_corr and reachable.any():
-        size = np.max(np.abs(correction[reachable]), axis=1)
-        rms, top = _fmt_reading(np.sqrt(np.mean(size**2)), model, units), _fmt_reading(size.max(), model, units)
+    if run.correction.count:
+        rms, top = _fmt_reading(run.correction.rms, model, units), _fmt_reading(run.correction.max, model, units)
         console.print(
             f"correction against the nominal commands (largest leg change per pose): RMS {rms}, max {top}",
             markup=False,
             soft_wrap=True,
         )
     if truth is not None:
-        _print_check(errors, executed, reachable, units, truth_path)
+        _print_check(run, units, truth_path)
     console.print(f"wrote {n} rows to {output}", markup=False, soft_wrap=True)
 
 
@@ -256,21 +313,21 @@ def print_compensation_trial(trial, title: str = "Compensation") -> None:
     )
 
 
-def _print_check(errors, executed, reachable, units, truth_path) -> None:
+def _print_check(run: _Run, units, truth_path) -> None:
     t = Table(title=f"Round trip through {truth_path.name}: commands executed by forward kinematics")
     for col in ("executed", "RMS position", "max position", "RMS orientation", "max orientation"):
         t.add_column(col, justify="right")
-    if executed.any():
-        pos, ori = np.linalg.norm(errors[executed, :3], axis=1), np.linalg.norm(errors[executed, 3:], axis=1)
+    pos, ori = run.position, run.orientation
+    if pos.count:
         t.add_row(
-            f"{int(executed.sum())} of {int(reachable.sum())} reachable",
-            fmt_length(np.sqrt(np.mean(pos**2)), units),
-            fmt_length(pos.max(), units),
-            fmt_angle(np.sqrt(np.mean(ori**2)), units),
-            fmt_angle(ori.max(), units),
+            f"{pos.count} of {run.reachable} reachable",
+            fmt_length(pos.rms, units),
+            fmt_length(pos.max, units),
+            fmt_angle(ori.rms, units),
+            fmt_angle(ori.max, units),
         )
     else:
-        t.add_row(f"0 of {int(reachable.sum())} reachable", "-", "-", "-", "-")
+        t.add_row(f"0 of {run.reachable} reachable", "-", "-", "-", "-")
     console.print(t)
 
 

@@ -38,12 +38,16 @@ QUATERNION_TOLERANCE = 1e-3  # | ||q|| - 1 | above this is an error
 MATRIX_TOLERANCE = 1e-3  # max | R^T R - I | above this is an error
 
 
-def ids_of(table: Table) -> tuple[str, ...]:
-    """Pose ids (column ``id``, or row numbers from 1); duplicates are an error."""
+def ids_of(table: Table, seen: dict | None = None, start: int = 0) -> tuple[str, ...]:
+    """Pose ids (column ``id``, or row numbers from 1); duplicates are an error.
+
+    For a file read in chunks (:func:`~hexcal.io.tables.iter_table`), pass every chunk the same
+    ``seen`` dict (id -> line, filled in here) and ``start``, the number of rows before the chunk.
+    """
     if not table.has("id"):
-        return tuple(str(i + 1) for i in range(len(table.rows)))
+        return tuple(str(start + i + 1) for i in range(len(table.rows)))
     ids = [s.strip() for s in table.strings("id")]
-    seen = {}
+    seen = {} if seen is None else seen
     for name, line in zip(ids, table.lines):
         if not name:
             raise InputFileError(table.path, "column 'id' is empty", line=line)

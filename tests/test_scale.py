@@ -1,0 +1,218 @@
+"""Long files in bounded memory: the chunked table reader and the streaming writer give the same
+rows, line numbers, messages and bytes as reading and writing the file in one go, and
+`hexcal compensate` gives the same output whatever its chunk size. Small chunks on a few thousand
+rows exercise every multi-chunk path; the 10^6-row figures are in benchmarks/bench_scale.py."""
+
+import csv
+import io
+import os
+
+import numpy as np
+import pytest
+
+import hexcal.cli.compensate as compensate_cli
+from hexcal.cli import main
+from hexcal.errors import InputFileError
+from hexcal.io.measurement_file import write_measurements, write_poses
+from hexcal.io.model_file import read_model, write_model
+from hexcal.io.tables import TableWriter, iter_table, read_table, write_table
+from hexcal.io.units import Units
+from hexcal.model import docking_simulator
+from hexcal.simulation import simulate_campaign, workspace_poses
+
+
+def run(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return info.value.code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    """A docking-simulator campaign in mm/deg, calibrated by the `calibrate` command."""
+    d = tmp_path_factory.mktemp("cal")
+    u = Units("mm", "deg", "xyz")
+    camp = simulate_campaign(docking_simulator(), np.random.default_rng(11), n_poses=40, sigma_position=20e-6,
+                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8.0))
+    write_model(d / "nominal.toml", camp.nominal, u)
+    write_model(d / "truth.toml", camp.truth, u)
+    write_measurements(d / "measurements.csv", camp.measurements, u)
+    with pytest.raises(SystemExit) as info:
+        main(["calibrate", str(d / "nominal.toml"), str(d / "measurements.csv"), "--out", str(d / "out")])
+    assert info.value.code == 0
+    return d
+
+
+def targets_file(path, d, n, seed, ids=True):
+    """``n`` random targets, with bad numbers, targets out of reach and comment and blank lines."""
+    mf = read_model(d / "out" / "calibrated.toml")
+    T = (mf.model.world_base @ workspace_poses(mf.model, n, np.random.default_rng(seed), translation=0.3,
+                                               rotation=np.radians(8.0)) @ mf.model.platform_tool)
+    write_poses(path, T, [f"t{k}" for k in range(n)], mf.units)
+    lines = path.read_text().splitlines()
+    for k in range(2, n, 97):
+        cells = lines[k].split(",")
+        cells[3] = str(float(cells[3]) + 2000.0)  # 2 m higher: out of reach
+        lines[k] = ",".join(cells)
+    for k in range(5, n, 211):
+        lines[k] = lines[k].rsplit(",", 1)[0] + ",nan"
+    lines[40:40] = ["# a comment", ""]
+    if not ids:
+        lines = [line.split(",", 1)[1] if line and not line.startswith("#") else line for line in lines]
+    path.write_text("\r\n".join(lines) + "\r\n")
+    return T
+
+
+def test_chunks_are_the_rows_and_lines_of_the_whole_file(tmp_path):
+    rng = np.random.default_rng(3)
+    lines = ["# header comment", "a,b [mm],c"]
+    for k in range(3000):
+        lines.append(f"{rng.normal()!r},{k},\"q,{k}\"" if k % 7 else ("# skip" if k % 2 else ""))
+    (tmp_path / "t.csv").write_text("\r\n".join(lines), encoding="utf-8-sig")
+    whole = read_table(tmp_path / "t.csv")
+    chunks = list(iter_table(tmp_path / "t.csv", chunk_rows=250))
+    assert [len(c.rows) for c in chunks] == [250] * 10 + [len(whole.rows) - 2500]
+    assert sum((c.rows for c in chunks), []) == whole.rows
+    assert sum((c.lines for c in chunks), []) == whole.lines
+    assert whole.rows[0][1:] == ["1", "q,1"]  # a quoted cell keeps its comma
+    assert whole.lines[:2] == [4, 5] and whole.lines[-1] == len(lines)
+    for c in chunks:
+        assert c.header == ("a", "b", "c") and c.units == {"b": "mm"} and c.header_line == 2
+
+
+def test_progress_reports_the_bytes_read(tmp_path):
+    (tmp_path / "t.csv").write_text("a,b\n" + "".join(f"{k},{k}\n" for k in range(1000)))
+    size = (tmp_path / "t.csv").stat().st_size
+    seen = []
+    chunks = list(iter_table(tmp_path / "t.csv", chunk_rows=300, progress=lambda done, total: seen.append((done, total))))
+    assert len(chunks) == 4 and len(seen) == 4
+    assert all(total == size for _, total in seen) and seen[-1][0] == size
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen)
+
+
+@pytest.mark.parametrize(
+    "line, expected",
+    [
+        ("1,2", "expected 3 values as in the header, got 2"),
+        ("1,2,3,4", "expected 3 values as in the header, got 4"),
+    ],
+)
+def test_an_error_on_a_late_line_names_that_line(tmp_path, line, expected):
+    rows = [f"{k},{k},{k}" for k in range(2500)]
+    rows[2345] = line
+    (tmp_path / "t.csv").write_text("x,y,z\n" + "\n".join(rows) + "\n")
+    message = f"{tmp_path / 't.csv'}:2347: {expected}"
+    with pytest.raises(InputFileError) as whole:
+        read_table(tmp_path / "t.csv")
+    assert str(whole.value) == message
+    chunks = iter_table(tmp_path / "t.csv", chunk_rows=100)
+    got = [next(chunks) for _ in range(23)]  # rows before the bad line arrive first
+    assert got[-1].lines[-1] == 2301
+    with pytest.raises(InputFileError) as chunked:
+        list(chunks)
+    assert str(chunked.value) == message
+
+
+def test_undecodable_bytes_late_in_the_file(tmp_path):
+    (tmp_path / "t.csv").write_bytes(b"x,y\n" + b"1,2\n" * 20000 + b"3,\xff\n")
+    with pytest.raises(InputFileError, match=r"t\.csv: not a UTF-8 text file$"):
+        list(iter_table(tmp_path / "t.csv", chunk_rows=1000))
+
+
+def test_no_data_rows_fails_before_the_first_chunk(tmp_path):
+    (tmp_path / "t.csv").write_text("# only\nx,y\n\n# comments\n")
+    with pytest.raises(InputFileError, match="no data rows after the header"):
+        next(iter_table(tmp_path / "t.csv", chunk_rows=10))
+
+
+def test_writer_matches_csv_and_round_trips_floats_exactly(tmp_path):
+    rng = np.random.default_rng(7)
+    x = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-300, 300, size=500),
+                        [5e-324, -0.0, 1e308, 0.1, 1 / 3, np.inf, np.nan]])
+    n = len(x)
+    flags = rng.random(n) < 0.5
+    names = [rng.choice(['a', 'b,c', 'say "hi"', ' pad ', 'é', '']) + str(k) for k in range(n)]
+    keep = rng.random(n) < 0.7
+    write_table(tmp_path / "t.csv", ["name", "x", "flag", "masked", "n"],
+                [names, x, flags, np.ma.masked_array(x, ~keep), np.arange(n)], ["note"])
+    expected = io.StringIO()
+    expected.write("# note\n")
+    w = csv.writer(expected, lineterminator="\n")  # the cell-by-cell reference
+    w.writerow(["name", "x", "flag", "masked", "n"])
+    for k in range(n):
+        w.writerow([names[k], repr(float(x[k])), "true" if flags[k] else "false", repr(float(x[k])) if keep[k] else "",
+                    str(k)])
+    assert (tmp_path / "t.csv").read_bytes() == expected.getvalue().encode("utf-8")
+    back = read_table(tmp_path / "t.csv")
+    finite = np.isfinite(x)
+    got = np.array([float(v) for v in back.strings("x")])
+    assert np.array_equal(got[finite].view(np.int64), x[finite].view(np.int64))  # bit for bit, -0.0 included
+
+
+def test_writer_chunks_concatenate_and_nothing_is_left_on_error(tmp_path):
+    out = tmp_path / "sub" / "t.csv"
+    with TableWriter(out, ["a", "b"]) as w:
+        for s in range(0, 1000, 300):
+            k = np.arange(s, min(s + 300, 1000))
+            w.write([k, k * 0.5])
+        assert not out.exists() and not out.parent.exists()  # nothing visible until close
+        w.close(["done"])
+    write_table(tmp_path / "one.csv", ["a", "b"], [np.arange(1000), np.arange(1000) * 0.5], ["done"])
+    assert out.read_bytes() == (tmp_path / "one.csv").read_bytes()
+    out.write_text("previous\n")
+    with pytest.raises(KeyboardInterrupt):
+        with TableWriter(out, ["a"]) as w:
+            w.write([np.arange(10)])
+            raise KeyboardInterrupt
+    assert out.read_text() == "previous\n" and sorted(os.listdir(out.parent)) == ["t.csv"]
+
+
+def compensate_run(calibrated, targets, out, capsys, chunk, monkeypatch, *extra):
+    monkeypatch.setattr(compensate_cli, "CHUNK", chunk)
+    monkeypatch.setattr(compensate_cli, "PROGRESS_ROWS", 0)  # the progress bar path too
+    return run(["compensate", calibrated / "out" / "calibrated.toml", targets, "-o", out, *extra], capsys)
+
+
+@pytest.mark.parametrize("ids", [True, False])
+def test_compensate_output_does_not_depend_on_the_chunk_size(calibrated, tmp_path, capsys, monkeypatch, ids):
+    n = 3000
+    targets_file(tmp_path / "targets.csv", calibrated, n, seed=5, ids=ids)
+    check = ["--check", calibrated / "truth.toml"]
+    one = compensate_run(calibrated, tmp_path / "targets.csv", tmp_path / "one.csv", capsys, 10**9, monkeypatch, *check)
+    many = compensate_run(calibrated, tmp_path / "targets.csv", tmp_path / "many.csv", capsys, 257, monkeypatch, *check)
+    assert one[0] == many[0] == 0, one[2] + many[2]
+    assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "many.csv").read_bytes()
+    assert one[1].replace("one.csv", "many.csv") == many[1] and one[2] == many[2]
+    table = read_table(tmp_path / "many.csv")
+    assert table.strings("id") == ([f"t{k}" for k in range(n)] if ids else [str(k + 1) for k in range(n)])
+    status = table.strings("status")
+    bad = {k for k in range(n) if (k - 1) % 97 == 0 or (k - 4) % 211 == 0}  # file lines 2 + 97j, 5 + 211j
+    assert {k for k, s in enumerate(status) if s != "ok"} == bad
+    assert f"{len(bad)} of {n} rows are bad" in many[2]
+    assert f"targets targets.csv: {n} rows, " in (tmp_path / "many.csv").read_text().splitlines()[1]
+
+
+def test_compensate_late_errors_name_the_line_and_write_nothing(calibrated, tmp_path, capsys, monkeypatch):
+    targets_file(tmp_path / "targets.csv", calibrated, 2000, seed=6)
+    lines = (tmp_path / "targets.csv").read_text().splitlines()
+    (tmp_path / "cmd.csv").write_text("previous output\n")
+
+    dup = list(lines)
+    dup[1900] = "t3," + dup[1900].split(",", 1)[1]  # the id of a row 1,800 lines (several chunks) earlier
+    (tmp_path / "dup.csv").write_text("\n".join(dup) + "\n")
+    code, _, err = compensate_run(calibrated, tmp_path / "dup.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch)
+    assert code == 1 and err.strip() == f"hexcal: error: {tmp_path / 'dup.csv'}:1901: duplicate id 't3' (first on line 5)"
+
+    short = list(lines)
+    short[1700] = short[1700].rsplit(",", 1)[0]
+    (tmp_path / "short.csv").write_text("\n".join(short) + "\n")
+    code, _, err = compensate_run(calibrated, tmp_path / "short.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch)
+    assert code == 1 and err.strip() == f"hexcal: error: {tmp_path / 'short.csv'}:1701: expected 7 values as in the header, got 6"
+
+    code, _, err = compensate_run(calibrated, tmp_path / "short.csv", tmp_path / "new" / "cmd.csv", capsys, 100,
+                                  monkeypatch)
+    assert code == 1
+    assert (tmp_path / "cmd.csv").read_text() == "previous output\n"  # the old file untouched
+    assert not (tmp_path / "new").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cmd.csv", "dup.csv", "short.csv", "targets.csv"]
