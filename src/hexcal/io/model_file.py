@@ -69,7 +69,7 @@ def read_toml(path) -> dict:
     """The TOML table of a file (read-only), with one-line errors for a missing or invalid file."""
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            return tomllib.loads(f.read().decode("utf-8-sig"))  # a byte-order mark is not a TOML error
     except FileNotFoundError:
         raise InputFileError(path, "no such file") from None
     except IsADirectoryError:

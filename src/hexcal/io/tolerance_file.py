@@ -90,10 +90,10 @@ def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances
             raise InputFileError(path, "unknown key; expected length or angle", key=f"units.{key}")
     length = u.get("length", model_units.length)
     angle = u.get("angle", model_units.angle)
-    if length not in LENGTH_UNITS:
+    if not isinstance(length, str) or length not in LENGTH_UNITS:
         raise InputFileError(path, f"unknown length unit {length!r}; expected one of {', '.join(LENGTH_UNITS)}",
                              key="units.length")
-    if angle not in ANGLE_UNITS:
+    if not isinstance(angle, str) or angle not in ANGLE_UNITS:
         raise InputFileError(path, f"unknown angle unit {angle!r}; expected one of {', '.join(ANGLE_UNITS)}",
                              key="units.angle")
     to_si = {"length": LENGTH_UNITS[length], "angle": ANGLE_UNITS[angle], "gain": LENGTH_UNITS[length]}
