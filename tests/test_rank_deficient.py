@@ -102,3 +102,19 @@ def test_bad_start_without_alignment_falls_back_to_damping_never_nan(paper_case)
     cal = Calibrator(align=False).fit(nominal, data)
     assert np.all(np.isfinite(cal.estimate_values_)) and np.all(np.isfinite(cal.covariance_))
     assert cal.residuals_after_.rms_position < cal.residuals_before_.rms_position / 10
+
+
+def test_no_gauge_means_no_advice_for_the_gauge_and_no_pose_usable_is_an_error(paper_case, translations_only):
+    nominal, truth, _ = paper_case
+    rng = np.random.default_rng(3)
+    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=0.1)
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
+    cal = Calibrator(gauge="none", sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
+    assert cal.rank_ == 42 and cal.suggested_poses_ is None  # the 12 gauge motions are no pose's business
+    _, _, flat, _ = translations_only
+    assert Calibrator(gauge="none", sigma_position=SP, sigma_orientation=SO).fit(nominal, flat).suggested_poses_ is not None
+    broken = PoseMeasurements(np.full((10, 6), 0.5), data.poses[:10])
+    from hexcal.errors import IdentificationError
+
+    with pytest.raises(IdentificationError, match="no measured pose could be assembled"):
+        Calibrator().fit(nominal, broken)

@@ -445,6 +445,10 @@ class Calibrator:
             problem = self._problem(data, labels)
             ev = problem.evaluate(state)
         self.ids_, self.kind_ = data.ids, problem.kind
+        if len(data) == 0:
+            raise IdentificationError(
+                "no measured pose could be assembled by the nominal model (forward kinematics failed for every "
+                "pose): check the leg readings' units and the model's geometry")
         n_gauge = sum(6 for N in gauge_directions(model, spec, state.targets).values() if np.allclose(N[fixed], 0))
         needed = int(free.sum()) - n_gauge
         m = len(ev.r)
@@ -601,15 +605,14 @@ class Calibrator:
             return s, V, rank, D @ V[:, rank:]  # null directions, in parameter units
 
         s, V, rank, null = decompose(current, ev)
-        applied = []
-        if self.gauge == "nominal":
-            for key, N in gauge_directions(current.model, spec, current.targets).items():
-                if np.allclose(N[~free], 0) and self._in_span(N, null, free, scale):
-                    applied.append(key)
-            if applied:
-                current = self._apply_gauge(nominal.model, current, applied)
-                ev = problem.evaluate(current)
-                s, V, rank, null = decompose(current, ev)
+        # the gauge motions the data cannot see (whether or not a gauge is fixed)
+        unseen_gauge = [key for key, N in gauge_directions(current.model, spec, current.targets).items()
+                        if np.allclose(N[~free], 0) and self._in_span(N, null, free, scale)]
+        applied = unseen_gauge if self.gauge == "nominal" else []
+        if applied:
+            current = self._apply_gauge(nominal.model, current, applied)
+            ev = problem.evaluate(current)
+            s, V, rank, null = decompose(current, ev)
         self.state_, self.model_ = current, current.model
         self.targets_ = current.targets
         self.rank_, self.singular_values_ = rank, s
@@ -639,8 +642,8 @@ class Calibrator:
         self.std_ = std
         self.unidentifiable_ = self._describe_null(null, applied, current)
         self.suggested_poses_ = None
-        if problem.kind == "pose" and len(self.unidentifiable_) > 6 * len(applied):
-            self.suggested_poses_ = self._suggest_poses(current, problem, V[:, rank:], applied, free, scale)
+        if problem.kind == "pose" and int(free.sum()) - rank > 6 * len(unseen_gauge):
+            self.suggested_poses_ = self._suggest_poses(current, problem, V[:, rank:], unseen_gauge, free, scale)
 
         self.nominal_values_ = spec.reference_values(nominal)
         self.correction_ = spec.difference(nominal, current)
