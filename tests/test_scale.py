@@ -216,3 +216,31 @@ def test_compensate_late_errors_name_the_line_and_write_nothing(calibrated, tmp_
     assert (tmp_path / "cmd.csv").read_text() == "previous output\n"  # the old file untouched
     assert not (tmp_path / "new").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cmd.csv", "dup.csv", "short.csv", "targets.csv"]
+
+
+def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path, capsys, monkeypatch):
+    """5,000 rows: one chunk runs the parallel forward kinematics, chunks of 700 the serial one."""
+    import hexcal.cli.kinematics as kinematics_cli
+
+    model = calibrated / "out" / "calibrated.toml"
+    mf = read_model(model)
+    n = 5000
+    T = (mf.model.world_base @ workspace_poses(mf.model, n, np.random.default_rng(8), translation=0.3,
+                                               rotation=np.radians(8.0)) @ mf.model.platform_tool)
+    T[::500, 2, 3] += 2.0  # out of the stroke limits: flagged, still solved
+    write_poses(tmp_path / "poses.csv", T, [f"p{k}" for k in range(n)], mf.units)
+    outputs = {}
+    for chunk in (10**9, 700):
+        monkeypatch.setattr(kinematics_cli, "CHUNK", chunk)
+        legs, poses = tmp_path / f"legs-{chunk}.csv", tmp_path / f"poses-{chunk}.csv"
+        code, out, err = run(["ik", model, tmp_path / "poses.csv", "-o", legs], capsys)
+        assert code == 0 and "warning: 10 poses outside the stroke limits: p0, p500, p1000," in err
+        code, out2, err2 = run(["fk", model, legs, "-o", poses], capsys)
+        assert code == 0, err2
+        assert "wrote 5000 rows" in out and "wrote 5000 rows" in out2
+        outputs[chunk] = legs.read_bytes(), poses.read_bytes(), err
+    assert outputs[10**9] == outputs[700]
+    back = read_table(tmp_path / "poses-700.csv")
+    assert back.strings("id") == [f"p{k}" for k in range(n)] and set(back.strings("converged")) == {"true"}
+    got = back.numbers(["x", "y", "z"]) * 1e-3
+    np.testing.assert_allclose(got, T[:, :3, 3], atol=1e-9)  # the poses come back from their leg readings

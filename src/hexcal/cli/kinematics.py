@@ -1,16 +1,23 @@
-"""``hexcal ik`` and ``hexcal fk``: leg readings from tool poses and back."""
+"""``hexcal ik`` and ``hexcal fk``: leg readings from tool poses and back.
+
+Both read, solve and write a chunk of rows at a time (bounded memory for long trajectories); rows
+are independent, so the output does not depend on the chunk size.
+"""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import click
 import numpy as np
 
 from ..kinematics import forward_kinematics, inverse_kinematics
-from ..io.measurement_file import read_legs, read_poses, write_legs
-from ..io.tables import write_table
+from ..io.measurement_file import iter_legs, iter_poses
+from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter
 from .common import check_output_file, console, data_units, err_console, load_model, model_argument, unit_options
+
+CHUNK = CHUNK_ROWS  # rows read, solved and written per step
 
 
 def _within_limits(model, readings) -> np.ndarray:
@@ -36,15 +43,22 @@ def ik_command(model_path, poses_path, output, length_unit, angle_unit):
     """
     mf = load_model(model_path)
     units = data_units(mf, length_unit, angle_unit)
-    T, ids = read_poses(poses_path, units)
+    chunks = iter_poses(poses_path, units, CHUNK)
+    first = next(chunks)
     check_output_file(output, [model_path, poses_path])
-    q = inverse_kinematics(mf.model, T)
-    ok = _within_limits(mf.model, q)
-    write_legs(output, q, ids, units, mf.model.readings, extra={"within_limits": list(ok)})
-    if not ok.all():
-        bad = [i for i, k in zip(ids, ok) if not k]
-        err_console.print(f"warning: {len(bad)} poses outside the stroke limits: {', '.join(bad[:10])}")
-    console.print(f"wrote {len(ids)} rows to {output}")
+    scale = units.length_scale if mf.model.readings == "length" else 1.0
+    n, n_bad, bad = 0, 0, []
+    with TableWriter(output, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer:
+        for T, ids in itertools.chain([first], chunks):
+            q = inverse_kinematics(mf.model, T)
+            ok = _within_limits(mf.model, q)
+            writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok])
+            n, n_bad = n + len(ids), n_bad + int(np.sum(~ok))
+            bad += [i for i, k in zip(ids, ok) if not k][: 10 - len(bad)]
+        writer.close()
+    if n_bad:
+        err_console.print(f"warning: {n_bad} poses outside the stroke limits: {', '.join(bad)}")
+    console.print(f"wrote {n} rows to {output}")
 
 
 @click.command("fk")
@@ -62,18 +76,23 @@ def fk_command(model_path, legs_path, output, tol, length_unit, angle_unit):
     """
     mf = load_model(model_path)
     units = data_units(mf, length_unit, angle_unit)
-    q, ids = read_legs(legs_path, units, mf.model.readings)
+    chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK)
+    first = next(chunks)
     check_output_file(output, [model_path, legs_path])
-    fk = forward_kinematics(mf.model, q, tol=tol)
-    poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
-    values = units.pose_from_si(poses)
-    cols = {name: [float(v) if c else "" for v, c in zip(values[:, k], fk.converged)]
-            for k, name in enumerate(("x", "y", "z", "rx", "ry", "rz"))}
-    write_table(output, ("id",) + tuple(cols) + ("converged",), [list(ids)] + list(cols.values()) + [list(fk.converged)])
-    if not fk.all_converged:
-        bad = [i for i, c in zip(ids, fk.converged) if not c]
-        err_console.print(f"warning: forward kinematics did not converge for {len(bad)} rows: {', '.join(bad[:10])}")
-    console.print(f"wrote {len(ids)} rows to {output}")
+    n, n_bad, bad = 0, 0, []
+    with TableWriter(output, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
+        for q, ids in itertools.chain([first], chunks):
+            fk = forward_kinematics(mf.model, q, tol=tol)
+            poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
+            values = units.pose_from_si(poses)
+            cols = [np.ma.masked_array(values[:, k], mask=~fk.converged) for k in range(6)]  # empty if not converged
+            writer.write([list(ids)] + cols + [fk.converged])
+            n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
+            bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
+        writer.close()
+    if n_bad:
+        err_console.print(f"warning: forward kinematics did not converge for {n_bad} rows: {', '.join(bad)}")
+    console.print(f"wrote {n} rows to {output}")
 
 
 COMMANDS = [ik_command, fk_command]

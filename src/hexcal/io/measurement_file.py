@@ -25,11 +25,12 @@ from scipy.spatial.transform import Rotation
 from ..errors import InputFileError
 from ..frames import make_transform
 from ..measurements import PointMeasurements, PoseMeasurements
-from .tables import LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, read_table, write_table
+from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, iter_table,
+                     read_table, write_table)
 from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
 __all__ = [
-    "read_measurements", "read_poses", "read_legs", "read_points", "write_measurements", "write_poses",
+    "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "write_measurements", "write_poses",
     "write_legs", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
@@ -203,16 +204,38 @@ def read_points(points_path, legs_path, units: Units, readings: str = "length") 
 
 def read_poses(path, units: Units) -> tuple[np.ndarray, tuple[str, ...]]:
     """Tool poses ``(N, 4, 4)`` and their ids."""
-    table = read_table(path)
-    table.require(POSE_COLUMNS, "pose of {D} in {W}")
-    return _poses(table, _file_units(table, units, POSE_COLUMNS[:3], POSE_COLUMNS[3:])), ids_of(table)
+    ((T, ids),) = iter_poses(path, units, chunk_rows=None)
+    return T, ids
+
+
+def iter_poses(path, units: Units, chunk_rows: int | None = CHUNK_ROWS):
+    """:func:`read_poses` a chunk of the file at a time (bounded memory): yields ``(T (n, 4, 4), ids)``;
+    ids are checked across chunks."""
+    seen, start = {}, 0
+    for table in iter_table(path, chunk_rows):
+        table.require(POSE_COLUMNS, "pose of {D} in {W}")
+        T = _poses(table, _file_units(table, units, POSE_COLUMNS[:3], POSE_COLUMNS[3:]))
+        ids = ids_of(table, seen, start)
+        start += len(ids)
+        yield T, ids
 
 
 def read_legs(path, units: Units, readings: str = "length") -> tuple[np.ndarray, tuple[str, ...]]:
     """Leg readings ``(N, 6)`` (SI for length readings) and their ids."""
-    table = read_table(path)
-    table.require(LEG_COLUMNS, "leg readings")
-    return _readings(table, _units_for(table, units, readings), readings), ids_of(table)
+    ((q, ids),) = iter_legs(path, units, readings, chunk_rows=None)
+    return q, ids
+
+
+def iter_legs(path, units: Units, readings: str = "length", chunk_rows: int | None = CHUNK_ROWS):
+    """:func:`read_legs` a chunk of the file at a time (bounded memory): yields ``(q (n, 6), ids)``;
+    ids are checked across chunks."""
+    seen, start = {}, 0
+    for table in iter_table(path, chunk_rows):
+        table.require(LEG_COLUMNS, "leg readings")
+        q = _readings(table, _units_for(table, units, readings), readings)
+        ids = ids_of(table, seen, start)
+        start += len(ids)
+        yield q, ids
 
 
 def _pose_columns(T, units: Units):

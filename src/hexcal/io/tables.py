@@ -266,7 +266,7 @@ def _cells(col) -> list[str]:
             return list(map(repr, col.astype(float, copy=False).tolist()))
         if col.dtype.kind in "iu":
             return list(map(str, col.tolist()))
-    cells = list(map(_fmt, col))
+    cells = list(col) if all(type(v) is str for v in col) else list(map(_fmt, col))
     if any(ch in "".join(cells) for ch in ',"\r\n'):
         cells = [_quoted(c) if any(ch in c for ch in ',"\r\n') else c for c in cells]
     return cells
