@@ -84,7 +84,8 @@ def main(argv=None) -> None:
             assert written == args.rows, (written, args.rows)
             verdict = "ok" if rss < TARGET_BYTES else "ABOVE TARGET"
             print(f"{name}: {args.rows:,} rows in {wall:.1f} s wall ({args.rows / wall:,.0f} rows/s); "
-                  f"peak RSS {rss / 2**20:.0f} MiB (target < 1024 MiB: {verdict}); output {out.stat().st_size / 2**20:.0f} MiB")
+                  f"peak RSS {rss / 2**20:.0f} MiB (target < 1024 MiB: {verdict}); "
+                  f"output {out.stat().st_size / 2**20:.0f} MiB")
 
 
 if __name__ == "__main__":

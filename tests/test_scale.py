@@ -85,7 +85,7 @@ def test_progress_reports_the_bytes_read(tmp_path):
     (tmp_path / "t.csv").write_text("a,b\n" + "".join(f"{k},{k}\n" for k in range(1000)))
     size = (tmp_path / "t.csv").stat().st_size
     seen = []
-    chunks = list(iter_table(tmp_path / "t.csv", chunk_rows=300, progress=lambda done, total: seen.append((done, total))))
+    chunks = list(iter_table(tmp_path / "t.csv", chunk_rows=300, progress=lambda *read: seen.append(read)))
     assert len(chunks) == 4 and len(seen) == 4
     assert all(total == size for _, total in seen) and seen[-1][0] == size
     assert [d for d, _ in seen] == sorted(d for d, _ in seen)
@@ -202,13 +202,15 @@ def test_compensate_late_errors_name_the_line_and_write_nothing(calibrated, tmp_
     dup[1900] = "t3," + dup[1900].split(",", 1)[1]  # the id of a row 1,800 lines (several chunks) earlier
     (tmp_path / "dup.csv").write_text("\n".join(dup) + "\n")
     code, _, err = compensate_run(calibrated, tmp_path / "dup.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch)
-    assert code == 1 and err.strip() == f"hexcal: error: {tmp_path / 'dup.csv'}:1901: duplicate id 't3' (first on line 5)"
+    assert code == 1
+    assert err.strip() == f"hexcal: error: {tmp_path / 'dup.csv'}:1901: duplicate id 't3' (first on line 5)"
 
     short = list(lines)
     short[1700] = short[1700].rsplit(",", 1)[0]
     (tmp_path / "short.csv").write_text("\n".join(short) + "\n")
     code, _, err = compensate_run(calibrated, tmp_path / "short.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch)
-    assert code == 1 and err.strip() == f"hexcal: error: {tmp_path / 'short.csv'}:1701: expected 7 values as in the header, got 6"
+    assert code == 1
+    assert err.strip() == f"hexcal: error: {tmp_path / 'short.csv'}:1701: expected 7 values as in the header, got 6"
 
     code, _, err = compensate_run(calibrated, tmp_path / "short.csv", tmp_path / "new" / "cmd.csv", capsys, 100,
                                   monkeypatch)

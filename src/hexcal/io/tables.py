@@ -36,7 +36,8 @@ import numpy as np
 from ..errors import InputFileError
 from .atomic import atomic_write
 
-__all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "LEG_COLUMNS", "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
+__all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "LEG_COLUMNS",
+           "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
 
 LEG_COLUMNS = tuple(f"l{i}" for i in range(1, 7))
 POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
@@ -133,7 +134,8 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
                 (header, units), header_row = _header(cells, path, line_no), line_no
                 continue
             if len(cells) != len(header):
-                raise InputFileError(path, f"expected {len(header)} values as in the header, got {len(cells)}", line=line_no)
+                raise InputFileError(path, f"expected {len(header)} values as in the header, got {len(cells)}",
+                                     line=line_no)
             rows.append(cells)
             lines.append(line_no)
             if chunk_rows is not None and len(rows) == chunk_rows:
@@ -173,7 +175,8 @@ def _header(cells, path, line_no) -> tuple[tuple, dict]:
     if any(not c for c in header):
         raise InputFileError(path, "empty column name in the header row", line=line_no)
     if all(_is_number(c) for c in header):
-        raise InputFileError(path, "the first row holds numbers: a header row naming the columns is required", line=line_no)
+        raise InputFileError(path, "the first row holds numbers: a header row naming the columns is required",
+                             line=line_no)
     dup = sorted({c for c in header if header.count(c) > 1})
     if dup:
         raise InputFileError(path, f"column {dup[0]!r} appears twice in the header", line=line_no)
@@ -213,7 +216,6 @@ class TableWriter:
     def __init__(self, path, header):
         self.path = Path(path)
         self.header = tuple(header)
-        self.rows = 0
         folder = self.path.parent
         while not folder.is_dir() and folder != folder.parent:  # the output folder is made only by close()
             folder = folder.parent
@@ -235,7 +237,6 @@ class TableWriter:
             cells = [[c or '""' for c in cells[0]]]
         if n:
             self._body.write(("\n".join(map(",".join, zip(*cells))) + "\n").encode("utf-8"))
-        self.rows += n
 
     def close(self, comments=()) -> None:
         """Write the file: comments, header, then every row written so far."""
