@@ -67,11 +67,12 @@ def test_calibrate_then_validate_a_new_day_with_session_refit(days, tmp_path, ca
     code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--nominal",
                           days / "nominal.toml", "--out", tmp_path / "v0", *sig], capsys)
     assert code == 0, err
+    assert "holds session(s) 2" in err and "--refit-session" in err
     plain = json.loads((tmp_path / "v0" / "validation.json").read_text())["errors"]
     code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--refit-session",
                           "--nominal", days / "nominal.toml", "--out", tmp_path / "v1", *sig], capsys)
     assert code == 0, err
-    assert "session parameters re-fitted" in out
+    assert "session parameters re-fitted" in out and "holds session" not in err
     refit = json.loads((tmp_path / "v1" / "validation.json").read_text())["errors"]
     after, before = refit["after (calibrated)"], refit["before (nominal)"]
     # a new day: without the refit the moved tracker and re-homing dominate; with it, the geometry

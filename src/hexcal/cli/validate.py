@@ -16,7 +16,7 @@ from ..measurements import PointMeasurements, session_labels
 from ..parameters import CalibrationState
 from ..validation import refit_session, score
 from .calibrate import residual_table
-from .common import console, fmt_angle, fmt_length, load_model, model_argument, prepare_output_dir, unit_options
+from .common import console, err_console, fmt_angle, fmt_length, load_model, model_argument, prepare_output_dir, unit_options
 from .measurement_options import calibrator_settings, load_data, measurement_options
 
 
@@ -86,6 +86,11 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
             _, state, cal = _state(path, data, refit_session, dict(settings))
             rows.append((name, score(state, data)))
             refits[name] = cal
+    labels = session_labels(data.sessions)
+    if not refit_session and labels != ("1",):  # "1": the label of a file without a session column
+        err_console.print(f"warning: {measurements_path} holds session(s) {', '.join(labels)}; the model file carries "
+                          "one world frame and one set of leg offsets, which score every pose here: use "
+                          "--refit-session for data of another day")
     console.print(residual_table(f"Held-out errors on {measurements_path.name}"
                                  + (" (session parameters re-fitted)" if refit_session else ""), rows, units))
     if per_pose:
