@@ -47,7 +47,7 @@ from scipy.stats import qmc
 from .errors import HexcalError
 from .frames import make_transform, twist_transform
 from .jacobian import _invert6, pose_jacobian
-from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, joint_lengths
+from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, _leg_row, joint_lengths
 from .model import Hexapod
 from .parameters import ParameterSpec
 
@@ -419,19 +419,10 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
         for s in range(3):
             R[r, s] = Rb[r, 0] * Rh[0, s] + Rb[r, 1] * Rh[1, s] + Rb[r, 2] * Rh[2, s]
     for i in range(6):
-        ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
-        ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
-        ra2 = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
-        l0, l1, l2 = ra0 + t[0] - base[i, 0], ra1 + t[1] - base[i, 1], ra2 + t[2] - base[i, 2]
-        L = np.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        L, u[i, 0], u[i, 1], u[i, 2] = _leg_row(base, plat, R, t, i, Ms)
         if not (L >= lmin[i] and L <= lmax[i] and L > 0.0):
             return False
         q[i] = (L - offsets[i]) / gains[i]
-        u[i, 0], u[i, 1], u[i, 2] = l0 / L, l1 / L, l2 / L
-        Ms[i, 0], Ms[i, 1], Ms[i, 2] = u[i, 0], u[i, 1], u[i, 2]
-        Ms[i, 3] = ra1 * u[i, 2] - ra2 * u[i, 1]
-        Ms[i, 4] = ra2 * u[i, 0] - ra0 * u[i, 2]
-        Ms[i, 5] = ra0 * u[i, 1] - ra1 * u[i, 0]
         for k in range(3):
             uR[i, k] = u[i, 0] * R[0, k] + u[i, 1] * R[1, k] + u[i, 2] * R[2, k]
     # M^-1 column by column (mixed twist of {A} in {B} per unit leg change: the paper's J_p)

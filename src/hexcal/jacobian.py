@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from .frames import pose_error
-from .kinematics import BLOCK, forward_kinematics, lu6, lu6_solve, run_batched
+from .kinematics import BLOCK, _leg_row, forward_kinematics, lu6, lu6_solve, run_batched
 from .model import Hexapod
 from .parameters import ParameterSpec
 
@@ -49,19 +49,10 @@ def _jacobian_one(base, plat, R, t, V, q, M, Minv, C, perm, e, col, u, uR, J, c_
     Explicit loops throughout: small matrix products inside a kernel would each call BLAS.
     """
     for i in range(6):
-        ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
-        ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
-        ra2 = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
-        l0, l1, l2 = ra0 + t[0] - base[i, 0], ra1 + t[1] - base[i, 1], ra2 + t[2] - base[i, 2]
-        L = np.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        u0, u1, u2 = l0 / L, l1 / L, l2 / L
+        _, u0, u1, u2 = _leg_row(base, plat, R, t, i, M)
         u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
         for k in range(3):
             uR[i, k] = u0 * R[0, k] + u1 * R[1, k] + u2 * R[2, k]
-        M[i, 0], M[i, 1], M[i, 2] = u0, u1, u2
-        M[i, 3] = ra1 * u2 - ra2 * u1
-        M[i, 4] = ra2 * u0 - ra0 * u2
-        M[i, 5] = ra0 * u1 - ra1 * u0
     if not _invert6(M, Minv, perm, e, col):
         J[:, :] = np.nan
         return

@@ -151,6 +151,23 @@ def lu6_solve(LU, perm, rhs, out):
         out[i] = s / LU[i, i]
 
 
+@numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+def _leg_row(base, plat, R, t, i, M):
+    """Leg i at the platform pose ``[R, t]``: writes row i of the kinematic Jacobian ``M``,
+    ``[u_i, (R a_i) x u_i]``, and returns the joint-to-joint length and the unit leg vector."""
+    ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
+    ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
+    ra2 = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
+    l0, l1, l2 = ra0 + t[0] - base[i, 0], ra1 + t[1] - base[i, 1], ra2 + t[2] - base[i, 2]
+    L = np.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+    u0, u1, u2 = l0 / L, l1 / L, l2 / L  # a zero-length leg gives NaN: never converged, never returned
+    M[i, 0], M[i, 1], M[i, 2] = u0, u1, u2
+    M[i, 3] = ra1 * u2 - ra2 * u1
+    M[i, 4] = ra2 * u0 - ra0 * u2
+    M[i, 5] = ra0 * u1 - ra1 * u0
+    return L, u0, u1, u2
+
+
 @numba.njit(cache=True, nogil=True)
 def _det_sign(LU, perm):
     """Sign of the determinant of the matrix factored by :func:`lu6`."""
@@ -180,18 +197,7 @@ def _fk_one(base, plat, lengths, R, t, tol, max_iter, M, f, dx, perm):
         it += 1
         worst = 0.0
         for i in range(6):
-            ra0 = R[0, 0] * plat[i, 0] + R[0, 1] * plat[i, 1] + R[0, 2] * plat[i, 2]
-            ra1 = R[1, 0] * plat[i, 0] + R[1, 1] * plat[i, 1] + R[1, 2] * plat[i, 2]
-            ra2 = R[2, 0] * plat[i, 0] + R[2, 1] * plat[i, 1] + R[2, 2] * plat[i, 2]
-            l0 = ra0 + t[0] - base[i, 0]
-            l1 = ra1 + t[1] - base[i, 1]
-            l2 = ra2 + t[2] - base[i, 2]
-            L = np.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-            u0, u1, u2 = l0 / L, l1 / L, l2 / L
-            M[i, 0], M[i, 1], M[i, 2] = u0, u1, u2
-            M[i, 3] = ra1 * u2 - ra2 * u1
-            M[i, 4] = ra2 * u0 - ra0 * u2
-            M[i, 5] = ra0 * u1 - ra1 * u0
+            L = _leg_row(base, plat, R, t, i, M)[0]
             f[i] = lengths[i] - L
             worst = max(worst, abs(f[i]))
         if not np.isfinite(worst) or worst > 1e6:
