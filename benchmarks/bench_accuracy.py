@@ -13,7 +13,6 @@ Best of a few runs (the numba kernels are compiled, or loaded from the cache, by
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
@@ -21,17 +20,10 @@ from hexcal import accuracy
 from hexcal.model import docking_simulator
 from hexcal.parameters import ParameterSpec
 
+from benchmarks import best_of
+
 LINEAR_POSES, LINEAR_TARGET_S = 1_000_000, 5.0
 MC_SAMPLES, MC_POSES, MC_TARGET_S = 10_000, 100, 30.0
-
-
-def best_of(fn, repeat=3):
-    times, out = [], None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def tolerances(spec) -> accuracy.Tolerances:
@@ -50,7 +42,7 @@ def main() -> None:
     accuracy.monte_carlo(model, tol, small, 64)
 
     t_ws, ws = best_of(lambda: accuracy.sample_workspace(model, LINEAR_POSES, seed=1), repeat=2)
-    t_lin, lin = best_of(lambda: accuracy.linearised(model, tol, ws))
+    t_lin, lin = best_of(lambda: accuracy.linearised(model, tol, ws), 3)
     t_sens, _ = best_of(lambda: accuracy.sensitivity(model, tol, ws), repeat=2)
     print(f"linearised, {LINEAR_POSES:,} poses: {t_lin:.2f} s (target <= {LINEAR_TARGET_S:g} s) "
           f"-> {LINEAR_POSES / t_lin / 1e6:.2f} M poses/s; RMS position {lin.position.rms * 1e3:.4f} mm, "

@@ -11,7 +11,6 @@ Run: ``python -m benchmarks.bench_compensation``.
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
@@ -21,18 +20,11 @@ from hexcal.kinematics import inverse_kinematics
 from hexcal.paper import paper_truth
 from hexcal.simulation import measure, workspace_poses
 
+from benchmarks import best_of
+
 N = 100_000
 TARGET_S = 1.0
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
-
-
-def best_of(fn, repeat=5):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def main() -> None:
@@ -54,8 +46,8 @@ def main() -> None:
     )
     round_trip(truth, targets[:10], compensate(model, targets[:10]).readings)  # compile the forward kinematics
 
-    t_full, comp = best_of(lambda: compensate(model, targets, nominal))
-    t_plain, _ = best_of(lambda: compensate(model, targets))
+    t_full, comp = best_of(lambda: compensate(model, targets, nominal), 5)
+    t_plain, _ = best_of(lambda: compensate(model, targets), 5)
     t_rt, rt = best_of(lambda: round_trip(truth, targets, comp.readings, comp.reachable), repeat=3)
     verdict = "ok" if t_full <= TARGET_S else "SLOWER THAN TARGET"
     print(

@@ -11,7 +11,6 @@ Run: ``python -m benchmarks.bench_core`` (add ``--full`` for the 10,000-pose bas
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -23,6 +22,8 @@ from hexcal.paper import paper_truth
 from hexcal.parameters import ParameterSpec
 from hexcal.simulation import measure, workspace_poses
 
+from benchmarks import best_of
+
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
 TARGETS = {100: 0.020, 10_000: 0.5, 100_000: 5.0}  # seconds, for a full calibration
 
@@ -33,15 +34,6 @@ def campaign(n, seed=0):
     P = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8))
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)
     return nominal, data
-
-
-def best_of(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def baseline(nominal, data):

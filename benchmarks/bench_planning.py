@@ -28,18 +28,11 @@ from hexcal.parameters import ParameterSpec
 from hexcal.planning import CRITERIA, candidate_pool, commanded, plan_poses, select_poses
 from hexcal.simulation import measure, random_errors
 
+from benchmarks import best_of
+
 SP, SO = 1e-5, np.radians(0.01)
 TARGET_S = 10.0
 SEEDS = 32
-
-
-def best_of(fn, repeat=3):
-    times, out = [], None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def fmt(mse):
@@ -93,7 +86,7 @@ def main(argv):
         print(f"\n== {model.name}: plan 30 poses from 5,000 candidates (target <= {TARGET_S:.0f} s)")
         plans = {}
         for criterion in CRITERIA:
-            t, plan = best_of(lambda: plan_poses(model, 30, candidates=5000, criterion=criterion, seed=0))
+            t, plan = best_of(lambda: plan_poses(model, 30, candidates=5000, criterion=criterion, seed=0), 3)
             print(f"  {criterion:9s} {t:6.2f} s   {plan.exchanges:4d} exchange steps   "
                   f"greedy {plan.greedy_loss:.5g} -> {plan.loss:.5g}   {'ok' if t <= TARGET_S else 'SLOW'}")
             if criterion == "accuracy":

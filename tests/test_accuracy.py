@@ -15,7 +15,6 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from hexcal import accuracy as acc
-from hexcal.cli import main
 from hexcal.errors import InputFileError
 from hexcal.frames import make_transform, position_orientation_errors
 from hexcal.identification import Calibrator
@@ -28,6 +27,7 @@ from hexcal.kinematics import forward_kinematics, joint_lengths
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
 from hexcal.simulation import simulate_campaign
+from clirun import run
 
 TOL_TOML = """
 [units]
@@ -290,13 +290,6 @@ def test_tolerance_file_that_is_all_zero_or_not_toml(tmp_path):
 
 
 # -- commands -----------------------------------------------------------------------------------
-
-
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
 @pytest.fixture

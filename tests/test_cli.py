@@ -14,16 +14,9 @@ from hexcal.io.model_file import read_model, write_model
 from hexcal.io.tables import LEG_COLUMNS, read_table
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
+from clirun import run
 
 CONVENTIONS = {"si": Units("m", "rad", "xyz"), "mm": Units("mm", "deg", "ZYX")}
-
-
-def run(args, capsys):
-    """Run ``hexcal ARGS`` in process; returns (exit code, stdout, stderr)."""
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
 def digest(path):

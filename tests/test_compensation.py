@@ -6,18 +6,18 @@ import math
 import numpy as np
 import pytest
 
-from hexcal.cli import main
 from hexcal.compensation import compensate, compensation_trial, nominal_from_correction, round_trip
 from hexcal.identification import Calibrator
-from hexcal.io.measurement_file import write_measurements, write_poses
-from hexcal.io.model_file import read_model, write_model
+from hexcal.io.measurement_file import write_poses
+from hexcal.io.model_file import read_model
 from hexcal.io.tables import read_table
 from hexcal.io.units import Units
 from hexcal.kinematics import inverse_kinematics
 from hexcal.model import docking_simulator
 from hexcal.paper import paper_truth
 from hexcal.parameters import ParameterSpec
-from hexcal.simulation import measure, random_errors, simulate_campaign, workspace_poses
+from hexcal.simulation import measure, random_errors, workspace_poses
+from clirun import run
 
 TRACKER_SIGMA_POSITION = 20e-6  # m
 TRACKER_SIGMA_ORIENTATION = np.radians(0.005)  # rad
@@ -183,46 +183,8 @@ def test_acceptance_fails_for_an_uncalibrated_model():
 
 
 # -- the `compensate` command ---------------------------------------------------------------------
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
-@pytest.fixture(scope="module")
-def calibrated(tmp_path_factory):
-    """A campaign in mm/deg, calibrated by the `calibrate` command."""
-    d = tmp_path_factory.mktemp("cal")
-    u = Units("mm", "deg", "xyz")
-    camp = simulate_campaign(
-        docking_simulator(),
-        np.random.default_rng(11),
-        n_poses=40,
-        sigma_position=TRACKER_SIGMA_POSITION,
-        sigma_orientation=TRACKER_SIGMA_ORIENTATION,
-        translation=0.3,
-        rotation=np.radians(8.0),
-    )
-    write_model(d / "nominal.toml", camp.nominal, u)
-    write_model(d / "truth.toml", camp.truth, u)
-    write_measurements(d / "measurements.csv", camp.measurements, u)
-    with pytest.raises(SystemExit) as info:
-        main(
-            [
-                "calibrate",
-                str(d / "nominal.toml"),
-                str(d / "measurements.csv"),
-                "--out",
-                str(d / "out"),
-                "--sigma-position",
-                "0.02",
-                "--sigma-orientation",
-                "0.005",
-            ]
-        )
-    assert info.value.code == 0
-    return d, camp
 
 
 def _targets_file(path, model, units, n, rng):

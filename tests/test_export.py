@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hexcal.cli import main
 from hexcal.errors import InputFileError
 from hexcal.export import (
     c_header,
@@ -28,6 +27,7 @@ from hexcal.kinematics import inverse_kinematics, joint_lengths, platform_pose
 from hexcal.model import Hexapod, docking_simulator
 from hexcal.parameters import ParameterSpec
 from hexcal.simulation import random_errors, simulate_campaign, workspace_poses
+from clirun import run
 
 UNITS = Units("mm", "deg", "xyz")
 
@@ -287,11 +287,6 @@ def test_folding_is_a_rigid_change_of_frames():
 
 
 # -- the `export` command -------------------------------------------------------------------------
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
 def test_cli_export_formats(fitted, capsys, tmp_path):

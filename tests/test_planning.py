@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from hexcal.cli import main
 from hexcal.errors import HexcalError
 from hexcal.frames import position_orientation_errors
 from hexcal.identification import Calibrator
@@ -33,6 +32,7 @@ from hexcal.planning import (
 )
 from hexcal.simulation import measure, random_errors
 from hexcal.workspace import WorkspaceLimits, check_poses
+from clirun import run
 
 SP, SO = 1e-5, np.radians(0.01)
 DESIGNS = {"docking": docking_simulator, "precision": precision_hexapod}
@@ -323,11 +323,6 @@ def test_bad_requests(kwargs, message):
 
 
 # -- the command ------------------------------------------------------------------------------
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
 LIMITS = """

@@ -20,19 +20,13 @@ from hexcal.model import docking_simulator
 from hexcal.report import CalibrationRun
 from hexcal.report.build import _outliers
 from hexcal.simulation import simulate_campaign
+from clirun import run
 
 UNITS = Units("mm", "deg", "xyz")
 SIGMA_P, SIGMA_O = 2e-5, np.radians(0.005)
 FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
 OUTLIER = "17"
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
-
-
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
 @pytest.fixture(scope="module")

@@ -11,38 +11,21 @@ import numpy as np
 import pytest
 
 import hexcal.cli.compensate as compensate_cli
-from hexcal.cli import main
 from hexcal.errors import InputFileError
-from hexcal.io.measurement_file import write_measurements, write_poses
-from hexcal.io.model_file import read_model, write_model
+from hexcal.io.measurement_file import write_poses
+from hexcal.io.model_file import read_model
 from hexcal.io.tables import TableWriter, iter_table, read_table, write_table
-from hexcal.io.units import Units
-from hexcal.model import docking_simulator
-from hexcal.simulation import simulate_campaign, workspace_poses
+from hexcal.simulation import workspace_poses
+from clirun import run
 
 
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
+
 
 
 @pytest.fixture(scope="module")
-def calibrated(tmp_path_factory):
-    """A docking-simulator campaign in mm/deg, calibrated by the `calibrate` command."""
-    d = tmp_path_factory.mktemp("cal")
-    u = Units("mm", "deg", "xyz")
-    camp = simulate_campaign(docking_simulator(), np.random.default_rng(11), n_poses=40, sigma_position=20e-6,
-                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8.0))
-    write_model(d / "nominal.toml", camp.nominal, u)
-    write_model(d / "truth.toml", camp.truth, u)
-    write_measurements(d / "measurements.csv", camp.measurements, u)
-    with pytest.raises(SystemExit) as info:
-        main(["calibrate", str(d / "nominal.toml"), str(d / "measurements.csv"), "--out", str(d / "out")])
-    assert info.value.code == 0
-    return d
-
+def calibrated(calibrated):
+    """The folder of the shared calibrated campaign."""
+    return calibrated[0]
 
 def targets_file(path, d, n, seed, ids=True):
     """``n`` random targets, with bad numbers, targets out of reach and comment and blank lines."""

@@ -7,20 +7,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hexcal.cli import main
 from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
 from test_measurement_types import SIGMA, SIGMA_O, TARGETS, readings, truth_state
 from hexcal.targets import measure_sessions, measure_targets
+from clirun import run
 
 MM = Units("mm", "deg", "xyz")
-
-
-def run(args, capsys):
-    with pytest.raises(SystemExit) as info:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return info.value.code, out.out, out.err
 
 
 def write_poses_file(path, data, quaternion="xyzw"):
@@ -176,7 +169,7 @@ def point_files(tmp_path):
 
 def test_target_seen_in_too_few_poses(point_files, capsys):
     d = point_files
-    _edit(d / "points.csv", d / "few.csv", lambda lines: lines + [f"3,T9,0.01,0.02,0.2", "4,T9,0.01,0.02,0.2"])
+    _edit(d / "points.csv", d / "few.csv", lambda lines: lines + ["3,T9,0.01,0.02,0.2", "4,T9,0.01,0.02,0.2"])
     err = _bad(d, capsys, d / "nominal.toml", [d / "legs.csv", "--points", d / "few.csv"])
     assert "target 'T9' is seen in 2 poses" in err and "at least 3" in err
 

@@ -43,7 +43,6 @@ estimate and its covariance are those of the clean poses.
 from __future__ import annotations
 
 import fnmatch
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -51,7 +50,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from .errors import IdentificationError, KinematicsError
-from .frames import adjoint_inverse, invert, make_transform, pose_error, position_orientation_errors, skew
+from .frames import adjoint_inverse, invert, make_transform, position_orientation_errors, skew
 from .jacobian import pose_jacobian
 from .kinematics import blas_single_threaded, forward_kinematics, inverse_kinematics
 from .measurements import PointMeasurements, PoseMeasurements, session_labels

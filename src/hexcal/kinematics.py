@@ -21,7 +21,7 @@ import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .frames import invert, make_transform
+from .frames import invert
 from .model import Hexapod
 
 __all__ = [

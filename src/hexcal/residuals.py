@@ -30,7 +30,7 @@ from .errors import KinematicsError
 from .frames import adjoint_inverse, invert, position_orientation_errors, pose_error, skew
 from .jacobian import pose_jacobian
 from .kinematics import forward_kinematics, joint_lengths, platform_pose
-from .measurements import PointMeasurements, PoseMeasurements, session_labels
+from .measurements import PointMeasurements, PoseMeasurements
 from .parameters import CalibrationState, ParameterSpec
 
 __all__ = [

@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import IdentificationError
 from .identification import Calibrator
-from .measurements import PointMeasurements, PoseMeasurements, session_labels
+from .measurements import PointMeasurements, session_labels
 from .model import Hexapod
 from .parameters import CalibrationState
 from .residuals import PointResiduals, PoseResiduals, ResidualSummary
