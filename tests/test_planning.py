@@ -291,6 +291,22 @@ def test_every_planned_pose_satisfies_every_constraint_on_adversarial_limits():
             assert segment_gap(b_w, a_w, target, target + sight) >= ADVERSARIAL["leg_diameter"] / 2
 
 
+def test_planned_poses_keep_the_target_in_sight_past_the_platform_plate():
+    # a tracker low beside the platform sees a target 0.3 m above {D} only past the plate's rim
+    m = docking_simulator()
+    tracker, target = np.array([8.0, 0.0, 3.0]), np.array([0.0, 0.0, 0.3])
+    lim = WorkspaceLimits(tracker_position=tracker, target=target, tracker_cone=np.pi)
+    plan = plan_poses(m, 12, limits=lim, candidates=800, seed=3)
+    sight = plan.pool.feasibility.violations["line of sight"]
+    assert 0.3 < sight.mean() < 0.7  # the plate bites
+    assert not check_poses(m, lim, plan_poses(m, 12, candidates=800, seed=3).poses).ok.all()
+    for Tk in plan.poses:  # independent: the sight line meets the plate's plane outside the 2 m rim
+        p0 = Tk[:3, :3] @ target + Tk[:3, 3]
+        normal, centre = Tk[:3, 2], Tk[:3, 3]
+        s = np.dot(normal, centre - p0) / np.dot(normal, tracker - p0)
+        assert not 0 < s < 1 or np.linalg.norm(p0 + s * (tracker - p0) - centre) >= 2.0
+
+
 def test_impossible_limits_name_the_constraint():
     m = docking_simulator()
     with pytest.raises(HexcalError, match=r"no feasible candidate pose.*singularity removed \d+"):

@@ -149,6 +149,35 @@ def test_line_of_sight_cone_and_occlusion():
     assert not f.ok[0] and f.reasons(0) == ["line of sight"]
 
 
+def test_the_platform_plate_hides_a_target_from_a_tracker_below_it():
+    # docking simulator: platform joints at radius 2 m in the z = 0 plane of {A}, home 4 m up;
+    # a target 0.5 m above {D}, seeing every direction, and trackers under and beside the platform
+    m = docking_simulator()
+    rng = np.random.default_rng(5)
+    T = box_poses(m, rng.uniform(-1, 1, (400, 6)), 0.3, np.radians(10))
+    target_d = np.array([0.0, 0.0, 0.5])
+    hidden = {}
+    for tracker in ([0.3, -0.2, 1.0], [5.0, 1.0, 3.0], [6.0, 0.0, 2.5]):
+        lim = dict(tracker_position=tracker, target=target_d, tracker_cone=np.pi)
+        plate = check_poses(m, WorkspaceLimits(**lim), T).violations["line of sight"]
+        # independent: where the target -> tracker line meets the plate's plane, in {W}
+        p0 = T[:, :3, :3] @ target_d + T[:, :3, 3]
+        d = np.asarray(tracker) - p0
+        s = np.einsum("ni,ni->n", T[:, :3, 2], T[:, :3, 3] - p0) / np.einsum("ni,ni->n", T[:, :3, 2], d)
+        r = np.linalg.norm(p0 + s[:, None] * d - T[:, :3, 3], axis=1)
+        expected = (s > 0) & (s < 1) & (r < 2.0)
+        np.testing.assert_array_equal(plate, expected)
+        assert not check_poses(m, WorkspaceLimits(**lim, platform_radius=0.0), T).violations["line of sight"].any()
+        small = check_poses(m, WorkspaceLimits(**lim, platform_radius=1.5), T).violations["line of sight"]
+        np.testing.assert_array_equal(small, expected & (r < 1.5))
+        hidden[tracker[0]] = int(plate.sum())
+    # straight under the platform every pose is hidden; from the side, about half
+    assert hidden[0.3] == 400 and 100 < hidden[5.0] < 300 and 100 < hidden[6.0] < 350
+    # a target on the plate's plane is not hidden by the plate itself
+    on_plate = WorkspaceLimits(tracker_position=[0.3, -0.2, 1.0], target=[1.0, 0.0, 0.0], tracker_cone=np.pi)
+    assert check_poses(m, on_plate, m.home[None]).ok[0]
+
+
 @pytest.mark.parametrize("design", [docking_simulator, precision_hexapod])
 def test_stroke_box_is_the_axis_reach(design):
     m = design()
@@ -214,6 +243,7 @@ position = [100, 200, 3000]
 target = [0, 0, 10]
 axis = [0, 0, 1]
 cone = 60
+platform_radius = 120
 """
 
 
@@ -230,6 +260,7 @@ def test_limits_table_in_file_units(tmp_path):
     np.testing.assert_allclose(lim.tracker_position, [0.1, 0.2, 3.0])
     np.testing.assert_allclose(lim.target, [0, 0, 0.01])
     assert lim.tracker_cone == pytest.approx(np.radians(60))
+    assert lim.platform_radius == pytest.approx(0.12)
     assert lim.platform_axes is None
     # no [limits] table: nothing but the strokes
     path.write_text(model_to_toml(precision_hexapod(), Units("mm", "deg", "XYZ")))
@@ -245,6 +276,7 @@ def test_limits_table_in_file_units(tmp_path):
     ("[limits]\nmax_condition = 0.2\n", "[limits].max_condition"),
     ("[limits.tracker]\ncone = 10\n", "[limits.tracker].position"),
     ("[limits.tracker]\nposition = [0, 0, 1]\naxis = [0, 0, 0]\n", "[limits.tracker].axis"),
+    ("[limits.tracker]\nposition = [0, 0, 1]\nplatform_radius = -5\n", "[limits.tracker].platform_radius"),
     ("limits = 3\n", "[limits]"),
 ])
 def test_bad_limits_name_the_file_and_key(tmp_path, text, key):

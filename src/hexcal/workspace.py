@@ -16,7 +16,9 @@ the controller will command. It is feasible when it passes every constraint that
   most ``max_condition``;
 * ``line of sight`` (optional, with a tracker): the direction from the target (a point fixed in
   {D}) to the tracker (a point in {W}) is within ``tracker_cone`` of the target's axis (fixed in
-  {D}), and, when ``leg_diameter`` is set, no leg cylinder crosses the sight line.
+  {D}), the sight line does not pass through the platform plate (a disc in the plane of the
+  platform joints, see :class:`WorkspaceLimits`), and, when ``leg_diameter`` is set, no leg
+  cylinder crosses it.
 
 Every rejection is recorded per constraint (:class:`Feasibility`), so a pose's rejection names
 what it broke. The module also defines the default workspace box (:func:`stroke_box`). SI units.
@@ -86,6 +88,11 @@ class WorkspaceLimits:
         Target's axis in {D} (default +z of {D}).
     tracker_cone : float
         Half-angle of the cone around ``target_axis`` in which the tracker must lie, rad.
+    platform_radius : float or None
+        Radius of the platform plate, m, an obstacle to the line of sight: a disc in the plane of
+        the platform joints (normal to z of {A}, at their mean height), centred on the z axis of
+        {A}. ``None``: the distance of the outermost platform joint from that axis; 0: no plate. A
+        target on the plate's plane is not hidden by it (its cone says which side it faces).
     """
 
     base_joint_angle: float | None = None
@@ -99,6 +106,7 @@ class WorkspaceLimits:
     target: np.ndarray = field(default_factory=lambda: np.zeros(3))
     target_axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     tracker_cone: float = np.pi / 2
+    platform_radius: float | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
@@ -108,7 +116,7 @@ class WorkspaceLimits:
             v = getattr(self, name)
             if v is not None and not (0 < v <= np.pi):
                 raise ValueError(f"{name}: must be in (0, pi] rad, got {v!r}")
-        for name in ("leg_diameter", "clearance"):
+        for name in ("leg_diameter", "clearance", "platform_radius"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: must be a non-negative length, got {v!r}")
@@ -260,13 +268,15 @@ def check_poses(model: Hexapod, limits: WorkspaceLimits | None, T_base_platform:
 
 
 def _blocked(model: Hexapod, limits: WorkspaceLimits, T: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """True where the tracker does not see the target: outside the cone, or a leg in the way."""
+    """True where the tracker does not see the target: outside the cone, the platform plate or a
+    leg in the way."""
     T_world_tool = model.world_base @ T @ model.platform_tool
     target_w = T_world_tool[:, :3, :3] @ limits.target + T_world_tool[:, :3, 3]
     axis_w = T_world_tool[:, :3, :3] @ limits.target_axis
     sight = limits.tracker_position - target_w
     cos = np.einsum("ni,ni->n", sight, axis_w) / np.linalg.norm(sight, axis=1)
     blocked = ~(cos >= np.cos(limits.tracker_cone))
+    blocked |= _through_plate(model, limits, model.world_base @ T, target_w)
     if limits.leg_diameter is not None:
         R, t = model.world_base[:3, :3], model.world_base[:3, 3]
         b_w = np.broadcast_to(model.base_joints @ R.T + t, a.shape)
@@ -275,6 +285,26 @@ def _blocked(model: Hexapod, limits: WorkspaceLimits, T: np.ndarray, a: np.ndarr
         target = np.broadcast_to(target_w[:, None, :], a.shape)
         blocked |= np.any(segment_distances(b_w, a_w, tracker, target) < limits.leg_diameter / 2, axis=1)
     return blocked
+
+
+def _through_plate(model: Hexapod, limits: WorkspaceLimits, T_world_platform: np.ndarray,
+                   target_w: np.ndarray) -> np.ndarray:
+    """True where the segment target -> tracker (in {W}) crosses the platform plate strictly
+    beyond the target (``T_world_platform`` ``(N, 4, 4)`` places {A} in {W})."""
+    joints = model.platform_joints
+    radius = limits.platform_radius
+    if radius is None:
+        radius = float(np.max(np.linalg.norm(joints[:, :2], axis=1)))
+    if radius == 0:
+        return np.zeros(len(target_w), dtype=bool)
+    R, t = T_world_platform[:, :3, :3], T_world_platform[:, :3, 3]
+    to_a = lambda p: np.einsum("nji,nj->ni", R, p - t) - [0.0, 0.0, joints[:, 2].mean()]  # noqa: E731
+    p0, p1 = to_a(target_w), to_a(np.broadcast_to(limits.tracker_position, target_w.shape))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = p0[:, 2] / (p0[:, 2] - p1[:, 2])  # where the segment meets the plate's plane
+    hit = p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
+    crosses = (p0[:, 2] * p1[:, 2] < 0) & (s > 1e-9)
+    return crosses & (np.einsum("ni,ni->n", hit, hit) < radius**2)
 
 
 def box_poses(model: Hexapod, unit_samples: np.ndarray, translation, rotation) -> np.ndarray:

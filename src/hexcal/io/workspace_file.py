@@ -16,6 +16,7 @@ Keys (all optional; lengths in ``[units].length``, angles in ``[units].angle``):
     target = [x, y, z]            # target point in {D} (default: origin of {D})
     axis = [x, y, z]              # target axis in {D} (default [0, 0, 1])
     cone = 60                     # half-angle of the cone around the axis the tracker must be in
+    platform_radius = 0.4         # platform plate radius (default: outermost platform joint; 0: none)
 
 Axes are directions (any length, not zero); they point along the leg from base to platform.
 Values are converted to SI once, here (see :class:`hexcal.workspace.WorkspaceLimits`).
@@ -33,7 +34,7 @@ __all__ = ["read_limits", "LIMIT_KEYS", "TRACKER_KEYS"]
 
 LIMIT_KEYS = ("base_joint_angle", "platform_joint_angle", "base_axes", "platform_axes", "leg_diameter", "clearance",
               "max_condition", "tracker")
-TRACKER_KEYS = ("position", "target", "axis", "cone")
+TRACKER_KEYS = ("position", "target", "axis", "cone", "platform_radius")
 
 
 def _scalar(path, key, value) -> float:
@@ -87,10 +88,13 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
             kw["target_axis"] = _numbers(path, "[limits.tracker].axis", tr["axis"], (3,))
         if "cone" in tr:
             kw["tracker_cone"] = half_angle("[limits.tracker].cone", tr["cone"])
+        if "platform_radius" in tr:
+            kw["platform_radius"] = _scalar(path, "[limits.tracker].platform_radius", tr["platform_radius"]) * ls
     try:
         return WorkspaceLimits(**kw)
     except ValueError as exc:
         name = str(exc).split(":")[0]
-        keys = {"target_axis": "[limits.tracker].axis", "tracker_cone": "[limits.tracker].cone"}
+        keys = {"target_axis": "[limits.tracker].axis", "tracker_cone": "[limits.tracker].cone",
+                "platform_radius": "[limits.tracker].platform_radius"}
         key = keys.get(name, f"[limits].{name}")
         raise InputFileError(path, str(exc).split(": ", 1)[-1], key=key) from None
