@@ -25,7 +25,7 @@ from hexcal.identification import Calibrator
 from hexcal.kinematics import forward_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
-from hexcal.planning import CRITERIA, candidate_pool, commanded, plan_poses, select_poses
+from hexcal.planning import CRITERIA, candidate_pool, commanded, orientation_floor, plan_poses, select_poses
 from hexcal.simulation import measure, random_errors
 
 from benchmarks import best_of
@@ -114,8 +114,12 @@ def main(argv):
                     print(f"    n={n}: random/greedy-D RMS ratio position {np.sqrt(q[0] / g[0]):.2f}, orientation "
                           f"{np.sqrt(q[1] / g[1]):.2f}")
             p, q = r["plan 30"], r["random 60"]
+            total = lambda e: e[0] / SP**2 + e[1] / SO**2  # noqa: E731 - noise-weighted
             print(f"    plan 30 vs random 60: position {np.sqrt(q[0] / p[0]):.3f}x, orientation "
-                  f"{np.sqrt(q[1] / p[1]):.3f}x better (target >= 1)")
+                  f"{np.sqrt(q[1] / p[1]):.3f}x, noise-weighted total {np.sqrt(total(q) / total(p)):.3f}x better "
+                  "(target >= 1)")
+            print("    orientation floor sigma*sqrt(3/n) of any n poses: " + ", ".join(
+                f"n={n} {np.degrees(orientation_floor(n, SO)) * 1e3:.2f} mdeg" for n in (15, 30, 60)))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ from hexcal.planning import (
     accuracy_weights,
     candidate_pool,
     commanded,
+    orientation_floor,
     plan_poses,
     select_poses,
 )
@@ -179,6 +180,33 @@ def test_planned_poses_predict_at_least_1p5_times_lower_workspace_error(case, de
 
 
 @pytest.mark.parametrize("design", DESIGNS)
+def test_no_pose_set_beats_the_orientation_floor(case, design):
+    """Every test pose's predicted orientation covariance is at least sigma_o^2 / n * I, for
+    planned, random and tiny sets alike; the plans reach it on the docking simulator, which is why
+    30 planned poses cannot match 60 random ones in orientation there."""
+    c = case[design]
+    info = c["info"]
+    X = info.rows(c["pool"].sample)
+    rng = np.random.default_rng(3)
+    sets = [info.rows(c["plans"][n].poses) for n in (15, 30)]
+    sets += [X[rng.choice(len(X), n, replace=False)] for n in (7, 8, 30, 60, 200)]
+    for Xs in sets:
+        cov = pose_covariance(info, info.information(Xs), c["test"])[:, 3:, 3:]
+        smallest = np.linalg.eigvalsh(cov)[:, 0]
+        assert smallest.min() >= SO**2 / len(Xs) * (1 - 1e-7), len(Xs)
+    # the bound is attained in the limit: with every other parameter known exactly, averaging n
+    # orientation readings gives exactly sigma^2 / n per axis
+    assert orientation_floor(30, SO) == pytest.approx(SO * np.sqrt(0.1))
+    plan30 = c["plans"][30]
+    assert plan30.orientation_floor == pytest.approx(orientation_floor(30, SO))
+    assert plan30.accuracy.rms_orientation >= plan30.orientation_floor
+    if design == "docking":
+        assert plan30.accuracy.rms_orientation < 1.05 * plan30.orientation_floor  # at the floor
+        rand60 = random_accuracy(info, X, info.rows(c["test"], weighted=False), 60, 10, seed=60)
+        assert np.sqrt(rand60[1]) < 0.8 * plan30.orientation_floor  # 60 random poses are below it
+
+
+@pytest.mark.parametrize("design", DESIGNS)
 def test_planned_poses_calibrate_better_than_random_ones(case, design):
     """Calibrate simulated noisy campaigns (seeded truths and noise) on planned and random feasible
     poses; compare the held-out errors of the calibrated models against the truth."""
@@ -214,6 +242,7 @@ def test_planned_poses_calibrate_better_than_random_ones(case, design):
     # orientation errors come mostly from the 3 orientation combinations of {D}: few degrees of
     # freedom per fit, so the 16-fit mean scatters by about 20 %
     assert 0.55 < mse["plan30"][1] / a.rms_orientation**2 < 1.6
+    assert mse["plan30"][1] > 0.55 * orientation_floor(30, SO) ** 2  # the floor holds for fits too
 
 
 def test_adding_to_existing_poses(case):
@@ -359,6 +388,7 @@ def test_plan_command_writes_a_ready_plan(tmp_path, capsys):
     code, stdout, err = run(["plan", model_path, "--poses", 12, "-o", out, "--candidates", 1500, "--seed", 2], capsys)
     assert code == 0, err
     assert "O1" in stdout and "RMS position" in stdout and "condition" in stdout
+    assert "orientation floor for 12 poses: 0.005 deg RMS" in " ".join(stdout.split())  # 0.01 deg * sqrt(3/12)
     table = read_table(out)
     assert table.header == ("id", "x", "y", "z", "rx", "ry", "rz", "l1", "l2", "l3", "l4", "l5", "l6")
     assert table.strings("id") == [f"P{i:02d}" for i in range(1, 13)]
@@ -384,7 +414,7 @@ def test_plan_command_writes_a_ready_plan(tmp_path, capsys):
     code, stdout, err = run(["plan", model_path, "--poses", 4, "-o", more, "--candidates", 1500, "--existing", out],
                             capsys)
     assert code == 0, err
-    assert "+ 12 measured" in stdout
+    assert "+ 12 measured" in stdout and "orientation floor for 16 poses" in " ".join(stdout.split())
     extra = units.pose_to_si(read_table(more).numbers(["x", "y", "z", "rx", "ry", "rz"]))
     assert not any(np.allclose(p, e, atol=1e-9) for p in extra for e in poses)
 

@@ -28,6 +28,10 @@ Criteria (all minimised): ``"accuracy"`` the predicted mean squared position and
 errors over the workspace, each relative to what uniform random poses would give
 (:func:`accuracy_weights`), ``trace(F^-1 M)`` (I-optimality); ``"D"`` ``-log det F``; ``"A"``
 ``trace F^-1``; ``"E"`` ``-lambda_min(F)``.
+
+No choice of poses beats the orientation floor (:func:`orientation_floor`): the rotation of {D}
+against the platform joints moves no measured position, so only the n orientation readings
+measure it, each once, whatever the pose.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ __all__ = [
     "candidate_pool",
     "select_poses",
     "accuracy_weights",
+    "orientation_floor",
     "plan_poses",
     "commanded",
 ]
@@ -129,6 +134,7 @@ class InformationModel:
                 raise HexcalError(f"{name} must be a positive number, got {v!r}")
         self.model = model
         self.spec = spec or ParameterSpec.for_model(model)
+        self.sigma_position, self.sigma_orientation = sigma_position, sigma_orientation
         self.weights = 1.0 / np.repeat([sigma_position, sigma_orientation], 3)
         J = self.jacobian(reference) * self.weights[None, :, None]
         self.scale = np.sqrt(np.einsum("nij,nij->j", J, J) / len(J))
@@ -182,6 +188,19 @@ class InformationModel:
         pos, ori = np.sqrt(var[:, :3].sum(axis=1)), np.sqrt(var[:, 3:].sum(axis=1))
         return Accuracy(float(np.sqrt(np.mean(pos**2))), float(pos.max()),
                         float(np.sqrt(np.mean(ori**2))), float(ori.max()))
+
+
+def orientation_floor(n_poses, sigma_orientation: float):
+    """Smallest expected RMS orientation error, rad, of any calibration on ``n_poses`` full-pose
+    measurements with orientation noise ``sigma_orientation`` (rad per axis): ``sigma * sqrt(3 / n)``.
+
+    Turning {D} about its origin against the platform joints (the ``platform_tool`` rotation)
+    changes every measured orientation by the same body-frame rotation and no measured position.
+    Even with every other parameter known, that rotation is measured only by averaging the n
+    orientation readings, so the orientation block of every test pose's covariance is at least
+    ``sigma^2 / n * I`` (a Schur-complement bound on ``J_t F^-1 J_t^T``), whatever the poses.
+    """
+    return sigma_orientation * np.sqrt(3.0 / np.asarray(n_poses, dtype=float))
 
 
 def _inverse(F: np.ndarray) -> np.ndarray | None:
@@ -531,6 +550,9 @@ class Plan:
     greedy_loss, loss : float
         Criterion value after the greedy pass and after the exchange.
     exchanges : int
+    orientation_floor : float
+        :func:`orientation_floor` of the planned and existing poses together, rad: no set of that
+        many poses is predicted below it in RMS orientation.
     """
 
     poses: np.ndarray
@@ -547,6 +569,7 @@ class Plan:
     greedy_loss: float
     loss: float
     exchanges: int
+    orientation_floor: float
 
 
 def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None, translation: float | None = None,
@@ -594,7 +617,8 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     random_indices = Observability(len(Xall), int(random_indices.rank), *list(vars(random_indices).values())[2:])
     curve = _curve(info, base, Xp, fixed, test, draws)
     return Plan(chosen, tool, readings, criterion, info.indices(Xall), info.accuracy(F, test), random_indices,
-                _median(Accuracy, rand_acc), curve, pool, info, sel["greedy_loss"], sel["loss"], sel["exchanges"])
+                _median(Accuracy, rand_acc), curve, pool, info, sel["greedy_loss"], sel["loss"], sel["exchanges"],
+                float(orientation_floor(len(Xall), sigma_orientation)))
 
 
 def _median(cls, items):

@@ -15,7 +15,7 @@ from ..io.measurement_file import read_legs
 from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, write_table
 from ..io.workspace_file import read_limits
 from ..kinematics import forward_kinematics
-from ..planning import CRITERIA, Plan, plan_poses
+from ..planning import CRITERIA, Plan, orientation_floor, plan_poses
 from .common import (
     DEFAULT_SIGMA_ORIENTATION,
     DEFAULT_SIGMA_POSITION,
@@ -64,6 +64,10 @@ def _plot(path: Path, plan: Plan, units, n_existing: int) -> None:
                                   (axes[1], 2, units.angle_scale, f"RMS orientation error [{units.angle}]")):
         ax.plot(c[:, 0], c[:, col] / scale, "o-", ms=3, label=f"planned ({plan.criterion})")
         ax.plot(c[:, 0], c[:, col + 2] / scale, "s--", ms=3, label="random feasible (median of 5)")
+        if col == 2:
+            k = c[np.isfinite(c[:, 2]), 0]
+            floor = orientation_floor(k + n_existing, plan.info.sigma_orientation)
+            ax.plot(k, floor / scale, ":", color="0.4", label="floor of any pose set, σ·√(3/n)")
         ax.set_yscale("log")
         ax.set_xlabel("planned poses" + (f" (after {n_existing} measured)" if n_existing else ""))
         ax.set_ylabel(label)
@@ -99,6 +103,9 @@ def _print(plan: Plan, units, n_existing: int) -> None:
     console.print(t)
     console.print("indices of the scaled identification Jacobian (see docs/planning.md); errors: predicted held-out "
                   "errors over the workspace")
+    console.print(f"orientation floor for {len(plan.poses) + n_existing} poses: {fmt_angle(plan.orientation_floor, units)} "
+                  "RMS, whatever the poses (the rotation of {D} on the platform is seen only by orientation readings; "
+                  "only more poses lower it)")
 
 
 @click.command("plan")
