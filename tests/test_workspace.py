@@ -225,7 +225,7 @@ def test_impossible_limits_are_rejected(kwargs, word):
 def test_stroke_box_rejects_home_outside_the_strokes():
     m = docking_simulator()
     bad = m.replace(leg_min=m.home_lengths + 0.1, leg_max=m.home_lengths + 0.5)
-    with pytest.raises(HexcalError, match="stroke"):
+    with pytest.raises(HexcalError, match=r"\[legs\].min / max: the home pose itself is outside the stroke limits"):
         stroke_box(bad)
 
 

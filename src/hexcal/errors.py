@@ -25,6 +25,15 @@ class InputFileError(HexcalError, ValueError):
         super().__init__(f"{where}: {problem}")
 
 
+class ModelError(HexcalError):
+    """The model contradicts itself (for example its strokes and its home pose); ``key`` names
+    the model-file entry at fault, so a command that read the file can name the file too."""
+
+    def __init__(self, problem: str, *, key: str):
+        self.problem, self.key = problem, key
+        super().__init__(f"{key}: {problem}")
+
+
 class KinematicsError(HexcalError):
     """Forward kinematics failed for some poses, or a pose is out of reach."""
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import HexcalError
+from .errors import ModelError
 from .frames import make_transform
 from .kinematics import condition_number
 from .model import Hexapod
@@ -332,7 +332,7 @@ def _reach(model: Hexapod, direction: np.ndarray, upper: float) -> float:
     grid = np.linspace(0.0, 1.0, 201)
     ok = inside(grid)
     if not ok[0]:
-        raise HexcalError("stroke: the home pose itself is outside the stroke limits ([legs].min / max)")
+        raise ModelError("the home pose itself is outside the stroke limits", key="[legs].min / max")
     if ok.all():
         return upper
     lo, hi = grid[np.argmin(ok) - 1], grid[np.argmin(ok)]
@@ -363,5 +363,6 @@ def stroke_box(model: Hexapod) -> tuple[float, float]:
                 reach = min(reach, _reach(model, d, upper))
         out.append(reach)
     if not (out[0] > 0 and out[1] > 0):
-        raise HexcalError("stroke: the stroke limits leave no room around home (a leg is at its limit at home)")
+        raise ModelError("the stroke limits leave no room around home (a leg is at its limit at home)",
+                         key="[legs].min / max")
     return out[0], out[1]

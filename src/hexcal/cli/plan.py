@@ -9,7 +9,7 @@ import click
 import numpy as np
 from rich.table import Table
 
-from ..errors import HexcalError
+from ..errors import HexcalError, InputFileError, ModelError
 from ..io.atomic import write_bytes
 from ..io.measurement_file import read_legs
 from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, write_table
@@ -163,13 +163,16 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     if existing_path is not None:
         existing = _existing_poses(mf.model, existing_path, data_units(mf, length_unit, angle_unit))
     with console.status("planning..."):
-        plan = plan_poses(
-            mf.model, n_poses, limits=limits,
-            translation=None if translation is None else translation * units.length_scale,
-            rotation=None if rotation is None else rotation * units.angle_scale,
-            criterion=criterion, candidates=candidates, seed=seed, existing=existing,
-            sigma_position=sp, sigma_orientation=so,
-        )
+        try:
+            plan = plan_poses(
+                mf.model, n_poses, limits=limits,
+                translation=None if translation is None else translation * units.length_scale,
+                rotation=None if rotation is None else rotation * units.angle_scale,
+                criterion=criterion, candidates=candidates, seed=seed, existing=existing,
+                sigma_position=sp, sigma_orientation=so,
+            )
+        except ModelError as exc:
+            raise InputFileError(model_path, exc.problem, key=exc.key) from None
     n_existing = 0 if existing is None else len(existing)
     a = plan.accuracy
     comments = [

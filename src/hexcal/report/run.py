@@ -73,7 +73,8 @@ class CalibrationRun:
 
     # -- construction -----------------------------------------------------------------------
     @classmethod
-    def from_document(cls, document: dict, model: Hexapod, units: Units, measurements=None, source="result.json"):
+    def from_document(cls, document: dict, model: Hexapod, units: Units, measurements=None, source="result.json",
+                      measurement_source="the measurements"):
         names = [p["name"] for p in document["parameters"]]
         spec = ParameterSpec.for_model(model, gains="leg1.gain" in names)
         try:
@@ -97,7 +98,8 @@ class CalibrationRun:
             where = {i: k for k, i in enumerate(measurements.ids)}
             missing = [i for i in ids if i not in where]
             if missing:
-                raise HexcalError(f"measurements lack the fitted pose ids {', '.join(missing[:5])}")
+                raise HexcalError(f"{measurement_source}: lacks pose ids fitted in {source}: {', '.join(missing[:5])}"
+                                  + (f" and {len(missing) - 5} more" if len(missing) > 5 else ""))
             measurements = measurements.subset(np.array([where[i] for i in ids], dtype=int))
         return cls(document, model, nominal, units, spec, cov, measurements)
 
@@ -126,12 +128,13 @@ class CalibrationRun:
         if measurements is not None:
             data = read_measurements(measurements, data_units, mf.model.readings)
         elif (result.parent / "measurements.csv").is_file():
+            measurements = result.parent / "measurements.csv"
             try:
-                data = read_measurements(result.parent / "measurements.csv", data_units, mf.model.readings)
+                data = read_measurements(measurements, data_units, mf.model.readings)
             except InputFileError:
                 data = None  # not a pose file: the report does without the measurements
         try:
-            return cls.from_document(document, mf.model, mf.units, data, source=result)
+            return cls.from_document(document, mf.model, mf.units, data, source=result, measurement_source=measurements)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             if isinstance(exc, HexcalError):
                 raise
