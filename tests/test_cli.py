@@ -4,12 +4,15 @@ same results; bad input gives one line naming the file and line or key, exit 1, 
 import hashlib
 import json
 import math
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hexcal.cli import main
+from hexcal.cli.common import interrupt_between_chunks
 from hexcal.io.model_file import read_model, write_model
 from hexcal.io.tables import LEG_COLUMNS, read_table
 from hexcal.io.units import Units
@@ -269,3 +272,23 @@ def test_internal_error_gives_exit_3_a_hint_and_a_log(campaigns, capsys, tmp_pat
     logs = list(tmp_path.glob("hexcal-crash-*.log"))
     assert len(logs) == 1 and "planted failure" in logs[0].read_text() and "Traceback" in logs[0].read_text()
     assert not (tmp_path / "o").exists()
+
+
+def test_ctrl_c_is_deferred_to_the_next_chunk_and_a_second_one_stops_at_once():
+    before = signal.getsignal(signal.SIGINT)
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupt_between_chunks() as checkpoint:
+            checkpoint()  # nothing pending: no-op
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("rest of the chunk")  # the first Ctrl-C does not stop the chunk...
+            checkpoint()  # ...but the next checkpoint does
+            done.append("next chunk")
+    assert done == ["rest of the chunk"]
+    with pytest.raises(KeyboardInterrupt):
+        with interrupt_between_chunks():
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)  # the second one raises right here
+            done.append("never")
+    assert done == ["rest of the chunk"]
+    assert signal.getsignal(signal.SIGINT) is before  # the previous handler is back

@@ -19,7 +19,15 @@ from ..io.tolerance_file import read_tolerances
 from ..parameters import ParameterSpec
 from ..report import CalibrationRun, resolve_result
 from ..report import figures
-from .common import check_output_file, console, err_console, load_model, model_argument, prepare_output_dir
+from .common import (
+    check_output_file,
+    console,
+    err_console,
+    interrupt_between_chunks,
+    load_model,
+    model_argument,
+    prepare_output_dir,
+)
 
 OUTPUTS = ["accuracy.csv", "sensitivity.csv", "accuracy.json", "accuracy.png", "accuracy.svg", "sensitivity.png",
            "sensitivity.svg"]
@@ -114,10 +122,14 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
             results.append(accuracy.linearised(model, tol, ws))
     if method in ("monte-carlo", "both"):
         console.print(f"Monte Carlo: {samples} machines x {len(ws)} poses through the full kinematics")
-        with _progress() as bar:
+        with interrupt_between_chunks() as checkpoint, _progress() as bar:
             task = bar.add_task("Monte Carlo", total=samples)
-            results.append(accuracy.monte_carlo(model, tol, ws, samples, seed=seed,
-                                                progress=lambda done, total: bar.update(task, completed=done)))
+
+            def progress(done, total):
+                checkpoint()
+                bar.update(task, completed=done)
+
+            results.append(accuracy.monte_carlo(model, tol, ws, samples, seed=seed, progress=progress))
         if results[-1].n_failed:
             err_console.print(f"warning: forward kinematics failed for {results[-1].n_failed} of "
                               f"{samples * len(ws)} (machine, pose) pairs; they are left out of the figures")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import signal
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
@@ -17,6 +20,36 @@ err_console = Console(stderr=True, highlight=False)
 
 DEFAULT_SIGMA_POSITION = 1e-5  # m: 10 um, laser-tracker class
 DEFAULT_SIGMA_ORIENTATION = np.radians(0.01)  # rad: 0.01 deg, 6-DoF probe class
+
+
+@contextmanager
+def interrupt_between_chunks():
+    """Defer Ctrl-C during chunked work to the next ``checkpoint()`` (yielded), called between chunks.
+
+    A KeyboardInterrupt raised at an arbitrary instruction can land inside a progress bar's lock
+    or a compiled kernel's dispatcher and leave the process unable to exit; raised from
+    ``checkpoint()`` it always unwinds cleanly (and the atomic writers leave nothing behind). A
+    second Ctrl-C stops at once. Outside the main thread signals cannot be caught, and this does
+    nothing.
+    """
+    pending = []
+
+    def checkpoint():
+        if pending:
+            raise KeyboardInterrupt
+
+    def handler(signum, frame):
+        checkpoint()  # the second Ctrl-C
+        pending.append(signum)
+
+    if threading.current_thread() is not threading.main_thread():
+        yield checkpoint
+        return
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield checkpoint
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def unit_options(f):

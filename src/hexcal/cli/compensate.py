@@ -29,6 +29,7 @@ from .common import (
     err_console,
     fmt_angle,
     fmt_length,
+    interrupt_between_chunks,
     load_model,
     model_argument,
     unit_options,
@@ -241,6 +242,7 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
     estimated_rows = len(first.rows) * read["size"] / max(read["bytes"], 1)
     run = _Run()
     with (
+        interrupt_between_chunks() as checkpoint,
         TableWriter(output, header) as writer,
         Progress(console=err_console, transient=True, disable=estimated_rows < PROGRESS_ROWS) as progress,
     ):
@@ -248,6 +250,7 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
         for table in itertools.chain([first], chunks):
             ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
             writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
+            checkpoint()
             progress.update(task, completed=read["bytes"])
         reading_unit = units.length if model.readings == "length" else "encoder units"
         state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
