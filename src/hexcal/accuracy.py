@@ -113,17 +113,28 @@ class Tolerances:
         Only parameters with a non-zero tolerance take a dimension. Sobol points are most
         balanced when ``n`` is a power of two.
         """
+        return self.sampler(seed)(n)
+
+    def sampler(self, seed: int = 0):
+        """``draw(k)``: the next ``k`` rows ``(k, P)`` of the sequence of :meth:`sample`.
+
+        Consecutive draws continue one seeded sequence, so drawing in chunks gives exactly the
+        rows of one large draw, without holding them all.
+        """
         active = np.flatnonzero(self.sigma > 0)
         sobol = qmc.Sobol(len(active), scramble=True, seed=seed)
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*balance properties.*")
-            u = sobol.random(n)
-        u = np.clip(u, 1e-12, 1.0 - 1e-12)
-        s = self.sigma[active]
-        z = np.where(self.uniform[active], (2.0 * u - 1.0) * np.sqrt(3.0) * s, special.ndtri(u) * s)
-        y = np.zeros((n, self.spec.size))
-        y[:, active] = z
-        return y
+        s, uniform = self.sigma[active], self.uniform[active]
+
+        def draw(k: int) -> np.ndarray:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*balance properties.*")
+                u = sobol.random(k)
+            u = np.clip(u, 1e-12, 1.0 - 1e-12)
+            y = np.zeros((k, self.spec.size))
+            y[:, active] = np.where(uniform, (2.0 * u - 1.0) * np.sqrt(3.0) * s, special.ndtri(u) * s)
+            return y
+
+        return draw
 
 
 def perturbed_arrays(model: Hexapod, spec: ParameterSpec, y: np.ndarray) -> dict:
@@ -714,11 +725,11 @@ def monte_carlo(
     D0 = model.world_base @ P0 @ model.platform_tool
     D0t, D0r = np.ascontiguousarray(D0[:, :3, 3]), np.ascontiguousarray(np.swapaxes(D0[:, :3, :3], 1, 2))
     readings = np.ascontiguousarray(model.readings_for(joint_lengths(model, P0)))
-    y = tolerances.sample(n_samples, seed)
+    draw = tolerances.sampler(seed)
     n = len(workspace)
     perr, oerr = np.empty((n_samples, n)), np.empty((n_samples, n))
     for s in range(0, n_samples, chunk):
-        a = perturbed_arrays(model, spec, y[s : s + chunk])
+        a = perturbed_arrays(model, spec, draw(min(chunk, n_samples - s)))
         c = np.ascontiguousarray
         W, V = a["world_base"], a["platform_tool"]
         _mc_kernel(c(W[:, :3, :3]), c(W[:, :3, 3]), c(V[:, :3, :3]), c(V[:, :3, 3]), c(a["base_joints"]),
