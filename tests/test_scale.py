@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import hexcal.cli.compensate as compensate_cli
+from hexcal.cli.common import FileProgress
 from hexcal.errors import InputFileError
 from hexcal.io.measurement_file import write_poses
 from hexcal.io.model_file import read_model
@@ -153,7 +154,7 @@ def test_writer_chunks_concatenate_and_nothing_is_left_on_error(tmp_path):
 
 def compensate_run(calibrated, targets, out, capsys, chunk, monkeypatch, *extra):
     monkeypatch.setattr(compensate_cli, "CHUNK", chunk)
-    monkeypatch.setattr(compensate_cli, "PROGRESS_ROWS", 0)  # the progress bar path too
+    monkeypatch.setattr(FileProgress, "MIN_ROWS", 0)  # the progress bar path too
     return run(["compensate", calibrated / "out" / "calibrated.toml", targets, "-o", out, *extra], capsys)
 
 
@@ -215,6 +216,7 @@ def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path,
     T[::500, 2, 3] += 2.0  # out of the stroke limits: flagged, still solved
     write_poses(tmp_path / "poses.csv", T, [f"p{k}" for k in range(n)], mf.units)
     outputs = {}
+    monkeypatch.setattr(FileProgress, "MIN_ROWS", 0)  # the progress bar path too
     for chunk in (10**9, 700):
         monkeypatch.setattr(kinematics_cli, "CHUNK", chunk)
         legs, poses = tmp_path / f"legs-{chunk}.csv", tmp_path / f"poses-{chunk}.csv"

@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 import numpy as np
 from rich.console import Console
+from rich.progress import Progress
 
 from ..errors import HexcalError
 from ..io.model_file import ModelFile, read_model
@@ -50,6 +51,40 @@ def interrupt_between_chunks():
         yield checkpoint
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+class FileProgress:
+    """Progress through an input file read a chunk at a time.
+
+    Pass the instance as the reader's ``progress(bytes_read, file_size)`` callback, read the first
+    chunk, then run the loop inside :meth:`bar`.
+    """
+
+    MIN_ROWS = 20_000  # show a bar from this many rows on (estimated from the first chunk)
+
+    def __init__(self):
+        self.done, self.size = 0, 1
+
+    def __call__(self, done: int, size: int) -> None:
+        self.done, self.size = done, size
+
+    @contextmanager
+    def bar(self, description: str, first_rows: int):
+        """A transient bar on stderr (for files of ``MIN_ROWS`` rows or more, estimated from the
+        ``first_rows`` of the first chunk), with Ctrl-C deferred to the chunk ends
+        (:func:`interrupt_between_chunks`). Yields ``step()``, to call after each chunk."""
+        estimated_rows = first_rows * self.size / max(self.done, 1)
+        with (
+            interrupt_between_chunks() as checkpoint,
+            Progress(console=err_console, transient=True, disable=estimated_rows < self.MIN_ROWS) as progress,
+        ):
+            task = progress.add_task(description, total=self.size)
+
+            def step():
+                checkpoint()
+                progress.update(task, completed=self.done)
+
+            yield step
 
 
 def unit_options(f):

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import click
 import numpy as np
-from rich.progress import Progress
 from rich.table import Table
 
 from ..compensation import compensate, nominal_from_correction, round_trip
@@ -29,14 +28,13 @@ from .common import (
     err_console,
     fmt_angle,
     fmt_length,
-    interrupt_between_chunks,
+    FileProgress,
     load_model,
     model_argument,
     unit_options,
 )
 
 CHUNK = CHUNK_ROWS  # rows read, compensated and written per step
-PROGRESS_ROWS = 20_000  # show a progress bar from this many rows on (estimated from the first chunk)
 
 
 def _parse_targets(table) -> tuple[np.ndarray, list[str]]:
@@ -229,8 +227,8 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
         if truth.readings != model.readings:
             raise HexcalError(f"{truth_path}: readings are {truth.readings!r}, but {model_path} has {model.readings!r}")
     units = data_units(mf, length_unit, angle_unit)
-    read = {"bytes": 0, "size": 1}
-    chunks = iter_table(targets_path, CHUNK, progress=lambda done, size: read.update(bytes=done, size=size))
+    read = FileProgress()
+    chunks = iter_table(targets_path, CHUNK, progress=read)
     first = next(chunks)
     first.require(POSE_COLUMNS, "target pose of {D} in {W}")
     seen = {}  # id -> line, for duplicates across chunks
@@ -239,19 +237,12 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
 
     header = ("id",) + LEG_COLUMNS + ("reachable", "correction") + tuple(f"dl{i + 1}" for i in range(6))
     header += ("check_position", "check_orientation") * (truth is not None) + ("status",)
-    estimated_rows = len(first.rows) * read["size"] / max(read["bytes"], 1)
     run = _Run()
-    with (
-        interrupt_between_chunks() as checkpoint,
-        TableWriter(output, header) as writer,
-        Progress(console=err_console, transient=True, disable=estimated_rows < PROGRESS_ROWS) as progress,
-    ):
-        task = progress.add_task("compensating", total=read["size"])
+    with TableWriter(output, header) as writer, read.bar("compensating", len(first.rows)) as step:
         for table in itertools.chain([first], chunks):
             ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
             writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
-            checkpoint()
-            progress.update(task, completed=read["bytes"])
+            step()
         reading_unit = units.length if model.readings == "length" else "encoder units"
         state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
         writer.close([

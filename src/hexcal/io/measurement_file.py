@@ -208,11 +208,11 @@ def read_poses(path, units: Units) -> tuple[np.ndarray, tuple[str, ...]]:
     return T, ids
 
 
-def iter_poses(path, units: Units, chunk_rows: int | None = CHUNK_ROWS):
+def iter_poses(path, units: Units, chunk_rows: int | None = CHUNK_ROWS, progress=None):
     """:func:`read_poses` a chunk of the file at a time (bounded memory): yields ``(T (n, 4, 4), ids)``;
-    ids are checked across chunks."""
+    ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
     seen, start = {}, 0
-    for table in iter_table(path, chunk_rows):
+    for table in iter_table(path, chunk_rows, progress):
         table.require(POSE_COLUMNS, "pose of {D} in {W}")
         T = _poses(table, _file_units(table, units, POSE_COLUMNS[:3], POSE_COLUMNS[3:]))
         ids = ids_of(table, seen, start)
@@ -226,11 +226,11 @@ def read_legs(path, units: Units, readings: str = "length") -> tuple[np.ndarray,
     return q, ids
 
 
-def iter_legs(path, units: Units, readings: str = "length", chunk_rows: int | None = CHUNK_ROWS):
+def iter_legs(path, units: Units, readings: str = "length", chunk_rows: int | None = CHUNK_ROWS, progress=None):
     """:func:`read_legs` a chunk of the file at a time (bounded memory): yields ``(q (n, 6), ids)``;
-    ids are checked across chunks."""
+    ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
     seen, start = {}, 0
-    for table in iter_table(path, chunk_rows):
+    for table in iter_table(path, chunk_rows, progress):
         table.require(LEG_COLUMNS, "leg readings")
         q = _readings(table, _units_for(table, units, readings), readings)
         ids = ids_of(table, seen, start)
