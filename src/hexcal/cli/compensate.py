@@ -22,13 +22,13 @@ from ..io.measurement_file import ids_of
 from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
 from .common import (
+    FileProgress,
     check_output_file,
     console,
     data_units,
     err_console,
     fmt_angle,
     fmt_length,
-    FileProgress,
     load_model,
     model_argument,
     unit_options,

@@ -103,9 +103,9 @@ def _print(plan: Plan, units, n_existing: int) -> None:
     console.print(t)
     console.print("indices of the scaled identification Jacobian (see docs/planning.md); errors: predicted held-out "
                   "errors over the workspace")
-    console.print(f"orientation floor for {len(plan.poses) + n_existing} poses: {fmt_angle(plan.orientation_floor, units)} "
-                  "RMS, whatever the poses (the rotation of {D} on the platform is seen only by orientation readings; "
-                  "only more poses lower it)")
+    floor = fmt_angle(plan.orientation_floor, units)
+    console.print(f"orientation floor for {len(plan.poses) + n_existing} poses: {floor} RMS, whatever the poses "
+                  "(the rotation of {D} on the platform is seen only by orientation readings; only more poses lower it)")
 
 
 @click.command("plan")
