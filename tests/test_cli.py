@@ -292,3 +292,16 @@ def test_ctrl_c_is_deferred_to_the_next_chunk_and_a_second_one_stops_at_once():
             done.append("never")
     assert done == ["rest of the chunk"]
     assert signal.getsignal(signal.SIGINT) is before  # the previous handler is back
+    with pytest.raises(KeyboardInterrupt):  # a Ctrl-C after the last checkpoint is not lost
+        with interrupt_between_chunks():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("after the last chunk")
+    assert done == ["rest of the chunk", "after the last chunk"]
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # an ignored SIGINT (nohup) stays ignored
+    try:
+        with interrupt_between_chunks() as checkpoint:
+            os.kill(os.getpid(), signal.SIGINT)
+            checkpoint()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)

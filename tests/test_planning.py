@@ -194,9 +194,17 @@ def test_no_pose_set_beats_the_orientation_floor(case, design):
         cov = pose_covariance(info, info.information(Xs), c["test"])[:, 3:, 3:]
         smallest = np.linalg.eigvalsh(cov)[:, 0]
         assert smallest.min() >= SO**2 / len(Xs) * (1 - 1e-7), len(Xs)
-    # the bound is attained in the limit: with every other parameter known exactly, averaging n
-    # orientation readings gives exactly sigma^2 / n per axis
-    assert orientation_floor(30, SO) == pytest.approx(SO * np.sqrt(0.1))
+    # the premise: the tool-rotation columns move no position and the same orientation at every
+    # pose, so n readings of noise sigma measure them (with the rest known) to sigma^2 / n exactly
+    J = info.jacobian(c["test"])
+    cols = [info.spec.names.index(f"platform_tool.r{a}") for a in "xyz"]
+    assert np.abs(J[:, :3][:, :, cols]).max() == 0
+    rot = J[:, 3:][:, :, cols]
+    np.testing.assert_allclose(rot, np.broadcast_to(rot[0], rot.shape), atol=1e-12)
+    for n in (15, 30):
+        Fu = n * rot[0].T @ rot[0] / SO**2  # information on the tool rotation alone
+        test_cov = rot[0] @ np.linalg.inv(Fu) @ rot[0].T
+        assert np.trace(test_cov) == pytest.approx(orientation_floor(n, SO) ** 2, rel=1e-9)
     plan30 = c["plans"][30]
     assert plan30.orientation_floor == pytest.approx(orientation_floor(30, SO))
     assert plan30.accuracy.rms_orientation >= plan30.orientation_floor
@@ -242,7 +250,8 @@ def test_planned_poses_calibrate_better_than_random_ones(case, design):
     # orientation errors come mostly from the 3 orientation combinations of {D}: few degrees of
     # freedom per fit, so the 16-fit mean scatters by about 20 %
     assert 0.55 < mse["plan30"][1] / a.rms_orientation**2 < 1.6
-    assert mse["plan30"][1] > 0.55 * orientation_floor(30, SO) ** 2  # the floor holds for fits too
+    # fits agree with the floor within the scatter of 16 fits (about 20 %, see above)
+    assert mse["plan30"][1] > 0.55 * orientation_floor(30, SO) ** 2
 
 
 def test_adding_to_existing_poses(case):

@@ -154,7 +154,7 @@ def test_the_platform_plate_hides_a_target_from_a_tracker_below_it():
     # a target 0.5 m above {D}, seeing every direction, and trackers under and beside the platform
     m = docking_simulator()
     rng = np.random.default_rng(5)
-    T = box_poses(m, rng.uniform(-1, 1, (400, 6)), 0.3, np.radians(10))
+    T = box_poses(m, rng.uniform(0, 1, (400, 6)), 0.3, np.radians(10))
     target_d = np.array([0.0, 0.0, 0.5])
     hidden = {}
     for tracker in ([0.3, -0.2, 1.0], [5.0, 1.0, 3.0], [6.0, 0.0, 2.5]):

@@ -713,10 +713,10 @@ def monte_carlo(
 ) -> AccuracyResult:
     """Pose error statistics by Sobol quasi-Monte Carlo through the full nonlinear kinematics.
 
-    ``n_samples`` machines are drawn with :meth:`Tolerances.sample`; every one is solved at the
-    nominal leg readings of every workspace pose. ``progress(done, total)`` is called after each
-    block of ``chunk`` machines (raise from it, e.g. ``KeyboardInterrupt``, to stop; nothing is
-    returned then).
+    ``n_samples`` machines, the rows of :meth:`Tolerances.sample` drawn a chunk at a time, are
+    each solved at the nominal leg readings of every workspace pose. ``progress(done, total)`` is
+    called after each block of ``chunk`` machines (raise from it, e.g. ``KeyboardInterrupt``, to
+    stop; nothing is returned then).
     """
     if n_samples < 2:
         raise HexcalError("monte carlo: need at least 2 samples")

@@ -122,7 +122,7 @@ class InformationModel:
     reference : ndarray, shape (K, 4, 4)
         Platform poses ``T_A^B`` that fix the column scaling (the uniform workspace sample).
     sigma_position, sigma_orientation : float
-        Measurement standard deviations, m and rad.
+        Measurement standard deviations, m and rad (kept as attributes of the same names).
     spec : ParameterSpec, optional
         Parameters (default: :meth:`ParameterSpec.for_model`).
     """
@@ -191,14 +191,16 @@ class InformationModel:
 
 
 def orientation_floor(n_poses, sigma_orientation: float):
-    """Smallest expected RMS orientation error, rad, of any calibration on ``n_poses`` full-pose
+    """Smallest expected RMS orientation error, rad, of a calibration on ``n_poses`` full-pose
     measurements with orientation noise ``sigma_orientation`` (rad per axis): ``sigma * sqrt(3 / n)``.
 
-    Turning {D} about its origin against the platform joints (the ``platform_tool`` rotation)
-    changes every measured orientation by the same body-frame rotation and no measured position.
-    Even with every other parameter known, that rotation is measured only by averaging the n
-    orientation readings, so the orientation block of every test pose's covariance is at least
-    ``sigma^2 / n * I`` (a Schur-complement bound on ``J_t F^-1 J_t^T``), whatever the poses.
+    Turning {D} about its origin against the platform joints (the three ``platform_tool``
+    rotation parameters) changes every measured orientation by the same body-frame rotation and
+    no measured position. Even with every other parameter known, that rotation is measured only by
+    averaging the n orientation readings, so the orientation block of every test pose's covariance
+    ``J_t F^-1 J_t^T`` is at least ``sigma^2 / n * I`` (Cauchy-Schwarz on the tool-rotation
+    columns), whatever the poses. It is the linearised Cramer-Rao floor of calibrations that fit
+    the tool rotation (not of one that fixes it, ``--fix 'platform_tool.r*'``).
     """
     return sigma_orientation * np.sqrt(3.0 / np.asarray(n_poses, dtype=float))
 

@@ -300,9 +300,9 @@ def _through_plate(model: Hexapod, limits: WorkspaceLimits, T_world_platform: np
     R, t = T_world_platform[:, :3, :3], T_world_platform[:, :3, 3]
     to_a = lambda p: np.einsum("nji,nj->ni", R, p - t) - [0.0, 0.0, joints[:, 2].mean()]  # noqa: E731
     p0, p1 = to_a(target_w), to_a(np.broadcast_to(limits.tracker_position, target_w.shape))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # parallel to the plane: masked below
         s = p0[:, 2] / (p0[:, 2] - p1[:, 2])  # where the segment meets the plate's plane
-    hit = p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
+        hit = p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
     crosses = (p0[:, 2] * p1[:, 2] < 0) & (s > 1e-9)
     return crosses & (np.einsum("ni,ni->n", hit, hit) < radius**2)
 

@@ -30,8 +30,9 @@ def interrupt_between_chunks():
     A KeyboardInterrupt raised at an arbitrary instruction can land inside a progress bar's lock
     or a compiled kernel's dispatcher and leave the process unable to exit; raised from
     ``checkpoint()`` it always unwinds cleanly (and the atomic writers leave nothing behind). A
-    second Ctrl-C stops at once. Outside the main thread signals cannot be caught, and this does
-    nothing.
+    Ctrl-C after the last checkpoint is raised when the block ends; a second Ctrl-C stops at once.
+    Nothing changes outside the main thread (signals cannot be caught there) or when SIGINT is
+    not Python's default handler (for example ignored, as under ``nohup``).
     """
     pending = []
 
@@ -43,14 +44,16 @@ def interrupt_between_chunks():
         checkpoint()  # the second Ctrl-C
         pending.append(signum)
 
-    if threading.current_thread() is not threading.main_thread():
+    main = threading.current_thread() is threading.main_thread()
+    if not (main and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
         yield checkpoint
         return
-    previous = signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGINT, handler)
     try:
         yield checkpoint
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    checkpoint()
 
 
 class FileProgress:

@@ -238,11 +238,12 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
     header = ("id",) + LEG_COLUMNS + ("reachable", "correction") + tuple(f"dl{i + 1}" for i in range(6))
     header += ("check_position", "check_orientation") * (truth is not None) + ("status",)
     run = _Run()
-    with TableWriter(output, header) as writer, read.bar("compensating", len(first.rows)) as step:
-        for table in itertools.chain([first], chunks):
-            ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
-            writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
-            step()
+    with TableWriter(output, header) as writer:
+        with read.bar("compensating", len(first.rows)) as step:
+            for table in itertools.chain([first], chunks):
+                ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
+                writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
+                step()
         reading_unit = units.length if model.readings == "length" else "encoder units"
         state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
         writer.close([

@@ -58,17 +58,15 @@ def ik_command(model_path, poses_path, output, length_unit, angle_unit):
     check_output_file(output, [model_path, poses_path])
     scale = units.length_scale if mf.model.readings == "length" else 1.0
     n, n_bad, bad = 0, 0, []
-    with (
-        TableWriter(output, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer,
-        read.bar("inverse kinematics", len(first[1])) as step,
-    ):
-        for T, ids in itertools.chain([first], chunks):
-            q = inverse_kinematics(mf.model, T)
-            ok = _within_limits(mf.model, q)
-            writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok])
-            n, n_bad = n + len(ids), n_bad + int(np.sum(~ok))
-            bad += [i for i, k in zip(ids, ok) if not k][: 10 - len(bad)]
-            step()
+    with TableWriter(output, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer:
+        with read.bar("inverse kinematics", len(first[1])) as step:
+            for T, ids in itertools.chain([first], chunks):
+                q = inverse_kinematics(mf.model, T)
+                ok = _within_limits(mf.model, q)
+                writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok])
+                n, n_bad = n + len(ids), n_bad + int(np.sum(~ok))
+                bad += [i for i, k in zip(ids, ok) if not k][: 10 - len(bad)]
+                step()
         writer.close()
     if n_bad:
         err_console.print(f"warning: {n_bad} poses outside the stroke limits: {', '.join(bad)}")
@@ -95,19 +93,17 @@ def fk_command(model_path, legs_path, output, tol, length_unit, angle_unit):
     first = next(chunks)
     check_output_file(output, [model_path, legs_path])
     n, n_bad, bad = 0, 0, []
-    with (
-        TableWriter(output, ("id",) + POSE_COLUMNS + ("converged",)) as writer,
-        read.bar("forward kinematics", len(first[1])) as step,
-    ):
-        for q, ids in itertools.chain([first], chunks):
-            fk = forward_kinematics(mf.model, q, tol=tol)
-            poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
-            values = units.pose_from_si(poses)
-            cols = [np.ma.masked_array(values[:, k], mask=~fk.converged) for k in range(6)]  # empty if not converged
-            writer.write([list(ids)] + cols + [fk.converged])
-            n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
-            bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
-            step()
+    with TableWriter(output, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
+        with read.bar("forward kinematics", len(first[1])) as step:
+            for q, ids in itertools.chain([first], chunks):
+                fk = forward_kinematics(mf.model, q, tol=tol)
+                poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
+                values = units.pose_from_si(poses)
+                cols = [np.ma.masked_array(values[:, k], mask=~fk.converged) for k in range(6)]  # empty: no solution
+                writer.write([list(ids)] + cols + [fk.converged])
+                n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
+                bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
+                step()
         writer.close()
     if n_bad:
         err_console.print(f"warning: forward kinematics did not converge for {n_bad} rows: {', '.join(bad)}")
