@@ -195,7 +195,7 @@ def test_c_header_matches_python(fitted, tmp_path, readings):
 
 @pytest.mark.skipif(_compiler() is None, reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
 def test_c_header_without_limits_compiles(tmp_path):
-    m = docking_simulator().replace(leg_min=None, leg_max=None, name="no limits 2")
+    m = docking_simulator().replace(leg_min=None, leg_max=None, name="no limits */ #error\n2")  # a hostile name
     T = random_tool_poses(docking_simulator(), 5, 4)
     T[:, :3, 3] *= 1e3
     q, outside = run_c(c_header(m, "mm"), T, tmp_path)

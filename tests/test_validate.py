@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hexcal.io.model_file import write_model
+from hexcal.io.measurement_file import write_poses
+from hexcal.io.model_file import read_model, write_model
 from hexcal.io.units import Units
 from test_measurement_types import SIGMA, SIGMA_O, TARGETS, readings, truth_state
 from hexcal.targets import measure_sessions, measure_targets
@@ -57,6 +58,7 @@ def test_calibrate_then_validate_a_new_day_with_session_refit(days, tmp_path, ca
     assert doc["measurement"] == "pose" and doc["outliers"] == []
 
     cal = tmp_path / "cal" / "calibrated.toml"
+    exported_and_compensated(cal, tmp_path, capsys)
     code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--nominal",
                           days / "nominal.toml", "--out", tmp_path / "v0", *sig], capsys)
     assert code == 0, err
@@ -107,6 +109,26 @@ def test_points_files_calibrate_and_validate(tmp_path, capsys):
     assert code == 0, err
     after = json.loads((tmp_path / "v" / "validation.json").read_text())["errors"]["after (calibrated)"]
     assert after["rms_position"] < 0.03  # mm: the fit's own data, ~ sigma
+    exported_and_compensated(tmp_path / "direct" / "calibrated.toml", tmp_path, capsys)
+
+
+def exported_and_compensated(calibrated, tmp_path, capsys):
+    """A calibration with session or target parameters still exports and compensates: the
+    [calibration] record and result.json are read for the model's own parameters."""
+    code, out, err = run(["export", calibrated, "--format", "linuxcnc", "-o", tmp_path / "hex.hal"], capsys)
+    assert code == 0, err
+    code, out, err = run(["export", calibrated, "--format", "json", "--result", calibrated.parent / "result.json",
+                          "-o", tmp_path / "model.json"], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "model.json").read_text())
+    assert [p["name"] for p in doc["parameters"]][:2] == ["world_base.x", "world_base.y"]
+    assert len(doc["parameters"]) == 54 and 0 < len(doc["covariance"]["names"]) <= 54
+    mf = read_model(calibrated)
+    home = (mf.model.world_base @ mf.model.home @ mf.model.platform_tool)[None]
+    write_poses(tmp_path / "targets.csv", home, ["home"], mf.units)
+    code, out, err = run(["compensate", calibrated, tmp_path / "targets.csv", "-o", tmp_path / "cmd.csv"], capsys)
+    assert code == 0, err
+    assert "1 reachable" in (tmp_path / "cmd.csv").read_text()
 
 
 def _bad(tmp_path, capsys, model, files, extra=()):

@@ -204,7 +204,7 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
     guard = "HEXCAL_" + re.sub(r"[^A-Za-z0-9]", "_", model.name).upper() + "_H"
     reading = _reading_text(model, unit)
     parts = [
-        f"/* Calibrated hexapod model {model.name!r}, written by hexcal {_hexcal_version()}.",
+        f"/* Calibrated hexapod model {model.name!r}, written by hexcal {_hexcal_version()}.".replace("*/", "* /"),
         f" * Lengths in {unit}. Convention: {C_HEADER_CONVENTION.format(unit=unit)}.",
         " * Leg i (0-based) joins hexcal_base_joints[i] (in the world {W}) to hexcal_platform_joints[i] (in the",
         " * tool frame {D}). For T_D^W = [R, t]: L_i = |R p_i + t - b_i| (joint-to-joint length) and the leg",
@@ -291,31 +291,40 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str) -> dict:
     }
 
 
+def _model_entries(names, model: Hexapod, path, key: str) -> tuple[ParameterSpec, np.ndarray]:
+    """The model's parameters among a calibration's ``names`` (which may add session and target
+    parameters): their spec, and their positions in ``names``."""
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise InputFileError(path, "expected a list of parameter names", key=key)
+    spec = ParameterSpec.for_model(model, gains=any(n.endswith(".gain") for n in names))
+    where = {n: k for k, n in enumerate(names)}
+    missing = [n for n in spec.names if n not in where]
+    if missing:
+        raise InputFileError(path, f"lacks {missing[0]}: expected the {spec.size} parameters of this model "
+                                   f"({spec.names[0]}, {spec.names[1]}, ...)", key=key)
+    return spec, np.array([where[n] for n in spec.names])
+
+
 def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
-    """The calibration record of a model file, or None when it has no ``[calibration]`` table."""
+    """The calibration record of a model file, or None when it has no ``[calibration]`` table.
+    Session and target parameters of the fit, if any, are left out: the record is the model's."""
     table = mf.raw.get("calibration")
     if table is None:
         return None
     if not isinstance(table, dict):
         raise InputFileError(path, "expected a table", key="[calibration]")
     names, values = table.get("parameters"), table.get("correction")
-    gains = isinstance(names, list) and any(str(n).endswith(".gain") for n in names)
-    spec = ParameterSpec.for_model(mf.model, gains=gains)
-    if names != list(spec.names):
-        raise InputFileError(
-            path,
-            f"expected the {spec.size} parameter names of this model, in order ({spec.names[0]}, {spec.names[1]}, ...)",
-            key="[calibration].parameters",
-        )
+    spec, index = _model_entries(names, mf.model, path, "[calibration].parameters")
     if (
         not isinstance(values, list)
-        or len(values) != spec.size
+        or len(values) != len(names)
         or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
     ):
-        raise InputFileError(path, f"expected {spec.size} finite numbers", key="[calibration].correction")
-    y = np.array(values, dtype=float) * parameter_unit_scales(spec.units, mf.units)
+        raise InputFileError(path, f"expected {len(names)} finite numbers, one per parameter",
+                             key="[calibration].correction")
+    y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
     info = {k: v for k, v in table.items() if k not in ("parameters", "correction")}
-    return CalibrationRecord(tuple(names), y, spec, info)
+    return CalibrationRecord(spec.names, y, spec, info)
 
 
 # -- result.json ----------------------------------------------------------------------------------
@@ -358,11 +367,12 @@ def read_result(path, model: Hexapod) -> ResultParameters:
     except (TypeError, ValueError) as exc:
         raise InputFileError(path, str(exc), key="units") from None
     params = doc["parameters"]
-    gains = any(p.get("name", "").endswith(".gain") for p in params if isinstance(p, dict))
-    spec = ParameterSpec.for_model(model, gains=gains)
-    names = tuple(p.get("name") if isinstance(p, dict) else None for p in params)
-    if names != spec.names:
-        raise InputFileError(path, f"expected the {spec.size} parameters of this model, in order", key="parameters")
+    if not isinstance(params, list) or not all(isinstance(p, dict) for p in params):
+        raise InputFileError(path, "expected a list of parameter objects", key="parameters")
+    all_names = [p.get("name") for p in params]
+    spec, index = _model_entries(all_names, model, path, "parameters")
+    params = [params[k] for k in index]  # the model's (a fit may add session and target parameters)
+    names = spec.names
     scale = parameter_unit_scales(spec.units, units)
 
     def column(key, allow_null=False):
@@ -379,10 +389,14 @@ def read_result(path, model: Hexapod) -> ResultParameters:
 
     nominal, estimate, std = column("nominal"), column("estimate"), column("std", allow_null=True)
     flags = {k: np.array([bool(p.get(k)) for p in params]) for k in ("identifiable", "fixed")}
-    cov = np.array(doc["covariance"], dtype=float) if isinstance(doc["covariance"], list) else None
-    if cov is None or cov.shape != (spec.size, spec.size):
-        raise InputFileError(path, f"expected a {spec.size} x {spec.size} matrix", key="covariance")
-    cov = cov * np.outer(scale, scale)
+    try:
+        cov = np.array(doc["covariance"], dtype=float) if isinstance(doc["covariance"], list) else None
+    except (TypeError, ValueError):
+        cov = None
+    if cov is None or cov.shape != (len(all_names), len(all_names)):
+        raise InputFileError(path, f"expected a {len(all_names)} x {len(all_names)} matrix of numbers",
+                             key="covariance")
+    cov = cov[np.ix_(index, index)] * np.outer(scale, scale)
     # joints and offsets are absolute values: they must be the model's
     own = spec.reference_values(model)
     sl = spec.slices()["legs"]
@@ -424,6 +438,19 @@ def _finite_or_none(x) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+def _plain(value):
+    """A TOML value as JSON: dates and times as ISO 8601 strings, non-finite numbers as null."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, float):
+        return _finite_or_none(value)
+    if hasattr(value, "isoformat"):
+        return value.isoformat()
+    return value
+
+
 def json_document(
     model: Hexapod, result: ResultParameters | None = None, record: CalibrationRecord | None = None
 ) -> dict:
@@ -458,7 +485,7 @@ def json_document(
         },
         "parameters": None,
         "covariance": None,
-        "calibration": None if record is None else record.info,
+        "calibration": None if record is None else _plain(record.info),
     }
     if result is not None:
         doc["parameters"] = [
