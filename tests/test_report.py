@@ -227,3 +227,17 @@ def test_report_renders_in_a_real_browser_offline(calibrated, tmp_path):
         assert seen["errors"]  # blocked by the page's Content-Security-Policy
     finally:
         driver.quit()
+
+
+@pytest.mark.parametrize("n", [5, 31])
+def test_convergence_figure_takes_short_and_long_histories(n):
+    from hexcal.report import figures
+
+    history = [{"iteration": k, "rmspe": 10.0 ** -k, "rmsoe": 0.1 * 2.0 ** -k} for k in range(n)]
+    fig = figures.convergence(history, Units("mm", "deg", "xyz"))
+    ticks = fig.axes[0].get_xticks()
+    if n <= 12:
+        np.testing.assert_array_equal(ticks, np.arange(n))
+    else:  # matplotlib's own ticks, on whole iterations
+        assert 3 <= len(ticks) < n and np.all(ticks == np.round(ticks))
+    assert np.all(fig.axes[1].lines[0].get_ydata() > 0)

@@ -68,7 +68,10 @@ def convergence(history: list[dict], units: Units) -> Figure:
         ax.semilogy(it, _positive([h[key] for h in history]), "o-", color=color)
         ax.set_xlabel("iteration (0 = nominal model)")
         ax.set_ylabel(label)
-        ax.set_xticks(it if len(it) <= 12 else None)
+        if len(it) <= 12:  # one tick per iteration; longer runs keep matplotlib's integer ticks
+            ax.set_xticks(it)
+        else:
+            ax.xaxis.get_major_locator().set_params(integer=True)
         ax.grid(True, which="both", alpha=0.3)
     fig.suptitle("Convergence of the pose errors on the measured poses")
     return fig
