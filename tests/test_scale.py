@@ -231,3 +231,22 @@ def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path,
     assert back.strings("id") == [f"p{k}" for k in range(n)] and set(back.strings("converged")) == {"true"}
     got = back.numbers(["x", "y", "z"]) * 1e-3
     np.testing.assert_allclose(got, T[:, :3, 3], atol=1e-9)  # the poses come back from their leg readings
+
+
+def test_outputs_get_the_usual_permissions_and_refusals_are_one_line(tmp_path):
+    from hexcal.errors import HexcalError
+    from hexcal.io.atomic import write_text
+
+    old = os.umask(0o027)
+    try:
+        write_text(tmp_path / "a.txt", "x")
+        write_table(tmp_path / "t.csv", ["a"], [np.arange(3)])
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640  # not mkstemp's 0600
+    assert (tmp_path / "t.csv").stat().st_mode & 0o777 == 0o640
+    with pytest.raises(HexcalError, match=r"a.txt/b.csv: cannot write \(.+\)"):  # a file where a folder should be
+        write_table(tmp_path / "a.txt" / "b.csv", ["a"], [np.arange(3)])
+    with pytest.raises(HexcalError, match="cannot write"):
+        write_text(tmp_path / "a.txt" / "c.txt", "x")
+    assert sorted(os.listdir(tmp_path)) == ["a.txt", "t.csv"]

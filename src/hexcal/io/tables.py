@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputFileError
-from .atomic import atomic_write
+from .atomic import atomic_write, cannot_write
 
 __all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "LEG_COLUMNS",
            "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
@@ -219,7 +219,10 @@ class TableWriter:
         folder = self.path.parent
         while not folder.is_dir() and folder != folder.parent:  # the output folder is made only by close()
             folder = folder.parent
-        self._body = tempfile.TemporaryFile("w+b", dir=folder)
+        try:
+            self._body = tempfile.TemporaryFile("w+b", dir=folder)
+        except OSError as exc:
+            raise cannot_write(self.path, exc) from None
 
     def __enter__(self) -> TableWriter:
         return self
