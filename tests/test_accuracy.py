@@ -365,6 +365,11 @@ def test_accuracy_map_command(tmp_path, capsys):
     assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
     code, _, err = run(["accuracy-map", tmp_path / "nowhere", "-o", out], capsys)
     assert code == 1 and err.count("\n") == 1 and "nowhere" in err
+    # the measurements read beside result.json are an input too
+    (d / "measurements.csv").write_bytes(meas.read_bytes())
+    before = (d / "measurements.csv").read_bytes()
+    code, _, err = run(["accuracy-map", d, "-o", d / "measurements.csv", "--poses", "10"], capsys)
+    assert code == 1 and "is also an input file" in err and (d / "measurements.csv").read_bytes() == before
 
 
 def test_ctrl_c_during_monte_carlo_leaves_no_output(model_files, tmp_path):

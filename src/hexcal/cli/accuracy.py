@@ -211,7 +211,9 @@ def accuracy_map_command(calibration, output, plot, poses, grid, seed, translati
     run = CalibrationRun.from_folder(calibration)
     model, units = run.model, run.units
     result_json, model_path = resolve_result(calibration)
-    check_output_file(output, [result_json, model_path])
+    inputs = [result_json, model_path] + [p for p in [result_json.parent / "measurements.csv"] if p.is_file()]
+    for path in [output] + ([plot] if plot is not None else []):
+        check_output_file(path, inputs)
     dt, dr = run.workspace_box()
     dt = dt if translation is None else translation * units.length_scale
     dr = dr if rotation is None else rotation * units.angle_scale
