@@ -104,6 +104,10 @@ def test_demo_runs(capsys, tmp_path):
     assert "rank of the 54-parameter identification Jacobian: 42" in out
     doc = json.loads((tmp_path / "paper-noise-free" / "result.json").read_text())
     assert doc["rank"] == 42 and doc["iterations"] <= 6 and doc["history"][-1]["rmspe"] < 1e-9
+    for case in ("paper-noise-free", "tracker-noise"):  # both calibrated models feed compensate / export
+        cal = tmp_path / case / "calibrated.toml"
+        assert read_model(cal).raw["calibration"]["n_poses"] == (9 if case == "paper-noise-free" else 40)
+        assert run(["export", cal, "--format", "json", "-o", tmp_path / f"{case}.json"], capsys)[0] == 0
 
 
 # -- bad input ---------------------------------------------------------------------------------

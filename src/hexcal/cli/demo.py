@@ -66,13 +66,8 @@ def demo_command(out, seed):
         console.print(f"  - {item['description']}")
     before, after, _ = held_out(nominal, truth, cal.model_, rng)
     _errors_table("Held-out accuracy on 200 poses not used for fitting", [("nominal", before), ("calibrated", after)])
-    folder = out / "paper-noise-free"
-    write_model(folder / "nominal.toml", nominal, DEMO_UNITS)
-    write_model(folder / "truth.toml", truth.replace(name="docking-simulator-truth"), DEMO_UNITS)
-    write_measurements(folder / "measurements.csv", data, DEMO_UNITS)
-    write_model(folder / "calibrated.toml", cal.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS)
-    write_result(folder / "result.json", result_document(cal, DEMO_UNITS, cal.ids_))
-    make_report(CalibrationRun.from_calibrator(cal, DEMO_UNITS, data), folder, None, None)
+    write_model(out / "paper-noise-free" / "truth.toml", truth.replace(name="docking-simulator-truth"), DEMO_UNITS)
+    _write_case(out / "paper-noise-free", nominal, cal, data)
 
     console.rule("[bold]2. Laser-tracker noise (20 um, 0.005 deg) and 40 random poses")
     platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
@@ -89,14 +84,19 @@ def demo_command(out, seed):
                   f"(measured {after2.rms_position * 1e3:.3g} mm, {np.degrees(after2.rms_orientation):.3g} deg)")
     print_compensation_trial(compensation_trial(nominal, truth, cal2, np.random.default_rng(seed + 1)),
                              title="Compensation with the calibrated model")
-    folder = out / "tracker-noise"
-    write_model(folder / "nominal.toml", nominal, DEMO_UNITS)
-    write_measurements(folder / "measurements.csv", noisy, DEMO_UNITS)
-    write_model(folder / "calibrated.toml", cal2.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS,
-                extra={"calibration": calibration_table(cal2, DEMO_UNITS, "measurements.csv")})
-    write_result(folder / "result.json", result_document(cal2, DEMO_UNITS, cal2.ids_))
-    make_report(CalibrationRun.from_calibrator(cal2, DEMO_UNITS, noisy), folder, None, None)
+    _write_case(out / "tracker-noise", nominal, cal2, noisy)
     console.print(f"files written under {out}/")
+
+
+def _write_case(folder: Path, nominal, cal: Calibrator, data) -> None:
+    """The files of ``hexcal calibrate --report`` for one demo case (the calibrated model with its
+    [calibration] record, so it feeds straight into ``compensate`` and ``export``)."""
+    write_model(folder / "nominal.toml", nominal, DEMO_UNITS)
+    write_measurements(folder / "measurements.csv", data, DEMO_UNITS)
+    write_model(folder / "calibrated.toml", cal.model_.replace(name="docking-simulator-calibrated"), DEMO_UNITS,
+                extra={"calibration": calibration_table(cal, DEMO_UNITS, "measurements.csv")})
+    write_result(folder / "result.json", result_document(cal, DEMO_UNITS, cal.ids_))
+    make_report(CalibrationRun.from_calibrator(cal, DEMO_UNITS, data), folder, None, None)
 
 
 COMMANDS = [demo_command]
