@@ -349,6 +349,9 @@ def test_cli_export_bad_inputs(fitted, capsys, tmp_path):
         ["export", d / "calibrated.toml", "--format", "json", "-o", tmp_path / "z.json", "--length-unit", "mm"], capsys
     )
     assert code == 2 and "always in SI" in err
+    code, _, err = run(["export", d / "calibrated.toml", "--format", "c-header", "-o", tmp_path / "z.h", "--result",
+                        d / "result.json"], capsys)
+    assert code == 2 and "--result applies to the json export" in err and not (tmp_path / "z.h").exists()
     (tmp_path / "bad.json").write_text("{not json")
     code, _, err = run(
         [

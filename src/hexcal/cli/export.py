@@ -61,6 +61,8 @@ def export_command(model_path, fmt, output, result_path, length_unit):
         raise click.UsageError(
             "--length-unit applies to linuxcnc and c-header; the json export is always in SI (m, rad)"
         )
+    if fmt != "json" and result_path is not None:
+        raise click.UsageError("--result applies to the json export (linuxcnc and c-header carry no covariance)")
     unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
     inputs = [p for p in (model_path, result_path) if p is not None]
     check_output_file(output, inputs)
