@@ -68,3 +68,25 @@ def test_user_chooses_the_per_session_parameters():
     assert cal.variance_factor_ < 1.5
     with pytest.raises(IdentificationError, match="per_session"):
         Calibrator(per_session=["tool"]).fit(nominal, data)
+
+
+def test_a_session_whose_poses_all_fail_is_dropped_with_them():
+    """Session A's readings are in the wrong unit (forward kinematics fails for all of them): the fit
+    uses session B alone, as if A had never been measured, instead of keeping dead parameters."""
+    nominal, truth, rng = truth_state(640, sessions=("B",))
+    q = readings(nominal, 40, rng)
+    data = measure_sessions(truth, q, ["B"] * 40, rng, sigma_position=SIGMA, sigma_orientation=SIGMA_O)
+    bad = PoseMeasurements(np.vstack([q[:5] * 1000.0, data.readings]), np.concatenate([data.poses[:5], data.poses]),
+                           ids=[f"a{k}" for k in range(5)] + list(data.ids), sessions=["A"] * 5 + ["B"] * 40)
+    cal = Calibrator(sigma_position=SIGMA, sigma_orientation=SIGMA_O).fit(nominal, bad)
+    alone = Calibrator(sigma_position=SIGMA, sigma_orientation=SIGMA_O).fit(nominal, data)
+    assert cal.excluded_ == tuple(f"a{k}" for k in range(5)) and cal.sessions_ == ("B",)
+    assert cal.names_ == alone.names_ and cal.rank_ == 42 and np.all(np.isfinite(cal.std_[~cal.fixed_]))
+    np.testing.assert_allclose(cal.estimate_values_, alone.estimate_values_, rtol=0, atol=1e-12)
+
+
+def test_fixing_every_parameter_is_a_clear_error():
+    nominal, truth, rng = truth_state(641)
+    data = measure_sessions(truth, readings(nominal, 10, rng), ["1"] * 10, rng)
+    with pytest.raises(IdentificationError, match="every parameter is fixed"):
+        Calibrator(fixed=("*",)).fit(nominal, data)

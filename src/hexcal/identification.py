@@ -420,34 +420,42 @@ class Calibrator:
                     data, self.sigma_point or self.sigma_position, fk.poses if fk.all_converged else None)
                 data = self.registration_.measurements
         points = isinstance(data, PointMeasurements)
-        labels = session_labels(data.sessions)
-        per_session = self.per_session if len(labels) > 1 else ()
-        spec = ParameterSpec.for_model(model, gains=self.gains, targets=data.targets if points else (),
-                                       sessions=labels, per_session=per_session)
-        self.spec_, self.names_, self.sessions_ = spec, spec.names, labels
-        fixed = np.array([any(fnmatch.fnmatchcase(n, p) for p in self.fixed) for n in spec.names], dtype=bool)
-        unknown = [p for p in self.fixed if not any(fnmatch.fnmatchcase(n, p) for n in spec.names)]
-        if unknown:
-            raise IdentificationError(f"fixed: no parameter matches {unknown[0]!r}")
-        if points:  # {D} is the frame the targets are given in
-            fixed |= np.array([n.startswith("platform_tool.") for n in spec.names])
-        free = ~fixed
-        self.fixed_ = fixed
 
-        state = CalibrationState(model, self._initial_targets(model, data, labels) if points else None, labels)
-        nominal_state = state
+        def setup(data):
+            """Sessions, parameters, fixed mask and nominal state of the poses in ``data``."""
+            labels = session_labels(data.sessions)
+            per_session = self.per_session if len(labels) > 1 else ()
+            spec = ParameterSpec.for_model(model, gains=self.gains, targets=data.targets if points else (),
+                                           sessions=labels, per_session=per_session)
+            fixed = np.array([any(fnmatch.fnmatchcase(n, p) for p in self.fixed) for n in spec.names], dtype=bool)
+            unknown = [p for p in self.fixed if not any(fnmatch.fnmatchcase(n, p) for n in spec.names)]
+            if unknown:
+                raise IdentificationError(f"fixed: no parameter matches {unknown[0]!r}")
+            if points:  # {D} is the frame the targets are given in
+                fixed |= np.array([n.startswith("platform_tool.") for n in spec.names])
+            if fixed.all():
+                raise IdentificationError("fixed: every parameter is fixed, so there is nothing to calibrate")
+            targets = self._initial_targets(model, data, labels) if points else None
+            return labels, spec, fixed, CalibrationState(model, targets, labels)
+
+        labels, spec, fixed, state = setup(data)
         problem = self._problem(data, labels)
         ev = problem.evaluate(state)
         self.excluded_ = tuple(data.ids[i] for i in np.flatnonzero(~ev.ok))
         if self.excluded_:
             data = data.subset(ev.ok)
+            if len(data) == 0:
+                raise IdentificationError(
+                    "no measured pose could be assembled by the nominal model (forward kinematics failed for every "
+                    "pose): check the leg readings' units and the model's geometry")
+            labels, spec, fixed, state = setup(data)  # a session may have lost every pose
             problem = self._problem(data, labels)
             ev = problem.evaluate(state)
+        self.spec_, self.names_, self.sessions_ = spec, spec.names, labels
+        free = ~fixed
+        self.fixed_ = fixed
+        nominal_state = state
         self.ids_, self.kind_ = data.ids, problem.kind
-        if len(data) == 0:
-            raise IdentificationError(
-                "no measured pose could be assembled by the nominal model (forward kinematics failed for every "
-                "pose): check the leg readings' units and the model's geometry")
         n_gauge = sum(6 for N in gauge_directions(model, spec, state.targets).values() if np.allclose(N[fixed], 0))
         needed = int(free.sum()) - n_gauge
         m = len(ev.r)
