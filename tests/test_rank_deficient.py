@@ -52,6 +52,22 @@ def test_pure_translations_lose_directions_and_get_suggested_poses(translations_
     assert again.rank_ == 42 and again.suggested_poses_ is None and again.identifiable_.all()
 
 
+def test_no_room_for_candidate_poses_leaves_out_the_advice_not_the_fit(translations_only, monkeypatch):
+    import hexcal.identification as identification
+    from hexcal.errors import KinematicsError
+
+    nominal, truth, data, rng = translations_only
+    expected = fit(nominal, data)
+
+    def no_room(*args, **kwargs):
+        raise KinematicsError("could not draw enough poses inside the stroke limits: shrink the workspace box")
+
+    monkeypatch.setattr(identification, "workspace_poses", no_room)
+    cal = fit(nominal, data)
+    assert cal.suggested_poses_ is None and cal.rank_ == expected.rank_
+    np.testing.assert_array_equal(cal.estimate_values_, expected.estimate_values_)
+
+
 def test_cli_reports_unseen_directions_and_poses(translations_only, tmp_path, capsys):
     nominal, _, data, _ = translations_only
     u = Units("mm", "deg", "xyz")

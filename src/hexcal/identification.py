@@ -702,7 +702,8 @@ class Calibrator:
         From a seeded sample of workspace poses (a box as large as the measured poses' spread, and
         at least 5% of the home height and 5 deg), greedily choose the poses that maximise the
         log-determinant of the information they add on the unseen directions. Returns
-        ``{"poses": T_D^W (k, 4, 4), "readings": (k, 6), "directions": d}``.
+        ``{"poses": T_D^W (k, 4, 4), "readings": (k, 6), "directions": d}``, or None when nothing
+        beyond the gauge is unseen or no candidate pose can be drawn.
         """
         model = state.model
         gauge = gauge_directions(model, self.spec_, state.targets)
@@ -719,8 +720,11 @@ class Calibrator:
         spread_t = float(np.max(np.abs(platform[:, :3, 3] - home[:3, 3])))
         spread_r = float(np.max(np.linalg.norm(Rotation.from_matrix(
             np.swapaxes(home[:3, :3], 0, 1) @ platform[:, :3, :3]).as_rotvec(), axis=1)))
-        P = workspace_poses(model, n_candidates, np.random.default_rng(0), translation=max(spread_t, 0.05 * height),
-                            rotation=max(spread_r, np.radians(5.0)))
+        try:
+            P = workspace_poses(model, n_candidates, np.random.default_rng(0), translation=max(spread_t, 0.05 * height),
+                                rotation=max(spread_r, np.radians(5.0)))
+        except KinematicsError:  # no room to draw candidates: the advice is left out, not the fit
+            return None
         tool = model.world_base @ P @ model.platform_tool
         readings = inverse_kinematics(model, tool)
         w = self._weights()
