@@ -2,9 +2,11 @@
 bad-input cases of the measurement files: each a one-line error naming the file, exit 1."""
 
 import json
+import tomllib
 
 import numpy as np
 import pytest
+import tomli_w
 from scipy.spatial.transform import Rotation
 
 from hexcal.io.measurement_file import write_poses
@@ -110,6 +112,25 @@ def test_points_files_calibrate_and_validate(tmp_path, capsys):
     after = json.loads((tmp_path / "v" / "validation.json").read_text())["errors"]["after (calibrated)"]
     assert after["rms_position"] < 0.03  # mm: the fit's own data, ~ sigma
     exported_and_compensated(tmp_path / "direct" / "calibrated.toml", tmp_path, capsys)
+    # two poses whose readings the machine cannot assemble: said, and left out of the errors
+    lines = (tmp_path / "legs.csv").read_text().splitlines()
+    for k in (3, 7):
+        cells = lines[k].split(",")
+        lines[k] = ",".join(cells[:1] + [repr(float(c) * 0.3) for c in cells[1:]])
+    (tmp_path / "far.csv").write_text("\n".join(lines) + "\n")
+    code, out, err = run(["validate", tmp_path / "direct" / "calibrated.toml", tmp_path / "far.csv", "--points",
+                          tmp_path / "points.csv"], capsys)
+    assert code == 0, err
+    assert f"forward kinematics did not converge for 2 of 60 poses ({data.ids[2]}, {data.ids[6]})" in err
+    # a malformed target position is a one-line error naming the key
+    doc = tomllib.loads((tmp_path / "direct" / "calibrated.toml").read_text())
+    bad = tmp_path / "bad.toml"
+    for entry in ([0.5, 0.02], "x", [0.5, 0.02, float("nan")]):
+        doc["targets"]["A"] = entry
+        bad.write_text(tomli_w.dumps(doc))
+        code, out, err = run(["validate", bad, tmp_path / "legs.csv", "--points", tmp_path / "points.csv"], capsys)
+        assert code == 1 and "bad.toml: [targets].A: " in err and err.count("\n") == 1, (entry, err)
+        assert ("entry 3 is nan" if isinstance(entry, list) and len(entry) == 3 else "expected 3 numbers") in err
 
 
 def exported_and_compensated(calibrated, tmp_path, capsys):

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from ..errors import HexcalError
 from ..io.atomic import write_text
+from ..io.model_file import _numbers
 from ..io.results import summary_document
 from ..measurements import PointMeasurements, session_labels
 from ..parameters import CalibrationState
@@ -31,7 +32,7 @@ def _targets(mf, path, data) -> np.ndarray | None:
     missing = [k for k in data.targets if k not in table]
     if missing:
         raise HexcalError(f"{path}: [targets]: no position for target {missing[0]!r}")
-    return np.array([np.asarray(table[k], dtype=float) for k in data.targets]) * mf.units.length_scale
+    return np.array([_numbers(path, f"[targets].{k}", table[k], (3,)) for k in data.targets]) * mf.units.length_scale
 
 
 def _state(model_path, data, refit: bool, settings: dict):
@@ -86,6 +87,12 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
             _, state, cal = _state(path, data, refit_session, dict(settings))
             rows.append((name, score(state, data)))
             refits[name] = cal
+    for name, s in rows:  # pose errors exist only where the forward kinematics converged
+        failed = [pid for pid, p in zip(data.ids, s.position) if not np.isfinite(p)]
+        if failed:
+            err_console.print(f"warning: {name}: forward kinematics did not converge for {len(failed)} of {len(data)} "
+                              f"poses ({', '.join(failed[:10])}{', ...' if len(failed) > 10 else ''}); the pose "
+                              "errors are over the others", markup=False, soft_wrap=True)
     labels = session_labels(data.sessions)
     if not refit_session and labels != ("1",):  # "1": the label of a file without a session column
         err_console.print(f"warning: {measurements_path} holds session(s) {', '.join(labels)}; the model file carries "
