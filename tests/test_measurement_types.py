@@ -4,6 +4,7 @@ encoder gains, and the point-target routes."""
 import numpy as np
 import pytest
 
+from hexcal.errors import InputFileError
 from hexcal.frames import skew, twist_transform
 from hexcal.identification import Calibrator, prediction_errors
 from hexcal.kinematics import inverse_kinematics
@@ -211,6 +212,13 @@ def test_pose_columns_quaternion_and_matrix_give_the_same_fit(tmp_path):
     assert np.allclose(a.poses, data.poses, atol=1e-12)
     assert np.allclose(b.poses, data.poses, atol=1e-12) and np.allclose(c.poses, data.poses, atol=1e-12)
     assert isinstance(b, PoseMeasurements)
+    # one annotated column sets the file's length unit, over the caller's; encoder counts take no unit
+    header[header.index("l1")] = "l1 [mm]"
+    mm = tmp_path / "mm.csv"
+    mm.write_text(",".join(header) + "\n" + "\n".join(",".join(r) for r in rows) + "\n")
+    np.testing.assert_allclose(read_measurements(mm, Units("m", "deg", "xyz")).readings, data.readings, atol=1e-12)
+    with pytest.raises(InputFileError, match=r"mm.csv:1: column 'l1': the model reads encoder counts"):
+        read_measurements(mm, units, "encoder")
 
 
 def test_registration_fit_residuals_point_at_a_knocked_target():

@@ -146,6 +146,11 @@ def _poses(table: Table, units: Units, quaternion: str | None = None) -> np.ndar
 
 
 def _units_for(table: Table, units: Units, readings: str) -> Units:
+    if readings == "encoder":
+        annotated = [c for c in LEG_COLUMNS if c in table.units]
+        if annotated:
+            raise InputFileError(table.path, f"column '{annotated[0]}': the model reads encoder counts, which have "
+                                 f"no unit (remove the [{table.units[annotated[0]]}])", line=table.header_line)
     lengths = POSE_COLUMNS[:3] + (LEG_COLUMNS if readings == "length" else ())
     return _file_units(table, units, lengths, POSE_COLUMNS[3:])
 
