@@ -103,10 +103,14 @@ def test_no_outlier_is_flagged_on_clean_data(campaign):
 
 
 def test_report_command_pass_and_fail_against_a_spec(calibrated, capsys):
-    code, out, err = run(["report", calibrated, "--spec-position", "10", "--spec-orientation", "1"], capsys)
+    before = (calibrated / "report.html").read_bytes()
+    code, out, err = run(["report", calibrated, "--spec-position", "10"], capsys)
+    assert code == 1 and "already holds report.html; use --force" in err
+    assert (calibrated / "report.html").read_bytes() == before
+    code, out, err = run(["report", calibrated, "--spec-position", "10", "--spec-orientation", "1", "--force"], capsys)
     assert code == 0, err
     assert "PASS" in out and 'class="verdict pass"' in (calibrated / "report.html").read_text()
-    code, out, err = run(["report", calibrated, "--spec-position", "0.001"], capsys)
+    code, out, err = run(["report", calibrated, "--spec-position", "0.001", "--force"], capsys)
     assert code == 0, err
     assert "FAIL" in out and 'class="verdict fail"' in (calibrated / "report.html").read_text()
 
@@ -121,10 +125,10 @@ def test_report_with_a_measurement_plan(calibrated, campaign, tmp_path, capsys):
     q = inverse_kinematics(nominal, nominal.world_base @ T @ nominal.platform_tool)
     plan = tmp_path / "plan.csv"
     write_legs(plan, q, [f"P{i}" for i in range(20)], UNITS)
-    code, _, err = run(["report", calibrated, "--plan", plan], capsys)
+    code, _, err = run(["report", calibrated, "--plan", plan, "--force"], capsys)
     assert code == 0, err
     assert "the first n poses of the measurement plan" in (calibrated / "report.html").read_text()
-    code, _, err = run(["report", calibrated, "--plan", tmp_path / "none.csv"], capsys)
+    code, _, err = run(["report", calibrated, "--plan", tmp_path / "none.csv", "--force"], capsys)
     assert code == 1 and "none.csv" in err and err.count("\n") == 1
 
 

@@ -186,13 +186,17 @@ def test_compensate_late_errors_name_the_line_and_write_nothing(calibrated, tmp_
     dup[1900] = "t3," + dup[1900].split(",", 1)[1]  # the id of a row 1,800 lines (several chunks) earlier
     (tmp_path / "dup.csv").write_text("\n".join(dup) + "\n")
     code, _, err = compensate_run(calibrated, tmp_path / "dup.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch)
+    assert code == 1 and "cmd.csv: already exists; use --force" in err  # not overwritten unasked
+    code, _, err = compensate_run(calibrated, tmp_path / "dup.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch,
+                                  "--force")
     assert code == 1
     assert err.strip() == f"hexcal: error: {tmp_path / 'dup.csv'}:1901: duplicate id 't3' (first on line 5)"
 
     short = list(lines)
     short[1700] = short[1700].rsplit(",", 1)[0]
     (tmp_path / "short.csv").write_text("\n".join(short) + "\n")
-    code, _, err = compensate_run(calibrated, tmp_path / "short.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch)
+    code, _, err = compensate_run(calibrated, tmp_path / "short.csv", tmp_path / "cmd.csv", capsys, 100, monkeypatch,
+                                  "--force")
     assert code == 1
     assert err.strip() == f"hexcal: error: {tmp_path / 'short.csv'}:1701: expected 7 values as in the header, got 6"
 

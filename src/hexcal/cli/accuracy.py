@@ -23,6 +23,7 @@ from .common import (
     check_output_file,
     console,
     err_console,
+    force_option,
     interrupt_between_chunks,
     load_model,
     model_argument,
@@ -199,7 +200,8 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
               help="Instead, a regular grid of this many points per translation axis (orientation at home, plus "
                    "+/- --rotation tilts when given).")
 @_box_options
-def accuracy_map_command(calibration, output, plot, poses, grid, seed, translation, rotation):
+@force_option
+def accuracy_map_command(calibration, output, plot, poses, grid, seed, translation, rotation, force):
     """Predicted pose uncertainty (1 sigma per axis and 95%) of a calibrated model over the workspace.
 
     CALIBRATED_DIR_OR_RESULT is the output folder of `hexcal calibrate` (or its result.json): the
@@ -213,7 +215,7 @@ def accuracy_map_command(calibration, output, plot, poses, grid, seed, translati
     result_json, model_path = resolve_result(calibration)
     inputs = [result_json, model_path] + [p for p in [result_json.parent / "measurements.csv"] if p.is_file()]
     for path in [output] + ([plot] if plot is not None else []):
-        check_output_file(path, inputs)
+        check_output_file(path, inputs, force)
     dt, dr = run.workspace_box()
     dt = dt if translation is None else translation * units.length_scale
     dr = dr if rotation is None else rotation * units.angle_scale

@@ -127,11 +127,19 @@ def prepare_output_dir(out: Path, names: list[str], force: bool) -> Path:
     return out
 
 
-def check_output_file(path: Path, inputs: list[Path]) -> None:
-    """Refuse to write an output over one of the input files."""
+def force_option(f):
+    """``--force``: allow overwriting existing output files."""
+    return click.option("--force", is_flag=True, help="Overwrite existing output files.")(f)
+
+
+def check_output_file(path: Path, inputs: list[Path], force: bool) -> None:
+    """Refuse to write an output over one of the input files (even with ``force``), or over an
+    existing file without ``force``."""
     for p in inputs:
         if p.exists() and path.exists() and path.resolve() == p.resolve():
             raise HexcalError(f"{path}: is also an input file; choose another output name")
+    if path.exists() and not force:
+        raise HexcalError(f"{path}: already exists; use --force to overwrite, or choose another output name")
 
 
 def fmt_length(value_si: float, units: Units) -> str:

@@ -29,6 +29,7 @@ from .common import (
     err_console,
     fmt_angle,
     fmt_length,
+    force_option,
     load_model,
     model_argument,
     unit_options,
@@ -200,8 +201,10 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
     is_flag=True,
     help="Accept a model without a [calibration] table (e.g. a nominal model): plain inverse kinematics.",
 )
+@force_option
 @unit_options
-def compensate_command(model_path, targets_path, output, truth_path, allow_uncalibrated, length_unit, angle_unit):
+def compensate_command(model_path, targets_path, output, truth_path, allow_uncalibrated, force, length_unit,
+                       angle_unit):
     """Leg commands that put the tool frame {D} at each target of TARGETS.csv, by the calibrated model.
 
     TARGETS.csv has columns x y z rx ry rz (pose of {D} in {W}, model units and Euler sequence;
@@ -233,7 +236,7 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
     first.require(POSE_COLUMNS, "target pose of {D} in {W}")
     seen = {}  # id -> line, for duplicates across chunks
     first_ids = ids_of(first, seen)
-    check_output_file(output, [p for p in (model_path, targets_path, truth_path) if p is not None])
+    check_output_file(output, [p for p in (model_path, targets_path, truth_path) if p is not None], force)
 
     header = ("id",) + LEG_COLUMNS + ("reachable", "correction") + tuple(f"dl{i + 1}" for i in range(6))
     header += ("check_position", "check_orientation") * (truth is not None) + ("status",)

@@ -20,7 +20,7 @@ from ..export import (
 )
 from ..io.atomic import write_text
 from ..io.units import LENGTH_UNITS
-from .common import check_output_file, console, err_console, load_model, model_argument
+from .common import check_output_file, console, err_console, force_option, load_model, model_argument
 
 
 @click.command("export")
@@ -47,7 +47,8 @@ from .common import check_output_file, console, err_console, load_model, model_a
     default=None,
     help="Machine length unit of the linuxcnc and c-header exports ('model': the model file's) [default: mm].",
 )
-def export_command(model_path, fmt, output, result_path, length_unit):
+@force_option
+def export_command(model_path, fmt, output, result_path, length_unit, force):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
 
     linuxcnc writes OUTPUT (HAL `setp genhexkins.base.N.x ...` lines) and OUTPUT with suffix .ini
@@ -65,7 +66,7 @@ def export_command(model_path, fmt, output, result_path, length_unit):
         raise click.UsageError("--result applies to the json export (linuxcnc and c-header carry no covariance)")
     unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
     inputs = [p for p in (model_path, result_path) if p is not None]
-    check_output_file(output, inputs)
+    check_output_file(output, inputs, force)
     if record is None:
         err_console.print(
             f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model",
@@ -78,7 +79,7 @@ def export_command(model_path, fmt, output, result_path, length_unit):
             raise click.BadParameter(
                 "the HAL file must not end in .ini (the INI snippet is written beside it)", param_hint="--output"
             )
-        check_output_file(ini, inputs)
+        check_output_file(ini, inputs, force)
         write_text(output, linuxcnc_hal(model, unit, ini.name))
         write_text(ini, linuxcnc_ini(model, unit))
         if frames_folded(model):

@@ -21,6 +21,7 @@ from .common import (
     console,
     data_units,
     err_console,
+    force_option,
     load_model,
     model_argument,
     unit_options,
@@ -43,8 +44,9 @@ def _within_limits(model, readings) -> np.ndarray:
 @model_argument
 @click.argument("poses_path", metavar="POSES.csv", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Leg file to write.")
+@force_option
 @unit_options
-def ik_command(model_path, poses_path, output, length_unit, angle_unit):
+def ik_command(model_path, poses_path, output, force, length_unit, angle_unit):
     """Leg readings (l1..l6) that put the tool frame {D} at each pose of POSES.csv (x y z rx ry rz in {W}).
 
     Readings are commanded lengths (joint-to-joint length minus the leg offset), exactly as the
@@ -55,7 +57,7 @@ def ik_command(model_path, poses_path, output, length_unit, angle_unit):
     read = FileProgress()
     chunks = iter_poses(poses_path, units, CHUNK, progress=read)
     first = next(chunks)
-    check_output_file(output, [model_path, poses_path])
+    check_output_file(output, [model_path, poses_path], force)
     scale = units.length_scale if mf.model.readings == "length" else 1.0
     n, n_bad, bad = 0, 0, []
     with TableWriter(output, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer:
@@ -79,8 +81,9 @@ def ik_command(model_path, poses_path, output, length_unit, angle_unit):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Pose file to write.")
 @click.option("--tol", type=click.FloatRange(min=0, min_open=True), default=1e-12, show_default=True,
               help="Leg residual tolerance, metres.")
+@force_option
 @unit_options
-def fk_command(model_path, legs_path, output, tol, length_unit, angle_unit):
+def fk_command(model_path, legs_path, output, tol, force, length_unit, angle_unit):
     """Tool poses (x y z rx ry rz of {D} in {W}) for the leg readings l1..l6 of LEGS.csv.
 
     Newton's method from the home pose; rows that do not converge are written with empty pose
@@ -91,7 +94,7 @@ def fk_command(model_path, legs_path, output, tol, length_unit, angle_unit):
     read = FileProgress()
     chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK, progress=read)
     first = next(chunks)
-    check_output_file(output, [model_path, legs_path])
+    check_output_file(output, [model_path, legs_path], force)
     n, n_bad, bad = 0, 0, []
     with TableWriter(output, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:

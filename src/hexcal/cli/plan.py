@@ -24,6 +24,7 @@ from .common import (
     data_units,
     fmt_angle,
     fmt_length,
+    force_option,
     load_model,
     model_argument,
     unit_options,
@@ -129,7 +130,7 @@ def _print(plan: Plan, units, n_existing: int) -> None:
               help="Std. dev. of measured positions, model length units [default: 10 um].")
 @click.option("--sigma-orientation", type=float, default=None,
               help="Std. dev. of measured orientations, model angle units [default: 0.01 deg].")
-@click.option("--force", is_flag=True, help="Overwrite an existing plan and plot.")
+@force_option
 @unit_options
 def plan_command(model_path, n_poses, out, translation, rotation, criterion, candidates, seed, existing_path,
                  sigma_position, sigma_orientation, force, length_unit, angle_unit):
@@ -146,9 +147,7 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     plot_path = out.with_suffix(".png")
     inputs = [model_path] + ([existing_path] if existing_path else [])
     for path in (out, plot_path):
-        check_output_file(path, inputs)
-        if path.exists() and not force:
-            raise HexcalError(f"{path}: already exists; use --force to overwrite, or choose another -o")
+        check_output_file(path, inputs, force)
     if out.suffix.lower() == ".png":
         raise click.BadParameter("the plan is a CSV file; the plot gets the .png name", param_hint="--out")
     sp = DEFAULT_SIGMA_POSITION if sigma_position is None else sigma_position * units.length_scale

@@ -9,7 +9,8 @@ from rich.table import Table
 
 from ..io.measurement_file import read_legs
 from ..report import AccuracySpec, CalibrationRun, Report, build_report, write_report
-from .common import console, unit_options
+from ..errors import HexcalError
+from .common import console, force_option, unit_options
 
 
 def spec_options(f):
@@ -60,11 +61,14 @@ def make_report(run: CalibrationRun, folder: Path, position, orientation, plan=N
               help="A measurement plan (PLAN.csv of `hexcal plan`): its predicted accuracy against the number of "
                    "poses joins that figure.")
 @spec_options
+@force_option
 @unit_options
-def report_command(folder, measurements, plan_path, spec_position, spec_orientation, length_unit, angle_unit):
+def report_command(folder, measurements, plan_path, spec_position, spec_orientation, force, length_unit, angle_unit):
     """Write DIR/report.html (self-contained, opens offline) and DIR/figures/*.png|svg for the
     calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`)."""
     run = CalibrationRun.from_folder(folder, measurements, length_unit, angle_unit)
+    if (folder / "report.html").exists() and not force:
+        raise HexcalError(f"{folder}: already holds report.html; use --force to overwrite")
     plan = None
     if plan_path is not None:
         plan = read_legs(plan_path, run.units.with_overrides(length_unit, angle_unit), run.model.readings)[0]
