@@ -78,7 +78,8 @@ def main(argv=None) -> None:
         runs = [("compensate", [])] + ([] if args.no_check else [("compensate --check", ["--check", d / "truth.toml"])])
         for name, extra in runs:
             out = d / "commands.csv"
-            wall, rss = measured(hexcal("compensate", d / "out" / "calibrated.toml", targets, "-o", out, *extra))
+            wall, rss = measured(hexcal("compensate", d / "out" / "calibrated.toml", targets, "-o", out, "--force",
+                                        *extra))
             with open(out, "rb") as f:
                 written = sum(1 for line in f if not line.startswith(b"#")) - 1
             assert written == args.rows, (written, args.rows)
