@@ -376,7 +376,10 @@ def test_ctrl_c_during_monte_carlo_leaves_no_output(model_files, tmp_path):
     model, tol = model_files
     out = tmp_path / "acc"
     proc = subprocess.Popen(
-        [sys.executable, "-c", "from hexcal.cli import main; main()", "accuracy", str(model), "--tolerances", str(tol), "--method",
+        # Python's own SIGINT handler, as in a terminal, even when this test runs as a background job
+        # (which starts with SIGINT ignored, and a child would inherit that)
+        [sys.executable, "-c", "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+         "from hexcal.cli import main; main()", "accuracy", str(model), "--tolerances", str(tol), "--method",
          "monte-carlo", "--samples", "2000000", "--poses", "100", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "COLUMNS": "120", "PYTHONUNBUFFERED": "1"},
     )

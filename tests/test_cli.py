@@ -279,6 +279,14 @@ def test_internal_error_gives_exit_3_a_hint_and_a_log(campaigns, capsys, tmp_pat
 
 
 def test_ctrl_c_is_deferred_to_the_next_chunk_and_a_second_one_stops_at_once():
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, even in a background job
+    try:
+        _deferred_ctrl_c()
+    finally:
+        signal.signal(signal.SIGINT, outer)
+
+
+def _deferred_ctrl_c():
     before = signal.getsignal(signal.SIGINT)
     done = []
     with pytest.raises(KeyboardInterrupt):

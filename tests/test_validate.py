@@ -112,6 +112,10 @@ def test_points_files_calibrate_and_validate(tmp_path, capsys):
     after = json.loads((tmp_path / "v" / "validation.json").read_text())["errors"]["after (calibrated)"]
     assert after["rms_position"] < 0.03  # mm: the fit's own data, ~ sigma
     exported_and_compensated(tmp_path / "direct" / "calibrated.toml", tmp_path, capsys)
+    code, out, err = run(["report", tmp_path / "direct"], capsys)
+    assert code == 0, err
+    page = (tmp_path / "direct" / "report.html").read_text()
+    assert "No outlier test" in page and "this one used point targets" in page and "every pose passes" not in page
     # two poses whose readings the machine cannot assemble: said, and left out of the errors
     lines = (tmp_path / "legs.csv").read_text().splitlines()
     for k in (3, 7):

@@ -163,8 +163,16 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     outliers = _outliers(run)
     png = add("residuals", figures.residuals(b["per_pose"], a["per_pose"], outliers, u))
     robust = doc.get("loss", "linear") != "linear"
-    note = (f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(outliers)))}</p>" if outliers else
-            f"<p class=\"note\">No outlier: {'the robust fit flagged none' if robust else 'every pose passes the chi-square test at the robust residual scale'}.</p>")
+    tested = robust or any(r.get("orientation") is not None for r in a["per_pose"])
+    if outliers:
+        note = f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(outliers)))}</p>"
+    elif not tested:
+        note = ('<p class="note">No outlier test: the per-pose chi-square test needs position and orientation '
+                "residuals; use a robust <code>--loss</code> to screen point-target data.</p>")
+    else:
+        why = "the robust fit flagged none" if robust else "every pose passes the chi-square test at the robust " \
+            "residual scale"
+        note = f"<p class=\"note\">No outlier: {why}.</p>"
     sections.append(("residuals", "Residuals per pose", html.figure(
         png, "residuals per pose", "Position and orientation error of each measured pose with the nominal and the "
         f"calibrated model; a cross marks an outlier (normalised residual beyond the {100 * (1 - OUTLIER_LEVEL):.1f}% "
@@ -228,8 +236,10 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
                            + (", and the first n poses of the measurement plan." if plan_curve is not None else "."),
                            "accuracy_vs_poses")
     else:
-        body = '<p class="note">Full-pose measurements were not available (pass <code>--measurements</code>), so ' \
-               'this curve could not be computed.</p>'
+        body = ('<p class="note">This curve needs the full-pose measurements of the fit, and this one used point '
+                'targets.</p>' if doc.get("measurement") == "points" else
+                '<p class="note">Full-pose measurements were not available (pass <code>--measurements</code>), so '
+                'this curve could not be computed.</p>')
     sections.append(("poses", "Accuracy against number of poses", body))
 
     # -- accuracy map -----------------------------------------------------------------------------
