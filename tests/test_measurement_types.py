@@ -4,7 +4,7 @@ encoder gains, and the point-target routes."""
 import numpy as np
 import pytest
 
-from hexcal.errors import InputFileError
+from hexcal.errors import IdentificationError, InputFileError
 from hexcal.frames import skew, twist_transform
 from hexcal.identification import Calibrator, prediction_errors
 from hexcal.kinematics import inverse_kinematics
@@ -233,3 +233,9 @@ def test_registration_fit_residuals_point_at_a_knocked_target():
     reg = register_points(knocked, SIGMA)
     assert reg.suspect() == ("8",)
     assert np.all(reg.dof == 6) and np.median(reg.chi2) < 10  # chi-square with 3 x 4 - 6 = 6 dof
+    # three targets 50 um off a line, measured with 10 um noise: not registrable, said so
+    line = np.array([[-0.05, 0.0, 0.01], [0.0, 0.00005, 0.01], [0.05, 0.0, 0.01]])
+    nominal, truth, rng = truth_state(511, targets=line)
+    flat = measure_targets(truth, readings(nominal, 10, rng), rng, sigma=SIGMA)
+    with pytest.raises(IdentificationError, match=r"pose '1': its targets are \(nearly\) collinear"):
+        register_points(flat, SIGMA)

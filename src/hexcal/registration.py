@@ -103,9 +103,14 @@ def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: n
             "at least 3 per pose (use the direct route)"
         )
     c = np.sum(M * seen[..., None], axis=1) / seen.sum(axis=1)[:, None]
+    # the rotation about a line through the targets is fixed by their spread off it: it must stand
+    # well clear of the measurement noise (or the registered pose is noise about that axis)
     spread = np.linalg.svd((M - c[:, None]) * seen[..., None], compute_uv=False)
-    for i in np.flatnonzero(spread[:, 1] < 1e-9):
-        raise IdentificationError(f"pose {data.ids[i]!r}: its targets are collinear, the pose cannot be registered")
+    for i in np.flatnonzero(spread[:, 1] < 10.0 * sigma + 1e-9):
+        raise IdentificationError(
+            f"pose {data.ids[i]!r}: its targets are (nearly) collinear: their spread off a common line, "
+            f"{spread[i, 1]:.3g} m, is within 10 times the point noise ({sigma:.3g} m), so the pose cannot be "
+            "registered (use the direct route, or place the targets off a line)")
     # initial shape: grow from the pose with the most targets
     shape = np.full((K, 3), np.nan)
     first = int(np.argmax(seen.sum(axis=1)))
