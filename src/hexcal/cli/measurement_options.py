@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from ..errors import HexcalError, IdentificationError
+from ..identification import check_points
 from ..io.measurement_file import QUATERNION_ORDERS, model_file_settings, read_measurements, read_points
 from .common import DEFAULT_SIGMA_ORIENTATION, DEFAULT_SIGMA_POSITION, data_units
 
@@ -60,7 +62,12 @@ def load_data(mf, measurements_path, points_path, quaternion_order, length_unit,
     """Pose or point measurements in SI, as the files and options say."""
     units = data_units(mf, length_unit, angle_unit)
     if points_path is not None:
-        return read_points(points_path, measurements_path, units, mf.model.readings)
+        data = read_points(points_path, measurements_path, units, mf.model.readings)
+        try:
+            check_points(data)
+        except IdentificationError as exc:
+            raise HexcalError(f"{points_path}: {exc}") from None
+        return data
     order = quaternion_order or model_file_settings(mf.raw, model_path)["quaternion"]
     return read_measurements(measurements_path, units, mf.model.readings, order)
 
