@@ -461,9 +461,12 @@ class Calibrator:
         m = len(ev.r)
         if m < needed:
             per = m / max(1, len(data))
+            dropped = (f" ({len(self.excluded_)} more were left out: forward kinematics failed for "
+                       f"{', '.join(self.excluded_[:5])}{', ...' if len(self.excluded_) > 5 else ''})"
+                       if self.excluded_ else "")
             raise IdentificationError(
                 f"{len(data)} usable poses give {m} equations, fewer than the {needed} identifiable "
-                f"parameter combinations need: measure at least {int(np.ceil(needed / per))} poses"
+                f"parameter combinations need: measure at least {int(np.ceil(needed / per))} poses{dropped}"
             )
         weights = np.ones(problem.n)
         self.residuals_before_ = problem.summary(state, ev)
