@@ -64,6 +64,7 @@ def test_corrupted_rows_are_flagged_exactly_and_the_rest_is_unaffected(files, ca
     assert all(o["standardized_residual"] > 5 for o in robust["outliers"])
     summary = out.out + out.err
     assert f"{len(corrupted)} outlier poses flagged" in summary
+    assert f"after, clean: the 9900 poses other than the {len(corrupted)} outliers" in " ".join(out.out.split())
     assert sorted(corrupted)[0] in summary
 
     calibrate(["calibrate", d / "nominal.toml", d / "clean.csv", "--out", d / "clean", *sigmas], capsys)

@@ -41,6 +41,10 @@ def test_outliers_are_flagged_and_the_fit_is_unaffected(loss):
         for cal, out in ((clean, rms_clean), (robust, rms_robust), (plain, rms_plain)):
             out.append(prediction_errors(cal.model_, test)[0].rms_position)
         flagged = {o["id"] for o in robust.outliers_}
+        # the blunders dominate the fit residuals; the other poses fit to the noise level
+        keep = ~np.isin(np.asarray(robust.ids_), list(flagged))
+        clean_fit = robust.residuals_after_.subset(keep)
+        assert clean_fit.rms_position < 1.5 * SIGMA * np.sqrt(3) < robust.residuals_after_.rms_position
         # flagged: chi-square of the pose's 6 standardized residuals beyond its 1e-3 tail
         assert all(o["standardized_residual"] > np.sqrt(chi2.isf(1e-3, 6) / 6) for o in robust.outliers_)
         hits += len(flagged & bad)

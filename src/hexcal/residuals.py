@@ -57,6 +57,11 @@ class ResidualSummary:
     orientation: np.ndarray | None
     legs: np.ndarray | None = None
 
+    def subset(self, keep: np.ndarray) -> "ResidualSummary":
+        """The summary of the poses where ``keep`` ``(N,)`` is True."""
+        pick = lambda x: None if x is None else x[keep]  # noqa: E731
+        return ResidualSummary(self.position[keep], pick(self.orientation), pick(self.legs))
+
     @property
     def rms_position(self) -> float:
         return _rms(self.position)

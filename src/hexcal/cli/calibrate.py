@@ -41,7 +41,13 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
         hist.add_row(str(h["iteration"]), *[c.replace("nan", "-") for c in cells])
     console.print(hist)
     b, a = cal.residuals_before_, cal.residuals_after_
-    console.print(residual_table("Fit residuals", (("before", b), ("after", a)), units))
+    rows = [("before", b), ("after", a)]
+    if cal.outliers_:  # least squares leaves the flagged poses' errors in "after"; show the clean ones too
+        clean = ~np.isin(np.asarray(cal.ids_), [o["id"] for o in cal.outliers_])
+        rows.append(("after, clean", a.subset(clean)))
+    console.print(residual_table("Fit residuals", rows, units))
+    if cal.outliers_:
+        console.print(f"after, clean: the {int(clean.sum())} poses other than the {len(cal.outliers_)} outliers")
     console.print(
         f"poses {cal.n_poses_}, parameters {len(cal.names_)}, rank {cal.rank_} "
         f"({len(cal.names_) - cal.rank_ - int(cal.fixed_.sum())} unidentifiable combinations fixed by the "
