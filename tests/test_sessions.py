@@ -90,3 +90,17 @@ def test_fixing_every_parameter_is_a_clear_error():
     data = measure_sessions(truth, readings(nominal, 10, rng), ["1"] * 10, rng)
     with pytest.raises(IdentificationError, match="every parameter is fixed"):
         Calibrator(fixed=("*",)).fit(nominal, data)
+
+
+def test_a_one_pose_session_gets_no_pose_advice_that_could_not_help():
+    """One pose cannot fix a session's 12 shifts, and poses drawn for no session show none of
+    them: the fit names the unseen combinations but suggests no poses (it used to list arbitrary
+    ones)."""
+    nominal, truth, rng = truth_state(642, sessions=("A", "B"))
+    q = readings(nominal, 41, rng)
+    data = measure_sessions(truth, q, ["A"] * 40 + ["B"], rng, sigma_position=SIGMA, sigma_orientation=SIGMA_O)
+    cal = Calibrator(sigma_position=SIGMA, sigma_orientation=SIGMA_O).fit(nominal, data)
+    assert cal.rank_ == 42 + 6  # the one pose gives 6 of session B's 12 shifts
+    lost = [u for u in cal.unidentifiable_ if u["description"].startswith("unobservable combination")]
+    assert lost and all(any(p.startswith("session.B.") for p in u["parameters"]) for u in lost)
+    assert cal.suggested_poses_ is None

@@ -731,7 +731,16 @@ class Calibrator:
         tool = model.world_base @ P @ model.platform_tool
         readings = inverse_kinematics(model, tool)
         w = self._weights()
-        Y = (pose_jacobian(model, self.spec_, P, readings)[:, :, free] * w[None, :, None] / scale) @ Nx  # (K, 6, d)
+        J = pose_jacobian(model, self.spec_, P, readings)[:, :, free] * w[None, :, None] / scale
+        Y = J @ Nx  # (K, 6, d)
+        # only directions some candidate pose shows can be advised (not, e.g., a partly fixed gauge
+        # motion, or the shifts of a session the new poses would not belong to); "shows" relative
+        # to the mean information the candidates give on a scaled parameter
+        lam, V = np.linalg.eigh(np.einsum("kia,kib->ab", Y, Y))
+        seen = lam > 1e-9 * np.einsum("kia,kia->", J, J) / J.shape[-1]
+        if not seen.any():
+            return None
+        Y, d = Y @ V[:, seen], int(seen.sum())
         F = 1e-9 * np.eye(d)
         chosen = []
         for _ in range(max(3, -(-d // 6) + 2)):
