@@ -41,15 +41,19 @@ def _scalar(path, key, value) -> float:
     return float(_numbers(path, key, [value], (1,))[0])
 
 
+def _table(path, value, name: str, keys) -> dict:
+    """``value`` checked to be the TOML table ``[name]`` with only the given ``keys``."""
+    if not isinstance(value, dict):
+        raise InputFileError(path, "expected a table", key=f"[{name}]")
+    unknown = [k for k in value if k not in keys]
+    if unknown:
+        raise InputFileError(path, f"unknown key (expected one of {', '.join(keys)})", key=f"[{name}].{unknown[0]}")
+    return value
+
+
 def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
     """The workspace limits of a model file (its ``[limits]`` table), in SI."""
-    raw = mf.raw.get("limits", {})
-    if not isinstance(raw, dict):
-        raise InputFileError(path, "expected a table", key="[limits]")
-    unknown = [k for k in raw if k not in LIMIT_KEYS]
-    if unknown:
-        raise InputFileError(path, f"unknown key (expected one of {', '.join(LIMIT_KEYS)})",
-                             key=f"[limits].{unknown[0]}")
+    raw = _table(path, mf.raw.get("limits", {}), "limits", LIMIT_KEYS)
     ls, angle = mf.units.length_scale, mf.units.angle_scale
     half_turn = f"{np.pi / angle:.6g} {mf.units.angle}"
 
@@ -72,13 +76,7 @@ def read_limits(mf: ModelFile, path) -> WorkspaceLimits:
             if np.any(np.linalg.norm(kw[key], axis=1) == 0):
                 raise InputFileError(path, "an axis is the zero vector", key=f"[limits].{key}")
     if "tracker" in raw:
-        tr = raw["tracker"]
-        if not isinstance(tr, dict):
-            raise InputFileError(path, "expected a table", key="[limits.tracker]")
-        bad = [k for k in tr if k not in TRACKER_KEYS]
-        if bad:
-            raise InputFileError(path, f"unknown key (expected one of {', '.join(TRACKER_KEYS)})",
-                                 key=f"[limits.tracker].{bad[0]}")
+        tr = _table(path, raw["tracker"], "limits.tracker", TRACKER_KEYS)
         if "position" not in tr:
             raise InputFileError(path, "missing (the tracker position in {W})", key="[limits.tracker].position")
         kw["tracker_position"] = _numbers(path, "[limits.tracker].position", tr["position"], (3,)) * ls
