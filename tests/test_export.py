@@ -7,27 +7,19 @@ import subprocess
 
 import numpy as np
 import pytest
+from clirun import run
 from scipy.spatial.transform import Rotation
 
 from hexcal.errors import InputFileError
-from hexcal.export import (
-    c_header,
-    calibration_table,
-    json_document,
-    linuxcnc_hal,
-    linuxcnc_ini,
-    read_calibration,
-    read_result,
-)
 from hexcal.identification import Calibrator
+from hexcal.io.controllers import c_header, json_document, linuxcnc_hal, linuxcnc_ini
 from hexcal.io.model_file import read_model, write_model
-from hexcal.io.results import result_document, write_result
+from hexcal.io.results import calibration_table, read_calibration, read_result, result_document, write_result
 from hexcal.io.units import Units
 from hexcal.kinematics import inverse_kinematics, joint_lengths, platform_pose
 from hexcal.model import Hexapod, docking_simulator
 from hexcal.parameters import ParameterSpec
 from hexcal.simulation import random_errors, simulate_campaign, workspace_poses
-from clirun import run
 
 UNITS = Units("mm", "deg", "xyz")
 

@@ -8,10 +8,9 @@ import click
 import numpy as np
 from rich.table import Table
 
-from ..export import calibration_table
 from ..identification import Calibrator
 from ..io.model_file import write_model
-from ..io.results import cross_validation_document, result_document, write_result
+from ..io.results import calibration_table, cross_validation_document, result_document, write_result
 from ..validation import cross_validate
 from .common import (
     console,

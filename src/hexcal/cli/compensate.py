@@ -17,8 +17,8 @@ from rich.table import Table
 
 from ..compensation import compensate, nominal_from_correction, round_trip
 from ..errors import HexcalError
-from ..export import read_calibration
 from ..io.measurement_file import ids_of
+from ..io.results import read_calibration
 from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
 from .common import (

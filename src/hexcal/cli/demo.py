@@ -9,11 +9,10 @@ import numpy as np
 from rich.table import Table
 
 from ..compensation import compensation_trial
-from ..export import calibration_table
 from ..identification import Calibrator, prediction_errors
 from ..io.measurement_file import write_measurements
 from ..io.model_file import write_model
-from ..io.results import result_document, write_result
+from ..io.results import calibration_table, result_document, write_result
 from ..io.units import Units
 from ..kinematics import inverse_kinematics
 from ..paper import paper_readings, paper_truth

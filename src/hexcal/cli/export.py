@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from ..export import (
+from ..io.atomic import write_text
+from ..io.controllers import (
     C_HEADER_CONVENTION,
     GENHEXKINS_CONVENTION,
     c_header,
@@ -15,10 +16,8 @@ from ..export import (
     json_document,
     linuxcnc_hal,
     linuxcnc_ini,
-    read_calibration,
-    read_result,
 )
-from ..io.atomic import write_text
+from ..io.results import read_calibration, read_result
 from ..io.units import LENGTH_UNITS
 from .common import check_output_file, console, err_console, force_option, load_model, model_argument
 

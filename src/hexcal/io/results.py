@@ -21,14 +21,42 @@ fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` a
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputFileError
 from ..identification import Calibrator, ResidualSummary
+from ..model import Hexapod
+from ..parameters import ParameterSpec
 from .atomic import write_text
+from .model_file import ModelFile
 from .units import Units
 
-__all__ = ["result_document", "write_result", "parameter_unit_scales", "summary_document", "cross_validation_document"]
+__all__ = [
+    "result_document",
+    "write_result",
+    "parameter_unit_scales",
+    "summary_document",
+    "cross_validation_document",
+    "CalibrationRecord",
+    "calibration_table",
+    "read_calibration",
+    "ResultParameters",
+    "read_result",
+    "hexcal_version",
+]
+
+
+def hexcal_version() -> str:
+    """The installed hexcal version, or ``"unknown"`` when running from a source tree."""
+    try:
+        return version("hexcal")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def parameter_unit_scales(kinds, units: Units) -> np.ndarray:
@@ -159,3 +187,164 @@ def _measurement_entries(cal: Calibrator, units: Units) -> dict:
 def write_result(path, document: dict) -> None:
     """Write ``result.json`` atomically (sorted keys are not used: the order above is the order)."""
     write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
+
+
+# -- calibration record ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """The ``[calibration]`` table of a calibrated model file, in SI.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Parameter names (the :class:`~hexcal.parameters.ParameterSpec` order).
+    correction : ndarray, shape (P,)
+        The identified correction y (calibrated minus nominal), SI.
+    spec : ParameterSpec
+    info : dict
+        The other keys (tool, measurements, n_poses, rank, ...), as written.
+    """
+
+    names: tuple
+    correction: np.ndarray
+    spec: ParameterSpec
+    info: dict
+
+
+def calibration_table(cal: Calibrator, units: Units, measurements: str) -> dict:
+    """The ``[calibration]`` TOML table of a fitted calibrator, in model-file ``units``."""
+    scale = parameter_unit_scales(cal.spec_.units, units)
+    after = cal.residuals_after_
+    return {
+        "tool": f"hexcal {hexcal_version()}",
+        "measurements": str(measurements),
+        "n_poses": int(cal.n_poses_),
+        "rank": int(cal.rank_),
+        "method": cal.method,
+        "gauge": cal.gauge,
+        "converged": bool(cal.converged_),
+        "rms_position": float(after.rms_position / units.length_scale),
+        "rms_orientation": float(after.rms_orientation / units.angle_scale),
+        "parameters": list(cal.names_),
+        "correction": [float(v) for v in cal.correction_ / scale],
+    }
+
+
+def _model_entries(names, model: Hexapod, path, key: str) -> tuple[ParameterSpec, np.ndarray]:
+    """The model's parameters among a calibration's ``names`` (which may add session and target
+    parameters): their spec, and their positions in ``names``."""
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise InputFileError(path, "expected a list of parameter names", key=key)
+    spec = ParameterSpec.for_model(model, gains=any(n.endswith(".gain") for n in names))
+    where = {n: k for k, n in enumerate(names)}
+    missing = [n for n in spec.names if n not in where]
+    if missing:
+        raise InputFileError(path, f"lacks {missing[0]}: expected the {spec.size} parameters of this model "
+                                   f"({spec.names[0]}, {spec.names[1]}, ...)", key=key)
+    return spec, np.array([where[n] for n in spec.names])
+
+
+def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
+    """The calibration record of a model file, or None when it has no ``[calibration]`` table.
+    Session and target parameters of the fit, if any, are left out: the record is the model's."""
+    table = mf.raw.get("calibration")
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise InputFileError(path, "expected a table", key="[calibration]")
+    names, values = table.get("parameters"), table.get("correction")
+    spec, index = _model_entries(names, mf.model, path, "[calibration].parameters")
+    if (
+        not isinstance(values, list)
+        or len(values) != len(names)
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
+    ):
+        raise InputFileError(path, f"expected {len(names)} finite numbers, one per parameter",
+                             key="[calibration].correction")
+    y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
+    info = {k: v for k, v in table.items() if k not in ("parameters", "correction")}
+    return CalibrationRecord(spec.names, y, spec, info)
+
+
+# -- result.json ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ResultParameters:
+    """The parameter vector and covariance of a ``result.json``, converted to SI.
+
+    ``nominal``, ``estimate``, ``std`` ``(P,)``; ``identifiable``, ``fixed`` bool ``(P,)``;
+    ``covariance`` ``(P, P)`` of the corrections; ``kinds`` as :attr:`ParameterSpec.units`.
+    """
+
+    names: tuple
+    kinds: tuple
+    nominal: np.ndarray
+    estimate: np.ndarray
+    std: np.ndarray
+    identifiable: np.ndarray
+    fixed: np.ndarray
+    covariance: np.ndarray
+    document: dict
+
+
+def read_result(path, model: Hexapod) -> ResultParameters:
+    """Read ``result.json`` of the calibration that produced ``model``; checks that it belongs to it
+    (its estimated joints and offsets must be the model's)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputFileError(path, "no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputFileError(path, f"not valid JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise InputFileError(path, "expected a JSON object (hexcal's result.json)")
+    for key in ("parameters", "covariance", "units"):
+        if key not in doc:
+            raise InputFileError(path, "missing (is this hexcal's result.json?)", key=key)
+    try:
+        units = Units(**doc["units"])
+    except (TypeError, ValueError) as exc:
+        raise InputFileError(path, str(exc), key="units") from None
+    params = doc["parameters"]
+    if not isinstance(params, list) or not all(isinstance(p, dict) for p in params):
+        raise InputFileError(path, "expected a list of parameter objects", key="parameters")
+    all_names = [p.get("name") for p in params]
+    spec, index = _model_entries(all_names, model, path, "parameters")
+    params = [params[k] for k in index]  # the model's (a fit may add session and target parameters)
+    names = spec.names
+    scale = parameter_unit_scales(spec.units, units)
+
+    def column(key, allow_null=False):
+        out = np.empty(spec.size)
+        for k, p in enumerate(params):
+            v = p.get(key)
+            if v is None and allow_null:
+                out[k] = np.nan
+            elif isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InputFileError(path, f"parameter {names[k]}: {key} is {v!r}, not a number", key="parameters")
+            else:
+                out[k] = v
+        return out * scale
+
+    nominal, estimate, std = column("nominal"), column("estimate"), column("std", allow_null=True)
+    flags = {k: np.array([bool(p.get(k)) for p in params]) for k in ("identifiable", "fixed")}
+    try:
+        cov = np.array(doc["covariance"], dtype=float) if isinstance(doc["covariance"], list) else None
+    except (TypeError, ValueError):
+        cov = None
+    if cov is None or cov.shape != (len(all_names), len(all_names)):
+        raise InputFileError(path, f"expected a {len(all_names)} x {len(all_names)} matrix of numbers",
+                             key="covariance")
+    cov = cov[np.ix_(index, index)] * np.outer(scale, scale)
+    # joints and offsets are absolute values: they must be the model's
+    own = spec.reference_values(model)
+    sl = spec.slices()["legs"]
+    bad = np.flatnonzero(~np.isclose(estimate[sl], own[sl], rtol=1e-9, atol=1e-12))
+    if bad.size:
+        k = sl.start + bad[0]
+        raise InputFileError(
+            path,
+            f"does not belong to this model: {names[k]} is {estimate[k]:.9g} m in it and {own[k]:.9g} m in the model",
+            key="parameters",
+        )
+    return ResultParameters(names, spec.units, nominal, estimate, std, flags["identifiable"], flags["fixed"], cov, doc)

@@ -15,32 +15,22 @@ Formats (every writer returns text; the CLI writes it atomically):
 * **C header** (:func:`c_header`): ``static const double`` arrays of the folded joints, leg offsets,
   gains and stroke limits, and a reference inverse-kinematics function of ``T_D^W``.
 
-The *calibration record* is the ``[calibration]`` table that ``hexcal calibrate`` adds to
-``calibrated.toml`` (:func:`calibration_table`, :func:`read_calibration`): who fitted the model on
-what, and the correction vector y against the nominal model, so that a calibrated model can be told
-from a nominal one and the nominal commands can be recovered.
+The calibration record and ``result.json``, which the JSON export reads, are in
+:mod:`hexcal.io.results`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import re
-from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
-from pathlib import Path
 
 import numpy as np
 
-from .compensation import nominal_from_correction
-from .errors import InputFileError
-from .frames import invert
-from .identification import Calibrator
-from .io.model_file import ModelFile
-from .io.results import parameter_unit_scales
-from .io.units import LENGTH_UNITS, Units
-from .model import Hexapod
-from .parameters import ParameterSpec
+from ..compensation import nominal_from_correction
+from ..frames import invert
+from ..model import Hexapod
+from .results import CalibrationRecord, ResultParameters, hexcal_version
+from .units import LENGTH_UNITS
 
 __all__ = [
     "folded_joints",
@@ -49,11 +39,6 @@ __all__ = [
     "linuxcnc_ini",
     "c_header",
     "json_document",
-    "CalibrationRecord",
-    "calibration_table",
-    "read_calibration",
-    "ResultParameters",
-    "read_result",
     "GENHEXKINS_CONVENTION",
 ]
 
@@ -65,13 +50,6 @@ C_HEADER_CONVENTION = (
     "machine world = {{W}}, machine platform frame = {{D}} (T_B^W and T_D^A folded into the joints): "
     "hexcal_inverse_kinematics takes T_D^W as a row-major 4x4 matrix in {unit}"
 )
-
-
-def _hexcal_version() -> str:
-    try:
-        return version("hexcal")
-    except PackageNotFoundError:  # running from a source tree
-        return "unknown"
 
 
 def _num(x: float) -> str:
@@ -116,7 +94,7 @@ def linuxcnc_hal(model: Hexapod, unit: str = "mm", ini_name: str | None = None) 
     scale = _length_scale(unit)
     base, plat = folded_joints(model)
     lines = [
-        f"# genhexkins geometry of the hexapod model {model.name!r}, written by hexcal {_hexcal_version()}.",
+        f"# genhexkins geometry of the hexapod model {model.name!r}, written by hexcal {hexcal_version()}.",
         f"# Machine units: {unit}. Convention: {GENHEXKINS_CONVENTION.format(unit=unit)}.",
         "# base.N = T_B^W b_(N+1) (base joint in the world {W});",
         "# platform.N = (T_D^A)^-1 a_(N+1) (platform joint in the tool frame {D}).",
@@ -147,7 +125,7 @@ def linuxcnc_ini(model: Hexapod, unit: str = "mm") -> str:
     scale = _length_scale(unit)
     gains = _gains(model, scale)
     lines = [
-        f"# LinuxCNC joint settings of the hexapod model {model.name!r}, written by hexcal {_hexcal_version()}.",
+        f"# LinuxCNC joint settings of the hexapod model {model.name!r}, written by hexcal {hexcal_version()}.",
         f"# Machine units: {unit}. Merge each value into the existing [JOINT_N] section of your machine's INI",
         "# file (keep its other keys); joint N is leg N+1.",
         "# A leg reading l (as in hexcal's measurement files) gives the strut length L = "
@@ -204,7 +182,7 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
     guard = "HEXCAL_" + re.sub(r"[^A-Za-z0-9]", "_", model.name).upper() + "_H"
     reading = _reading_text(model, unit)
     parts = [
-        f"/* Calibrated hexapod model {model.name!r}, written by hexcal {_hexcal_version()}.".replace("*/", "* /"),
+        f"/* Calibrated hexapod model {model.name!r}, written by hexcal {hexcal_version()}.".replace("*/", "* /"),
         f" * Lengths in {unit}. Convention: {C_HEADER_CONVENTION.format(unit=unit)}.",
         " * Leg i (0-based) joins hexcal_base_joints[i] (in the world {W}) to hexcal_platform_joints[i] (in the",
         " * tool frame {D}). For T_D^W = [R, t]: L_i = |R p_i + t - b_i| (joint-to-joint length) and the leg",
@@ -248,167 +226,6 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
         "",
     ]
     return "\n".join(parts)
-
-
-# -- calibration record ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class CalibrationRecord:
-    """The ``[calibration]`` table of a calibrated model file, in SI.
-
-    Attributes
-    ----------
-    names : tuple of str
-        Parameter names (the :class:`~hexcal.parameters.ParameterSpec` order).
-    correction : ndarray, shape (P,)
-        The identified correction y (calibrated minus nominal), SI.
-    spec : ParameterSpec
-    info : dict
-        The other keys (tool, measurements, n_poses, rank, ...), as written.
-    """
-
-    names: tuple
-    correction: np.ndarray
-    spec: ParameterSpec
-    info: dict
-
-
-def calibration_table(cal: Calibrator, units: Units, measurements: str) -> dict:
-    """The ``[calibration]`` TOML table of a fitted calibrator, in model-file ``units``."""
-    scale = parameter_unit_scales(cal.spec_.units, units)
-    after = cal.residuals_after_
-    return {
-        "tool": f"hexcal {_hexcal_version()}",
-        "measurements": str(measurements),
-        "n_poses": int(cal.n_poses_),
-        "rank": int(cal.rank_),
-        "method": cal.method,
-        "gauge": cal.gauge,
-        "converged": bool(cal.converged_),
-        "rms_position": float(after.rms_position / units.length_scale),
-        "rms_orientation": float(after.rms_orientation / units.angle_scale),
-        "parameters": list(cal.names_),
-        "correction": [float(v) for v in cal.correction_ / scale],
-    }
-
-
-def _model_entries(names, model: Hexapod, path, key: str) -> tuple[ParameterSpec, np.ndarray]:
-    """The model's parameters among a calibration's ``names`` (which may add session and target
-    parameters): their spec, and their positions in ``names``."""
-    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
-        raise InputFileError(path, "expected a list of parameter names", key=key)
-    spec = ParameterSpec.for_model(model, gains=any(n.endswith(".gain") for n in names))
-    where = {n: k for k, n in enumerate(names)}
-    missing = [n for n in spec.names if n not in where]
-    if missing:
-        raise InputFileError(path, f"lacks {missing[0]}: expected the {spec.size} parameters of this model "
-                                   f"({spec.names[0]}, {spec.names[1]}, ...)", key=key)
-    return spec, np.array([where[n] for n in spec.names])
-
-
-def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
-    """The calibration record of a model file, or None when it has no ``[calibration]`` table.
-    Session and target parameters of the fit, if any, are left out: the record is the model's."""
-    table = mf.raw.get("calibration")
-    if table is None:
-        return None
-    if not isinstance(table, dict):
-        raise InputFileError(path, "expected a table", key="[calibration]")
-    names, values = table.get("parameters"), table.get("correction")
-    spec, index = _model_entries(names, mf.model, path, "[calibration].parameters")
-    if (
-        not isinstance(values, list)
-        or len(values) != len(names)
-        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
-    ):
-        raise InputFileError(path, f"expected {len(names)} finite numbers, one per parameter",
-                             key="[calibration].correction")
-    y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
-    info = {k: v for k, v in table.items() if k not in ("parameters", "correction")}
-    return CalibrationRecord(spec.names, y, spec, info)
-
-
-# -- result.json ----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ResultParameters:
-    """The parameter vector and covariance of a ``result.json``, converted to SI.
-
-    ``nominal``, ``estimate``, ``std`` ``(P,)``; ``identifiable``, ``fixed`` bool ``(P,)``;
-    ``covariance`` ``(P, P)`` of the corrections; ``kinds`` as :attr:`ParameterSpec.units`.
-    """
-
-    names: tuple
-    kinds: tuple
-    nominal: np.ndarray
-    estimate: np.ndarray
-    std: np.ndarray
-    identifiable: np.ndarray
-    fixed: np.ndarray
-    covariance: np.ndarray
-    document: dict
-
-
-def read_result(path, model: Hexapod) -> ResultParameters:
-    """Read ``result.json`` of the calibration that produced ``model``; checks that it belongs to it
-    (its estimated joints and offsets must be the model's)."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(path, "no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputFileError(path, f"not valid JSON: {exc}") from None
-    if not isinstance(doc, dict):
-        raise InputFileError(path, "expected a JSON object (hexcal's result.json)")
-    for key in ("parameters", "covariance", "units"):
-        if key not in doc:
-            raise InputFileError(path, "missing (is this hexcal's result.json?)", key=key)
-    try:
-        units = Units(**doc["units"])
-    except (TypeError, ValueError) as exc:
-        raise InputFileError(path, str(exc), key="units") from None
-    params = doc["parameters"]
-    if not isinstance(params, list) or not all(isinstance(p, dict) for p in params):
-        raise InputFileError(path, "expected a list of parameter objects", key="parameters")
-    all_names = [p.get("name") for p in params]
-    spec, index = _model_entries(all_names, model, path, "parameters")
-    params = [params[k] for k in index]  # the model's (a fit may add session and target parameters)
-    names = spec.names
-    scale = parameter_unit_scales(spec.units, units)
-
-    def column(key, allow_null=False):
-        out = np.empty(spec.size)
-        for k, p in enumerate(params):
-            v = p.get(key)
-            if v is None and allow_null:
-                out[k] = np.nan
-            elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise InputFileError(path, f"parameter {names[k]}: {key} is {v!r}, not a number", key="parameters")
-            else:
-                out[k] = v
-        return out * scale
-
-    nominal, estimate, std = column("nominal"), column("estimate"), column("std", allow_null=True)
-    flags = {k: np.array([bool(p.get(k)) for p in params]) for k in ("identifiable", "fixed")}
-    try:
-        cov = np.array(doc["covariance"], dtype=float) if isinstance(doc["covariance"], list) else None
-    except (TypeError, ValueError):
-        cov = None
-    if cov is None or cov.shape != (len(all_names), len(all_names)):
-        raise InputFileError(path, f"expected a {len(all_names)} x {len(all_names)} matrix of numbers",
-                             key="covariance")
-    cov = cov[np.ix_(index, index)] * np.outer(scale, scale)
-    # joints and offsets are absolute values: they must be the model's
-    own = spec.reference_values(model)
-    sl = spec.slices()["legs"]
-    bad = np.flatnonzero(~np.isclose(estimate[sl], own[sl], rtol=1e-9, atol=1e-12))
-    if bad.size:
-        k = sl.start + bad[0]
-        raise InputFileError(
-            path,
-            f"does not belong to this model: {names[k]} is {estimate[k]:.9g} m in it and {own[k]:.9g} m in the model",
-            key="parameters",
-        )
-    return ResultParameters(names, spec.units, nominal, estimate, std, flags["identifiable"], flags["fixed"], cov, doc)
 
 
 # -- JSON -----------------------------------------------------------------------------------------
@@ -462,7 +279,7 @@ def json_document(
     doc = {
         "format": "hexcal-calibrated-model",
         "format_version": 1,
-        "written_by": f"hexcal {_hexcal_version()}",
+        "written_by": f"hexcal {hexcal_version()}",
         "name": model.name,
         "units": {
             "length": "m",
