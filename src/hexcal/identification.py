@@ -45,12 +45,12 @@ from __future__ import annotations
 import fnmatch
 
 import numpy as np
-import scipy.linalg
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from .errors import IdentificationError, KinematicsError
 from .frames import adjoint_inverse, invert, make_transform, position_orientation_errors, skew
+from .information import RANK_RTOL, rank_split, sigma_weights
 from .jacobian import pose_jacobian
 from .kinematics import blas_single_threaded, forward_kinematics, inverse_kinematics
 from .measurements import PointMeasurements, PoseMeasurements, session_labels
@@ -284,7 +284,7 @@ class Calibrator:
         sigma_orientation: float = np.radians(0.01),
         max_iter: int = 50,
         tol: float = 1e-10,
-        rank_tol: float = 1e-6,
+        rank_tol: float = RANK_RTOL,
         gauge: str = "nominal",
         fixed=(),
         gains: bool | None = None,
@@ -342,7 +342,7 @@ class Calibrator:
 
     # -- linear algebra ---------------------------------------------------------------------
     def _weights(self) -> np.ndarray:
-        return 1.0 / np.repeat([self.sigma_position, self.sigma_orientation], 3)
+        return sigma_weights(self.sigma_position, self.sigma_orientation)
 
     def _normal_equations(self, problem, state, ev, free, scale, weights):
         """``A = Js^T Js`` and ``g = Js^T r`` of the whitened, column-scaled Jacobian ``Js`` of the
@@ -367,11 +367,7 @@ class Calibrator:
         return A, g
 
     def _rank_split(self, A):
-        lam, V = scipy.linalg.eigh(A, driver="evr")  # LAPACK MRRR: far faster than numpy's on small multi-threaded problems
-        lam, V = lam[::-1], V[:, ::-1]
-        s = np.sqrt(np.clip(lam, 0.0, None))
-        rank = int(np.sum(s > self.rank_tol * s[0])) if s[0] > 0 else 0
-        return s, V, rank
+        return rank_split(A, self.rank_tol)
 
     @staticmethod
     def _cost(problem, ev, weights) -> float:
