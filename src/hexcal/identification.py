@@ -58,6 +58,7 @@ from .model import Hexapod
 from .parameters import CalibrationState, ParameterSpec
 from .residuals import LegResiduals, PointResiduals, PoseResiduals, ResidualSummary, session_index, tool_jacobian
 from .simulation import workspace_poses
+from .target_frame import express_in_cad_frame
 
 __all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "check_points", "CHUNK"]
 
@@ -209,8 +210,13 @@ class Calibrator:
     targets_route : {"direct", "registration"}
         How point targets are used (see the module docstring); default ``"direct"``.
     targets : dict or None
-        Approximate target positions in {D} (name -> (3,), m) to start from; default: estimated
-        from the nominal model.
+        Approximate target positions in {D} (name -> (3,), m, e.g. from the CAD model) to start the
+        direct route from; default: estimated from the nominal model. With ``targets_frame="cad"``
+        they are the CAD positions the result is aligned to.
+    targets_frame : {"gauge", "cad"}
+        Point targets: report the targets and ``T_D^A`` in the {D} the platform gauge leaves
+        (default), or in the frame where the calibrated targets best fit ``targets``
+        (:mod:`hexcal.target_frame`; three or more targets).
     per_session : sequence of {"world_base", "offsets"}
         Nuisance parameters re-estimated per session (default both); ignored with one session.
     loss : {"linear", "huber", "cauchy"}
@@ -227,7 +233,10 @@ class Calibrator:
     state_ : CalibrationState
         The model plus target positions and per-session shifts.
     targets_ : ndarray, shape (K, 3)
-        Target positions in {D}, m (K = 0 without point targets).
+        Target positions in {D}, m (K = 0 without point targets); with the registration route, the
+        registered constellation (``state_`` carries it too, so the model predicts the points).
+    target_names_ : tuple of str, length K
+        The targets' names, in the order of ``targets_``.
     spec_ : ParameterSpec
     names_ : tuple of str, length P
     nominal_values_, estimate_values_ : ndarray, shape (P,)
@@ -272,6 +281,8 @@ class Calibrator:
         Robust scale of the whitened residuals (near 1 when the sigmas are right).
     registration_ : Registration or None
         Per-pose rigid-registration fits, with ``targets_route="registration"``.
+    target_frame_ : TargetFrame or None
+        The alignment to the CAD positions, with ``targets_frame="cad"``.
     variance_factor_ : float
         ``chi^2 / (m - rank)`` at the solution: near 1 when the sigmas are right.
     """
@@ -294,6 +305,7 @@ class Calibrator:
         sigma_leg: float = 0.0,
         targets_route: str = "direct",
         targets: dict | None = None,
+        targets_frame: str = "gauge",
         per_session=("world_base", "offsets"),
         loss: str = "linear",
         outlier_level: float = 1e-3,
@@ -314,6 +326,7 @@ class Calibrator:
         self.sigma_leg = sigma_leg
         self.targets_route = targets_route
         self.targets = targets
+        self.targets_frame = targets_frame
         self.per_session = tuple(per_session)
         self.loss = loss
         self.outlier_level = outlier_level
@@ -322,7 +335,8 @@ class Calibrator:
     # -- validation -------------------------------------------------------------------------
     def _check_settings(self):
         choices = {"method": ("lm", "paper"), "gauge": ("nominal", "none"), "formulation": ("forward", "implicit"),
-                   "targets_route": ("direct", "registration"), "loss": ("linear", "huber", "cauchy")}
+                   "targets_route": ("direct", "registration"), "loss": ("linear", "huber", "cauchy"),
+                   "targets_frame": ("gauge", "cad")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise IdentificationError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {getattr(self, name)!r}")
@@ -339,6 +353,8 @@ class Calibrator:
             raise IdentificationError(f"sigma_leg must be zero or positive, got {self.sigma_leg!r}")
         if not 0 < self.outlier_level < 0.5:
             raise IdentificationError(f"outlier_level must be in (0, 0.5), got {self.outlier_level!r}")
+        if self.targets_frame == "cad" and self.targets is None:
+            raise IdentificationError("targets_frame 'cad' needs the CAD positions of the targets (targets=)")
 
     # -- linear algebra ---------------------------------------------------------------------
     def _weights(self) -> np.ndarray:
@@ -509,6 +525,16 @@ class Calibrator:
         self.weights_ = weights
         self.n_iter_, self.converged_, self.history_ = self._it, self._converged, history
         self._finish(nominal_state, state, ev, problem, free, scale, weights)
+        reg = self.registration_
+        self.target_names_ = reg.names if reg is not None else (data.targets if points else ())
+        if reg is not None:  # the constellation is the frame {D} of the registered poses
+            self.targets_ = reg.targets
+            self.state_ = self.state_.replace(targets=reg.targets)
+        self.target_frame_ = None
+        if self.targets_frame == "cad":
+            if not len(self.targets_):
+                raise IdentificationError("targets_frame 'cad' needs point-target data")
+            self.target_frame_ = express_in_cad_frame(self, self.targets)
         return self
 
     def _solve(self, problem, state, ev, free, scale, weights, history):

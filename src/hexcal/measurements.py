@@ -106,7 +106,7 @@ class PointMeasurements:
     points : ndarray, shape (M, 3)
         Measured target positions in {W}, m.
     targets : tuple of str, length K
-        Target names; their positions in {D} become the parameters ``target{name}.x|y|z``.
+        Target names; their positions in {D} become the parameters ``target.{name}.x|y|z``.
     sessions : tuple of str, length N
         Session label of each pose (default all ``"1"``).
 

@@ -11,7 +11,8 @@ layout follows the paper's order ``y = [d_b delta_b | e_g | d_d delta_d]``:
 Optional blocks are appended after the core, in this order:
 
 * ``leg{i}.gain``: encoder gains, additive;
-* ``target{k}.x|y|z``: positions of point targets in {D}, additive (point-target calibration);
+* ``target.{k}.x|y|z``: positions of point targets in {D}, additive (point-target calibration;
+  ``k`` is the target's name, as in ``target.t1.x``);
 * ``session.{s}.world_shift.x ... .rz``: per-session change of ``T_B^W`` (a moved tracker), a
   twist in {W}'s axes applied on the left, ``T_B^W(s) = [Rot(rx, ry, rz), (x, y, z)] . T_B^W``;
 * ``session.{s}.leg{i}.offset_shift``: per-session change of the leg offsets (a re-homing).
@@ -156,14 +157,14 @@ class _GainBlock:
 
 
 class _TargetBlock:
-    """Point-target positions ``target{k}.x|y|z`` in {D}, additive (acts on the state)."""
+    """Point-target positions ``target.{k}.x|y|z`` in {D}, additive (acts on the state)."""
 
     key = "targets"
     state = True
 
     def __init__(self, labels):
         self.labels = tuple(labels)
-        self.names = tuple(f"target{k}.{c}" for k in self.labels for c in "xyz")
+        self.names = tuple(f"target.{k}.{c}" for k in self.labels for c in "xyz")
         self.units = ("length",) * len(self.names)
 
     def apply(self, state, y):

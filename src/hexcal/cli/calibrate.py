@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import textwrap
+
 import click
 import numpy as np
 from rich.table import Table
 
 from ..identification import Calibrator
 from ..io.model_file import write_model
-from ..io.results import calibration_table, cross_validation_document, result_document, write_result
+from ..io.results import (calibration_table, cross_validation_document, result_document, targets_frame_note,
+                          write_result)
 from ..validation import cross_validate
 from .common import (
     console,
@@ -22,7 +25,7 @@ from .common import (
     prepare_output_dir,
     unit_options,
 )
-from .measurement_options import calibrator_settings, load_data, measurement_options
+from .measurement_options import calibrator_settings, given_targets, load_data, measurement_options
 
 
 def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
@@ -59,6 +62,12 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
     if len(cal.sessions_) > 1:
         console.print(f"sessions: {cal.sessions_[0]} (reference), {', '.join(cal.sessions_[1:])}; per-session "
                       f"parameters: {', '.join(cal.per_session)}")
+    if len(cal.targets_):
+        tf = cal.target_frame_
+        console.print("targets: in the CAD-aligned {D} (layout departs from the CAD positions by "
+                      f"{fmt_length(tf.rms, units)} RMS)" if tf is not None else
+                      "targets: in the {D} fixed by the gauge, which may sit a rigid motion away from CAD positions "
+                      "(--targets-frame cad aligns them)", markup=False)
     if cal.registration_ is not None and cal.registration_.suspect():
         bad = cal.registration_.suspect()
         err_console.print(f"warning: {len(bad)} poses fit the target constellation badly (registration chi-square "
@@ -81,13 +90,17 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
         err_console.print(t)
 
 
-def targets_table(cal: Calibrator, units) -> dict:
+def targets_table(cal: Calibrator, units) -> tuple[dict, dict]:
     """``{"targets": {name: [x, y, z]}}`` (target positions in {D}, model units) for calibrated.toml
-    when point targets were fitted directly; ``{}`` otherwise."""
+    when point targets were used, and the comment that says which {D}; ``({}, {})`` otherwise."""
     if not len(cal.targets_):
-        return {}
-    names = [n[len("target"):-2] for n in cal.names_[cal.spec_.slices()["targets"]][::3]]
-    return {"targets": {k: [float(v / units.length_scale) for v in p] for k, p in zip(names, cal.targets_)}}
+        return {}, {}
+    if cal.target_frame_ is not None:
+        note = targets_frame_note("cad", fmt_length(cal.target_frame_.rms, units))
+    else:
+        note = targets_frame_note("gauge")
+    table = {k: [float(v / units.length_scale) for v in p] for k, p in zip(cal.target_names_, cal.targets_)}
+    return {"targets": table}, {"targets": "\n".join(textwrap.wrap(note, 96))}
 
 
 def residual_table(title: str, rows, units) -> Table:
@@ -136,13 +149,19 @@ def print_cross_validation(cv, units) -> None:
 @click.option("--gauge", type=click.Choice(["nominal", "none"]), default="nominal", show_default=True,
               help="How the 12 unobservable rigid motions are fixed.")
 @click.option("--max-iter", type=click.IntRange(1, 10000), default=50, show_default=True)
+@click.option("--targets", "targets_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Point targets: approximate (e.g. CAD) target positions in {D}, a file target,x,y,z; they start "
+                   "the fit [default: the model file's [targets], else estimated from the data].")
+@click.option("--targets-frame", type=click.Choice(["gauge", "cad"]), default="gauge", show_default=True,
+              help="Point targets: write the targets in the {D} the gauge leaves, or in the frame where they best "
+                   "fit the given CAD positions (--targets or [targets]; moves [frames].platform_tool with them).")
 @click.option("--force", is_flag=True, help="Overwrite existing outputs in --out.")
 @click.option("--report", "report", is_flag=True, help="Also write OUT/report.html and OUT/figures/ (see `hexcal report`).")
 @unit_options
 def calibrate_command(model_path, measurements_path, out, method, sigma_position, sigma_orientation, fixed, gauge,
                       max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
                       formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
-                      loss="linear", cv=None, outlier_level=1e-3):
+                      loss="linear", cv=None, outlier_level=1e-3, targets_path=None, targets_frame="gauge"):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
     r11..r33; optional id and session), or on point targets with --points.
 
@@ -155,6 +174,14 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     prepare_output_dir(out, ["calibrated.toml", "result.json"] + (["report.html"] if report else []), force)
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
                                    targets_route, per_session, loss, model_path, outlier_level)
+    given, source = given_targets(mf, model_path, targets_path, data, points_path, length_unit)
+    if targets_frame == "cad" and given is None:
+        raise click.BadParameter("needs point-target data and the CAD positions of the targets: a [targets] table "
+                                 "in MODEL.toml or --targets FILE", param_hint="--targets-frame")
+    settings.update(targets=given, targets_frame=targets_frame)
+    if given is not None and targets_route == "registration" and targets_frame == "gauge":
+        err_console.print(f"note: the registration route estimates the target layout from the data; the positions in "
+                          f"{source} are used only with --targets-frame cad", markup=False, soft_wrap=True)
     cal = Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
     with console.status("calibrating..."):
         cal.fit(mf.model, data)
@@ -165,8 +192,9 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                                        mf.model, data, cv)
         document["cross_validation"] = cross_validation_document(cv_result, units)
     # both files at the end, so that a failed cross-validation leaves no partial output
+    targets, comments = targets_table(cal, units)
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
-                extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets_table(cal, units)})
+                extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets}, comments=comments)
     write_result(out / "result.json", document)
     print_summary(cal, units)
     if cv:

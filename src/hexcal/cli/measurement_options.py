@@ -8,7 +8,10 @@ import click
 
 from ..errors import HexcalError, IdentificationError
 from ..identification import check_points
-from ..io.measurement_file import QUATERNION_ORDERS, model_file_settings, read_measurements, read_points
+from ..io.measurement_file import (QUATERNION_ORDERS, model_file_settings, read_measurements, read_points,
+                                   read_target_positions)
+from ..io.model_file import read_targets
+from ..measurements import PointMeasurements
 from .common import DEFAULT_SIGMA_ORIENTATION, DEFAULT_SIGMA_POSITION, data_units
 
 
@@ -88,3 +91,29 @@ def calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigm
     return {"sigma_position": sp, "sigma_orientation": so, "sigma_point": spt, "sigma_leg": sl,
             "formulation": formulation, "targets_route": targets_route, "per_session": per_session_kinds(mf, per_session, model_path),
             "loss": loss, "outlier_level": outlier_level}
+
+
+def given_targets(mf, model_path, targets_path, data, points_path, length_unit=None) -> tuple[dict | None, str]:
+    """Approximate (CAD) target positions in {D}, SI, and where they come from: the ``--targets``
+    file (``target, x, y, z``), else the model file's ``[targets]`` table, else ``(None, "")``.
+    Every given name must be a target of the point file and every target of it must be given."""
+    if targets_path is not None:
+        if not isinstance(data, PointMeasurements):
+            raise click.BadParameter("target positions need point-target data (--points)", param_hint="--targets")
+        given = read_target_positions(targets_path, data_units(mf, length_unit, None))
+        source, key = str(targets_path), lambda k: f"target {k!r}"
+    else:
+        given = read_targets(mf, model_path)
+        if given is None or not isinstance(data, PointMeasurements):
+            return None, ""
+        source, key = str(model_path), lambda k: f"[targets].{k}"
+    extra = [k for k in given if k not in data.targets]
+    if extra:
+        raise HexcalError(f"{source}: {key(extra[0])}: no such target in {points_path} (its targets: "
+                          f"{', '.join(data.targets[:8])}{', ...' if len(data.targets) > 8 else ''})")
+    missing = [k for k in data.targets if k not in given]
+    if missing:
+        table = "" if targets_path is not None else "[targets]: "
+        raise HexcalError(f"{source}: {table}no position for target {missing[0]!r} of {points_path}: give every "
+                          "target's position, or none")
+    return given, source

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from ..errors import HexcalError
 from ..io.atomic import write_text
-from ..io.model_file import _numbers
+from ..io.model_file import read_targets
 from ..io.results import summary_document
 from ..measurements import PointMeasurements, session_labels
 from ..parameters import CalibrationState
@@ -25,14 +25,14 @@ def _targets(mf, path, data) -> np.ndarray | None:
     """Target positions in {D} (SI) from the model file's ``[targets]`` table, in ``data``'s order."""
     if not isinstance(data, PointMeasurements):
         return None
-    table = mf.raw.get("targets")
-    if not isinstance(table, dict):
+    table = read_targets(mf, path)
+    if table is None:
         raise HexcalError(f"{path}: [targets]: missing; point data need the calibrated target positions "
                           "(written by hexcal calibrate --points)")
     missing = [k for k in data.targets if k not in table]
     if missing:
         raise HexcalError(f"{path}: [targets]: no position for target {missing[0]!r}")
-    return np.array([_numbers(path, f"[targets].{k}", table[k], (3,)) for k in data.targets]) * mf.units.length_scale
+    return np.array([table[k] for k in data.targets])
 
 
 def _state(model_path, data, refit: bool, settings: dict):
@@ -82,8 +82,11 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
         for name, path in (("before (nominal)", nominal_path), ("after (calibrated)", model_path)):
             if path is None:
                 continue
-            if isinstance(data, PointMeasurements) and path == nominal_path:
-                continue  # the nominal model has no target positions
+            if isinstance(data, PointMeasurements) and path == nominal_path and "targets" not in load_model(path).raw:
+                err_console.print(f"note: no 'before (nominal)' row: point data are scored with target positions, and "
+                                  f"{path} has no [targets] table; add the targets' CAD positions in {{D}} to it "
+                                  "(name = [x, y, z]) to score the nominal model", markup=False, soft_wrap=True)
+                continue
             _, state, cal = _state(path, data, refit_session, dict(settings))
             rows.append((name, score(state, data)))
             refits[name] = cal

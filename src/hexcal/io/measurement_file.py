@@ -4,7 +4,9 @@
 * pose file: ``x y z rx ry rz`` (optional ``id``), e.g. for ``hexcal ik``;
 * leg file: ``l1 ... l6`` (optional ``id``, ``session``), e.g. for ``hexcal fk``;
 * point file: ``pose_id, target, x, y, z``: one row per target seen in a pose, joined by
-  ``pose_id`` to the ``id`` column of a leg file.
+  ``pose_id`` to the ``id`` column of a leg file;
+* target-position file: ``target, x, y, z``: approximate (e.g. CAD) positions of point targets in
+  {D}, one row per target.
 
 Orientation columns, exactly one set: ``rx ry rz`` (Euler angles in the ``[units].euler``
 sequence), ``qx qy qz qw`` (a unit quaternion; the order must be declared, ``"xyzw"`` scalar last
@@ -30,7 +32,7 @@ from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUAT
 from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
 __all__ = [
-    "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "write_measurements", "write_poses",
+    "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
     "write_legs", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
@@ -205,6 +207,24 @@ def read_points(points_path, legs_path, units: Units, readings: str = "length") 
         if i not in observed:
             raise InputFileError(legs.path, f"pose {ids[i]!r} has leg readings but no target in {table.path}", line=line)
     return PointMeasurements(q, ids, pose_index, target_index, pts, tuple(names), sessions_of(legs))
+
+
+def read_target_positions(path, units: Units) -> dict:
+    """Target positions in {D} from a file ``target, x, y, z``: ``{name: (3,) position, m}``."""
+    table = read_table(path)
+    table.require(("target",) + POINT_COLUMNS[2:], "one target position in {D} per row")
+    xyz = table.numbers(POINT_COLUMNS[2:]) * _file_units(table, units, POINT_COLUMNS[2:], ()).length_scale
+    out, first = {}, {}
+    for name, p, line in zip(table.strings("target"), xyz, table.lines):
+        name = name.strip()
+        if not name:
+            raise InputFileError(table.path, "column 'target' is empty", line=line)
+        if name in out:
+            raise InputFileError(table.path, f"target {name!r} appears twice (first on line {first[name]})", line=line)
+        out[name], first[name] = p, line
+    if not out:
+        raise InputFileError(table.path, "no target positions (the file has a header only)")
+    return out
 
 
 def read_poses(path, units: Units) -> tuple[np.ndarray, tuple[str, ...]]:

@@ -10,6 +10,8 @@ Schema (every length in ``[units].length``, every angle in ``[units].angle``, ev
     [legs]      offset = 6 numbers (default 0), min / max = 6 numbers (optional stroke limits),
                 readings = "length" | "encoder", gain = 6 numbers (length per reading unit; default 1)
     [home]      pose = pose (T_A^B at home)
+    [targets]   name = [x, y, z] per point target (positions in {D}; optional): the start of a
+                point-target fit, and the positions ``validate`` scores point data with
 
 The whole TOML table is kept in :attr:`ModelFile.raw`, so modules that define further keys read them there.
 """
@@ -29,7 +31,7 @@ from ..model import Hexapod
 from .atomic import write_text
 from .units import Units
 
-__all__ = ["ModelFile", "read_model", "read_toml", "write_model", "model_to_toml"]
+__all__ = ["ModelFile", "read_model", "read_toml", "read_targets", "write_model", "model_to_toml"]
 
 
 @dataclass(frozen=True)
@@ -141,13 +143,27 @@ def read_model(path) -> ModelFile:
     return ModelFile(model, units, raw)
 
 
+def read_targets(mf: ModelFile, path) -> dict | None:
+    """The ``[targets]`` table of a model file, ``{name: (3,) position in {D}, m}``, or None when
+    the file has none; every entry must be three finite numbers (model length units)."""
+    table = mf.raw.get("targets")
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise InputFileError(path, "expected a table of target positions (name = [x, y, z])", key="[targets]")
+    if not table:
+        raise InputFileError(path, "empty: give one [x, y, z] per target, or leave the table out", key="[targets]")
+    return {str(k): _numbers(path, f"[targets].{k}", v, (3,)) * mf.units.length_scale for k, v in table.items()}
+
+
 def _round(x):
     """Plain floats for TOML (repr round-trips exactly)."""
     return [_round(v) for v in x] if isinstance(x, (list, np.ndarray)) else float(x)
 
 
-def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None) -> str:
-    """The model file text of ``model`` in ``units`` (inverse of :func:`read_model`)."""
+def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None, comments: dict | None = None) -> str:
+    """The model file text of ``model`` in ``units`` (inverse of :func:`read_model`); ``extra``
+    adds top-level tables, and ``comments`` maps a table name to comment lines written above it."""
     ls = units.length_scale
     legs = {"offset": _round(model.leg_offsets / ls)}
     if model.leg_min is not None:
@@ -169,9 +185,17 @@ def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None) -> st
         "home": {"pose": _round(units.pose_from_si(model.home))},
     }
     doc.update(extra or {})
-    return tomli_w.dumps(doc)
+    text = tomli_w.dumps(doc)
+    for name, comment in (comments or {}).items():
+        header = f"[{name}]\n"
+        if not text.startswith(header) and f"\n{header}" not in text:
+            raise ValueError(f"comments: the file has no table [{name}]")
+        lines = "".join(f"# {line}\n" if line else "#\n" for line in comment.splitlines())
+        text = lines + text if text.startswith(header) else text.replace(f"\n{header}", f"\n{lines}{header}", 1)
+    return text
 
 
-def write_model(path, model: Hexapod, units: Units, extra: dict | None = None) -> None:
-    """Write ``model`` atomically as a model file in ``units``."""
-    write_text(path, model_to_toml(model, units, extra))
+def write_model(path, model: Hexapod, units: Units, extra: dict | None = None, comments: dict | None = None) -> None:
+    """Write ``model`` atomically as a model file in ``units`` (``extra``, ``comments`` as in
+    :func:`model_to_toml`)."""
+    write_text(path, model_to_toml(model, units, extra, comments))

@@ -11,8 +11,9 @@ Measurement-type keys: ``measurement`` (``"pose"``, ``"legs"``: implicit formula
 ``"points"``), ``formulation``, ``loss``, ``sessions`` (labels, reference first),
 ``outliers`` (``{id, session, standardized_residual}``), ``residual_scale``, ``suggested_poses``
 (poses that would let the data see the directions it cannot, or null), ``targets``
-(``{name: [x, y, z]}`` in {D}, when point targets were used) and ``registration`` (per-pose rigid
-fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose
+(``{name: [x, y, z]}`` in {D}, when point targets were used; with the registration route, the
+registered constellation), ``targets_frame`` (which {D} those coordinates are in, see
+:func:`targets_frame_document`) and ``registration`` (per-pose rigid fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose
 ``legs`` RMS when leg residuals exist; values that were not measured are null. ``hexcal calibrate
 --cv K`` adds ``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, and
 ``mean``: the mean over folds of their RMS values).
@@ -48,6 +49,8 @@ __all__ = [
     "ResultParameters",
     "read_result",
     "hexcal_version",
+    "targets_frame_document",
+    "targets_frame_note",
 ]
 
 
@@ -175,13 +178,40 @@ def _measurement_entries(cal: Calibrator, units: Units) -> dict:
         "suggested_poses": suggested_poses_document(cal, units),
     }
     if len(cal.targets_):
-        names = [n[len("target"):-2] for n in cal.names_[cal.spec_.slices()["targets"]][::3]]
-        out["targets"] = {k: [float(v / ls) for v in p] for k, p in zip(names, cal.targets_)}
+        out["targets"] = {k: [float(v / ls) for v in p] for k, p in zip(cal.target_names_, cal.targets_)}
+        out["targets_frame"] = targets_frame_document(cal, units)
     if cal.registration_ is not None:
         reg = cal.registration_
-        out["targets"] = {k: [float(v / ls) for v in p] for k, p in zip(reg.names, reg.targets)}
         out["registration"] = [{"id": i, "rms": float(r / ls)} for i, r in zip(reg.measurements.ids, reg.rms)]
     return out
+
+
+def targets_frame_document(cal: Calibrator, units: Units) -> dict:
+    """The ``targets_frame`` entry: ``frame`` (``"gauge"`` or ``"cad"``) and ``note`` (what the
+    target coordinates mean, :func:`targets_frame_note`); with ``"cad"``, also ``rms`` and
+    ``residuals`` (aligned calibrated positions minus CAD positions, ``{name: [x, y, z]}``) and
+    ``transform`` (the pose ``x y z a1 a2 a3`` of the alignment ``G``, ``p' = G p``)."""
+    tf = getattr(cal, "target_frame_", None)
+    if tf is None:
+        return {"frame": "gauge", "note": targets_frame_note("gauge")}
+    ls = units.length_scale
+    rms = tf.rms / ls
+    return {"frame": "cad", "note": targets_frame_note("cad", f"{rms:.4g} {units.length}"), "rms": rms,
+            "residuals": {k: [float(v / ls) for v in r] for k, r in zip(tf.names, tf.residuals)},
+            "transform": [float(v) for v in units.pose_from_si(tf.transform)]}
+
+
+def targets_frame_note(frame: str, rms: str = "") -> str:
+    """What calibrated target coordinates mean, for the model file's comment and the report."""
+    if frame == "cad":
+        return ("The target positions are in the CAD-aligned {D}: the frame in which the calibrated targets best "
+                "fit (least squares) the CAD positions given to hexcal calibrate; [frames].platform_tool is that "
+                f"frame. After the alignment the layout departs from the CAD positions by {rms} RMS.")
+    return ("The target positions are in {D}, the frame these coordinates define: where it sits on the platform "
+            "is fixed by the calibration's gauge (the platform joints' best rigid fit onto the nominal ones), so the "
+            "whole layout can sit a rigid motion (often millimetres) away from CAD positions while the layout "
+            "itself is calibrated. To compare with a drawing, calibrate with --targets-frame cad and the CAD "
+            "positions ([targets] in the model file, or --targets FILE).")
 
 
 def write_result(path, document: dict) -> None:
