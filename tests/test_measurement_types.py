@@ -88,9 +88,9 @@ def test_ranks_match_theory():
     three = _rank(nominal, measure_targets(truth, q, rng, sigma=SIGMA))
     pose = _rank(nominal, measure(truth.model, q, rng, sigma_position=SIGMA, sigma_orientation=SIGMA_O))
     # one target: 54 + 3 parameters, T_D^A held (6), the base gauge (6) and the platform gauge,
-    # which now moves the target with the platform joints (6), are lost: 39 = 39 + 3 - 3
+    # which now moves the target with the platform joints (6), are lost: 39 = 54 + 3 - 6 - 12
     assert (len(one.names_), int((~one.fixed_).sum()), one.rank_) == (57, 51, 39)
-    assert (len(three.names_), three.rank_) == (63, 45)  # 42 + 3 targets x 3 - 6 ({D} against the targets)
+    assert (len(three.names_), three.rank_) == (63, 45)  # 54 + 9 - 6 - 12 = 36 + 3K
     assert pose.rank_ == 42
     for cal in (one, three):
         kinds = [u["description"].split(":")[0] for u in cal.unidentifiable_]

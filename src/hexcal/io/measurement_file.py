@@ -222,8 +222,6 @@ def read_target_positions(path, units: Units) -> dict:
         if name in out:
             raise InputFileError(table.path, f"target {name!r} appears twice (first on line {first[name]})", line=line)
         out[name], first[name] = p, line
-    if not out:
-        raise InputFileError(table.path, "no target positions (the file has a header only)")
     return out
 
 

@@ -197,6 +197,17 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
             ["parameter", "unit", "nominal", "estimate", "correction", "sigma", "identifiable", "fixed"], rows)
         + "</details>"))
 
+    # -- point targets ----------------------------------------------------------------------------
+    if doc.get("targets"):
+        frame = doc.get("targets_frame", {})
+        cad = frame.get("residuals") or {}
+        rows = [(k, *(_fmt(v, digits=7) for v in p), *(_fmt(v) for v in cad.get(k, ()))) for k, p in doc["targets"].items()]
+        head = ["target", f"x [{L}]", f"y [{L}]", f"z [{L}]"] + ([f"dx [{L}]", f"dy [{L}]", f"dz [{L}]"] if cad else [])
+        note = frame.get("note", "")
+        if cad:
+            note += " dx, dy, dz: calibrated minus CAD position."
+        sections.append(("targets", "Point targets", html.table(head, rows) + f'<p class="note">{html.esc(note)}</p>'))
+
     # -- identifiability --------------------------------------------------------------------------
     sv = np.asarray(doc["singular_values"], float)
     png = add("singular_values", figures.singular_values(sv, int(doc["rank"])))
