@@ -12,7 +12,7 @@ import tomli_w
 from hexcal.errors import IdentificationError
 from hexcal.frames import invert, pose_error
 from hexcal.identification import Calibrator
-from hexcal.io.model_file import read_model, write_model
+from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
 from hexcal.kinematics import forward_kinematics
 from hexcal.parameters import CalibrationState
@@ -79,7 +79,9 @@ def calibrate(d, capsys, out, *extra, model="nominal.toml"):
 # -- 1. registration output validates -------------------------------------------------------------
 def test_registration_route_output_validates_on_point_data(campaign, tmp_path, capsys):
     d, nominal, truth, data = campaign
-    doc, out, err = calibrate(d, capsys, tmp_path / "reg", "--targets-route", "registration")
+    doc, out, err = calibrate(d, capsys, tmp_path / "reg", "--targets-route", "registration", "--cv", 3)
+    # held-out folds are scored with the registered layout too
+    assert doc["cross_validation"]["pooled"]["rms_position"] < 5 * SIGMA * 1e3
     text = (tmp_path / "reg" / "calibrated.toml").read_text()
     written = tomllib.loads(text)["targets"]
     assert set(written) == {"t1", "t2", "t3"} and written == doc["targets"]

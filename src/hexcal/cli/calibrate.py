@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import textwrap
+from pathlib import Path
 
 import click
 import numpy as np
@@ -12,7 +11,7 @@ from rich.table import Table
 
 from ..identification import Calibrator
 from ..io.model_file import write_model
-from ..io.results import (calibration_table, cross_validation_document, result_document, targets_frame_note,
+from ..io.results import (calibration_table, cross_validation_document, result_document, targets_frame_document,
                           write_result)
 from ..validation import cross_validate
 from .common import (
@@ -95,10 +94,7 @@ def targets_table(cal: Calibrator, units) -> tuple[dict, dict]:
     when point targets were used, and the comment that says which {D}; ``({}, {})`` otherwise."""
     if not len(cal.targets_):
         return {}, {}
-    if cal.target_frame_ is not None:
-        note = targets_frame_note("cad", fmt_length(cal.target_frame_.rms, units))
-    else:
-        note = targets_frame_note("gauge")
+    note = targets_frame_document(cal, units)["note"]
     table = {k: [float(v / units.length_scale) for v in p] for k, p in zip(cal.target_names_, cal.targets_)}
     return {"targets": table}, {"targets": "\n".join(textwrap.wrap(note, 96))}
 

@@ -103,7 +103,7 @@ def given_targets(mf, model_path, targets_path, data, points_path, length_unit=N
         given = read_target_positions(targets_path, data_units(mf, length_unit, None))
         source, key = str(targets_path), lambda k: f"target {k!r}"
     else:
-        given = read_targets(mf, model_path)
+        given = read_targets(mf, model_path)  # checked even where full poses leave it unused
         if given is None or not isinstance(data, PointMeasurements):
             return None, ""
         source, key = str(model_path), lambda k: f"[targets].{k}"
