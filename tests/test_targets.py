@@ -17,9 +17,11 @@ from hexcal.io.units import Units
 from hexcal.kinematics import forward_kinematics
 from hexcal.parameters import CalibrationState
 from hexcal.registration import kabsch
+from hexcal.simulation import measure
 from hexcal.targets import measure_targets, tool_poses
 from hexcal.validation import score
 from test_measurement_types import SIGMA, TARGETS, readings, truth_state
+from test_validate import exported_and_compensated
 from clirun import run
 
 MM = Units("mm", "deg", "xyz")
@@ -204,6 +206,7 @@ def test_cad_frame_on_the_command_line(campaign, tmp_path, capsys):
     code, out, err = run(["report", tmp_path / "cad"], capsys)
     assert code == 0, err
     assert "CAD-aligned {D}" in (tmp_path / "cad" / "report.html").read_text()
+    exported_and_compensated(tmp_path / "cad" / "calibrated.toml", tmp_path, capsys)
 
 
 # -- 4. validate --nominal on point data -----------------------------------------------------------
@@ -287,3 +290,6 @@ def test_cad_frame_needs_three_targets_off_a_line():
         Calibrator(targets=dict(zip(data.targets, TARGETS[:2])), targets_frame="cad").fit(nominal, data)
     with pytest.raises(IdentificationError, match="needs the CAD positions"):
         Calibrator(targets_frame="cad").fit(nominal, data)
+    poses = measure(truth.model, readings(nominal, 10, rng), rng, sigma_position=SIGMA)
+    with pytest.raises(IdentificationError, match="needs point-target data"):
+        Calibrator(targets={"1": TARGETS[0]}, targets_frame="cad").fit(nominal, poses)

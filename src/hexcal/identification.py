@@ -421,6 +421,8 @@ class Calibrator:
         """Calibrate ``model`` (the nominal) on ``data`` (:class:`~hexcal.measurements.PoseMeasurements`
         or :class:`~hexcal.measurements.PointMeasurements`); returns ``self``."""
         self._check_settings()
+        if self.targets_frame == "cad" and not isinstance(data, PointMeasurements):
+            raise IdentificationError("targets_frame 'cad' needs point-target data")
         self.registration_ = None
         if isinstance(data, PointMeasurements):
             check_points(data)
@@ -530,11 +532,7 @@ class Calibrator:
         if reg is not None:  # the constellation is the frame {D} of the registered poses
             self.targets_ = reg.targets
             self.state_ = self.state_.replace(targets=reg.targets)
-        self.target_frame_ = None
-        if self.targets_frame == "cad":
-            if not len(self.targets_):
-                raise IdentificationError("targets_frame 'cad' needs point-target data")
-            self.target_frame_ = express_in_cad_frame(self, self.targets)
+        self.target_frame_ = express_in_cad_frame(self, self.targets) if self.targets_frame == "cad" else None
         return self
 
     def _solve(self, problem, state, ev, free, scale, weights, history):

@@ -13,10 +13,11 @@ Measurement-type keys: ``measurement`` (``"pose"``, ``"legs"``: implicit formula
 (poses that would let the data see the directions it cannot, or null), ``targets``
 (``{name: [x, y, z]}`` in {D}, when point targets were used; with the registration route, the
 registered constellation), ``targets_frame`` (which {D} those coordinates are in, see
-:func:`targets_frame_document`) and ``registration`` (per-pose rigid fit RMS, registration route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose
-``legs`` RMS when leg residuals exist; values that were not measured are null. ``hexcal calibrate
---cv K`` adds ``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, and
-``mean``: the mean over folds of their RMS values).
+:func:`targets_frame_document`) and ``registration`` (per-pose rigid fit RMS, registration
+route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose ``legs`` RMS when leg
+residuals exist; values that were not measured are null. ``hexcal calibrate --cv K`` adds
+``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, and ``mean``: the
+mean over folds of their RMS values).
 """
 
 from __future__ import annotations
