@@ -194,6 +194,9 @@ def test_cad_frame_on_the_command_line(campaign, tmp_path, capsys):
     params = {p["name"]: p for p in doc["parameters"]}
     assert not params["platform_tool.x"]["fixed"] and params["platform_tool.x"]["std"] > 0
     assert params["target.t1.x"]["estimate"] == pytest.approx(written[0, 0], abs=1e-9)
+    # the CAD positions are the true ones here: the written targets are the truth to their sigma
+    std = np.array([[params[f"target.{k}.{c}"]["std"] for c in "xyz"] for k in data.targets])
+    assert np.all(np.abs(written - TARGETS * 1e3) < 4 * std) and np.all(std < 0.3 * SIGMA * 1e3)
     # the two files predict the same points: validate gives the same errors
     rms = []
     for name in ("gauge", "cad"):
