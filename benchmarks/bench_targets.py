@@ -16,7 +16,6 @@ import time
 import numpy as np
 
 from hexcal.identification import Calibrator, prediction_errors
-from hexcal.parameters import CalibrationState
 from hexcal.simulation import measure
 from hexcal.targets import measure_targets
 from hexcal.validation import score
@@ -44,8 +43,7 @@ def routes(n_poses: int, repeats: int, sigma: float = SIGMA):
         test = measure_targets(truth, readings(nominal, 100, rng), rng, sigma=0.0)
         for route in out:
             cal = Calibrator(targets_route=route, sigma_position=sigma).fit(nominal, data)
-            state = cal.state_ if route == "direct" else CalibrationState(cal.model_, cal.registration_.targets)
-            out[route].append(np.mean(score(state, test).position ** 2))
+            out[route].append(np.mean(score(cal.state_, test).position ** 2))
     return {k: float(np.sqrt(np.mean(v))) for k, v in out.items()}
 
 

@@ -122,11 +122,11 @@ def test_point_routes_reach_cramer_rao_held_out_accuracy(route, targets):
         test_q = readings(nominal, 50, rng)
         test = _point_truth_data(truth, test_q, targets)
         if route == "registration":
-            # the model predicts the pose of the registered constellation frame; its target
-            # positions come from the registration, and the bound from the pose covariance:
+            # the model predicts the pose of the registered constellation frame, whose target
+            # positions the state carries; the bound comes from the pose covariance:
             # a point p_k of {D} moves by R (v - [p_k]x w), so E|e|^2 = tr(A_k C A_k^T)
-            est = CalibrationState(cal.model_, cal.registration_.targets)
-            err = score(est, test)
+            assert np.array_equal(cal.state_.targets, cal.registration_.targets)
+            err = score(cal.state_, test)
             C = cal.predicted_covariance(test_q)
             A = np.concatenate([np.broadcast_to(np.eye(3), (len(targets), 3, 3)),
                                 -skew(cal.registration_.targets)], axis=2)
