@@ -11,13 +11,15 @@ from clirun import run
 from scipy.spatial.transform import Rotation
 
 from hexcal.errors import InputFileError
+from hexcal.frames import make_transform
 from hexcal.identification import Calibrator
-from hexcal.io.controllers import c_header, json_document, linuxcnc_hal, linuxcnc_ini
+from hexcal.compensation import compensate
+from hexcal.io.controllers import c_header, genhexkins_max_error, json_document, linuxcnc_hal, linuxcnc_ini, merge_ini
 from hexcal.io.model_file import read_model, write_model
 from hexcal.io.results import calibration_table, read_calibration, read_result, result_document, write_result
 from hexcal.io.units import Units
 from hexcal.kinematics import inverse_kinematics, joint_lengths, platform_pose
-from hexcal.model import Hexapod, docking_simulator
+from hexcal.model import Hexapod, docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
 from hexcal.simulation import random_errors, simulate_campaign, workspace_poses
 
@@ -87,12 +89,105 @@ def test_linuxcnc_geometry_reproduces_leg_lengths(fitted, unit, scale):
     expected = joint_lengths(model, platform_pose(model, T)) / scale
     got = np.array([genhexkins_strut_lengths(base, plat, *xyz[k], *abc[k]) for k in range(len(T))])
     assert np.max(np.abs(got - expected)) <= 1e-9
-    # joint = reading + HOME_OFFSET: the INI carries the leg offsets
-    offsets = [
-        float(line.split("=")[1]) for line in linuxcnc_ini(model, unit).splitlines() if line.startswith("HOME_OFFSET")
-    ]
-    np.testing.assert_allclose(np.array(offsets) * scale, model.leg_offsets, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(inverse_kinematics(model, T) / scale + np.array(offsets), expected, atol=1e-9)
+
+
+def ini_values(text):
+    """{section: {key: [values]}} of an INI text."""
+    out, section = {}, None
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("["):
+            section = out.setdefault(line.strip("[]"), {})
+        elif "=" in line and not line.startswith("#"):
+            k, v = (p.strip() for p in line.split("=", 1))
+            section.setdefault(k, []).append(v)
+    return out
+
+
+def test_linuxcnc_ini_homes_at_the_model_home(fitted):
+    """HOME = HOME_OFFSET = the strut length at [home]; [TRAJ]HOME = the tool pose there; the
+    Cartesian box holds every reachable pose and is tight (a corner pose is out of reach)."""
+    _, cal, _ = fitted
+    model = cal.model_
+    ini = ini_values(linuxcnc_ini(model, "mm"))
+    home = np.array([float(ini[f"JOINT_{n}"]["HOME"][0]) for n in range(6)])
+    np.testing.assert_allclose(home, model.home_lengths * 1e3, rtol=0, atol=1e-12)
+    assert all(ini[f"JOINT_{n}"]["HOME_OFFSET"] == ini[f"JOINT_{n}"]["HOME"] for n in range(6))
+    np.testing.assert_allclose([float(ini[f"JOINT_{n}"]["MIN_LIMIT"][0]) for n in range(6)], model.leg_min * 1e3)
+    pose = np.array(ini["TRAJ"]["HOME"][0].split(), dtype=float)
+    T_home = model.world_base @ model.home @ model.platform_tool
+    np.testing.assert_allclose(pose[:3], T_home[:3, 3] * 1e3, atol=1e-9)
+    R = Rotation.from_euler("xyz", pose[3:], degrees=True).as_matrix()
+    np.testing.assert_allclose(R, T_home[:3, :3], atol=1e-15)
+    assert ini["TRAJ"]["LINEAR_UNITS"] == ["mm"] and ini["KINS"]["KINEMATICS"] == ["genhexkins"]
+    lo = np.array([float(ini[f"AXIS_{a}"]["MIN_LIMIT"][0]) for a in "XYZ"])
+    hi = np.array([float(ini[f"AXIS_{a}"]["MAX_LIMIT"][0]) for a in "XYZ"])
+    T = random_tool_poses(model, 2000, 7)
+    reachable = compensate(model, T).reachable
+    assert reachable.sum() > 1000
+    assert np.all((T[reachable, :3, 3] * 1e3 >= lo) & (T[reachable, :3, 3] * 1e3 <= hi))
+    assert np.all(hi - lo < 4 * 1e3 * np.max(model.leg_max))  # a bound from the strokes, not +-infinity
+
+
+def test_linuxcnc_ini_home_switch_and_stroke_checks():
+    m = docking_simulator()
+    m = m.replace(readings="encoder", leg_gains=np.full(6, 2e-6), leg_offsets=np.linspace(3.0, 3.5, 6))
+    q_home = m.readings_for(m.home_lengths)
+    switch = q_home + 1000.0  # 2 mm further out, in counts
+    ini = ini_values(linuxcnc_ini(m, "mm", home_switch=switch))
+    offsets = np.array([float(ini[f"JOINT_{n}"]["HOME_OFFSET"][0]) for n in range(6)])
+    np.testing.assert_allclose(offsets, m.home_lengths * 1e3 + 2.0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([float(ini[f"JOINT_{n}"]["INPUT_SCALE"][0]) for n in range(6)], 500.0)
+    with pytest.raises(ValueError, match=r"joint 2 \(leg 3\): HOME_OFFSET \(the home switch\) .* outside the stroke"):
+        linuxcnc_ini(m, "mm", home_switch=np.where(np.arange(6) == 2, q_home + 1e6, q_home))
+    far = m.replace(home=make_transform(np.eye(3), [0.0, 0.0, 6.0]))  # struts 1.5 m above their stroke
+    with pytest.raises(ValueError, match=r"joint 0 \(leg 1\): HOME \(the model's home pose\) .* outside the stroke"):
+        linuxcnc_ini(far, "mm")
+    with pytest.raises(ValueError, match="LINEAR_UNITS has no 'm'"):
+        linuxcnc_ini(m, "m")
+    with pytest.raises(ValueError, match="no stroke limits"):
+        linuxcnc_ini(m.replace(leg_min=None, leg_max=None), "mm")
+
+
+def test_linuxcnc_ini_for_the_component_uses_readings():
+    """With the calibrated-kinematics component a joint is a leg reading: a negative gain swaps the
+    limits, and the HOME is the reading at home."""
+    m = docking_simulator()
+    gains = np.array([2e-6, -2e-6, 1e-6, 1e-6, 3e-6, 2e-6])
+    m = m.replace(readings="encoder", leg_gains=gains, leg_offsets=m.home_lengths - 0.5)
+    ini = ini_values(linuxcnc_ini(m, "mm", kinematics="mykins"))
+    assert ini["KINS"]["KINEMATICS"] == ["mykins"]
+    home = np.array([float(ini[f"JOINT_{n}"]["HOME"][0]) for n in range(6)])
+    np.testing.assert_allclose(home, 0.5 / gains, rtol=1e-12)
+    lo = np.array([float(ini[f"JOINT_{n}"]["MIN_LIMIT"][0]) for n in range(6)])
+    hi = np.array([float(ini[f"JOINT_{n}"]["MAX_LIMIT"][0]) for n in range(6)])
+    assert lo[1] == pytest.approx(-1.5 / 2e-6) and hi[1] == pytest.approx(0.5 / 2e-6)
+    assert np.all(lo < home) and np.all(home < hi) and "INPUT_SCALE" not in ini["JOINT_0"]
+
+
+def test_linuxcnc_hal_max_error_scales_with_the_unit():
+    m = precision_hexapod()
+    values = {}
+    for unit in ("mm", "m"):
+        for line in linuxcnc_hal(m, unit).splitlines():
+            if line.startswith("setp genhexkins.max-error"):
+                values[unit] = float(line.split()[2])
+    assert values["mm"] == pytest.approx(2 * 6 * 50.0) and values["m"] == pytest.approx(0.6)
+    assert genhexkins_max_error(m.replace(leg_min=None, leg_max=None), "mm") == pytest.approx(500 * 25.4)
+
+
+def test_merge_ini_sets_keys_and_keeps_the_rest():
+    template = (
+        "[EMC]\nMACHINE = x\n\n[TRAJ]\n# note\nHOME = 0 0 20 0 0 0\nLINEAR_UNITS = inch\n\n"
+        "[JOINT_0]\nHOME_OFFSET= 1\nHOME = 1\nHOME = 2\nMAX_VELOCITY = 20.0\n\n[HAL]\nHALFILE = a.hal\nHALFILE = b.hal\n"
+    )
+    settings = "# c\n[TRAJ]\nHOME = 1 2 3 4 5 6\nLINEAR_UNITS = mm\nCOORDINATES = X Y Z A B C\n[JOINT_0]\nHOME = 7\nHOME_OFFSET = 7\n[KINS]\nJOINTS = 6\n"
+    merged = merge_ini(template, settings)
+    v = ini_values(merged)
+    assert v["TRAJ"] == {"HOME": ["1 2 3 4 5 6"], "LINEAR_UNITS": ["mm"], "COORDINATES": ["X Y Z A B C"]}
+    assert v["JOINT_0"] == {"HOME_OFFSET": ["7"], "HOME": ["7"], "MAX_VELOCITY": ["20.0"]}
+    assert v["HAL"]["HALFILE"] == ["a.hal", "b.hal"] and v["KINS"] == {"JOINTS": ["6"]} and v["EMC"]["MACHINE"] == ["x"]
+    assert "# note" in merged and merged.index("[TRAJ]") < merged.index("COORDINATES") < merged.index("[JOINT_0]")
 
 
 def test_linuxcnc_without_frame_folding_fails_the_check(fitted):
@@ -111,20 +206,6 @@ def test_linuxcnc_without_frame_folding_fails_the_check(fitted):
         ]
     )
     assert np.max(np.abs(got - expected)) > 1.0
-
-
-def test_linuxcnc_ini_encoder_scales():
-    m = docking_simulator()
-    m = m.replace(readings="encoder", leg_gains=np.full(6, 2e-6), leg_offsets=np.linspace(3.0, 3.5, 6))
-    ini = linuxcnc_ini(m, "mm")
-    values = {}
-    for line in ini.splitlines():
-        if "=" in line and not line.startswith("#"):
-            k, v = (s.strip() for s in line.split("="))
-            values.setdefault(k, []).append(float(v))
-    np.testing.assert_allclose(values["INPUT_SCALE"], 500.0)  # counts per mm for 2 um per count
-    np.testing.assert_allclose(values["HOME_OFFSET"], np.linspace(3000.0, 3500.0, 6))
-    assert len(values["MIN_LIMIT"]) == 6
 
 
 DRIVER = r"""

@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import click
 
+from ..errors import HexcalError
 from ..io.atomic import write_text
 from ..io.controllers import (
     C_HEADER_CONVENTION,
     GENHEXKINS_CONVENTION,
     c_header,
+    check_component_name,
     frames_folded,
     json_document,
+    linuxcnc_component,
     linuxcnc_hal,
     linuxcnc_ini,
+    merge_ini,
 )
 from ..io.results import read_calibration, read_result
 from ..io.units import LENGTH_UNITS
@@ -28,8 +33,9 @@ from .common import check_output_file, console, err_console, force_option, load_
     "--format",
     "fmt",
     required=True,
-    type=click.Choice(["linuxcnc", "json", "c-header"]),
-    help="linuxcnc: genhexkins HAL file (+ INI snippet beside it); json: generic, SI; c-header: arrays + C IK.",
+    type=click.Choice(["linuxcnc", "linuxcnc-kins", "json", "c-header"]),
+    help="linuxcnc: genhexkins HAL file + INI settings; linuxcnc-kins: calibrated kinematics component "
+    "(NAME.comp for halcompile) + INI settings; json: generic, SI; c-header: data + C inverse and forward kinematics.",
 )
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="File to write.")
 @click.option(
@@ -46,13 +52,38 @@ from .common import check_output_file, console, err_console, force_option, load_
     default=None,
     help="Machine length unit of the linuxcnc and c-header exports ('model': the model file's) [default: mm].",
 )
+@click.option(
+    "--ini",
+    "ini_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="linuxcnc, linuxcnc-kins: where to write the INI settings [default: OUTPUT with suffix .ini].",
+)
+@click.option(
+    "--ini-template",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    metavar="hexapod.ini",
+    help="linuxcnc, linuxcnc-kins: write the template INI file with hexcal's settings merged in (a complete "
+    "configuration) instead of the settings alone.",
+)
+@click.option(
+    "--home-switch",
+    default=None,
+    metavar="l1,...,l6",
+    help="linuxcnc, linuxcnc-kins: the six leg readings at the home switch (machine length unit, or encoder "
+    "units): HOME_OFFSET is the joint position there [default: the model's home pose, HOME_OFFSET = HOME].",
+)
 @force_option
-def export_command(model_path, fmt, output, result_path, length_unit, force):
+def export_command(model_path, fmt, output, result_path, length_unit, ini_path, ini_template, home_switch, force):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
 
-    linuxcnc writes OUTPUT (HAL `setp genhexkins.base.N.x ...` lines) and OUTPUT with suffix .ini
-    (each joint's HOME_OFFSET = leg offset). The base and tool frames are folded into the joints:
-    genhexkins' world is {W} and its platform frame is {D}, so its pose is T_D^W.
+    linuxcnc writes OUTPUT (the genhexkins HAL file: `setp genhexkins.base.N.x ...`) and the INI
+    settings (homing keys, [TRAJ]HOME, limits, units). The base and tool frames are folded into the
+    joints: genhexkins' world is {W} and its platform frame is {D}, so its pose is T_D^W.
+    linuxcnc-kins writes OUTPUT = NAME.comp, a kinematics component with hexcal's compensated
+    inverse kinematics and Newton forward kinematics (build it with `halcompile --install`), and the
+    INI settings for it.
     """
     mf = load_model(model_path)
     model = mf.model
@@ -63,6 +94,9 @@ def export_command(model_path, fmt, output, result_path, length_unit, force):
         )
     if fmt != "json" and result_path is not None:
         raise click.UsageError("--result applies to the json export (linuxcnc and c-header carry no covariance)")
+    if not fmt.startswith("linuxcnc") and (ini_path, ini_template, home_switch) != (None, None, None):
+        raise click.UsageError("--ini, --ini-template and --home-switch apply to the linuxcnc and linuxcnc-kins exports")
+    switch = None if home_switch is None else _readings_option(home_switch)
     unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
     inputs = [p for p in (model_path, result_path) if p is not None]
     check_output_file(output, inputs, force)
@@ -72,15 +106,35 @@ def export_command(model_path, fmt, output, result_path, length_unit, force):
             markup=False,
             soft_wrap=True,
         )
-    if fmt == "linuxcnc":
-        ini = output.with_suffix(".ini")
+    if fmt.startswith("linuxcnc"):
+        ini = ini_path or output.with_suffix(".ini")
         if ini == output:
             raise click.BadParameter(
-                "the HAL file must not end in .ini (the INI snippet is written beside it)", param_hint="--output"
+                "OUTPUT must not end in .ini (the INI settings are written beside it)", param_hint="--output"
             )
-        check_output_file(ini, inputs, force)
-        write_text(output, linuxcnc_hal(model, unit, ini.name))
-        write_text(ini, linuxcnc_ini(model, unit))
+        if fmt == "linuxcnc-kins":
+            if output.suffix != ".comp":
+                raise click.BadParameter("the component file must be NAME.comp (halcompile's rule)", param_hint="--output")
+            try:
+                kinematics = check_component_name(output.stem)
+            except ValueError as exc:
+                raise click.BadParameter(str(exc), param_hint="--output") from None
+        else:
+            kinematics = "genhexkins"
+        check_output_file(ini, inputs + ([ini_template] if ini_template else []), force)
+        try:
+            settings = linuxcnc_ini(model, unit, kinematics=kinematics, home_switch=switch)
+            text = (
+                linuxcnc_component(model, unit, kinematics)
+                if fmt == "linuxcnc-kins"
+                else linuxcnc_hal(model, unit, ini.name)
+            )
+        except ValueError as exc:
+            raise HexcalError(f"{model_path}: {exc}") from None
+        if ini_template is not None:
+            settings = merge_ini(ini_template.read_text(), settings)
+        write_text(output, text)
+        write_text(ini, settings)
         if frames_folded(model):
             console.print(f"convention: {GENHEXKINS_CONVENTION.format(unit=unit)}", soft_wrap=True, markup=False)
         console.print(f"wrote {output} and {ini}", markup=False, soft_wrap=True)
@@ -99,6 +153,17 @@ def export_command(model_path, fmt, output, result_path, length_unit, force):
             )
         write_text(output, json.dumps(json_document(model, result, record), indent=1, allow_nan=False) + "\n")
         console.print(f"wrote {output} (SI units: m, rad)", markup=False, soft_wrap=True)
+
+
+def _readings_option(text: str):
+    """``--home-switch``: six comma-separated finite numbers."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 6 or not all(map(math.isfinite, values)):
+        raise click.BadParameter(f"{text!r}: expected six comma-separated numbers l1,...,l6", param_hint="--home-switch")
+    return values
 
 
 COMMANDS = [export_command]

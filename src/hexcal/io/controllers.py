@@ -27,8 +27,9 @@ import re
 import numpy as np
 
 from ..compensation import nominal_from_correction
-from ..frames import invert
+from ..frames import invert, vector_from_transform
 from ..model import Hexapod
+from .c_model import c_model_source
 from .results import CalibrationRecord, ResultParameters, hexcal_version
 from .units import LENGTH_UNITS
 
@@ -37,6 +38,10 @@ __all__ = [
     "frames_folded",
     "linuxcnc_hal",
     "linuxcnc_ini",
+    "linuxcnc_component",
+    "check_component_name",
+    "genhexkins_max_error",
+    "merge_ini",
     "c_header",
     "json_document",
     "GENHEXKINS_CONVENTION",
@@ -83,14 +88,29 @@ def _reading_text(model: Hexapod, unit: str) -> str:
     return unit if model.readings == "length" else "encoder units"
 
 
-def _gains(model: Hexapod, scale: float) -> np.ndarray:
-    """Machine length units per reading unit (1 for length readings)."""
-    return np.ones(6) if model.readings == "length" else model.leg_gains / scale
-
-
 # -- LinuxCNC -------------------------------------------------------------------------------------
+LINUXCNC_SAMPLE = "sim/axis/vismach/hexapod-sim"
+LINUXCNC_SAMPLE_DIR = "/usr/share/doc/linuxcnc/examples/sample-configs/" + LINUXCNC_SAMPLE
+LINUXCNC_TESTED = (
+    f"LinuxCNC 2.9 (Debian's linuxcnc-uspace 2.9.0~pre1), sample configuration {LINUXCNC_SAMPLE} "
+    "(hexapod.ini, kinematics.hal)"
+)
+TOOL_OFFSET_NET = "net tool-offset genhexkins.tool-offset motion.tooloffset.z"
+GENHEXKINS_MAX_ERROR_INCH = 500.0  # genhexkins' default max-error, set for the inch sample machine
+
+
+def genhexkins_max_error(model: Hexapod, unit: str) -> float:
+    """genhexkins' ``max-error`` (summed strut error that ends its Newton iteration as divergent), in
+    machine ``unit``: twice the summed strokes (from any reachable seed every strut is within its
+    stroke of a reachable target), or its inch default converted when the model has no limits."""
+    if model.leg_min is None or model.leg_max is None:
+        return GENHEXKINS_MAX_ERROR_INCH * 0.0254 / _length_scale(unit)
+    return 2.0 * float(np.sum(model.leg_max - model.leg_min)) / _length_scale(unit)
+
+
 def linuxcnc_hal(model: Hexapod, unit: str = "mm", ini_name: str | None = None) -> str:
-    """HAL ``setp`` lines of the genhexkins geometry, joints in machine length ``unit``."""
+    """HAL file of the genhexkins geometry (replaces the sample's ``kinematics.hal``), joints in
+    machine length ``unit``."""
     scale = _length_scale(unit)
     base, plat = folded_joints(model)
     lines = [
@@ -99,8 +119,11 @@ def linuxcnc_hal(model: Hexapod, unit: str = "mm", ini_name: str | None = None) 
         "# base.N = T_B^W b_(N+1) (base joint in the world {W});",
         "# platform.N = (T_D^A)^-1 a_(N+1) (platform joint in the tool frame {D}).",
         "# Joint N of genhexkins is the joint-to-joint length of leg N+1 (hexcal's legs are numbered 1..6).",
-        "# Leg offsets have no genhexkins pin: they are the joints' HOME_OFFSET"
-        + (f", see {ini_name}." if ini_name else " (INI snippet)."),
+        f"# Tested with {LINUXCNC_TESTED}: this file replaces its kinematics.hal. Do not keep that file's",
+        f"# '{TOOL_OFFSET_NET}' line (or any net to genhexkins.tool-offset):",
+        "# the calibrated tool frame {D} is in the platform joints, and a tool offset would move it.",
+        "# The joints' homing keys and limits, [TRAJ]HOME and the units are in "
+        + (f"{ini_name}." if ini_name else "the INI settings."),
         "",
     ]
     for kind, joints in (("base", base), ("platform", plat)):
@@ -115,78 +138,212 @@ def linuxcnc_hal(model: Hexapod, unit: str = "mm", ini_name: str | None = None) 
         "# genhexkins adds spindle-offset + tool-offset to the z of every base and platform joint, which moves",
         "# {W} and {D}: keep both at 0 with this geometry (the tool frame {D} is already in the platform joints).",
         "setp genhexkins.spindle-offset 0",
+        "setp genhexkins.tool-offset 0",
+        f"# Forward kinematics: Newton stops at a largest strut error of 1e-12 m, and gives up (divergence)",
+        f"# when the summed strut error exceeds twice the summed strokes; genhexkins' defaults (1e-9, 500)",
+        f"# were set for an inch machine.",
+        f"setp genhexkins.convergence-criterion {_num(1e-12 / scale)}",
+        f"setp genhexkins.max-error {_num(genhexkins_max_error(model, unit))}",
         "",
     ]
     return "\n".join(lines)
 
 
-def linuxcnc_ini(model: Hexapod, unit: str = "mm") -> str:
-    """INI snippet with each joint's ``HOME_OFFSET`` (the leg offset) in machine length ``unit``."""
+def _check_linuxcnc_unit(unit: str) -> float:
     scale = _length_scale(unit)
-    gains = _gains(model, scale)
+    if unit != "mm":
+        raise ValueError(f"LinuxCNC's [TRAJ]LINEAR_UNITS has no {unit!r}: export the LinuxCNC settings in mm")
+    return scale
+
+
+def _joint_values(model: Hexapod, kinematics: str, scale: float):
+    """Per joint: what a joint position is, home, lower and upper limit (machine units) and a function
+    from the reading at the home switch (reading units) to the joint position."""
+    if model.leg_min is None or model.leg_max is None:
+        raise ValueError("the model has no stroke limits (leg_min, leg_max): LinuxCNC needs the joints' limits")
+    reading_scale = scale if model.readings == "length" else 1.0
+    if kinematics == "genhexkins":
+        lo, hi = model.leg_min / scale, model.leg_max / scale
+        return (
+            "strut length (joint to joint)",
+            model.home_lengths / scale,
+            lo,
+            hi,
+            lambda r: model.actual_lengths(np.asarray(r) * reading_scale) / scale,
+        )
+    q_lo = model.readings_for(model.leg_min) / reading_scale
+    q_hi = model.readings_for(model.leg_max) / reading_scale
+    return (
+        "leg reading (as in hexcal's measurement and command files)",
+        model.readings_for(model.home_lengths) / reading_scale,
+        np.minimum(q_lo, q_hi),
+        np.maximum(q_lo, q_hi),
+        lambda r: np.asarray(r, dtype=float),
+    )
+
+
+def _axis_limits(model: Hexapod, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """A box (machine units) that holds every reachable position of {D} in {W}: with every leg within
+    its stroke, ``|t - b_i^W| <= leg_max_i + |p_i^D|`` for each leg i."""
+    base, plat = folded_joints(model)
+    reach = model.leg_max + np.linalg.norm(plat, axis=1)
+    return np.max(base - reach[:, None], axis=0) / scale, np.min(base + reach[:, None], axis=0) / scale
+
+
+def linuxcnc_ini(
+    model: Hexapod,
+    unit: str = "mm",
+    *,
+    kinematics: str = "genhexkins",
+    home_switch=None,
+) -> str:
+    """INI settings that make a LinuxCNC 2.9 hexapod configuration home and run with ``model``.
+
+    ``kinematics`` is ``"genhexkins"`` (joints are strut lengths) or the name of the component of
+    :func:`linuxcnc_component` (joints are leg readings). Homing: ``HOME = HOME_OFFSET =`` the joint
+    at the model's home pose, with ``[TRAJ]HOME`` = the tool pose there; ``home_switch`` (six leg
+    readings at the home switch, machine units or encoder units) sets ``HOME_OFFSET`` instead.
+    Everything is checked inside the stroke limits first (``ValueError`` naming the joint otherwise).
+    """
+    scale = _check_linuxcnc_unit(unit)
+    what, home, lo, hi, joint_of_reading = _joint_values(model, kinematics, scale)
+    offset = home
+    if home_switch is not None:
+        offset = joint_of_reading(np.asarray(home_switch, dtype=float).reshape(6))
+    for n in range(6):
+        for name, v in (("HOME (the model's home pose)", home[n]), ("HOME_OFFSET (the home switch)", offset[n])):
+            if not (lo[n] <= v <= hi[n]):
+                raise ValueError(
+                    f"joint {n} (leg {n + 1}): {name} {v:.9g} {unit} is outside the stroke {lo[n]:.9g} to {hi[n]:.9g}"
+                )
+    home_tool = model.world_base @ model.home @ model.platform_tool
+    pose = vector_from_transform(home_tool, "xyz")
+    pose[:3] /= scale
+    pose[3:] = np.degrees(pose[3:])
+    amin, amax = _axis_limits(model, scale)
+    reading = "l" if model.readings == "length" else "encoder count l"
     lines = [
-        f"# LinuxCNC joint settings of the hexapod model {model.name!r}, written by hexcal {hexcal_version()}.",
-        f"# Machine units: {unit}. Merge each value into the existing [JOINT_N] section of your machine's INI",
-        "# file (keep its other keys); joint N is leg N+1.",
-        "# A leg reading l (as in hexcal's measurement files) gives the strut length L = "
+        f"# LinuxCNC settings of the hexapod model {model.name!r}, written by hexcal {hexcal_version()}.",
+        f"# Tested with {LINUXCNC_TESTED}:",
+        "# merge them into its hexapod.ini (hexcal export --ini-template does it), keeping its other keys.",
+        f"# Joint N is leg N+1; a joint position is the {what}, {unit}"
+        + ("" if kinematics == "genhexkins" or model.readings == "length" else " or encoder units")
+        + ".",
+        f"# A leg {reading} gives the strut length L = "
         + ("l + offset." if model.readings == "length" else "gain * l + offset."),
-        "# HOME_OFFSET is the joint position (strut length) LinuxCNC assigns at the home switch or index pulse:",
-        "# with readings counted from the home switch (reading 0 there) it is the leg offset, as written below;",
-        "# if the switch sits at reading l_s, use "
-        + ("l_s + offset." if model.readings == "length" else "gain * l_s + offset."),
+        "# Homing: HOME_OFFSET is the joint position at the home switch, HOME the position the joint then",
+        "# moves to (the model's home pose), and [TRAJ]HOME that pose, from which LinuxCNC starts its forward",
+        "# kinematics." + ("" if home_switch is not None else " Without a home-switch reading HOME_OFFSET = HOME."),
+        "# The velocity and acceleration limits are the machine's, not the model's: set them in the same units.",
+        "",
+        "[KINS]",
+        f"KINEMATICS = {kinematics}",
+        "JOINTS = 6",
+        "",
+        "[TRAJ]",
+        "COORDINATES = X Y Z A B C",
+        f"LINEAR_UNITS = {unit}",
+        "ANGULAR_UNITS = degree",
+        "# the tool pose T_D^W at the model's home pose: x y z a b c, R = Rz(c) Ry(b) Rx(a)",
+        "HOME = " + " ".join(_num(v) for v in pose),
+        "",
+        "[RS274NGC]",
+        "# G21: programs and MDI in mm (the sample starts in G20, inch)",
+        "RS274NGC_STARTUP_CODE = G21 G10 L2 P0 X0 Y0 Z0 A0 B0 C0",
         "",
     ]
     for n in range(6):
-        lines.append(f"[JOINT_{n}]")
-        lines.append(f"# leg {n + 1}: offset {model.leg_offsets[n] / scale:.9g} {unit}")
-        lines.append(f"HOME_OFFSET = {_num(model.leg_offsets[n] / scale)}")
-        if model.readings == "encoder":
-            lines.append(f"# leg {n + 1}: gain {gains[n]:.9g} {unit} per count -> counts per {unit} below; your HAL")
-            lines.append(
-                "# file reads them as [JOINT_N]INPUT_SCALE / OUTPUT_SCALE (rename if it uses SCALE or STEP_SCALE)"
-            )
-            lines.append(f"INPUT_SCALE = {_num(1.0 / gains[n])}")
-            lines.append(f"OUTPUT_SCALE = {_num(1.0 / gains[n])}")
-        if model.leg_min is not None and model.leg_max is not None:
-            lines.append(f"# leg {n + 1}: stroke limits on the strut length")
-            lines.append(f"MIN_LIMIT = {_num(model.leg_min[n] / scale)}")
-            lines.append(f"MAX_LIMIT = {_num(model.leg_max[n] / scale)}")
+        lines += [
+            f"[JOINT_{n}]",
+            "TYPE = LINEAR",
+            f"HOME = {_num(home[n])}",
+            f"HOME_OFFSET = {_num(offset[n])}",
+            f"# leg {n + 1}: stroke limits",
+            f"MIN_LIMIT = {_num(lo[n])}",
+            f"MAX_LIMIT = {_num(hi[n])}",
+        ]
+        if model.readings == "encoder" and kinematics == "genhexkins":
+            gain = model.leg_gains[n] / scale
+            lines.append(f"# leg {n + 1}: gain {gain:.9g} {unit} per count -> counts per {unit} below; your HAL")
+            lines.append("# file reads them as [JOINT_N]INPUT_SCALE / OUTPUT_SCALE (rename if it uses SCALE or STEP_SCALE)")
+            lines.append(f"INPUT_SCALE = {_num(1.0 / gain)}")
+            lines.append(f"OUTPUT_SCALE = {_num(1.0 / gain)}")
         lines.append("")
+    lines.append("# Cartesian limits: a box that holds every position the strokes allow (it never blocks a reachable pose)")
+    for k, axis in enumerate("XYZABC"):
+        low, high = (amin[k], amax[k]) if k < 3 else (-360.0, 360.0)
+        lines += [f"[AXIS_{axis}]", f"MIN_LIMIT = {_num(low)}", f"MAX_LIMIT = {_num(high)}", ""]
     return "\n".join(lines)
 
 
-# -- C header -------------------------------------------------------------------------------------
-def _c_array(name: str, values: np.ndarray, comment: str) -> str:
-    if values.ndim == 2:
-        rows = ",\n".join("    {" + ", ".join(_c_double(v) for v in row) + "}" for row in values)
-        return f"/* {comment} */\nstatic const double {name}[{values.shape[0]}][{values.shape[1]}] = {{\n{rows}\n}};\n"
-    items = ", ".join(_c_double(v) for v in values)
-    return f"/* {comment} */\nstatic const double {name}[{values.shape[0]}] = {{{items}}};\n"
+_SECTION = re.compile(r"^\s*\[([^\]]+)\]\s*$")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=")
 
 
-def _c_double(v: float) -> str:
-    if math.isinf(v):
-        return "HUGE_VAL" if v > 0 else "-HUGE_VAL"
-    text = _num(v)
-    return text if any(c in text for c in ".e") else text + ".0"
+def _ini_settings(text: str) -> dict[str, dict[str, str]]:
+    """Sections -> {key: line} of an INI text (comments dropped)."""
+    out: dict[str, dict[str, str]] = {}
+    section = None
+    for line in text.splitlines():
+        if m := _SECTION.match(line):
+            section = out.setdefault(m.group(1), {})
+        elif (m := _KEY.match(line)) and section is not None:
+            section[m.group(1)] = line.strip()
+    return out
 
 
+def merge_ini(template: str, settings: str) -> str:
+    """``template`` (an INI file) with the keys of ``settings`` set: each one replaces the key's first
+    line in its section (later lines of a key that occurs more than once are dropped), missing keys
+    are added at the end of their section and missing sections at the end. Everything else is kept."""
+    todo = _ini_settings(settings)
+    out: list[str] = []
+    section = None
+    done: set[tuple[str, str]] = set()
+
+    def close(name):
+        if name in todo:
+            missing = [line for key, line in todo[name].items() if (name, key) not in done]
+            while out and not out[-1].strip():
+                out.pop()
+            out.extend(missing + [""])
+
+    for line in template.splitlines():
+        if m := _SECTION.match(line):
+            close(section)
+            section = m.group(1)
+            out.append(line)
+            continue
+        m = _KEY.match(line)
+        if m and section in todo and m.group(1) in todo[section]:
+            key = (section, m.group(1))
+            if key not in done:
+                out.append(todo[section][m.group(1)])
+                done.add(key)
+            continue
+        out.append(line)
+    close(section)
+    seen = set(_ini_settings(template))
+    for name, keys in todo.items():
+        if name not in seen:
+            out += [f"[{name}]", *keys.values(), ""]
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+# -- C header and the LinuxCNC component ----------------------------------------------------------
 def c_header(model: Hexapod, unit: str = "mm") -> str:
-    """A self-contained C header: folded joints, offsets, gains, limits and a reference inverse
-    kinematics, lengths in machine ``unit``."""
+    """A self-contained C header of the calibrated model, lengths in machine ``unit``: the data and
+    the reference inverse and forward kinematics of :mod:`hexcal.io.c_model`."""
     scale = _length_scale(unit)
-    base, plat = folded_joints(model)
-    gains = _gains(model, scale)
-    lmin = np.full(6, -np.inf) if model.leg_min is None else model.leg_min / scale
-    lmax = np.full(6, np.inf) if model.leg_max is None else model.leg_max / scale
     guard = "HEXCAL_" + re.sub(r"[^A-Za-z0-9]", "_", model.name).upper() + "_H"
     reading = _reading_text(model, unit)
     parts = [
         f"/* Calibrated hexapod model {model.name!r}, written by hexcal {hexcal_version()}.".replace("*/", "* /"),
         f" * Lengths in {unit}. Convention: {C_HEADER_CONVENTION.format(unit=unit)}.",
-        " * Leg i (0-based) joins hexcal_base_joints[i] (in the world {W}) to hexcal_platform_joints[i] (in the",
-        " * tool frame {D}). For T_D^W = [R, t]: L_i = |R p_i + t - b_i| (joint-to-joint length) and the leg",
-        f" * reading (the command, in {reading}) is (L_i - hexcal_leg_offsets[i]) / hexcal_leg_gains[i].",
+        " * Leg i (0-based) joins hexcal_base_joints[i] (in the base {B}) to hexcal_platform_joints[i] (in the",
+        " * platform {A}). For T_D^W: T_A^B = (T_B^W)^-1 T_D^W (T_D^A)^-1 = [R, t], L_i = |R a_i + t - b_i|",
+        f" * (joint-to-joint length) and the leg reading (the command, in {reading}) is",
+        " * (L_i - hexcal_leg_offsets[i]) / hexcal_leg_gains[i] (hexcal_leg_reading).",
         " * Values are written with 17 significant digits: they read back to the exact doubles of the model.",
         " */",
         f"#ifndef {guard}",
@@ -194,38 +351,149 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
         "",
         "#include <math.h>",
         "",
-        f'#define HEXCAL_LENGTH_UNIT "{unit}"',
-        "",
-        _c_array("hexcal_base_joints", base / scale, f"b_i in {{W}} = T_B^W b_i, {unit}"),
-        _c_array("hexcal_platform_joints", plat / scale, f"a_i in {{D}} = (T_D^A)^-1 a_i, {unit}"),
-        _c_array("hexcal_leg_offsets", model.leg_offsets / scale, f"leg offsets: L = gain * reading + offset, {unit}"),
-        _c_array("hexcal_leg_gains", gains, f"{unit} per reading unit (1 for length readings)"),
-        _c_array("hexcal_leg_min", lmin, f"stroke limits on L, {unit} (HUGE_VAL: none)"),
-        _c_array("hexcal_leg_max", lmax, ""),
-        "/* Leg readings (commands) that put the tool frame {D} at T_world_tool = T_D^W (row-major 4x4, lengths",
-        " * in HEXCAL_LENGTH_UNIT). All six readings are always computed, never clipped; the return value is the",
-        " * number of legs outside their stroke limits (0: the pose is reachable). */",
-        "static inline int hexcal_inverse_kinematics(const double T_world_tool[4][4], double readings[6])",
-        "{",
-        "    int outside = 0;",
-        "    for (int i = 0; i < 6; i++) {",
-        "        const double *p = hexcal_platform_joints[i], *b = hexcal_base_joints[i];",
-        "        double l[3];",
-        "        for (int r = 0; r < 3; r++)",
-        "            l[r] = T_world_tool[r][0] * p[0] + T_world_tool[r][1] * p[1] + T_world_tool[r][2] * p[2]",
-        "                   + T_world_tool[r][3] - b[r];",
-        "        double L = sqrt(l[0] * l[0] + l[1] * l[1] + l[2] * l[2]);",
-        "        readings[i] = (L - hexcal_leg_offsets[i]) / hexcal_leg_gains[i];",
-        "        if (!(L >= hexcal_leg_min[i] && L <= hexcal_leg_max[i]))",
-        "            outside++;",
-        "    }",
-        "    return outside;",
-        "}",
-        "",
+        c_model_source(model, scale, unit),
         f"#endif /* {guard} */",
         "",
     ]
     return "\n".join(parts)
+
+
+def check_component_name(name: str) -> str:
+    """A LinuxCNC component name: a C identifier (halcompile names the module after its file)."""
+    if not re.fullmatch(r"[a-z_][a-z0-9_]*", name):
+        raise ValueError(f"component name {name!r}: expected lower-case letters, digits and '_' (a C identifier)")
+    return name
+
+
+def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins") -> str:
+    """A LinuxCNC kinematics component (``halcompile`` source, ``NAME.comp``) of the calibrated model.
+
+    Joint N is leg N+1's *reading* (hexcal's compensated inverse kinematics: gains and offsets
+    applied), the pose is genhexkins' ``x y z a b c`` of ``T_D^W``, and the forward kinematics is
+    hexcal's Newton solver seeded with LinuxCNC's previous pose. Pins, as genhexkins' where it has them:
+    ``NAME.convergence-criterion``, ``NAME.limit-iterations``, ``NAME.max-error`` (in), and
+    ``NAME.last-iterations``, ``NAME.max-iterations``, ``NAME.fwd-kins-fail`` (out).
+    """
+    scale = _check_linuxcnc_unit(unit)
+    check_component_name(name)
+    reading = _reading_text(model, unit)
+    title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
+    return f'''component {name} "{title}, written by hexcal {hexcal_version()}";
+
+description """
+Kinematics of a calibrated Gough-Stewart platform, generated by hexcal from its calibrated model.
+Joint N is the reading of leg N+1 ({reading}), as in hexcal's measurement and command files:
+its inverse kinematics is hexcal's compensated inverse kinematics (leg offsets and gains applied)
+and its forward kinematics hexcal's Newton solver, started from the previous pose.
+The pose is genhexkins' x y z a b c: the tool frame {{D}} in the world {{W}}, {unit} and degrees,
+R = Rz(c) Ry(b) Rx(a). The model is compiled in: there are no geometry pins.
+Build and install with halcompile --install {name}.comp, then [KINS]KINEMATICS = {name}.
+""";
+pin out bit fwd_kins_fail "1 when the last forward kinematics failed (as genhexkins.fwd-kins-fail)";
+option period no;
+option singleton yes;
+option extra_setup;
+license "GPL";
+;;
+
+#include "rtapi_math.h"
+#include "kinematics.h"
+
+{c_model_source(model, scale, unit)}
+static struct hexcal_haldata {{
+    hal_float_t *conv_criterion;
+    hal_u32_t *iter_limit;
+    hal_float_t *max_error;
+    hal_u32_t *last_iter;
+    hal_u32_t *max_iter;
+}} *hexcal_hal;
+
+/* the fwd-kins-fail pin is the component's declared pin; kinematicsForward reaches it here */
+#undef fwd_kins_fail
+#define HEXCAL_FWD_KINS_FAIL (*__comp_first_inst->fwd_kins_fail)
+
+EXTRA_SETUP() {{
+    int res = 0;
+    (void)__comp_inst;
+    (void)extra_arg;
+    hexcal_hal = hal_malloc(sizeof(*hexcal_hal));
+    if (!hexcal_hal) return -1;
+    res += hal_pin_float_newf(HAL_IN, &hexcal_hal->conv_criterion, comp_id, "%s.convergence-criterion", prefix);
+    res += hal_pin_u32_newf(HAL_IN, &hexcal_hal->iter_limit, comp_id, "%s.limit-iterations", prefix);
+    res += hal_pin_float_newf(HAL_IN, &hexcal_hal->max_error, comp_id, "%s.max-error", prefix);
+    res += hal_pin_u32_newf(HAL_OUT, &hexcal_hal->last_iter, comp_id, "%s.last-iterations", prefix);
+    res += hal_pin_u32_newf(HAL_OUT, &hexcal_hal->max_iter, comp_id, "%s.max-iterations", prefix);
+    if (res) return -1;
+    *hexcal_hal->conv_criterion = HEXCAL_FK_TOL;
+    *hexcal_hal->iter_limit = HEXCAL_FK_MAX_ITER;
+    *hexcal_hal->max_error = HEXCAL_FK_MAX_ERROR;
+    *hexcal_hal->last_iter = 0;
+    *hexcal_hal->max_iter = 0;
+    return 0;
+}}
+
+KINS_NOT_SWITCHABLE
+EXPORT_SYMBOL(kinematicsType);
+EXPORT_SYMBOL(kinematicsForward);
+EXPORT_SYMBOL(kinematicsInverse);
+
+KINEMATICS_TYPE kinematicsType(void)
+{{
+    return KINEMATICS_BOTH;
+}}
+
+static void hexcal_pose_array(const EmcPose *pos, double p[6])
+{{
+    p[0] = pos->tran.x;
+    p[1] = pos->tran.y;
+    p[2] = pos->tran.z;
+    p[3] = pos->a;
+    p[4] = pos->b;
+    p[5] = pos->c;
+}}
+
+int kinematicsForward(const double *joints, EmcPose *pos, const KINEMATICS_FORWARD_FLAGS *fflags,
+                      KINEMATICS_INVERSE_FLAGS *iflags)
+{{
+    double seed[6], out[6], T0[4][4], T[4][4], residual;
+    int iterations;
+    (void)fflags;
+    (void)iflags;
+    hexcal_pose_array(pos, seed);
+    hexcal_matrix_from_xyzabc(seed, T0);
+    int code = hexcal_forward_kinematics(joints, T0, T, *hexcal_hal->conv_criterion, (int)*hexcal_hal->iter_limit,
+                                         *hexcal_hal->max_error, &iterations, &residual);
+    *hexcal_hal->last_iter = iterations;
+    if (code != HEXCAL_FK_OK) {{
+        HEXCAL_FWD_KINS_FAIL = 1;
+        return code;
+    }}
+    HEXCAL_FWD_KINS_FAIL = 0;
+    if ((hal_u32_t)iterations > *hexcal_hal->max_iter)
+        *hexcal_hal->max_iter = iterations;
+    hexcal_xyzabc_from_matrix(T, seed, out);
+    pos->tran.x = out[0];
+    pos->tran.y = out[1];
+    pos->tran.z = out[2];
+    pos->a = out[3];
+    pos->b = out[4];
+    pos->c = out[5];
+    pos->u = pos->v = pos->w = 0.0;
+    return 0;
+}}
+
+int kinematicsInverse(const EmcPose *pos, double *joints, const KINEMATICS_INVERSE_FLAGS *iflags,
+                      KINEMATICS_FORWARD_FLAGS *fflags)
+{{
+    double p[6], T[4][4];
+    (void)iflags;
+    (void)fflags;
+    hexcal_pose_array(pos, p);
+    hexcal_matrix_from_xyzabc(p, T);
+    hexcal_inverse_kinematics(T, joints);  /* LinuxCNC checks the joint (stroke) limits itself */
+    return 0;
+}}
+'''
 
 
 # -- JSON -----------------------------------------------------------------------------------------
