@@ -1,0 +1,74 @@
+#!/usr/bin/python3
+"""Headless LinuxCNC display for hexcal's tests (run by LinuxCNC as [DISPLAY]DISPLAY, with Debian's
+python3 and its `linuxcnc` module): machine on, home all joints, then one MDI G0 per pose; records
+joint and Cartesian positions after homing and after each move, and every error message.
+
+The job file named by $HEXCAL_LINUXCNC_JOB holds {"poses": [[x, y, z, a, b, c], ...], "out": path}.
+"""
+import json
+import os
+import sys
+import time
+
+import linuxcnc
+
+job = json.load(open(os.environ["HEXCAL_LINUXCNC_JOB"]))
+stat, command, errors = linuxcnc.stat(), linuxcnc.command(), linuxcnc.error_channel()
+result = {"errors": [], "homed": False, "home": None, "moves": []}
+
+
+def poll_errors():
+    while True:
+        e = errors.poll()
+        if not e:
+            return
+        result["errors"].append(e[1])
+
+
+def wait(condition, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        stat.poll()
+        poll_errors()
+        if condition():
+            return True
+        time.sleep(0.005)
+    result["errors"].append(f"timeout: {what}")
+    return False
+
+
+def snapshot():
+    stat.poll()
+    return {"joints": list(stat.joint_actual_position[:6]), "pose": list(stat.actual_position[:6])}
+
+
+def run():
+    command.state(linuxcnc.STATE_ESTOP_RESET)
+    command.state(linuxcnc.STATE_ON)
+    if not wait(lambda: stat.task_state == linuxcnc.STATE_ON, 10, "machine on"):
+        return
+    command.mode(linuxcnc.MODE_MANUAL)
+    command.wait_complete()
+    command.home(-1)
+    if not wait(lambda: all(stat.homed[:6]) and stat.inpos, 30, "homing"):
+        return
+    result["homed"] = True
+    wait(lambda: stat.inpos, 5, "in position after homing")
+    result["home"] = snapshot()
+    command.mode(linuxcnc.MODE_MDI)
+    command.wait_complete()
+    for p in job["poses"]:
+        command.mdi("G90 G21 G0 " + " ".join(f"{k}{v!r}" for k, v in zip("XYZABC", p)))
+        command.wait_complete(30)
+        if not wait(lambda: stat.interp_state == linuxcnc.INTERP_IDLE and stat.inpos and stat.queue == 0, 30, "move"):
+            return
+        result["moves"].append(snapshot())
+
+
+try:
+    run()
+finally:
+    poll_errors()
+    with open(job["out"], "w") as f:
+        json.dump(result, f)
+    sys.exit(0)
