@@ -14,11 +14,20 @@ from hexcal.errors import InputFileError
 from hexcal.frames import make_transform
 from hexcal.identification import Calibrator
 from hexcal.compensation import compensate
-from hexcal.io.controllers import c_header, genhexkins_max_error, json_document, linuxcnc_hal, linuxcnc_ini, merge_ini
+from hexcal.io.c_model import c_model_source
+from hexcal.io.controllers import (
+    c_header,
+    genhexkins_max_error,
+    json_document,
+    linuxcnc_component,
+    linuxcnc_hal,
+    linuxcnc_ini,
+    merge_ini,
+)
 from hexcal.io.model_file import read_model, write_model
 from hexcal.io.results import calibration_table, read_calibration, read_result, result_document, write_result
 from hexcal.io.units import Units
-from hexcal.kinematics import inverse_kinematics, joint_lengths, platform_pose
+from hexcal.kinematics import forward_kinematics, inverse_kinematics, joint_lengths, platform_pose
 from hexcal.model import Hexapod, docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
 from hexcal.simulation import random_errors, simulate_campaign, workspace_poses
@@ -211,16 +220,42 @@ def test_linuxcnc_without_frame_folding_fails_the_check(fitted):
 DRIVER = r"""
 #include <stdio.h>
 #include "model.h"
+/* i T[16]: inverse kinematics; p q[6] P[16]: forward from a platform seed T_A^B; f q[6] T[16]:
+ * forward from a tool seed T_D^W; e pose[6] near[6]: xyzabc -> matrix -> xyzabc */
+static int rd(double *v, int n) { for (int i = 0; i < n; i++) if (scanf("%lf", &v[i]) != 1) return 0; return 1; }
 int main(void) {
-    double T[4][4], q[6];
-    while (1) {
-        for (int r = 0; r < 4; r++)
-            for (int c = 0; c < 4; c++)
-                if (scanf("%lf", &T[r][c]) != 1) return 0;
-        int outside = hexcal_inverse_kinematics(T, q);
-        for (int i = 0; i < 6; i++) printf("%.17g ", q[i]);
-        printf("%d\n", outside);
+    char c[4];
+    while (scanf("%3s", c) == 1) {
+        double T[4][4], q[6], S[4][4], out[4][4], L[6], res, pose[6], near[6];
+        int it, code = 0;
+        if (c[0] == 'i') {
+            if (!rd(&T[0][0], 16)) return 1;
+            int outside = hexcal_inverse_kinematics(T, q);
+            for (int i = 0; i < 6; i++) printf("%.17g ", q[i]);
+            printf("%d\n", outside);
+            continue;
+        }
+        if (c[0] == 'e') {
+            if (!rd(pose, 6) || !rd(near, 6)) return 1;
+            hexcal_matrix_from_xyzabc(pose, out);
+            hexcal_xyzabc_from_matrix(out, near, q);
+            for (int i = 0; i < 6; i++) printf("%.17g ", q[i]);
+        } else {
+            if (!rd(q, 6) || !rd(&S[0][0], 16)) return 1;
+            if (c[0] == 'p') {
+                for (int i = 0; i < 6; i++) L[i] = hexcal_strut_length(i, q[i]);
+                code = hexcal_platform_forward(L, S, HEXCAL_FK_TOL, HEXCAL_FK_MAX_ITER, HEXCAL_FK_MAX_ERROR, &it, &res);
+                if (code == HEXCAL_FK_OK) hexcal_world_tool_from_platform(S, out);
+            } else {
+                code = hexcal_forward_kinematics(q, S, out, HEXCAL_FK_TOL, HEXCAL_FK_MAX_ITER, HEXCAL_FK_MAX_ERROR,
+                                                 &it, &res);
+            }
+            printf("%d ", code);
+        }
+        for (int i = 0; i < 16; i++) printf("%.17g ", code == HEXCAL_FK_OK ? (&out[0][0])[i] : 0.0);
+        printf("\n");
     }
+    return 0;
 }
 """
 
@@ -229,7 +264,12 @@ def _compiler():
     return shutil.which("cc") or shutil.which("gcc")
 
 
-def run_c(header: str, T: np.ndarray, folder) -> tuple[np.ndarray, np.ndarray]:
+def _numbers(*arrays):
+    return " ".join(repr(float(v)) for a in arrays for v in np.ravel(a))
+
+
+def run_c(header: str, lines: list[str], folder) -> np.ndarray:
+    """Output rows of the driver compiled with ``header`` on the command ``lines``."""
     (folder / "model.h").write_text(header)
     (folder / "driver.c").write_text(DRIVER)
     exe = folder / "driver"
@@ -239,39 +279,110 @@ def run_c(header: str, T: np.ndarray, folder) -> tuple[np.ndarray, np.ndarray]:
         capture_output=True,
         text=True,
     )
-    text = "\n".join(" ".join(repr(float(v)) for v in M.ravel()) for M in T) + "\n"
-    res = subprocess.run([str(exe)], input=text, check=True, capture_output=True, text=True)
-    rows = np.array([[float(v) for v in line.split()] for line in res.stdout.splitlines()])
+    res = subprocess.run([str(exe)], input="\n".join(lines) + "\n", check=True, capture_output=True, text=True)
+    return np.array([[float(v) for v in line.split()] for line in res.stdout.splitlines()])
+
+
+def run_c_ik(header: str, T: np.ndarray, folder) -> tuple[np.ndarray, np.ndarray]:
+    rows = run_c(header, ["i " + _numbers(M) for M in T], folder)
     return rows[:, :6], rows[:, 6].astype(int)
 
 
-@pytest.mark.skipif(_compiler() is None, reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
+def _encoder_variant(model):
+    return model.replace(readings="encoder", leg_gains=np.linspace(0.9, 1.1, 6) * 1e-6, leg_offsets=model.leg_offsets + 3.0)
+
+
+needs_cc = pytest.mark.skipif(_compiler() is None, reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
+
+
+@needs_cc
 @pytest.mark.parametrize("readings", ["length", "encoder"])
 def test_c_header_matches_python(fitted, tmp_path, readings):
+    """The C inverse kinematics is hexcal's to 1e-15 of the strut length (metre header) and to
+    1e-12 m in a millimetre header; legs out of stroke are counted, never clipped."""
     _, cal, _ = fitted
-    model = cal.model_
-    if readings == "encoder":
-        model = model.replace(readings="encoder", leg_gains=np.linspace(0.9, 1.1, 6))
-    T = random_tool_poses(model, 300, 3)
+    model = cal.model_ if readings == "length" else _encoder_variant(cal.model_)
+    T = random_tool_poses(model, 1000, 3)
     T[7, 2, 3] += 2.0  # out of reach: reported by the return value, readings still computed
-    q_c, outside = run_c(c_header(model, "m"), T, tmp_path)
+    q_c, outside = run_c_ik(c_header(model, "m"), T, tmp_path)
     q_py = inverse_kinematics(model, T)
-    assert np.max(np.abs(q_c - q_py)) <= 1e-12
+    L = joint_lengths(model, platform_pose(model, T))
+    assert np.max(np.abs(q_c - q_py) * model.leg_gains / L) <= 1e-15
+    assert np.mean(q_c == q_py) > 0.5  # most of them bit for bit
     assert outside[7] == 6 and np.all(np.delete(outside, 7) == 0)
-    # in millimetres the same physical tolerance, 1e-12 m
     T_mm = T.copy()
     T_mm[:, :3, 3] *= 1e3
-    q_mm, _ = run_c(c_header(model, "mm"), T_mm, tmp_path)
+    q_mm, _ = run_c_ik(c_header(model, "mm"), T_mm, tmp_path)
     scale = 1e3 if readings == "length" else 1.0
-    assert np.max(np.abs(q_mm / scale - q_py)) <= 1e-12
+    assert np.max(np.abs(q_mm / scale - q_py) * model.leg_gains) <= 1e-12
 
 
-@pytest.mark.skipif(_compiler() is None, reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
+@needs_cc
+@pytest.mark.parametrize("readings", ["length", "encoder"])
+def test_c_forward_kinematics_is_hexcals_bit_for_bit(fitted, tmp_path, readings):
+    """The C Newton solver repeats hexcal's operation for operation: from the same platform seed it
+    returns the same doubles; from a tool seed (as a controller calls it) within 1e-14 relative."""
+    _, cal, _ = fitted
+    model = cal.model_ if readings == "length" else _encoder_variant(cal.model_)
+    T = random_tool_poses(model, 1000, 4)
+    q = inverse_kinematics(model, T)
+    fk = forward_kinematics(model, q)
+    assert fk.all_converged
+    home_tool = model.world_base @ model.home @ model.platform_tool
+    rows = run_c(
+        c_header(model, "m"),
+        [f"p {_numbers(qq, model.home)}" for qq in q] + [f"f {_numbers(qq, home_tool)}" for qq in q],
+        tmp_path,
+    )
+    assert np.all(rows[:, 0] == 0)
+    platform_seeded = rows[:1000, 1:].reshape(-1, 4, 4)
+    assert np.array_equal(platform_seeded, fk.poses)
+    # from the home tool pose, which the C turns into its platform seed with its own products: a seed a
+    # few ulps away, so a solution a few ulps away
+    tool_seeded = rows[1000:, 1:].reshape(-1, 4, 4)
+    assert np.max(np.abs(tool_seeded[:, :3, 3] - fk.poses[:, :3, 3])) <= 1e-14 * np.max(np.abs(fk.poses[:, :3, 3]))
+    assert np.max(np.abs(tool_seeded[:, :3, :3] - fk.poses[:, :3, :3])) <= 1e-14
+    # out of reach: a clear failure code, no pose
+    far = run_c(c_header(model, "m"), [f"f {_numbers(q[0] + 1e9 * (readings == 'encoder') + 50.0, home_tool)}"], tmp_path)
+    assert far[0, 0] < 0 and np.all(far[0, 1:] == 0)
+
+
+@needs_cc
+def test_c_pose_conversion_is_linuxcncs(tmp_path):
+    """x y z a b c <-> T with R = Rz(c) Ry(b) Rx(a) (scipy "xyz", degrees); angles returned within
+    180 degrees of a previous pose, and b = 90 (gimbal lock) keeps c."""
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(-500, 500, (200, 3)), rng.uniform(-179, 179, (200, 3)) * [1, 0.49, 1]])
+    near = poses.copy()
+    near[:100, 3:] += 360.0 * rng.integers(-2, 3, (100, 3))  # the same angles, whole turns away
+    near[5] = poses[5]
+    poses[5, 4] = 90.0
+    rows = run_c(c_header(docking_simulator(), "mm"), [f"e {_numbers(p, n)}" for p, n in zip(poses, near)], tmp_path)
+    back, T = rows[:, :6], rows[:, 6:].reshape(-1, 4, 4)
+    R = Rotation.from_euler("xyz", poses[:, 3:], degrees=True).as_matrix()
+    np.testing.assert_allclose(T[:, :3, :3], R, atol=1e-15)
+    np.testing.assert_array_equal(T[:, :3, 3], poses[:, :3])
+    expected = poses.copy()
+    expected[:100, 3:] += 360.0 * np.round((near[:100, 3:] - poses[:100, 3:]) / 360.0)
+    keep = np.arange(200) != 5
+    np.testing.assert_allclose(back[keep], expected[keep], atol=1e-10)
+    np.testing.assert_allclose(Rotation.from_euler("xyz", back[5, 3:], degrees=True).as_matrix(), R[5], atol=1e-12)
+    assert back[5, 5] == near[5, 5]
+
+
+def test_header_and_component_share_one_c_source():
+    m = precision_hexapod()
+    source = c_model_source(m, 1e-3, "mm")
+    assert source in c_header(m, "mm") and source in linuxcnc_component(m, "mm", "mykins")
+    assert "hexcal_strut_length(i, readings[i])" in source and "hexcal_leg_reading(i, L[i])" in source
+
+
+@needs_cc
 def test_c_header_without_limits_compiles(tmp_path):
     m = docking_simulator().replace(leg_min=None, leg_max=None, name="no limits */ #error\n2")  # a hostile name
     T = random_tool_poses(docking_simulator(), 5, 4)
     T[:, :3, 3] *= 1e3
-    q, outside = run_c(c_header(m, "mm"), T, tmp_path)
+    q, outside = run_c_ik(c_header(m, "mm"), T, tmp_path)
     T[:, :3, 3] *= 1e-3
     np.testing.assert_allclose(q * 1e-3, inverse_kinematics(m, T), atol=1e-12)
     assert np.all(outside == 0)
@@ -440,3 +551,45 @@ def test_cli_export_bad_inputs(fitted, capsys, tmp_path):
         capsys,
     )
     assert code == 1 and "bad.json: not valid JSON" in err
+
+
+def test_cli_export_linuxcnc_options(fitted, capsys, tmp_path):
+    d, cal, _ = fitted
+    model_path = d / "calibrated.toml"
+    template = tmp_path / "hexapod.ini"
+    template.write_text("[EMC]\nMACHINE = hexapod\n[TRAJ]\nHOME = 0 0 20 0 0 0\nLINEAR_UNITS = inch\n[HAL]\nHALFILE = kinematics.hal\n")
+    code, out, err = run(
+        ["export", model_path, "--format", "linuxcnc-kins", "-o", tmp_path / "mykins.comp", "--ini",
+         tmp_path / "machine.ini", "--ini-template", template],
+        capsys,
+    )
+    assert code == 0, err
+    assert (tmp_path / "mykins.comp").read_text().startswith("component mykins ")
+    ini = ini_values((tmp_path / "machine.ini").read_text())
+    assert ini["EMC"]["MACHINE"] == ["hexapod"] and ini["HAL"]["HALFILE"] == ["kinematics.hal"]
+    assert ini["KINS"]["KINEMATICS"] == ["mykins"] and ini["TRAJ"]["LINEAR_UNITS"] == ["mm"]
+    q_home = cal.model_.readings_for(cal.model_.home_lengths) * 1e3
+    switch = ",".join(repr(float(v)) for v in q_home + 0.5)
+    code, _, err = run(["export", model_path, "--format", "linuxcnc", "-o", tmp_path / "k.hal", "--home-switch", switch],
+                       capsys)
+    assert code == 0, err
+    ini = ini_values((tmp_path / "k.ini").read_text())
+    np.testing.assert_allclose([float(ini[f"JOINT_{n}"]["HOME_OFFSET"][0]) for n in range(6)],
+                               cal.model_.home_lengths * 1e3 + 0.5, atol=1e-9)
+    bad = ",".join(repr(float(v)) for v in q_home + np.array([0, 0, 0, 5000.0, 0, 0]))
+    code, _, err = run(["export", model_path, "--format", "linuxcnc", "-o", tmp_path / "b.hal", "--home-switch", bad],
+                       capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert "calibrated.toml: joint 3 (leg 4): HOME_OFFSET (the home switch)" in err and "outside the stroke" in err
+    assert not (tmp_path / "b.hal").exists() and not (tmp_path / "b.ini").exists()
+    for args, message in [
+        (["--format", "linuxcnc", "-o", tmp_path / "c.hal", "--home-switch", "1,2,3"], "six comma-separated"),
+        (["--format", "linuxcnc-kins", "-o", tmp_path / "kins.c"], "must be NAME.comp"),
+        (["--format", "linuxcnc-kins", "-o", tmp_path / "My-Kins.comp"], "a C identifier"),
+        (["--format", "json", "-o", tmp_path / "j.json", "--ini", tmp_path / "x.ini"], "apply to the linuxcnc"),
+    ]:
+        code, _, err = run(["export", model_path, *args], capsys)
+        assert code == 2 and message in err, err
+    code, _, err = run(["export", model_path, "--format", "linuxcnc", "-o", tmp_path / "m.hal", "--length-unit", "m"],
+                       capsys)
+    assert code == 1 and "LINEAR_UNITS has no 'm'" in err
