@@ -89,7 +89,7 @@ def copy_sample(folder: Path) -> Path:
 
 # Replaced for running without a screen: the display, the sample's screen-bound parts (pyvcp panel,
 # hexagui, their post-GUI HAL file) and the tool-change dialog; moves made fast.
-HEADLESS_DROP = ("PYVCP", "POSTGUI_HALFILE", "HALCMD  = loadusr -W hexagui", "HALCMD = loadusr -W hexagui")
+HEADLESS_DROP = ("PYVCP", "POSTGUI_HALFILE", "HALCMD=loadusr-Whexagui")
 FAST = 1e4  # mm/s and deg/s, and 10x that per second for accelerations
 
 
@@ -103,12 +103,10 @@ def make_headless(ini: Path, component: bool = False) -> None:
     with ``component``, for a calibrated-kinematics component instead of genhexkins)."""
     lines = []
     for line in ini.read_text().splitlines():
-        s = line.strip()
-        if any(s.startswith(d) for d in HEADLESS_DROP) or (
-            component and any(s.replace(" ", "").startswith(d) for d in COMPONENT_DROP)
-        ):
+        s = line.replace(" ", "")
+        if any(s.startswith(d) for d in HEADLESS_DROP + (COMPONENT_DROP if component else ())):
             continue
-        if s.replace(" ", "") == "HALFILE=LIB:basic_sim.tcl":
+        if s == "HALFILE=LIB:basic_sim.tcl":
             line = "HALFILE = LIB:basic_sim.tcl -no_use_hal_manualtoolchange"
         lines.append(line)
     fast = [

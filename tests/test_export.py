@@ -16,6 +16,7 @@ from hexcal.identification import Calibrator
 from hexcal.compensation import compensate
 from hexcal.io.c_model import c_model_source
 from hexcal.io.controllers import (
+    TOOL_OFFSET_NET,
     c_header,
     genhexkins_max_error,
     json_document,
@@ -118,7 +119,10 @@ def test_linuxcnc_ini_homes_at_the_model_home(fitted):
     Cartesian box holds every reachable pose and is tight (a corner pose is out of reach)."""
     _, cal, _ = fitted
     model = cal.model_
-    ini = ini_values(linuxcnc_ini(model, "mm"))
+    text = linuxcnc_ini(model, "mm")
+    assert "sim/axis/vismach/hexapod-sim" in text and TOOL_OFFSET_NET in text  # tested with; net to remove
+    assert "sim/axis/vismach/hexapod-sim" in linuxcnc_hal(model) and TOOL_OFFSET_NET in linuxcnc_hal(model)
+    ini = ini_values(text)
     home = np.array([float(ini[f"JOINT_{n}"]["HOME"][0]) for n in range(6)])
     np.testing.assert_allclose(home, model.home_lengths * 1e3, rtol=0, atol=1e-12)
     assert all(ini[f"JOINT_{n}"]["HOME_OFFSET"] == ini[f"JOINT_{n}"]["HOME"] for n in range(6))

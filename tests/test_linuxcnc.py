@@ -3,6 +3,7 @@ component driven directly (1,000 poses), and the whole LinuxCNC headless (homing
 for a calibrated model of each built-in design. Skipped with the reason where LinuxCNC is absent;
 `.ci/run` installs it."""
 
+import os
 import subprocess
 
 import numpy as np
@@ -200,7 +201,7 @@ def test_full_linuxcnc_with_the_calibrated_component(name, designs, tmp_path, ca
     """The component built, installed and loaded as [KINS]KINEMATICS drives an encoder model (gains,
     offsets of decimetres or metres) to the commands of `hexcal compensate`."""
     path, model, reach = designs(name, "encoder")
-    comp_name = f"hexcaltest{name}kins"
+    comp_name = f"hexcaltest{os.getpid()}{name}"  # installed for all: unique to this run
     cfg = real_linuxcnc.copy_sample(tmp_path / "hexapod")
     build = tmp_path / "build"
     build.mkdir()

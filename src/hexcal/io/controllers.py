@@ -8,12 +8,15 @@ Formats (every writer returns text; the CLI writes it atomically):
   ``R = Rz(c) Ry(b) Rx(a)`` (a, b, c in degrees; scipy ``"xyz"``). It has no pins for hexcal's
   ``T_B^W`` and ``T_D^A``, so they are folded into the joints: machine world = {W} and machine
   platform frame = {D}, i.e. ``base.N = T_B^W b_i`` and ``platform.N = (T_D^A)^-1 a_i`` (i = N + 1).
-  Then genhexkins' pose *is* ``T_D^W`` and every strut length is unchanged. Leg offsets have no pin
-  either: they become each joint's ``HOME_OFFSET`` in an INI snippet.
+  Then genhexkins' pose *is* ``T_D^W`` and every strut length is unchanged. A joint position is a
+  strut length; the INI settings home each joint at its strut length at the model's home pose, with
+  ``[TRAJ]HOME`` that pose (:func:`merge_ini` puts them into the stock sample configuration).
+* **LinuxCNC calibrated-kinematics component** (:func:`linuxcnc_component`): a ``halcompile`` source
+  whose joints are leg readings, with hexcal's compensated inverse and Newton forward kinematics.
 * **JSON** (:func:`json_document`): the full model, its parameter vector and the covariance of the
   identifiable parameters, in SI, with units and conventions spelled out in the document.
-* **C header** (:func:`c_header`): ``static const double`` arrays of the folded joints, leg offsets,
-  gains and stroke limits, and a reference inverse-kinematics function of ``T_D^W``.
+* **C header** (:func:`c_header`): the model's data and the reference inverse and forward kinematics
+  of :mod:`hexcal.io.c_model`, the same C source the component is built from.
 
 The calibration record and ``result.json``, which the JSON export reads, are in
 :mod:`hexcal.io.results`.
@@ -21,7 +24,7 @@ The calibration record and ``result.json``, which the JSON export reads, are in
 
 from __future__ import annotations
 
-import math
+import itertools
 import re
 
 import numpy as np
@@ -52,8 +55,8 @@ GENHEXKINS_CONVENTION = (
     "the genhexkins pose x y z a b c is T_D^W in {unit} and degrees, R = Rz(c)*Ry(b)*Rx(a)"
 )
 C_HEADER_CONVENTION = (
-    "machine world = {{W}}, machine platform frame = {{D}} (T_B^W and T_D^A folded into the joints): "
-    "hexcal_inverse_kinematics takes T_D^W as a row-major 4x4 matrix in {unit}"
+    "poses are the tool frame {{D}} in the world {{W}}: hexcal_inverse_kinematics takes T_D^W as a row-major "
+    "4x4 matrix in {unit} (T_B^W and T_D^A are in the header)"
 )
 
 
@@ -139,9 +142,9 @@ def linuxcnc_hal(model: Hexapod, unit: str = "mm", ini_name: str | None = None) 
         "# {W} and {D}: keep both at 0 with this geometry (the tool frame {D} is already in the platform joints).",
         "setp genhexkins.spindle-offset 0",
         "setp genhexkins.tool-offset 0",
-        f"# Forward kinematics: Newton stops at a largest strut error of 1e-12 m, and gives up (divergence)",
-        f"# when the summed strut error exceeds twice the summed strokes; genhexkins' defaults (1e-9, 500)",
-        f"# were set for an inch machine.",
+        "# Forward kinematics: Newton stops at a largest strut error of 1e-12 m, and gives up (divergence)",
+        "# when the summed strut error exceeds twice the summed strokes; genhexkins' defaults (1e-9, 500)",
+        "# were set for an inch machine.",
         f"setp genhexkins.convergence-criterion {_num(1e-12 / scale)}",
         f"setp genhexkins.max-error {_num(genhexkins_max_error(model, unit))}",
         "",
@@ -190,6 +193,17 @@ def _axis_limits(model: Hexapod, scale: float) -> tuple[np.ndarray, np.ndarray]:
     return np.max(base - reach[:, None], axis=0) / scale, np.min(base + reach[:, None], axis=0) / scale
 
 
+_GENHEXKINS_HAL_NOTE = (
+    "# HAL: the sample's kinematics.hal is replaced by hexcal's genhexkins HAL file, which has no",
+    f"# '{TOOL_OFFSET_NET}': remove that net (the calibrated tool frame is in the joints).",
+)
+_COMPONENT_HAL_NOTE = (
+    "# HAL: remove the sample's HALFILE = kinematics.hal (genhexkins' pins), its",
+    "# HALCMD = net :kinstype-select ... motion.switchkins-type (this kinematics is not switchable) and its",
+    "# POSTGUI_HALFILE (it shows genhexkins' pins); the sample's tool-offset net goes with kinematics.hal.",
+)
+
+
 def linuxcnc_ini(
     model: Hexapod,
     unit: str = "mm",
@@ -235,6 +249,7 @@ def linuxcnc_ini(
         "# moves to (the model's home pose), and [TRAJ]HOME that pose, from which LinuxCNC starts its forward",
         "# kinematics." + ("" if home_switch is not None else " Without a home-switch reading HOME_OFFSET = HOME."),
         "# The velocity and acceleration limits are the machine's, not the model's: set them in the same units.",
+        *(_GENHEXKINS_HAL_NOTE if kinematics == "genhexkins" else _COMPONENT_HAL_NOTE),
         "",
         "[KINS]",
         f"KINEMATICS = {kinematics}",
@@ -295,7 +310,8 @@ def _ini_settings(text: str) -> dict[str, dict[str, str]]:
 def merge_ini(template: str, settings: str) -> str:
     """``template`` (an INI file) with the keys of ``settings`` set: each one replaces the key's first
     line in its section (later lines of a key that occurs more than once are dropped), missing keys
-    are added at the end of their section and missing sections at the end. Everything else is kept."""
+    are added at the end of their section and missing sections at the end. Everything else is kept;
+    the leading comment lines of ``settings`` (who wrote them, for which model) go on top."""
     todo = _ini_settings(settings)
     out: list[str] = []
     section = None
@@ -327,7 +343,8 @@ def merge_ini(template: str, settings: str) -> str:
     for name, keys in todo.items():
         if name not in seen:
             out += [f"[{name}]", *keys.values(), ""]
-    return "\n".join(out).rstrip("\n") + "\n"
+    header = list(itertools.takewhile(lambda line: line.startswith("#"), settings.splitlines()))
+    return "\n".join(header + [""] * bool(header) + out).rstrip("\n") + "\n"
 
 
 # -- C header and the LinuxCNC component ----------------------------------------------------------
