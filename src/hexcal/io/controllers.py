@@ -235,7 +235,7 @@ def linuxcnc_ini(
     pose[:3] /= scale
     pose[3:] = np.degrees(pose[3:])
     amin, amax = _axis_limits(model, scale)
-    reading = "l" if model.readings == "length" else "encoder count l"
+    reading = "reading l" if model.readings == "length" else "reading l (encoder counts)"
     lines = [
         f"# LinuxCNC settings of the hexapod model {model.name!r}, written by hexcal {hexcal_version()}.",
         f"# Tested with {LINUXCNC_TESTED}:",
