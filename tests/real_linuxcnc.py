@@ -17,6 +17,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 from hexcal.io.controllers import LINUXCNC_SAMPLE_DIR, merge_ini
@@ -26,6 +27,7 @@ MODULES = Path("/usr/lib/linuxcnc/modules")
 SAMPLE = Path(LINUXCNC_SAMPLE_DIR)
 DEBIAN_PYTHON = "/usr/bin/python3"
 NOBODY = 65534
+LINUXCNC_LOCK = Path("/tmp/linuxcnc.lock")
 
 
 def missing() -> str | None:
@@ -127,6 +129,29 @@ def make_headless(ini: Path, component: bool = False) -> None:
     ini.write_text(merge_ini("\n".join(lines) + "\n", "\n".join(fast) + "\n"))
 
 
+def _rtapi_app_running() -> bool:
+    for comm in Path("/proc").glob("[0-9]*/comm"):
+        try:
+            if comm.read_text().strip() == "rtapi_app":
+                return True
+        except OSError:  # the process ended meanwhile
+            continue
+    return False
+
+
+def _wait_for_other_linuxcnc(timeout: float = 60.0) -> None:
+    """Wait while another LinuxCNC runs on this machine: without a screen, the linuxcnc script shuts
+    down the instance that holds /tmp/linuxcnc.lock. A lock left by a LinuxCNC that is no longer
+    running (no rtapi_app process) is left for the script to clean up."""
+    end = time.monotonic() + timeout
+    while LINUXCNC_LOCK.exists():
+        if not _rtapi_app_running():
+            return
+        if time.monotonic() > end:
+            raise RuntimeError(f"another LinuxCNC is running ({LINUXCNC_LOCK} held for {timeout:.0f} s)")
+        time.sleep(0.5)
+
+
 def run_stack(ini: Path, poses, timeout: float = 120.0) -> dict:
     """Run LinuxCNC on ``ini`` with the headless display moving to ``poses`` ((N, 6): x y z in mm,
     a b c in degrees). Returns the display's record (errors, homed, home, moves) and the log."""
@@ -142,8 +167,10 @@ def run_stack(ini: Path, poses, timeout: float = 120.0) -> dict:
             os.chown(fifo, NOBODY, -1)
             work.chmod(0o755)
             env.update(RTAPI_UID=str(NOBODY), RTAPI_FIFO_PATH=str(fifo / "rtapi_fifo"))
+        env.pop("DISPLAY", None)  # no X: the linuxcnc script asks no questions on a screen
         with open(Path(tempfile.gettempdir()) / "hexcal-linuxcnc-tests.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
+            _wait_for_other_linuxcnc()
             res = subprocess.run(
                 ["linuxcnc", str(ini)],
                 cwd=ini.parent,
