@@ -568,6 +568,7 @@ def test_cli_export_linuxcnc_options(fitted, capsys, tmp_path):
         capsys,
     )
     assert code == 0, err
+    assert out.startswith("convention: the pose x y z a b c is T_D^W") and "folded" not in out
     assert (tmp_path / "mykins.comp").read_text().startswith("component mykins ")
     ini = ini_values((tmp_path / "machine.ini").read_text())
     assert ini["EMC"]["MACHINE"] == ["hexapod"] and ini["HAL"]["HALFILE"] == ["kinematics.hal"]

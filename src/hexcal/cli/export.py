@@ -12,6 +12,7 @@ from ..errors import HexcalError
 from ..io.atomic import write_text
 from ..io.controllers import (
     C_HEADER_CONVENTION,
+    COMPONENT_CONVENTION,
     GENHEXKINS_CONVENTION,
     c_header,
     check_component_name,
@@ -136,7 +137,8 @@ def export_command(model_path, fmt, output, result_path, length_unit, ini_path, 
         write_text(output, text)
         write_text(ini, settings)
         if frames_folded(model):
-            console.print(f"convention: {GENHEXKINS_CONVENTION.format(unit=unit)}", soft_wrap=True, markup=False)
+            convention = COMPONENT_CONVENTION if fmt == "linuxcnc-kins" else GENHEXKINS_CONVENTION
+            console.print(f"convention: {convention.format(unit=unit)}", soft_wrap=True, markup=False)
         console.print(f"wrote {output} and {ini}", markup=False, soft_wrap=True)
     elif fmt == "c-header":
         write_text(output, c_header(model, unit))

@@ -48,11 +48,16 @@ __all__ = [
     "c_header",
     "json_document",
     "GENHEXKINS_CONVENTION",
+    "COMPONENT_CONVENTION",
 ]
 
 GENHEXKINS_CONVENTION = (
     "machine world = {{W}}, machine platform frame = {{D}} (T_B^W and T_D^A folded into the joints): "
     "the genhexkins pose x y z a b c is T_D^W in {unit} and degrees, R = Rz(c)*Ry(b)*Rx(a)"
+)
+COMPONENT_CONVENTION = (
+    "the pose x y z a b c is T_D^W (the tool frame {{D}} in the world {{W}}) in {unit} and degrees, "
+    "R = Rz(c)*Ry(b)*Rx(a); joint N is the reading of leg N+1"
 )
 C_HEADER_CONVENTION = (
     "poses are the tool frame {{D}} in the world {{W}}: hexcal_inverse_kinematics takes T_D^W as a row-major "
