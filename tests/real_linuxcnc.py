@@ -33,10 +33,10 @@ LINUXCNC_LOCK = Path("/tmp/linuxcnc.lock")
 def missing() -> str | None:
     """Why the real LinuxCNC cannot run here (None when it can)."""
     needs = {
-        "genhexkins.so (Debian package linuxcnc-uspace; .ci/run installs it)": (MODULES / "genhexkins.so").exists(),
+        f"{MODULES}/genhexkins.so (Debian package linuxcnc-uspace)": (MODULES / "genhexkins.so").exists(),
         "the linuxcnc command (linuxcnc-uspace)": shutil.which("linuxcnc") is not None,
         "halcompile (linuxcnc-uspace-dev)": shutil.which("halcompile") is not None,
-        "a C compiler": shutil.which("cc") is not None or shutil.which("gcc") is not None,
+        "a C compiler (cc or gcc)": shutil.which("cc") is not None or shutil.which("gcc") is not None,
         f"the sample configuration {SAMPLE}": (SAMPLE / "hexapod.ini").exists(),
     }
     absent = [what for what, ok in needs.items() if not ok]
@@ -44,7 +44,7 @@ def missing() -> str | None:
         probe = subprocess.run([DEBIAN_PYTHON, "-c", "import linuxcnc"], capture_output=True)
         if probe.returncode != 0:
             absent.append(f"the linuxcnc Python module for {DEBIAN_PYTHON}")
-    return "real LinuxCNC tier skipped: no " + ", no ".join(absent) if absent else None
+    return f"real LinuxCNC tier skipped, missing: {'; '.join(absent)} (.ci/run installs them)" if absent else None
 
 
 def cannot_install() -> str | None:
