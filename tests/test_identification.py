@@ -5,7 +5,7 @@ import pytest
 
 from hexcal.errors import IdentificationError
 from hexcal.frames import transform_from_vector
-from hexcal.identification import Calibrator, prediction_errors
+from hexcal.identification import Calibrator, apply_gauge, prediction_errors
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.measurements import PoseMeasurements
 from hexcal.paper import paper_readings
@@ -67,7 +67,7 @@ def _noisy_fit(nominal, truth, seed, n=40):
 
 def test_held_out_error_matches_cramer_rao_and_intervals_cover(paper_case):
     nominal, truth, _ = paper_case
-    truth_in_gauge = Calibrator._apply_gauge(nominal, truth, ["base", "platform"])
+    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
     mse_p, mse_o, crb_p, crb_o, z = [], [], [], [], []
     for seed in range(30):
         cal, rng = _noisy_fit(nominal, truth, seed)

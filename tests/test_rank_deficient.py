@@ -12,9 +12,10 @@ from hexcal.identification import Calibrator, prediction_errors
 from hexcal.io.measurement_file import write_measurements
 from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
-from hexcal.kinematics import inverse_kinematics
+from hexcal.kinematics import inverse_kinematics, joint_lengths
 from hexcal.measurements import PoseMeasurements
 from hexcal.parameters import ParameterSpec
+from hexcal.planning import suggest_poses
 from hexcal.simulation import measure, workspace_poses
 
 SP, SO = 20e-6, 1e-4
@@ -44,28 +45,22 @@ def test_pure_translations_lose_directions_and_get_suggested_poses(translations_
     err, _ = prediction_errors(cal.model_, measure(truth, inverse_kinematics(nominal, P), rng))
     assert err.rms_position < 5 * SP and np.all(np.isfinite(cal.estimate_values_))
     # the suggested poses, once measured, make every direction visible
-    sp = cal.suggested_poses_
+    sp = suggest_poses(cal, data)
     assert sp is not None and sp["directions"] >= 42 - cal.rank_ and 3 <= len(sp["poses"]) <= 8
     extra = measure(truth, sp["readings"], rng, sigma_position=SP, sigma_orientation=SO)
     both = PoseMeasurements(np.vstack([data.readings, extra.readings]), np.concatenate([data.poses, extra.poses]))
     again = fit(nominal, both)
-    assert again.rank_ == 42 and again.suggested_poses_ is None and again.identifiable_.all()
+    assert again.rank_ == 42 and suggest_poses(again, both) is None and again.identifiable_.all()
 
 
-def test_no_room_for_candidate_poses_leaves_out_the_advice_not_the_fit(translations_only, monkeypatch):
-    import hexcal.identification as identification
-    from hexcal.errors import KinematicsError
-
+def test_no_room_for_candidate_poses_leaves_out_the_advice(translations_only):
     nominal, truth, data, rng = translations_only
-    expected = fit(nominal, data)
-
-    def no_room(*args, **kwargs):
-        raise KinematicsError("could not draw enough poses inside the stroke limits: shrink the workspace box")
-
-    monkeypatch.setattr(identification, "workspace_poses", no_room)
-    cal = fit(nominal, data)
-    assert cal.suggested_poses_ is None and cal.rank_ == expected.rank_
-    np.testing.assert_array_equal(cal.estimate_values_, expected.estimate_values_)
+    # stroke limits 0.1 mm either side of home: no box of candidate poses can be drawn inside them
+    home = joint_lengths(nominal, nominal.home)
+    narrow = nominal.replace(leg_min=home - 1e-4, leg_max=home + 1e-4)
+    cal, free = fit(narrow, data), fit(nominal, data)
+    np.testing.assert_array_equal(cal.estimate_values_, free.estimate_values_)  # the limits are no part of the fit
+    assert suggest_poses(free, data) is not None and suggest_poses(cal, data) is None
 
 
 def test_cli_reports_unseen_directions_and_poses(translations_only, tmp_path, capsys):
@@ -97,9 +92,10 @@ def test_one_height_and_fewer_poses_than_parameters(case, paper_case):
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
     cal = fit(nominal, data)
     assert cal.converged_ and cal.rank_ >= 40 and np.all(np.isfinite(cal.estimate_values_))
-    assert (cal.rank_ == 42) == (cal.suggested_poses_ is None)
-    if cal.suggested_poses_ is not None:
-        extra = measure(truth, cal.suggested_poses_["readings"], rng, sigma_position=SP, sigma_orientation=SO)
+    sp = suggest_poses(cal, data)
+    assert (cal.rank_ == 42) == (sp is None)
+    if sp is not None:
+        extra = measure(truth, sp["readings"], rng, sigma_position=SP, sigma_orientation=SO)
         both = PoseMeasurements(np.vstack([data.readings, extra.readings]), np.concatenate([data.poses, extra.poses]))
         assert fit(nominal, both).rank_ == 42
 
@@ -126,9 +122,9 @@ def test_no_gauge_means_no_advice_for_the_gauge_and_no_pose_usable_is_an_error(p
     P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=0.1)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
     cal = Calibrator(gauge="none", sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
-    assert cal.rank_ == 42 and cal.suggested_poses_ is None  # the 12 gauge motions are no pose's business
+    assert cal.rank_ == 42 and suggest_poses(cal, data) is None  # the 12 gauge motions are no pose's business
     _, _, flat, _ = translations_only
-    assert Calibrator(gauge="none", sigma_position=SP, sigma_orientation=SO).fit(nominal, flat).suggested_poses_ is not None
+    assert suggest_poses(Calibrator(gauge="none", sigma_position=SP, sigma_orientation=SO).fit(nominal, flat), flat) is not None
     broken = PoseMeasurements(np.full((10, 6), 0.5), data.poses[:10])
     from hexcal.errors import IdentificationError
 

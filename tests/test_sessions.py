@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from hexcal.errors import IdentificationError
-from hexcal.identification import Calibrator
+from hexcal.identification import Calibrator, apply_gauge
+from hexcal.planning import suggest_poses
 from hexcal.measurements import PoseMeasurements
 from hexcal.targets import measure_sessions
 from test_measurement_types import SIGMA, SIGMA_O, readings, truth_state
@@ -13,7 +14,7 @@ JOINTS = [f"{kind}{i}.{c}" for i in range(1, 7) for kind in ("base", "platform")
 
 
 def _joint_errors(cal, truth_model, nominal):
-    truth_in_gauge = Calibrator._apply_gauge(nominal, truth_model, ["base", "platform"])
+    truth_in_gauge = apply_gauge(nominal, truth_model, ["base", "platform"])
     idx = [cal.names_.index(n) for n in JOINTS]
     est = cal.estimate_values_[idx]
     ref = cal.spec_.reference_values(cal.state_.replace(model=truth_in_gauge))[idx]
@@ -103,4 +104,4 @@ def test_a_one_pose_session_gets_no_pose_advice_that_could_not_help():
     assert cal.rank_ == 42 + 6  # the one pose gives 6 of session B's 12 shifts
     lost = [u for u in cal.unidentifiable_ if u["description"].startswith("unobservable combination")]
     assert lost and all(any(p.startswith("session.B.") for p in u["parameters"]) for u in lost)
-    assert cal.suggested_poses_ is None
+    assert suggest_poses(cal, data) is None

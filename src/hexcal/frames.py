@@ -31,6 +31,8 @@ __all__ = [
     "rotvec_from_matrix",
     "position_orientation_errors",
     "check_euler",
+    "nearest_rotation",
+    "rigid_fit",
 ]
 
 
@@ -173,3 +175,31 @@ def position_orientation_errors(T_predicted: np.ndarray, T_measured: np.ndarray)
     ``R_p^T R_m`` (rad). Shapes ``(...)`` each."""
     e = pose_error(T_predicted, T_measured)
     return np.linalg.norm(e[..., :3], axis=-1), np.linalg.norm(e[..., 3:], axis=-1)
+
+
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotations ``(..., 3, 3)`` nearest to matrices ``M`` ``(..., 3, 3)`` in the Frobenius norm
+    (the orthogonal polar factor, reflection removed): ``argmax_R trace(R^T M)``."""
+    U, _, Vt = np.linalg.svd(M)
+    d = np.linalg.det(U @ Vt)
+    D = np.zeros(np.shape(d) + (3, 3))
+    D[..., 0, 0] = D[..., 1, 1] = 1.0
+    D[..., 2, 2] = d
+    return U @ D @ Vt
+
+
+def rigid_fit(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Least-squares rigid transforms ``G`` with ``G @ source_k ~ target_k`` (Kabsch).
+
+    ``source`` and ``target`` are points ``(K, 3)`` (one fit, ``G`` ``(4, 4)``) or ``(N, K, 3)``
+    (one fit per row, ``G`` ``(N, 4, 4)``); ``weights`` ``(K,)`` or ``(N, K)`` counts point k with
+    that weight (0 = absent; default all 1). Minimises ``sum_k w_k |R s_k + t - t_k|^2``: the
+    rotation is the nearest one to the weighted correlation of the centred points."""
+    source, target = np.asarray(source, dtype=float), np.asarray(target, dtype=float)
+    w = np.ones(source.shape[:-1]) if weights is None else np.asarray(weights, dtype=float)
+    tot = np.sum(w, axis=-1)[..., None]
+    cs = np.sum(w[..., None] * source, axis=-2) / tot
+    ct = np.sum(w[..., None] * target, axis=-2) / tot
+    C = np.einsum("...ki,...kj->...ij", w[..., None] * (target - ct[..., None, :]), source - cs[..., None, :])
+    R = nearest_rotation(C)
+    return make_transform(R, ct - np.einsum("...ij,...j->...i", R, cs))

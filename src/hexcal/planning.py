@@ -39,14 +39,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.stats import qmc
 
-from .errors import HexcalError
+from .errors import HexcalError, KinematicsError
 from .identification import gauge_directions
+from .information import sigma_weights
 from .jacobian import pose_jacobian
 from .kinematics import inverse_kinematics
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .residuals import PoseResiduals
+from .simulation import workspace_poses
 from .workspace import Feasibility, WorkspaceLimits, box_poses, check_poses, stroke_box
 
 __all__ = [
@@ -62,6 +66,7 @@ __all__ = [
     "orientation_floor",
     "plan_poses",
     "commanded",
+    "suggest_poses",
 ]
 
 CRITERIA = ("accuracy", "D", "A", "E")
@@ -655,3 +660,78 @@ def _curve(info, X, Xp, fixed, test, perms) -> np.ndarray:
         rand = np.array([rms(F0 + info.information(X[p[:k]])) for p in perms])
         rows.append([k, *planned, *np.median(rand, axis=0)])
     return np.array(rows)
+
+
+#: Candidate poses :func:`suggest_poses` draws (seeded), and the box it draws them in, at least
+#: this fraction of the home height and this rotation (rad).
+SUGGEST_CANDIDATES = 2000
+SUGGEST_MIN_TRANSLATION = 0.05
+SUGGEST_MIN_ROTATION = np.radians(5.0)
+#: A lost direction counts when its singular value after removing the gauge exceeds this; a
+#: candidate pose "shows" a direction when its information exceeds this fraction of the mean
+#: information the candidates give on a scaled parameter.
+SUGGEST_RTOL = 1e-6
+SUGGEST_SEEN_RTOL = 1e-9
+
+
+def _unseen_beyond_gauge(cal) -> np.ndarray:
+    """Orthonormal basis ``(F, d)`` (scaled free coordinates) of the directions a fitted
+    calibrator's data cannot see, less its unseen gauge motions."""
+    free, scale = ~cal.fixed_, cal.column_scale_
+    null = cal.null_space_[free] * scale[:, None]
+    gauge = gauge_directions(cal.model_, cal.spec_, cal.targets_)
+    if cal.unseen_gauge_:
+        Qg = np.linalg.qr(np.hstack([gauge[k][free] * scale[:, None] for k in cal.unseen_gauge_]))[0]
+        null = null - Qg @ (Qg.T @ null)
+    U, sv, _ = np.linalg.svd(null, full_matrices=False)
+    return U[:, sv > SUGGEST_RTOL]
+
+
+def suggest_poses(cal, data, *, n_candidates: int = SUGGEST_CANDIDATES, seed: int = 0) -> dict | None:
+    """Poses that would let a rank-deficient pose calibration see the directions it cannot
+    (beyond the gauge).
+
+    ``cal`` is a fitted :class:`~hexcal.identification.Calibrator` and ``data`` the measurements
+    it was fitted on (with ``targets_route="registration"``, its registered poses are used). From ``n_candidates`` seeded
+    workspace poses (a box as large as the measured poses' spread, at least
+    :data:`SUGGEST_MIN_TRANSLATION` of the home height and :data:`SUGGEST_MIN_ROTATION`), the poses
+    are chosen D-optimally on the unseen directions (:func:`select_poses`, greedy). Returns
+    ``{"poses": T_D^W (k, 4, 4), "readings": (k, 6), "directions": d}``, or None when the fit is
+    not on full poses, nothing beyond the gauge is unseen, or no candidate pose shows it.
+    """
+    free = ~cal.fixed_
+    if cal.kind_ != "pose" or int(free.sum()) - cal.rank_ <= 6 * len(cal.unseen_gauge_):
+        return None
+    Nx = _unseen_beyond_gauge(cal)
+    if Nx.shape[1] == 0:
+        return None
+    model = cal.model_
+    data = data if cal.registration_ is None else cal.registration_.measurements
+    used = data.subset(np.isin(np.asarray(data.ids), np.asarray(cal.ids_)))
+    residuals = PoseResiduals(used, cal.sessions_, cal.sigma_position, cal.sigma_orientation)
+    platform = residuals.evaluate(cal.state_).cache["platform"]
+    home = model.home
+    height = abs(float(home[2, 3])) or 1.0
+    spread_t = float(np.max(np.abs(platform[:, :3, 3] - home[:3, 3])))
+    spread_r = float(np.max(np.linalg.norm(Rotation.from_matrix(
+        np.swapaxes(home[:3, :3], 0, 1) @ platform[:, :3, :3]).as_rotvec(), axis=1)))
+    try:
+        P = workspace_poses(model, n_candidates, np.random.default_rng(seed),
+                            translation=max(spread_t, SUGGEST_MIN_TRANSLATION * height),
+                            rotation=max(spread_r, SUGGEST_MIN_ROTATION))
+    except KinematicsError:  # no room to draw candidates: the advice is left out, not the fit
+        return None
+    tool = model.world_base @ P @ model.platform_tool
+    readings = inverse_kinematics(model, tool)
+    w = sigma_weights(cal.sigma_position, cal.sigma_orientation)
+    J = pose_jacobian(model, cal.spec_, P, readings)[:, :, free] * w[None, :, None] / cal.column_scale_
+    Y = J @ Nx  # (K, 6, d)
+    # only directions some candidate pose shows can be advised (not, e.g., a partly fixed gauge
+    # motion, or the shifts of a session the new poses would not belong to)
+    lam, V = np.linalg.eigh(np.einsum("kia,kib->ab", Y, Y))
+    seen = lam > SUGGEST_SEEN_RTOL * np.einsum("kia,kia->", J, J) / J.shape[-1]
+    if not seen.any():
+        return None
+    Y, d = Y @ V[:, seen], int(seen.sum())
+    chosen = select_poses(Y, max(3, -(-d // 6) + 2), criterion="D", exchange=False)["index"]
+    return {"poses": tool[chosen], "readings": readings[chosen], "directions": d}

@@ -1,9 +1,10 @@
 """Two-step route for point targets: a rigid registration per pose, then a pose calibration.
 
 With three or more (non-collinear) targets seen in a pose, their measured world positions give
-that pose's ``T_D^W`` by a best-fit rigid registration (Kabsch). The target constellation in {D}
-is first estimated from all poses together (generalised Procrustes: register every pose onto the
-current shape, average the registered points, repeat), then expressed in the nominal {D} frame
+that pose's ``T_D^W`` by a best-fit rigid registration (Kabsch, :func:`hexcal.frames.rigid_fit`).
+The target constellation in {D} is first estimated from all poses together (generalised
+Procrustes: register every pose onto the current shape, average the registered points, repeat),
+then expressed in the nominal {D} frame
 by a rigid fit onto the targets seen from the nominal model, so that the nominal ``T_D^A`` stays a
 good start. Each registered pose gets its first-order covariance ``sigma^2 (A^T A)^-1`` (body
 twist of {D}, ``A`` stacking ``[I, -[p_k]x]``), and the per-pose fit residuals serve as a quality
@@ -17,20 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import IdentificationError
-from .frames import invert, make_transform, skew
+from .frames import invert, rigid_fit, skew
 from .measurements import PointMeasurements, PoseMeasurements
 
-__all__ = ["Registration", "kabsch", "kabsch_batch", "register_points"]
-
-
-def kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Best-fit rigid transform ``T`` (4, 4) with ``T @ source_i ~ target_i`` for points ``(n, 3)``."""
-    cs, ct = source.mean(axis=0), target.mean(axis=0)
-    H = (source - cs).T @ (target - ct)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return make_transform(R, ct - R @ cs)
+__all__ = ["Registration", "register_points"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,23 +57,6 @@ class Registration:
         dof = np.maximum(self.dof, 1)
         bad = (self.dof > 0) & (self.chi2 > chi2.isf(level, dof))
         return tuple(self.measurements.ids[i] for i in np.flatnonzero(bad))
-
-
-def kabsch_batch(source: np.ndarray, target: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Per row, the best-fit rigid transform ``(N, 4, 4)`` of points ``source`` onto ``target``
-    (both ``(N, K, 3)``), counting point k of row n with weight ``weights[n, k]`` (0 = absent)."""
-    w = weights[..., None]
-    tot = np.sum(weights, axis=1)[:, None]
-    cs = np.sum(w * source, axis=1) / tot
-    ct = np.sum(w * target, axis=1) / tot
-    H = np.einsum("nki,nkj->nij", w * (source - cs[:, None]), target - ct[:, None])
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
-    D = np.zeros((len(H), 3, 3))
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
-    return make_transform(R, ct - np.einsum("nij,nj->ni", R, cs))
 
 
 def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: np.ndarray | None = None,
@@ -123,13 +97,13 @@ def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: n
             have = (seen[i] > 0) & known
             new = (seen[i] > 0) & ~known
             if have.sum() >= 3 and new.any():
-                T = invert(kabsch(shape[have], M[i, have]))
+                T = invert(rigid_fit(shape[have], M[i, have]))
                 shape[new] = M[i, new] @ T[:3, :3].T + T[:3, 3]
                 known = ~np.isnan(shape[:, 0])
     if np.isnan(shape).any():
         raise IdentificationError("some targets are never seen together with three others: the constellation cannot be built")
     for _ in range(iterations):
-        poses = kabsch_batch(np.broadcast_to(shape, (n, K, 3)), M, seen)
+        poses = rigid_fit(np.broadcast_to(shape, (n, K, 3)), M, seen)
         Ti = invert(poses)
         local = np.einsum("nij,nkj->nki", Ti[:, :3, :3], M) + Ti[:, None, :3, 3]
         shape = np.sum(local * seen[..., None], axis=0) / seen.sum(axis=0)[:, None]
@@ -137,9 +111,9 @@ def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: n
         Tn = invert(nominal_tool_poses)
         local = np.einsum("nij,nkj->nki", Tn[:, :3, :3], M) + Tn[:, None, :3, 3]
         approx = np.sum(local * seen[..., None], axis=0) / seen.sum(axis=0)[:, None]
-        G = kabsch(shape, approx)
+        G = rigid_fit(shape, approx)
         shape = shape @ G[:3, :3].T + G[:3, 3]
-    poses = kabsch_batch(np.broadcast_to(shape, (n, K, 3)), M, seen)
+    poses = rigid_fit(np.broadcast_to(shape, (n, K, 3)), M, seen)
     e = (M - (np.einsum("nij,kj->nki", poses[:, :3, :3], shape) + poses[:, None, :3, 3])) * seen[..., None]
     sq = np.sum(e**2, axis=(1, 2))
     rms = np.sqrt(sq / seen.sum(axis=1))

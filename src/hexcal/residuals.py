@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import KinematicsError
 from .frames import adjoint_inverse, invert, position_orientation_errors, pose_error, skew
+from .information import sigma_weights
 from .jacobian import pose_jacobian
 from .kinematics import forward_kinematics, joint_lengths, platform_pose
 from .measurements import PointMeasurements, PoseMeasurements
@@ -208,7 +209,7 @@ class PoseResiduals(_Base):
         super().__init__(data, labels)
         # per-pose whitening matrices when the poses carry covariances, else per-component weights
         self.W = None if data.covariance is None else _whitener(data.covariance)
-        self.w = 1.0 / np.repeat([sigma_position, sigma_orientation], 3)
+        self.w = sigma_weights(sigma_position, sigma_orientation)
 
     def _whiten(self, x, sel=slice(None)):
         """Whitened rows of ``x`` ``(n, 6)`` or ``(n, 6, P)`` for the poses ``sel``."""

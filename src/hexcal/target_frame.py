@@ -21,8 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import IdentificationError
-from .frames import adjoint_inverse, invert, skew, twist_from_transform, twist_transform
-from .registration import kabsch
+from .frames import adjoint_inverse, invert, rigid_fit, skew, twist_from_transform, twist_transform
 
 __all__ = ["TargetFrame", "express_in_cad_frame"]
 
@@ -71,7 +70,7 @@ def express_in_cad_frame(cal, cad: dict) -> TargetFrame:
             f"targets frame 'cad': the alignment to CAD positions needs at least 3 targets off a common line "
             f"(the fit has {len(C)}{' on a line' if len(C) >= 3 else ''})")
     state, spec = cal.state_, cal.spec_
-    G = kabsch(state.targets, C)
+    G = rigid_fit(state.targets, C)
     R = G[:3, :3]
     q = state.targets @ R.T + G[:3, 3]
     V = state.model.platform_tool

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,12 +95,13 @@ class CrossValidation:
 
 
 def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0) -> CrossValidation:
-    """K-fold cross-validation: fit a copy of ``calibrator`` on K-1 folds, score the held-out one."""
+    """K-fold cross-validation: fit a calibrator with the settings of ``calibrator`` (which is left
+    unfitted or as it was) on K-1 folds, score the held-out one."""
     fold_of = folds(len(data), k, seed)
     out, parts = [], []
     for f in range(k):
         test = fold_of == f
-        cal = copy.copy(calibrator).fit(model, data.subset(~test))
+        cal = type(calibrator)(**calibrator.get_params()).fit(model, data.subset(~test))
         held = data.subset(test)
         missing = sorted(set(held.sessions) - set(cal.sessions_))
         if missing:

@@ -13,6 +13,7 @@ from ..identification import Calibrator
 from ..io.model_file import write_model
 from ..io.results import (calibration_table, cross_validation_document, result_document, targets_frame_document,
                           write_result)
+from ..planning import suggest_poses
 from ..validation import cross_validate
 from .common import (
     console,
@@ -27,8 +28,9 @@ from .common import (
 from .measurement_options import calibrator_settings, given_targets, load_data, measurement_options
 
 
-def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
-    """The terminal summary of a fit: convergence table and before/after errors."""
+def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested: dict | None = None) -> None:
+    """The terminal summary of a fit: convergence table, before/after errors, the solver's status
+    and the ``suggested`` poses (:func:`hexcal.planning.suggest_poses`), if any."""
     legs = any(np.isfinite(h.get("rmsle", np.nan)) for h in cal.history_)
     hist = Table(title=f"{title}: convergence (RMSPE, RMSOE{', RMS leg residual' if legs else ''} per iteration)")
     hist.add_column("iteration", justify="right")
@@ -53,8 +55,10 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
         f"poses {cal.n_poses_}, parameters {len(cal.names_)}, rank {cal.rank_} "
         f"({len(cal.names_) - cal.rank_ - int(cal.fixed_.sum())} unidentifiable combinations fixed by the "
         f"'{cal.gauge}' gauge or held at nominal), iterations {cal.n_iter_}, "
-        f"{'converged' if cal.converged_ else 'NOT converged'}, variance factor {cal.variance_factor_:.3g}"
+        f"{'converged' if cal.converged_ else 'NOT converged'} ({cal.status_}), variance factor {cal.variance_factor_:.3g}"
     )
+    if not cal.converged_:
+        err_console.print(f"warning: the iterations stopped before converging ({cal.status_}): {cal.message_}")
     if cal.excluded_:
         err_console.print(f"warning: {len(cal.excluded_)} poses excluded (forward kinematics did not converge): "
                           f"{', '.join(cal.excluded_[:10])}")
@@ -75,8 +79,8 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration") -> None:
         listed = ", ".join(f"{o['id']} ({o['standardized_residual']:.3g})" for o in cal.outliers_[:20])
         err_console.print(f"warning: {len(cal.outliers_)} outlier poses flagged and left out of the final fit "
                           f"(id and standardized residual): {listed}")
-    if cal.suggested_poses_ is not None:
-        sp = cal.suggested_poses_
+    if suggested is not None:
+        sp = suggested
         err_console.print(f"warning: the data cannot see {sp['directions']} parameter combinations beyond the gauge "
                           "(listed in result.json under 'unidentifiable'); the model is the best fit of the rest. "
                           f"Measuring these {len(sp['poses'])} poses would show them (also in result.json under "
@@ -181,7 +185,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     cal = Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
     with console.status("calibrating..."):
         cal.fit(mf.model, data)
-    document = result_document(cal, units, cal.ids_)
+    suggested = suggest_poses(cal, data)
+    document = result_document(cal, units, cal.ids_, suggested)
     if cv:
         with console.status(f"{cv}-fold cross-validation..."):
             cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
@@ -192,7 +197,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
                 extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets}, comments=comments)
     write_result(out / "result.json", document)
-    print_summary(cal, units)
+    print_summary(cal, units, suggested=suggested)
     if cv:
         print_cross_validation(cv_result, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")

@@ -1,6 +1,8 @@
 """``result.json``: everything a calibration found, in the model file's units.
 
-Keys: ``n_poses``, ``n_parameters``, ``rank``, ``iterations``, ``converged``, ``method``, ``gauge``,
+Keys: ``n_poses``, ``n_parameters``, ``rank``, ``iterations``, ``converged``, ``status`` (why the
+iterations stopped: ``converged``, ``iteration_limit``, ``damping_limit`` or
+``step_failed_kinematics``), ``message`` (the reason in words), ``method``, ``gauge``,
 ``sigma``, ``variance_factor``, ``history`` (``{iteration, rmspe, rmsoe}``, iteration 0 = nominal),
 ``parameters`` (``{name, unit, nominal, estimate, std, identifiable, fixed}``; ``std`` is null when
 unidentifiable), ``unidentifiable``, ``singular_values``, ``residuals`` (``before`` / ``after``
@@ -108,10 +110,10 @@ def _num(x):
     return None if not np.isfinite(x) else x
 
 
-def suggested_poses_document(cal, units: Units) -> dict | None:
-    """The poses that would let the data see its unseen directions (``null`` when none): the
-    number of directions, and per pose the tool pose ``x y z rx ry rz`` and readings ``l1 ... l6``."""
-    sp = getattr(cal, "suggested_poses_", None)
+def suggested_poses_document(cal, units: Units, sp: dict | None) -> dict | None:
+    """The poses that would let the data see its unseen directions (``sp``, from
+    :func:`hexcal.planning.suggest_poses`; ``null`` when none): the number of directions, and per
+    pose the tool pose ``x y z rx ry rz`` and readings ``l1 ... l6``."""
     if sp is None:
         return None
     v = units.pose_from_si(sp["poses"])
@@ -121,8 +123,9 @@ def suggested_poses_document(cal, units: Units) -> dict | None:
             "poses": [dict(zip(keys, map(float, p))) | {f"l{i + 1}": float(r[i]) for i in range(6)} for p, r in zip(v, q)]}
 
 
-def result_document(cal: Calibrator, units: Units, ids) -> dict:
-    """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids."""
+def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None = None) -> dict:
+    """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids and
+    ``suggested`` the poses :func:`hexcal.planning.suggest_poses` advises (or None)."""
     scale = parameter_unit_scales(cal.spec_.units, units)
     unit_name = {"length": units.length, "angle": units.angle, "gain": f"{units.length}/reading"}
     params = [
@@ -147,6 +150,8 @@ def result_document(cal: Calibrator, units: Units, ids) -> dict:
         "rank": cal.rank_,
         "iterations": cal.n_iter_,
         "converged": bool(cal.converged_),
+        "status": cal.status_,
+        "message": cal.message_,
         "method": cal.method,
         "gauge": cal.gauge,
         "sigma": {"position": cal.sigma_position / ls, "orientation": cal.sigma_orientation / a},
@@ -163,11 +168,11 @@ def result_document(cal: Calibrator, units: Units, ids) -> dict:
         "excluded": list(cal.excluded_),
         "covariance": (cal.covariance_ / np.outer(scale, scale)).tolist(),
         "units": units.to_dict(),
-        **_measurement_entries(cal, units),
+        **_measurement_entries(cal, units, suggested),
     }
 
 
-def _measurement_entries(cal: Calibrator, units: Units) -> dict:
+def _measurement_entries(cal: Calibrator, units: Units, suggested: dict | None) -> dict:
     ls = units.length_scale
     out = {
         "measurement": cal.kind_,
@@ -176,7 +181,7 @@ def _measurement_entries(cal: Calibrator, units: Units) -> dict:
         "sessions": list(cal.sessions_),
         "outliers": cal.outliers_,
         "residual_scale": _num(cal.residual_scale_),
-        "suggested_poses": suggested_poses_document(cal, units),
+        "suggested_poses": suggested_poses_document(cal, units, suggested),
     }
     if len(cal.targets_):
         out["targets"] = {k: [float(v / ls) for v in p] for k, p in zip(cal.target_names_, cal.targets_)}

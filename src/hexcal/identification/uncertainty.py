@@ -1,0 +1,119 @@
+"""What the data determine: rank, singular values, covariance, standard deviations, identifiable
+parameters and the named directions they cannot see.
+
+At the solution the scaled normal matrix ``A`` is split once (:func:`hexcal.information.rank_split`):
+its ``rank`` leading directions are identified, the rest (``null``, mapped to parameter units)
+are not. The covariance of the correction is the scaled pseudo-inverse ``D V_r S_r^-2 V_r^T D^T``
+(``D`` from scaled to parameter units), projected into the gauge. A parameter is identifiable
+when its gauge-fixed value, as a function of the free scaled parameters, is orthogonal to every
+null direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..information import RANK_RTOL, rank_split
+from .gauge import gauge_directions
+
+__all__ = ["IDENTIFIABLE_RTOL", "NULL_RTOL", "COMPONENT_RTOL", "TERM_SHARE", "TERMS", "Decomposition", "decompose",
+           "covariance", "identifiable", "standard_deviations", "describe_null"]
+
+#: A parameter is identifiable when its leak into the null space is below this fraction of its norm.
+IDENTIFIABLE_RTOL = 1e-6
+#: A null direction left after removing the gauge motions counts when its singular value exceeds
+#: this fraction of the largest (or of 1).
+NULL_RTOL = 1e-6
+#: A gauge motion's parameter list names the entries above this fraction of its largest one.
+COMPONENT_RTOL = 1e-9
+#: An unobservable combination names the parameters above this share of its largest entry, at
+#: most :data:`TERMS` of them in its description.
+TERM_SHARE = 0.05
+TERMS = 8
+_AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """Split of the scaled normal matrix at a state.
+
+    Attributes
+    ----------
+    singular_values : ndarray, shape (F,)
+        Singular values of the scaled Jacobian of the ``F`` free parameters, descending.
+    directions : ndarray, shape (F, F)
+        Their directions (columns), scaled free coordinates.
+    rank : int
+    to_parameters : ndarray, shape (P, F)
+        ``D``: scaled free coordinates to parameter units.
+    """
+
+    singular_values: np.ndarray
+    directions: np.ndarray
+    rank: int
+    to_parameters: np.ndarray
+
+    @property
+    def null(self) -> np.ndarray:
+        """The lost directions ``(P, F - rank)`` in parameter units."""
+        return self.to_parameters @ self.directions[:, self.rank:]
+
+
+def decompose(A: np.ndarray, to_parameters: np.ndarray, rank_tol: float = RANK_RTOL) -> Decomposition:
+    """:class:`Decomposition` of the scaled normal matrix ``A`` ``(F, F)``."""
+    s, V, rank = rank_split(A, rank_tol)
+    return Decomposition(s, V, rank, to_parameters)
+
+
+def covariance(dec: Decomposition, projector: np.ndarray) -> np.ndarray:
+    """Covariance ``(P, P)`` of the correction, SI: the scaled pseudo-inverse in parameter units,
+    projected by the gauge ``projector`` ``(P, P)``."""
+    D, r = dec.to_parameters, dec.rank
+    V, s = dec.directions[:, :r], dec.singular_values[:r]
+    return projector @ (D @ ((V / s**2) @ V.T) @ D.T) @ projector.T
+
+
+def identifiable(dec: Decomposition, projector: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """``(P,)`` bool: free parameters whose gauge-fixed value sees no null direction."""
+    cz = projector @ dec.to_parameters  # (P, F): row k maps scaled parameters to parameter k's gauge-fixed value
+    leak = np.linalg.norm(cz @ dec.directions[:, dec.rank:], axis=1)
+    return free & (leak <= IDENTIFIABLE_RTOL * np.linalg.norm(cz, axis=1))
+
+
+def standard_deviations(cov: np.ndarray, ident: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """``(P,)``: sqrt of the covariance diagonal; NaN for unidentifiable, 0 for fixed parameters."""
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    std[~ident] = np.nan
+    std[~free] = 0.0
+    return std
+
+
+def describe_null(names, null: np.ndarray, applied, state, spec) -> list[dict]:
+    """Name the unidentifiable directions ``{"description", "parameters"}``: the gauge motions
+    ``applied`` (at ``state``), then any other lost direction of ``null`` ``(P, k)`` by its largest
+    components."""
+    out = []
+    tool = "the targets" if len(state.targets) else "platform_tool"
+    labels = {"base": "rigid motion of {B} against the base joints (absorbed by world_base)",
+              "platform": f"rigid motion of {{D}} against the platform joints (absorbed by {tool})"}
+    gauge = gauge_directions(state.model, spec, state.targets)
+    for key in applied:
+        for k, axis in enumerate(_AXES):
+            col = gauge[key][:, k]
+            big = np.flatnonzero(np.abs(col) > COMPONENT_RTOL * np.abs(col).max())
+            out.append({"description": f"{labels[key]}: {axis}", "parameters": [names[i] for i in big]})
+    if null.shape[1] == 0:
+        return out
+    rest = null
+    if applied:
+        Qg = np.linalg.qr(np.hstack([gauge[k] for k in applied]))[0]
+        rest = null - Qg @ (Qg.T @ null)
+    U, sv, _ = np.linalg.svd(rest, full_matrices=False)
+    for j in np.flatnonzero(sv > NULL_RTOL * max(1.0, sv.max() if sv.size else 1.0)):
+        v = U[:, j] / np.abs(U[:, j]).max()
+        big = np.flatnonzero(np.abs(v) > TERM_SHARE)
+        terms = " ".join(f"{v[i]:+.3g}*{names[i]}" for i in big[np.argsort(-np.abs(v[big]))][:TERMS])
+        out.append({"description": f"unobservable combination: {terms}", "parameters": [names[i] for i in big]})
+    return out

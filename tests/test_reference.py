@@ -1,0 +1,34 @@
+"""The calibration figures stay put: the reference cases (tests/reference_cases.py) fitted now give
+the estimates, standard deviations, ranks and iteration counts stored from the reference code."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reference_cases import cases, fitted
+
+REFERENCE = np.load(Path(__file__).parent / "data" / "identification_reference.npz")
+CASES = cases()
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_estimates_match_the_reference(name):
+    nominal, data, cal = CASES[name]
+    now = fitted(cal.fit(nominal, data))
+    ref = {key: REFERENCE[f"{name}/{key}"] for key in now}
+    assert int(now["rank"]) == int(ref["rank"]) and int(now["n_iter"]) == int(ref["n_iter"])
+    # estimates to 1e-12; the standard deviations are the diagonal of a pseudo-inverse, which
+    # amplifies rounding-level changes of the state by the squared condition number (measured <= 1e-8)
+    for key, rtol in (("estimate", 1e-12), ("std", 1e-7)):
+        a, b = now[key], ref[key]
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        ok = ~np.isnan(b)
+        # relative to each entry, and to the vector's size for entries that are (near) zero
+        err = np.abs(a[ok] - b[ok]) / np.maximum(np.abs(b[ok]), np.max(np.abs(b[ok])) * 1e-3)
+        assert np.max(err) <= rtol, (key, float(np.max(err)))
+
+
+def test_reference_covers_every_fit_path():
+    kinds = {name.split("-")[-1] for name in CASES}
+    assert {"lm", "paper", "huber", "implicit", "sessions", "points"} <= kinds
+    assert len([n for n in CASES if n.startswith("noisy-")]) == 30
