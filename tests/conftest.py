@@ -4,13 +4,15 @@ import numpy as np
 import pytest
 
 from hexcal.cli import main
-from hexcal.cli.demo import TRACKER_SIGMA_ORIENTATION, TRACKER_SIGMA_POSITION
 from hexcal.io.measurement_file import write_measurements
 from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.paper import paper_truth
 from hexcal.simulation import simulate_campaign
+
+TRACKER_SIGMA_POSITION = 20e-6  # m: laser tracker at a few metres
+TRACKER_SIGMA_ORIENTATION = np.radians(0.005)  # rad: 6-DoF probe
 
 
 @pytest.fixture

@@ -90,3 +90,42 @@ def test_rotvec_from_matrix_matches_scipy_over_all_angles(rng):
     tiny = angles < 1e-6
     assert np.allclose(np.linalg.norm(got[tiny], axis=1), angles[tiny], rtol=1e-9)
     assert frames.rotvec_from_matrix(np.eye(3)).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_rigid_fit_recovers_a_planted_transform_single_batch_and_weighted(rng):
+    G = frames.make_transform(Rotation.random(4, random_state=3).as_matrix(), rng.normal(size=(4, 3)))
+    src = rng.normal(size=(4, 7, 3))
+    dst = np.einsum("nij,nkj->nki", G[:, :3, :3], src) + G[:, None, :3, 3]
+    assert np.max(np.abs(frames.rigid_fit(src[0], dst[0]) - G[0])) < 1e-12
+    assert np.max(np.abs(frames.rigid_fit(src, dst) - G)) < 1e-12
+    # a point with weight 0 is ignored, however wrong
+    w = np.ones((4, 7))
+    w[:, 2] = 0.0
+    bad = dst.copy()
+    bad[:, 2] += 5.0
+    assert np.max(np.abs(frames.rigid_fit(src, bad, w) - G)) < 1e-12
+    assert np.max(np.abs(frames.rigid_fit(src, bad) - G)) > 0.1
+
+
+def test_rigid_fit_is_the_least_squares_fit_and_never_a_reflection(rng):
+    src = rng.normal(size=(10, 3))
+    dst = src @ np.diag([1.0, 1.0, -1.0]) + rng.normal(0, 0.01, (10, 3))  # a mirror image: no rotation maps it
+    G = frames.rigid_fit(src, dst)
+    assert np.linalg.det(G[:3, :3]) == pytest.approx(1.0, abs=1e-12)
+
+    def cost(T):
+        return np.sum((src @ T[:3, :3].T + T[:3, 3] - dst) ** 2)
+
+    # no small rigid perturbation does better
+    for k in range(6):
+        for h in (1e-4, -1e-4):
+            xi = np.zeros(6)
+            xi[k] = h
+            assert cost(G @ frames.twist_transform(xi)) > cost(G)
+
+
+def test_nearest_rotation_is_the_polar_factor(rng):
+    R = Rotation.random(5, random_state=7).as_matrix()
+    S = np.einsum("nij,njk->nik", rng.normal(size=(5, 3, 3)) * 0.01, np.swapaxes(rng.normal(size=(5, 3, 3)), 1, 2))
+    M = R @ (np.eye(3) + S + np.swapaxes(S, 1, 2))  # R times a symmetric positive definite factor
+    assert np.max(np.abs(frames.nearest_rotation(M) - R)) < 1e-12

@@ -10,13 +10,12 @@ import pytest
 import tomli_w
 
 from hexcal.errors import IdentificationError
-from hexcal.frames import invert, pose_error
+from hexcal.frames import invert, pose_error, rigid_fit
 from hexcal.identification import Calibrator
 from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
 from hexcal.kinematics import forward_kinematics
 from hexcal.parameters import CalibrationState
-from hexcal.registration import kabsch
 from hexcal.simulation import measure
 from hexcal.targets import measure_targets, tool_poses
 from hexcal.validation import score
@@ -151,7 +150,7 @@ def test_cad_frame_targets_match_the_truth_to_the_predicted_sigma():
         cad = FOUR + rng.normal(0, 2e-4, FOUR.shape)
         data = measure_targets(truth, readings(nominal, 40, rng), rng, sigma=SIGMA)
         cal = Calibrator(targets=dict(zip(data.targets, cad)), targets_frame="cad").fit(nominal, data)
-        Gt = kabsch(FOUR, cad)  # the true targets' own best fit onto the drawing: the true {D'}
+        Gt = rigid_fit(FOUR, cad)  # the true targets' own best fit onto the drawing: the true {D'}
         true_aligned = FOUR @ Gt[:3, :3].T + Gt[:3, 3]
         e = (cal.targets_ - true_aligned).ravel()
         cov = cal.covariance_[cal.spec_.slices()["targets"]][:, cal.spec_.slices()["targets"]]

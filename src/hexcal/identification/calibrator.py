@@ -18,14 +18,14 @@ from ..information import RANK_RTOL
 from ..kinematics import blas_single_threaded, forward_kinematics
 from ..measurements import PointMeasurements, PoseMeasurements
 from ..model import Hexapod
-from ..residuals import ResidualSummary, session_index, tool_jacobian
+from ..residuals import ResidualSummary
 from ..target_frame import express_in_cad_frame
 from .gauge import align_frames, apply_gauge, gauge_projector, unseen_gauges
 from .normal import NormalEquations
 from .problem import Problem, build_problem
 from .robust import LOSSES, robust_fit
 from .solvers import EQ31_TOL, MAX_ITER, gauss_newton, levenberg_marquardt
-from .uncertainty import covariance, decompose, describe_null, identifiable, standard_deviations
+from .uncertainty import covariance, decompose, describe_null, identifiable, standard_deviations, tool_covariance
 
 __all__ = ["Calibrator", "prediction_errors"]
 
@@ -100,6 +100,23 @@ def _express_targets(cal: "Calibrator", problem: Problem) -> None:
         cal.targets_ = reg.targets
         cal.state_ = cal.state_.replace(targets=reg.targets)
     cal.target_frame_ = express_in_cad_frame(cal, cal.targets) if cal.targets_frame == "cad" else None
+
+
+def _solve(cal: "Calibrator", problem: Problem, eqs: NormalEquations, state, ev, weights):
+    """One solve of ``cal``'s method at fixed weights, recording each accepted iteration in
+    ``cal.history_`` (and ``cal.n_iter_``) and reporting it to ``cal.progress``."""
+
+    def record(state, ev):
+        cal.n_iter_ += 1
+        cal.history_.append(_history_entry(cal.n_iter_, problem.residuals.summary(state, ev, brief=True)))
+        if cal.progress:
+            cal.progress(cal.n_iter_, cal.history_[-1]["rmspe"], cal.history_[-1]["rmsoe"])
+
+    if cal.method == "paper":
+        return gauss_newton(eqs, state, ev, weights, max_iter=int(cal.max_iter), tol=cal.tol,
+                            rank_tol=cal.rank_tol, callback=record)
+    return levenberg_marquardt(eqs, state, ev, weights, max_iter=int(cal.max_iter), rank_tol=cal.rank_tol,
+                               callback=record)
 
 
 class Calibrator:
@@ -319,8 +336,8 @@ class Calibrator:
         # column scaling, fixed for the whole fit: unit-norm columns where the iterations start
         eqs = NormalEquations.rescaled(problem.residuals, problem.spec, problem.free, state, ev, weights)
         self.n_iter_ = 0
-        first = self._solve(problem, eqs, state, ev, weights)
-        result, weights, flags = robust_fit(lambda r, w: self._solve(problem, eqs, r.state, r.evaluation, w),
+        first = _solve(self, problem, eqs, state, ev, weights)
+        result, weights, flags = robust_fit(lambda r, w: _solve(self, problem, eqs, r.state, r.evaluation, w),
                                             problem.residuals, first, weights, self.loss, self.outlier_level)
         self.status_, self.message_ = result.status, result.message
         self.weights_, self.residual_scale_, self.standardized_ = weights, flags.scale, flags.standardized
@@ -329,21 +346,6 @@ class Calibrator:
         self._finish(problem, eqs, result.state, result.evaluation, weights)
         _express_targets(self, problem)
         return self
-
-    def _solve(self, problem: Problem, eqs: NormalEquations, state, ev, weights):
-        """One solve at fixed weights, recording each accepted iteration in ``history_``."""
-
-        def record(state, ev):
-            self.n_iter_ += 1
-            self.history_.append(_history_entry(self.n_iter_, problem.residuals.summary(state, ev, brief=True)))
-            if self.progress:
-                self.progress(self.n_iter_, self.history_[-1]["rmspe"], self.history_[-1]["rmsoe"])
-
-        if self.method == "paper":
-            return gauss_newton(eqs, state, ev, weights, max_iter=int(self.max_iter), tol=self.tol,
-                                rank_tol=self.rank_tol, callback=record)
-        return levenberg_marquardt(eqs, state, ev, weights, max_iter=int(self.max_iter), rank_tol=self.rank_tol,
-                                   callback=record)
 
     def _finish(self, problem: Problem, eqs: NormalEquations, state, ev, weights):
         """Gauge, rank, covariance and identifiability at the solution."""
@@ -376,14 +378,4 @@ class Calibrator:
         """Predicted covariance ``J Cov J^T`` (``(N, 6, 6)``, body frame of {D}, SI) of the
         calibrated model's tool pose for leg readings ``(N, 6)`` (in the reference session, or
         the given session labels): the Cramer-Rao floor of the held-out error."""
-        readings = np.asarray(readings, dtype=float)
-        sess = np.zeros(len(readings), dtype=int) if sessions is None else session_index(sessions, self.sessions_)
-        platform = np.zeros((len(readings), 4, 4))
-        for s in np.unique(sess):
-            idx = np.flatnonzero(sess == s)
-            fk = forward_kinematics(self.state_.session_model(s), readings[idx])
-            if not fk.all_converged:
-                raise KinematicsError("forward kinematics did not converge for some readings")
-            platform[idx] = fk.platform
-        J = tool_jacobian(self.spec_, self.state_, platform, readings, sess)
-        return J @ self.covariance_ @ np.swapaxes(J, 1, 2)
+        return tool_covariance(self.state_, self.spec_, self.covariance_, readings, sessions)

@@ -15,11 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import KinematicsError
 from ..information import RANK_RTOL, rank_split
+from ..kinematics import forward_kinematics
+from ..residuals import session_index, tool_jacobian
 from .gauge import gauge_directions
 
 __all__ = ["IDENTIFIABLE_RTOL", "NULL_RTOL", "COMPONENT_RTOL", "TERM_SHARE", "TERMS", "Decomposition", "decompose",
-           "covariance", "identifiable", "standard_deviations", "describe_null"]
+           "covariance", "identifiable", "standard_deviations", "describe_null", "tool_covariance"]
 
 #: A parameter is identifiable when its leak into the null space is below this fraction of its norm.
 IDENTIFIABLE_RTOL = 1e-6
@@ -117,3 +120,20 @@ def describe_null(names, null: np.ndarray, applied, state, spec) -> list[dict]:
         terms = " ".join(f"{v[i]:+.3g}*{names[i]}" for i in big[np.argsort(-np.abs(v[big]))][:TERMS])
         out.append({"description": f"unobservable combination: {terms}", "parameters": [names[i] for i in big]})
     return out
+
+
+def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None) -> np.ndarray:
+    """Covariance ``J Cov J^T`` ``(N, 6, 6)`` (body frame of {D}, SI) of the tool pose of ``state``
+    at leg readings ``(N, 6)``, for a parameter covariance ``cov`` ``(P, P)``; in the reference
+    session, or per pose in the given session labels."""
+    readings = np.asarray(readings, dtype=float)
+    sess = np.zeros(len(readings), dtype=int) if sessions is None else session_index(sessions, state.sessions)
+    platform = np.zeros((len(readings), 4, 4))
+    for s in np.unique(sess):
+        idx = np.flatnonzero(sess == s)
+        fk = forward_kinematics(state.session_model(s), readings[idx])
+        if not fk.all_converged:
+            raise KinematicsError("forward kinematics did not converge for some readings")
+        platform[idx] = fk.platform
+    J = tool_jacobian(spec, state, platform, readings, sess)
+    return J @ cov @ np.swapaxes(J, 1, 2)

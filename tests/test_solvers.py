@@ -1,0 +1,110 @@
+"""The solvers' stopping statuses, each produced by a fit that really stops that way, and what a
+fitted calibrator and the `calibrate` command report of them."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hexcal.cli import main
+from hexcal.identification import Calibrator, NormalEquations, build_problem, gauss_newton, levenberg_marquardt
+from hexcal.identification.solvers import LM_STEP_TOL, STATUSES
+from hexcal.io.measurement_file import write_measurements
+from hexcal.io.model_file import write_model
+from hexcal.io.units import Units
+from hexcal.kinematics import inverse_kinematics
+from hexcal.paper import paper_readings
+from hexcal.simulation import measure, workspace_poses
+
+SP, SO = 20e-6, np.radians(0.005)
+
+
+@pytest.fixture(scope="module")
+def noisy(paper_case):
+    nominal, truth, _ = paper_case
+    rng = np.random.default_rng(3)
+    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8))
+    return nominal, measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
+
+
+def _start(cal, nominal, data):
+    """The scaled normal equations, start state and residuals of a fit of ``cal``."""
+    problem = build_problem(nominal, data, cal)
+    w = np.ones(problem.residuals.n)
+    eqs = NormalEquations.rescaled(problem.residuals, problem.spec, problem.free, problem.start, problem.start_eval, w)
+    return eqs, problem.start, problem.start_eval, w
+
+
+@pytest.mark.parametrize("method", ["lm", "paper"])
+def test_converged(method, paper_case):
+    nominal, truth, _ = paper_case
+    data = measure(truth, paper_readings(nominal), np.random.default_rng(0))
+    cal = Calibrator(method=method).fit(nominal, data)
+    assert cal.status_ == "converged" and cal.converged_
+    assert ("Eq. 31" in cal.message_) == (method == "paper")
+    assert cal.residuals_after_.max_position < 1e-9
+
+
+def test_iteration_limit(noisy):
+    nominal, data = noisy
+    cal = Calibrator(max_iter=2, sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
+    assert cal.status_ == "iteration_limit" and not cal.converged_ and cal.n_iter_ == 2
+    assert "max_iter = 2" in cal.message_
+    full = Calibrator(sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
+    assert full.status_ == "converged" and full.n_iter_ > 2
+    # the limit stopped it short of the minimum: the residuals are still above the converged ones
+    assert cal.residuals_after_.rms_position > full.residuals_after_.rms_position * (1 + 1e-6)
+    eqs, state, ev, w = _start(Calibrator(method="paper", sigma_position=SP, sigma_orientation=SO), nominal, data)
+    assert gauss_newton(eqs, state, ev, w, max_iter=1).status == "iteration_limit"
+
+
+def test_damping_limit_once_rounding_is_all_that_is_left(paper_case):
+    """Without the step test, LM iterates the noise-free paper case down to rounding level, where
+    no step lowers the cost any more: it stops at the damping limit, not converged."""
+    nominal, truth, _ = paper_case
+    data = measure(truth, paper_readings(nominal), np.random.default_rng(0))
+    eqs, state, ev, w = _start(Calibrator(), nominal, data)
+    result = levenberg_marquardt(eqs, state, ev, w, step_tol=0.0)
+    assert result.status == "damping_limit" and not result.success
+    assert result.cost < 1e-20 * eqs.cost(ev, w)  # at the minimum to rounding level
+    normal = levenberg_marquardt(eqs, state, ev, w)
+    assert normal.status == "converged" and normal.n_iter < result.n_iter
+    assert normal.cost < 1e-20 * eqs.cost(ev, w) and LM_STEP_TOL == 1e-6
+
+
+def test_damping_limit_of_the_implicit_formulation(paper_case):
+    """The implicit formulation's whitening moves with the parameters and its Jacobian leaves that
+    out, so its Gauss-Newton step does not vanish at the minimum: LM ends at the damping limit
+    there, and says so (before, this counted as converged)."""
+    nominal, truth, _ = paper_case
+    rng = np.random.default_rng(3)
+    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8))
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
+    cal = Calibrator(formulation="implicit", sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
+    assert cal.status_ == "damping_limit" and not cal.converged_ and "damping limit" in cal.message_
+    pose = Calibrator(sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
+    # the fit itself is fine: its held-in pose residuals match the forward formulation's to 1%
+    assert cal.residuals_after_.rms_position == pytest.approx(pose.residuals_after_.rms_position, rel=1e-2)
+
+
+def test_result_json_and_summary_carry_the_status(noisy, tmp_path, capsys):
+    nominal, data = noisy
+    u = Units("mm", "deg", "xyz")
+    write_model(tmp_path / "m.toml", nominal, u)
+    write_measurements(tmp_path / "d.csv", data, u)
+    for out, extra in (("ok", []), ("short", ["--max-iter", "1"])):
+        with pytest.raises(SystemExit) as info:
+            main([str(a) for a in ("calibrate", tmp_path / "m.toml", tmp_path / "d.csv", "--out", tmp_path / out,
+                                   "--sigma-position", SP * 1e3, "--sigma-orientation", np.degrees(SO), *extra)])
+        assert info.value.code == 0
+        captured = capsys.readouterr()
+        stdout, stderr = " ".join(captured.out.split()), " ".join(captured.err.split())  # undo the line wrapping
+        doc = json.loads((tmp_path / out / "result.json").read_text())
+        assert doc["status"] in STATUSES and doc["message"]
+        assert doc["converged"] == (doc["status"] == "converged")
+        if out == "ok":
+            assert doc["status"] == "converged" and "converged (converged)" in stdout
+        else:
+            assert doc["status"] == "iteration_limit" and doc["iterations"] == 1
+            assert "NOT converged (iteration_limit)" in stdout
+            assert "stopped before converging (iteration_limit)" in stderr
