@@ -59,4 +59,5 @@ def test_align_frames_finds_planted_frames_in_closed_form(paper_case):
     assert np.max(np.abs(exact.world_base - W)) < 1e-12 and np.max(np.abs(exact.platform_tool - V)) < 1e-12
     # the default number of alternations gives a start within a few cm of them, from 3.7 m away
     start = align_frames(nominal, data, platform)
-    assert np.max(np.abs(start.world_base[:3, 3] - W[:3, 3])) < 0.05 < np.max(np.abs(nominal.world_base[:3, 3] - W[:3, 3]))
+    off = np.max(np.abs(start.world_base[:3, 3] - W[:3, 3]))
+    assert off < 0.05 < np.max(np.abs(nominal.world_base[:3, 3] - W[:3, 3]))

@@ -49,7 +49,8 @@ def test_pose_residuals_are_the_pose_errors_over_the_sigmas(campaign):
     rng = np.random.default_rng(0)
     A = rng.normal(size=(len(q), 6, 6)) * 1e-5
     C = A @ np.swapaxes(A, 1, 2) + np.eye(6) * 1e-12
-    cov = PoseResiduals(PoseMeasurements(q, data.poses, None, None, C), ("1",), SP, SO).evaluate(CalibrationState(nominal))
+    with_cov = PoseMeasurements(q, data.poses, None, None, C)
+    cov = PoseResiduals(with_cov, ("1",), SP, SO).evaluate(CalibrationState(nominal))
     maha = np.einsum("ni,nij,nj->n", e, np.linalg.inv(C), e)
     assert np.allclose(np.sum(cov.r.reshape(-1, 6) ** 2, axis=1), maha, rtol=1e-9)
 

@@ -50,7 +50,7 @@ def test_campaign_truth_is_the_correction_and_errors_have_their_scale(paper_case
     assert len(camp.measurements) == 20
     y = np.array([random_errors(nominal, np.random.default_rng(s), joint=1e-3, offset=2e-3) for s in range(200)])
     names = camp.spec.names
-    joints = [k for k, n in enumerate(names) if n.startswith(("base", "platform")) and not n.startswith("platform_tool")]
+    joints = [k for k, n in enumerate(names) if n.startswith(("base", "platform")) and "tool" not in n]
     offsets = [k for k, n in enumerate(names) if n.endswith(".offset")]
     assert np.std(y[:, joints]) == pytest.approx(1e-3, rel=0.05)
     assert np.std(y[:, offsets]) == pytest.approx(2e-3, rel=0.1)

@@ -55,7 +55,8 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested:
         f"poses {cal.n_poses_}, parameters {len(cal.names_)}, rank {cal.rank_} "
         f"({len(cal.names_) - cal.rank_ - int(cal.fixed_.sum())} unidentifiable combinations fixed by the "
         f"'{cal.gauge}' gauge or held at nominal), iterations {cal.n_iter_}, "
-        f"{'converged' if cal.converged_ else 'NOT converged'} ({cal.status_}), variance factor {cal.variance_factor_:.3g}"
+        f"{'converged' if cal.converged_ else 'NOT converged'} ({cal.status_}), "
+        f"variance factor {cal.variance_factor_:.3g}"
     )
     if not cal.converged_:
         err_console.print(f"warning: the iterations stopped before converging ({cal.status_}): {cal.message_}")

@@ -52,7 +52,8 @@ def check_settings(cal: "Calibrator") -> None:
     for name, allowed in _CHOICES.items():
         if getattr(cal, name) not in allowed:
             raise IdentificationError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {getattr(cal, name)!r}")
-    for name in ("sigma_position", "sigma_orientation", "tol", "rank_tol") + (("sigma_point",) if cal.sigma_point is not None else ()):
+    positive = ("sigma_position", "sigma_orientation", "tol", "rank_tol")
+    for name in positive + (("sigma_point",) if cal.sigma_point is not None else ()):
         v = getattr(cal, name)
         if not (np.isfinite(v) and v > 0):
             raise IdentificationError(f"{name} must be a positive number, got {v!r}")
@@ -322,7 +323,8 @@ class Calibrator:
         if self.targets_frame == "cad" and not isinstance(data, PointMeasurements):
             raise IdentificationError("targets_frame 'cad' needs point-target data")
         problem = build_problem(model, data, self)
-        self.spec_, self.names_, self.sessions_, self.fixed_ = problem.spec, problem.spec.names, problem.sessions, problem.fixed
+        self.spec_, self.names_, self.fixed_ = problem.spec, problem.spec.names, problem.fixed
+        self.sessions_ = problem.sessions
         self.ids_, self.kind_, self.excluded_ = problem.data.ids, problem.residuals.kind, problem.excluded
         self.registration_ = problem.registration
         weights = np.ones(problem.residuals.n)
