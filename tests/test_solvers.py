@@ -12,11 +12,17 @@ from hexcal.identification.solvers import LM_STEP_TOL, STATUSES
 from hexcal.io.measurement_file import write_measurements
 from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
-from hexcal.kinematics import inverse_kinematics
+from hexcal.kinematics import forward_kinematics, inverse_kinematics
+from hexcal.measurements import PoseMeasurements
 from hexcal.paper import paper_readings
 from hexcal.simulation import measure, workspace_poses
 
 SP, SO = 20e-6, np.radians(0.005)
+
+
+def platform_height(fk):
+    """Height of the platform origin above the base plane, m."""
+    return float(fk.platform[0, 2, 3])
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +91,32 @@ def test_damping_limit_of_the_implicit_formulation(paper_case):
     pose = Calibrator(sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
     # the fit itself is fine: its held-in pose residuals match the forward formulation's to 1%
     assert cal.residuals_after_.rms_position == pytest.approx(pose.residuals_after_.rms_position, rel=1e-2)
+
+
+def test_step_failed_kinematics_at_the_singular_base_plane(paper_case):
+    """One pose 0.5 m above the base plane is measured mirrored below it (a sign slip in z). The
+    fit pulls that pose down towards the plane, where the legs lie flat (a singularity: the
+    assembly mode changes there), until every trial step, however damped, would take it across:
+    the iterations stop there and say so (before, this counted as converged)."""
+    nominal, truth, _ = paper_case
+    rng = np.random.default_rng(1)
+    low = nominal.home.copy()
+    low[2, 3] = 0.5
+    P = np.concatenate([workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8)), low[None]])
+    q = inverse_kinematics(truth, truth.world_base @ P @ truth.platform_tool)
+    data = measure(truth, q, rng, sigma_position=SP, sigma_orientation=SO)
+    poses = np.array(data.poses)
+    base = np.linalg.inv(truth.world_base) @ poses[-1]
+    base[2, 3] = -base[2, 3]  # the position mirrored through the base plane, the orientation kept
+    poses[-1] = truth.world_base @ base
+    cal = Calibrator(sigma_position=SP, sigma_orientation=SO).fit(nominal, PoseMeasurements(q, poses))
+    assert cal.status_ == "step_failed_kinematics" and not cal.converged_
+    assert "left the workspace" in cal.message_ and cal.excluded_ == ()
+    assert np.all(np.isfinite(cal.estimate_values_))
+    # the mirrored pose was pulled down towards the plane (from 0.5 m), and is still far from its measurement
+    fk = forward_kinematics(cal.model_, q[-1:])
+    assert fk.converged[0] and platform_height(fk) < 0.3
+    assert cal.residuals_after_.position[-1] > 0.5
 
 
 def test_result_json_and_summary_carry_the_status(noisy, tmp_path, capsys):
