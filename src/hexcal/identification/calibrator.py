@@ -145,7 +145,7 @@ class Calibrator:
         A scaled singular value below ``rank_tol`` times the largest one counts as zero (default
         :data:`hexcal.information.RANK_RTOL`, 1e-6).
     gauge : {"nominal", "none"}
-        How unobservable rigid motions are fixed (see the module docstring).
+        How unobservable rigid motions are fixed (see :mod:`hexcal.identification`).
     fixed : sequence of str
         Parameter names or shell patterns (``"base*"``) held at their nominal values.
     gains : bool or None
@@ -163,7 +163,7 @@ class Calibrator:
         measurement (reading resolution, leg-model error), m, added to the propagated pose
         covariance (default 0).
     targets_route : {"direct", "registration"}
-        How point targets are used (see the module docstring); default ``"direct"``.
+        How point targets are used (see :mod:`hexcal.identification`); default ``"direct"``.
     targets : dict or None
         Approximate target positions in {D} (name -> (3,), m, e.g. from the CAD model) to start the
         direct route from; default: estimated from the nominal model. With ``targets_frame="cad"``
