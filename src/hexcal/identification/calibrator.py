@@ -21,7 +21,7 @@ from ..model import Hexapod
 from ..residuals import ResidualSummary
 from ..target_frame import express_in_cad_frame
 from .gauge import align_frames, apply_gauge, gauge_projector, unseen_gauges
-from .normal import NormalEquations
+from .normal import NormalEquations, weighted_cost
 from .problem import Problem, build_problem
 from .robust import LOSSES, robust_fit
 from .solvers import EQ31_TOL, MAX_ITER, gauss_newton, levenberg_marquardt
@@ -75,7 +75,7 @@ def _history_entry(iteration: int, summary: ResidualSummary) -> dict:
             "rmsle": summary.rms_legs}
 
 
-def _aligned_start(problem: Problem, eqs_cost, weights):
+def _aligned_start(problem: Problem, weights):
     """The start state and residuals: the nominal, or its closed-form frame alignment
     (:func:`align_frames`) when that lowers the cost; and the alignment's residuals (or None)."""
     state, ev = problem.start, problem.start_eval
@@ -87,7 +87,8 @@ def _aligned_start(problem: Problem, eqs_cost, weights):
         return state, ev, None
     aligned = state.replace(model=align_frames(state.model, problem.data, fk.platform))
     ev_aligned = problem.residuals.evaluate(aligned, ev)
-    if ev_aligned.ok.all() and eqs_cost(ev_aligned, weights) < eqs_cost(ev, weights):
+    cost = weighted_cost(problem.residuals, ev_aligned, weights) if ev_aligned.ok.all() else np.inf
+    if cost < weighted_cost(problem.residuals, ev, weights):
         return aligned, ev_aligned, problem.residuals.summary(aligned, ev_aligned)
     return state, ev, None
 
@@ -332,8 +333,7 @@ class Calibrator:
         self.history_ = [_history_entry(0, self.residuals_before_)]
         if self.progress:
             self.progress(0, self.history_[0]["rmspe"], self.history_[0]["rmsoe"])
-        cost = NormalEquations(problem.residuals, problem.spec, problem.free).cost
-        state, ev, self.alignment_ = _aligned_start(problem, cost, weights) if self.align else (
+        state, ev, self.alignment_ = _aligned_start(problem, weights) if self.align else (
             problem.start, problem.start_eval, None)
         # column scaling, fixed for the whole fit: unit-norm columns where the iterations start
         eqs = NormalEquations.rescaled(problem.residuals, problem.spec, problem.free, state, ev, weights)

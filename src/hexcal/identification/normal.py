@@ -15,9 +15,14 @@ import numpy as np
 from ..parameters import CalibrationState, ParameterSpec
 from ..residuals import Evaluation
 
-__all__ = ["CHUNK", "NormalCache", "NormalEquations"]
+__all__ = ["CHUNK", "weighted_cost", "NormalCache", "NormalEquations"]
 
 CHUNK = 4096  # poses per block when assembling normal equations (bounds memory)
+
+
+def weighted_cost(residuals, ev: Evaluation, weights: np.ndarray) -> float:
+    """Weighted sum of squared whitened residuals, ``sum_rows w r^2`` (per-pose ``weights`` ``(N,)``)."""
+    return float(np.sum(weights[residuals.group] * ev.r**2))
 
 
 class NormalCache:
@@ -88,8 +93,8 @@ class NormalEquations:
         return A, g
 
     def cost(self, ev: Evaluation, weights: np.ndarray) -> float:
-        """Weighted sum of squared whitened residuals, ``sum_rows w r^2``."""
-        return float(np.sum(weights[self.residuals.group] * ev.r**2))
+        """:func:`weighted_cost` of the residuals ``ev``."""
+        return weighted_cost(self.residuals, ev, weights)
 
     def correction(self, z: np.ndarray) -> np.ndarray:
         """The parameter correction ``(P,)`` of a step ``z`` ``(F,)`` in scaled free coordinates."""
