@@ -10,7 +10,9 @@ unobservable directions. Each returns a :class:`SolveResult` whose ``status`` sa
   parameter changed by more than ``tol`` in the last step;
 * ``"iteration_limit"``: ``max_iter`` iterations without converging;
 * ``"damping_limit"`` (LM): no step lowered the cost before the damping reached
-  :data:`LM_MAX_DAMPING` times the largest eigenvalue of ``A``;
+  :data:`LM_MAX_DAMPING` times the largest eigenvalue of ``A``, the step test unmet (at a minimum
+  to rounding level, or where the Gauss-Newton direction does not descend: the implicit
+  formulation's whitening moves with the parameters and its Jacobian leaves that out);
 * ``"step_failed_kinematics"`` (LM): every trial step up to that damping left the workspace
   (forward kinematics failed for some pose).
 
@@ -118,7 +120,8 @@ def levenberg_marquardt(eqs: NormalEquations, state, ev, weights, *, max_iter: i
             if any_ok:
                 return SolveResult(state, ev, cost, it, "damping_limit",
                                    f"no step lowered the cost up to the damping limit ({LM_MAX_DAMPING:g} times the "
-                                   "largest eigenvalue): the cost is flat to rounding level along the steps")
+                                   "largest eigenvalue) while the step test was not met: a minimum to rounding "
+                                   "level, or one the Gauss-Newton direction does not reach")
             return SolveResult(state, ev, cost, it, "step_failed_kinematics",
                                "every trial step left the workspace (forward kinematics failed for some pose), "
                                "down to the smallest step")
