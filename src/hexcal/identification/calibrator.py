@@ -20,12 +20,12 @@ from ..measurements import PointMeasurements, PoseMeasurements
 from ..model import Hexapod
 from ..residuals import ResidualSummary
 from ..target_frame import express_in_cad_frame
-from .gauge import align_frames, apply_gauge, gauge_projector, unseen_gauges
+from .gauge import align_frames
 from .normal import NormalEquations, weighted_cost
 from .problem import Problem, build_problem
 from .robust import LOSSES, robust_fit
 from .solvers import EQ31_TOL, MAX_ITER, gauss_newton, levenberg_marquardt
-from .uncertainty import covariance, decompose, describe_null, identifiable, standard_deviations, tool_covariance
+from .uncertainty import analyse, tool_covariance
 
 __all__ = ["Calibrator", "prediction_errors"]
 
@@ -351,26 +351,15 @@ class Calibrator:
 
     def _finish(self, problem: Problem, eqs: NormalEquations, state, ev, weights):
         """Gauge, rank, covariance and identifiability at the solution."""
-        spec, free, nominal = problem.spec, problem.free, problem.start
-        dec = decompose(eqs(state, ev, weights)[0], eqs.to_parameters(), self.rank_tol)
-        # the gauge motions the data cannot see (whether or not a gauge is fixed)
-        self.unseen_gauge_ = tuple(unseen_gauges(state, spec, free, eqs.scale, dec.null))
-        applied = list(self.unseen_gauge_) if self.gauge == "nominal" else []
-        if applied:
-            state = apply_gauge(nominal.model, state, applied)
-            ev = problem.residuals.evaluate(state)
-            dec = decompose(eqs(state, ev, weights)[0], eqs.to_parameters(), self.rank_tol)
+        u = analyse(problem, eqs, state, ev, weights, gauge=self.gauge, rank_tol=self.rank_tol)
+        state, ev, dec, spec, nominal = u.state, u.evaluation, u.decomposition, problem.spec, problem.start
         self.state_, self.model_, self.targets_ = state, state.model, state.targets
         self.rank_, self.singular_values_, self.column_scale_ = dec.rank, dec.singular_values, eqs.scale
+        self.unseen_gauge_, self.null_space_, self.unidentifiable_ = u.unseen_gauge, dec.null, u.unidentifiable
+        self.covariance_, self.identifiable_, self.std_ = u.covariance, u.identifiable, u.std
         self.n_poses_ = problem.residuals.n
         used = weights[problem.residuals.group] > 0
         self.variance_factor_ = float(eqs.cost(ev, weights) / max(1, int(used.sum()) - dec.rank))
-        projector = gauge_projector(nominal.model, state, spec, applied)
-        self.covariance_ = covariance(dec, projector)
-        self.identifiable_ = identifiable(dec, projector, free)
-        self.std_ = standard_deviations(self.covariance_, self.identifiable_, free)
-        self.null_space_ = dec.null
-        self.unidentifiable_ = describe_null(self.names_, dec.null, applied, state, spec)
         self.nominal_values_ = spec.reference_values(nominal)
         self.correction_ = spec.difference(nominal, state)
         self.estimate_values_ = self.nominal_values_ + self.correction_

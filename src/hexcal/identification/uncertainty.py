@@ -19,10 +19,10 @@ from ..errors import KinematicsError
 from ..information import RANK_RTOL, rank_split
 from ..kinematics import forward_kinematics
 from ..residuals import session_index, tool_jacobian
-from .gauge import gauge_directions
+from .gauge import apply_gauge, gauge_directions, gauge_projector, unseen_gauges
 
 __all__ = ["IDENTIFIABLE_RTOL", "NULL_RTOL", "COMPONENT_RTOL", "TERM_SHARE", "TERMS", "Decomposition", "decompose",
-           "covariance", "identifiable", "standard_deviations", "describe_null", "tool_covariance"]
+           "covariance", "identifiable", "standard_deviations", "describe_null", "Uncertainty", "analyse", "tool_covariance"]
 
 #: A parameter is identifiable when its leak into the null space is below this fraction of its norm.
 IDENTIFIABLE_RTOL = 1e-6
@@ -120,6 +120,59 @@ def describe_null(names, null: np.ndarray, applied, state, spec) -> list[dict]:
         terms = " ".join(f"{v[i]:+.3g}*{names[i]}" for i in big[np.argsort(-np.abs(v[big]))][:TERMS])
         out.append({"description": f"unobservable combination: {terms}", "parameters": [names[i] for i in big]})
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class Uncertainty:
+    """What the data determine at a solution (see :func:`analyse`).
+
+    Attributes
+    ----------
+    state : CalibrationState
+        The solution, in the gauge (moved along its gauge orbit when one was applied).
+    evaluation : Evaluation
+        The residuals at ``state``.
+    decomposition : Decomposition
+        The scaled normal matrix's split at ``state``.
+    unseen_gauge : tuple of str
+        Gauge motions the data cannot see (``"base"``, ``"platform"``), whether or not fixed.
+    covariance : ndarray, shape (P, P)
+    identifiable : ndarray of bool, shape (P,)
+    std : ndarray, shape (P,)
+    unidentifiable : list of dict
+        The named lost directions (:func:`describe_null`).
+    """
+
+    state: object
+    evaluation: object
+    decomposition: Decomposition
+    unseen_gauge: tuple
+    covariance: np.ndarray
+    identifiable: np.ndarray
+    std: np.ndarray
+    unidentifiable: list
+
+
+def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_tol: float = RANK_RTOL) -> Uncertainty:
+    """Rank, gauge, covariance and identifiability of a :class:`~hexcal.identification.Problem`'s
+    solution ``state`` (residuals ``ev``, per-pose ``weights``), from its normal equations ``eqs``.
+
+    With ``gauge="nominal"`` the gauge motions the data cannot see are fixed
+    (:func:`~hexcal.identification.apply_gauge`) and the covariance is projected onto the gauge
+    conditions; with ``"none"`` the minimum-norm solution and its pseudo-inverse are kept."""
+    spec, free, nominal = problem.spec, problem.free, problem.start
+    dec = decompose(eqs(state, ev, weights)[0], eqs.to_parameters(), rank_tol)
+    unseen = tuple(unseen_gauges(state, spec, free, eqs.scale, dec.null))
+    applied = list(unseen) if gauge == "nominal" else []
+    if applied:
+        state = apply_gauge(nominal.model, state, applied)
+        ev = problem.residuals.evaluate(state)
+        dec = decompose(eqs(state, ev, weights)[0], eqs.to_parameters(), rank_tol)
+    projector = gauge_projector(nominal.model, state, spec, applied)
+    cov = covariance(dec, projector)
+    ident = identifiable(dec, projector, free)
+    return Uncertainty(state, ev, dec, unseen, cov, ident, standard_deviations(cov, ident, free),
+                       describe_null(spec.names, dec.null, applied, state, spec))
 
 
 def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None) -> np.ndarray:
