@@ -695,7 +695,8 @@ def suggest_poses(cal, data, *, n_candidates: int = SUGGEST_CANDIDATES, seed: in
     it was fitted on (with ``targets_route="registration"``, its registered poses are used). From ``n_candidates`` seeded
     workspace poses (a box as large as the measured poses' spread, at least
     :data:`SUGGEST_MIN_TRANSLATION` of the home height and :data:`SUGGEST_MIN_ROTATION`), the poses
-    are chosen D-optimally on the unseen directions (:func:`select_poses`, greedy). Returns
+    are chosen D-optimally on the unseen directions (:func:`select_poses`, greedy): ``ceil(d / 6) + 2``
+    poses for ``d`` directions (each pose gives 6 rows), at least 3. Returns
     ``{"poses": T_D^W (k, 4, 4), "readings": (k, 6), "directions": d}``, or None when the fit is
     not on full poses, nothing beyond the gauge is unseen, or no candidate pose shows it.
     """

@@ -98,7 +98,7 @@ def unseen_gauges(state: CalibrationState, spec: ParameterSpec, free: np.ndarray
     out = []
     Qb = np.linalg.qr(null[free] * scale[:, None])[0]
     for key, N in gauge_directions(state.model, spec, state.targets).items():
-        if not np.allclose(N[~free], 0) or null.shape[1] < N.shape[1]:
+        if N[~free].any() or null.shape[1] < N.shape[1]:
             continue
         Ns = N[free] * scale[:, None]
         if np.linalg.norm(Ns - Qb @ (Qb.T @ Ns)) <= SPAN_RTOL * np.linalg.norm(Ns):

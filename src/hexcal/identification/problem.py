@@ -143,7 +143,7 @@ def _check_size(problem: Problem, model: Hexapod) -> None:
     motions that touch no fixed parameter)."""
     free, fixed = problem.free, problem.fixed
     n_gauge = sum(6 for N in gauge_directions(model, problem.spec, problem.start.targets).values()
-                  if np.allclose(N[fixed], 0))
+                  if not N[fixed].any())
     needed = int(free.sum()) - n_gauge
     m = len(problem.start_eval.r)
     if m < needed:
