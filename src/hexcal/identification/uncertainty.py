@@ -93,11 +93,11 @@ def standard_deviations(cov: np.ndarray, ident: np.ndarray, free: np.ndarray) ->
     return std
 
 
-def describe_null(names, null: np.ndarray, applied, state, spec) -> list[dict]:
-    """Name the unidentifiable directions ``{"description", "parameters"}``: the gauge motions
-    ``applied`` (at ``state``), then any other lost direction of ``null`` ``(P, k)`` by its largest
-    components."""
-    out = []
+def describe_null(spec, null: np.ndarray, applied, state) -> list[dict]:
+    """Name the unidentifiable directions ``{"description", "parameters"}`` of parameters ``spec``:
+    the gauge motions ``applied`` (at ``state``), then any other lost direction of ``null``
+    ``(P, k)`` by its largest components."""
+    names, out = spec.names, []
     tool = "the targets" if len(state.targets) else "platform_tool"
     labels = {"base": "rigid motion of {B} against the base joints (absorbed by world_base)",
               "platform": f"rigid motion of {{D}} against the platform joints (absorbed by {tool})"}
@@ -172,7 +172,7 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
     cov = covariance(dec, projector)
     ident = identifiable(dec, projector, free)
     return Uncertainty(state, ev, dec, unseen, cov, ident, standard_deviations(cov, ident, free),
-                       describe_null(spec.names, dec.null, applied, state, spec))
+                       describe_null(spec, dec.null, applied, state))
 
 
 def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None) -> np.ndarray:
