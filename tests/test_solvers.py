@@ -78,18 +78,18 @@ def test_damping_limit_once_rounding_is_all_that_is_left(paper_case):
     assert normal.cost < 1e-20 * eqs.cost(ev, w) and LM_STEP_TOL == 1e-6
 
 
-def test_damping_limit_of_the_implicit_formulation(paper_case):
+def test_implicit_formulation_converges_on_the_cost_test(paper_case):
     """The implicit formulation's whitening moves with the parameters and its Jacobian leaves that
-    out, so its Gauss-Newton step does not vanish at the minimum: LM ends at the damping limit
-    there, and says so (before, this counted as converged)."""
+    out, so its Gauss-Newton step does not vanish at the minimum and the step test is never met.
+    There no step lowers the cost while the model predicts a reduction of ~1e-10 of it: that is
+    convergence on the cost test, and the fit matches the forward formulation's."""
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(3)
     P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8))
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
     cal = Calibrator(formulation="implicit", sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
-    assert cal.status_ == "damping_limit" and not cal.converged_ and "damping limit" in cal.message_
+    assert cal.status_ == "converged" and cal.converged_ and "predicts a reduction" in cal.message_
     pose = Calibrator(sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
-    # the fit itself is fine: its held-in pose residuals match the forward formulation's to 1%
     assert cal.residuals_after_.rms_position == pytest.approx(pose.residuals_after_.rms_position, rel=1e-2)
 
 

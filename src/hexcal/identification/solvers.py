@@ -6,13 +6,16 @@ scaled singular values (:func:`hexcal.information.rank_split`) and the solver ne
 unobservable directions. Each returns a :class:`SolveResult` whose ``status`` says why it stopped:
 
 * ``"converged"``: LM, the Gauss-Newton step would change the whitened residuals by less than
-  ``step_tol`` (a millionth of the measurement sigmas by default); Gauss-Newton, Eq. 31, no
-  parameter changed by more than ``tol`` in the last step;
+  ``step_tol`` (a millionth of the measurement sigmas by default), or no step lowers the cost any
+  more while the Gauss-Newton model predicts a reduction below ``cost_rtol`` of the cost (a
+  minimum: the implicit formulation's step does not vanish there, because its whitening moves with
+  the parameters and its Jacobian leaves that out); Gauss-Newton, Eq. 31, no parameter changed by
+  more than ``tol`` in the last step;
 * ``"iteration_limit"``: ``max_iter`` iterations without converging;
 * ``"damping_limit"`` (LM): no step lowered the cost before the damping reached
-  :data:`LM_MAX_DAMPING` times the largest eigenvalue of ``A``, the step test unmet (at a minimum
-  to rounding level, or where the Gauss-Newton direction does not descend: the implicit
-  formulation's whitening moves with the parameters and its Jacobian leaves that out);
+  :data:`LM_MAX_DAMPING` times the largest eigenvalue of ``A`` while the Gauss-Newton model still
+  predicted a reduction above ``cost_rtol`` of the cost (rounding noise at a zero-residual
+  minimum, or a direction the model gets wrong);
 * ``"step_failed_kinematics"`` (LM): every trial step up to that damping left the workspace
   (forward kinematics failed for some pose).
 
@@ -31,6 +34,7 @@ from ..information import RANK_RTOL, rank_split
 from .normal import NormalEquations
 
 __all__ = ["STATUSES", "MAX_ITER", "EQ31_TOL", "LM_STEP_TOL", "LM_START_DAMPING", "LM_MAX_DAMPING", "LM_DAMPING_FACTOR",
+           "LM_COST_RTOL",
            "SolveResult", "levenberg_marquardt", "gauss_newton"]
 
 STATUSES = ("converged", "iteration_limit", "damping_limit", "step_failed_kinematics")
@@ -41,6 +45,9 @@ EQ31_TOL = 1e-10
 #: LM converges when the Gauss-Newton step would move the whitened residuals by less than this
 #: (units of the measurement sigmas; unit-free, and decided before rounding-level steps).
 LM_STEP_TOL = 1e-6
+#: LM also converges when no step lowers the cost and the Gauss-Newton model predicts a reduction
+#: below this fraction of the cost (scipy's ``ftol``).
+LM_COST_RTOL = 1e-8
 #: LM's first damping, and its floor after an increase, relative to the largest eigenvalue of A.
 LM_START_DAMPING = 1e-12
 #: LM gives up when the damping exceeds this multiple of the largest eigenvalue of A.
@@ -90,7 +97,8 @@ def _subspace_step(eqs, state, ev, weights, rank_tol):
 
 
 def levenberg_marquardt(eqs: NormalEquations, state, ev, weights, *, max_iter: int = MAX_ITER,
-                        rank_tol: float = RANK_RTOL, step_tol: float = LM_STEP_TOL, callback=None) -> SolveResult:
+                        rank_tol: float = RANK_RTOL, step_tol: float = LM_STEP_TOL, cost_rtol: float = LM_COST_RTOL,
+                        callback=None) -> SolveResult:
     """Levenberg-Marquardt iterations from ``state`` (residuals ``ev``) at per-pose ``weights``.
 
     ``callback(state, evaluation)`` is called after each accepted step."""
@@ -117,11 +125,16 @@ def levenberg_marquardt(eqs: NormalEquations, state, ev, weights, *, max_iter: i
             if damping > LM_MAX_DAMPING * s[0] ** 2:
                 break
         if not trial_cost <= cost:  # NaN too
+            predicted = float(np.sum(gr**2 / lam)) / cost if cost > 0 else np.inf  # relative to the cost
+            if any_ok and predicted <= cost_rtol:
+                return SolveResult(state, ev, cost, it, "converged",
+                                   f"no step lowers the cost and the Gauss-Newton model predicts a reduction of "
+                                   f"{predicted:.1e} of it, below {cost_rtol:g}: a minimum")
             if any_ok:
                 return SolveResult(state, ev, cost, it, "damping_limit",
                                    f"no step lowered the cost up to the damping limit ({LM_MAX_DAMPING:g} times the "
-                                   "largest eigenvalue) while the step test was not met: a minimum to rounding "
-                                   "level, or one the Gauss-Newton direction does not reach")
+                                   "largest eigenvalue) while the Gauss-Newton model still predicted a reduction "
+                                   f"of {predicted:.1e} of the cost")
             return SolveResult(state, ev, cost, it, "step_failed_kinematics",
                                "every trial step left the workspace (forward kinematics failed for some pose), "
                                "down to the smallest step")
