@@ -15,7 +15,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/hexcal demo --out demo-output
+	$(BIN)/hexcal demo --out demo-output --force
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -1,10 +1,13 @@
-"""Scale: ``hexcal compensate`` on a 1,000,000-row trajectory, peak memory and wall time.
+"""Scale: ``hexcal compensate``, ``ik`` and ``fk`` on a 1,000,000-row trajectory, wall time and
+peak memory of the whole process.
 
 Run: ``python -m benchmarks.bench_scale`` (``--rows N`` for another size, ``--no-check`` to skip the
 run with ``--check``). In a temporary folder it calibrates a simulated docking-simulator campaign,
 writes a target file of random workspace poses (every 1,000th raised 2 m, out of reach), then runs
-the command as a subprocess under ``/usr/bin/time -v`` (Debian package ``time``), which reports the
-process's maximum resident set size. Target: peak memory below 1 GiB for 10^6 rows.
+each command as a subprocess under ``/usr/bin/time -v`` (Debian package ``time``), which reports
+the process's maximum resident set size: ``compensate`` on the targets, ``ik`` on the same poses
+and ``fk`` on the legs ``ik`` wrote. Each runs once untimed first (compiled-kernel cache), then is
+timed. Targets for 10^6 rows: <= 5 s and <= 500 MiB each (``compensate --check`` is reported too).
 """
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.simulation import simulate_campaign, workspace_poses
 
-TARGET_BYTES = 1 << 30
+TARGET_BYTES = 500 << 20
+TARGET_SECONDS = 5.0
 TIME = "/usr/bin/time"
 
 
@@ -75,18 +79,23 @@ def main(argv=None) -> None:
         targets = setup(d, args.rows)
         size = targets.stat().st_size
         print(f"target file: {args.rows:,} rows, {size / 2**20:.0f} MiB (written in {time.perf_counter() - t:.1f} s)")
-        runs = [("compensate", [])] + ([] if args.no_check else [("compensate --check", ["--check", d / "truth.toml"])])
-        for name, extra in runs:
-            out = d / "commands.csv"
-            wall, rss = measured(hexcal("compensate", d / "out" / "calibrated.toml", targets, "-o", out, "--force",
-                                        *extra))
+        model = d / "out" / "calibrated.toml"
+        runs = [("compensate", ["compensate", model, targets, "-o", d / "commands.csv"], d / "commands.csv", True)]
+        if not args.no_check:
+            runs.append(("compensate --check", ["compensate", model, targets, "-o", d / "commands.csv", "--check",
+                                                d / "truth.toml"], d / "commands.csv", False))
+        runs += [("ik", ["ik", model, targets, "-o", d / "legs.csv"], d / "legs.csv", True),
+                 ("fk", ["fk", model, d / "legs.csv", "-o", d / "poses.csv"], d / "poses.csv", True)]
+        for name, cmd, out, targeted in runs:
+            measured(hexcal(*cmd, "--force", "-q"))  # warm-up: the compiled kernels' cache
+            wall, rss = measured(hexcal(*cmd, "--force", "-q"))
             with open(out, "rb") as f:
                 written = sum(1 for line in f if not line.startswith(b"#")) - 1
             assert written == args.rows, (written, args.rows)
-            verdict = "ok" if rss < TARGET_BYTES else "ABOVE TARGET"
+            verdict = ("ok" if wall <= TARGET_SECONDS and rss <= TARGET_BYTES else "ABOVE TARGET") if targeted else "-"
             print(f"{name}: {args.rows:,} rows in {wall:.1f} s wall ({args.rows / wall:,.0f} rows/s); "
-                  f"peak RSS {rss / 2**20:.0f} MiB (target < 1024 MiB: {verdict}); "
-                  f"output {out.stat().st_size / 2**20:.0f} MiB")
+                  f"peak RSS {rss / 2**20:.0f} MiB (targets <= {TARGET_SECONDS:.0f} s, <= {TARGET_BYTES >> 20} MiB: "
+                  f"{verdict}); output {out.stat().st_size / 2**20:.0f} MiB", flush=True)
 
 
 if __name__ == "__main__":

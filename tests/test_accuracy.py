@@ -319,7 +319,7 @@ def test_accuracy_command_writes_the_library_figures(model_files, tmp_path, caps
     assert doc["results"][1]["samples"] == 256
     table = read_table(out / "accuracy.csv")
     np.testing.assert_allclose(table.numbers(["linear_position_rms"])[:, 0], lin.errors.position_rms * 1e3, rtol=1e-12)
-    assert table.has("mc_position_p95") and len(table.rows) == 40
+    assert table.has("mc_position_p95") and len(table) == 40
     sens = read_table(out / "sensitivity.csv")
     assert sens.strings("parameter")[0] in ("world_base.rx", "world_base.ry")
     assert (out / "accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -356,7 +356,7 @@ def test_accuracy_map_command(tmp_path, capsys):
                            "--translation", "200", "--rotation", "5"], capsys)
     assert code == 0, err
     table = read_table(out)
-    assert len(table.rows) == 60
+    assert len(table) == 60
     cal = Calibrator(sigma_position=2e-5, sigma_orientation=np.radians(0.005)).fit(nominal, camp.measurements)
     ws = acc.sample_workspace(cal.model_, 60, translation=0.2, rotation=np.radians(5), seed=0)
     amap = acc.accuracy_map(cal.model_, cal.spec_, cal.covariance_, ws.platform(cal.model_))

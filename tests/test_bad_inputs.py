@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 
+import hexcal.io.tables as tables
 from hexcal.cli import main
 
 CORPUS = Path(__file__).parent / "data" / "bad"
@@ -42,8 +43,13 @@ def test_corpus_is_large():
                         "accuracy-map", "report"}
 
 
+@pytest.mark.parametrize("reader", ["exact", "fast"])
 @pytest.mark.parametrize("name", CASES)
-def test_bad_input(name, tmp_path, monkeypatch, capsys):
+def test_bad_input(name, reader, tmp_path, monkeypatch, capsys):
+    """Each case twice: CSV files read by the exact reader (as small files are), and by the fast
+    one (as files of a megabyte and more are): the same message either way."""
+    if reader == "fast":
+        monkeypatch.setattr(tables, "FAST_BYTES", 0)
     case = tomllib.loads((CORPUS / name / "case.toml").read_text())
     work = tmp_path / name
     shutil.copytree(CORPUS / name, work, ignore=shutil.ignore_patterns("case.toml"))

@@ -317,3 +317,25 @@ def _deferred_ctrl_c():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_model_files_are_compact_and_round_trip(tmp_path):
+    """One line per pose and per joint, no -0.0, and the same numbers read back."""
+    import tomllib
+
+    from hexcal.io.model_file import model_to_toml, read_model
+    from hexcal.io.units import Units
+    from hexcal.model import docking_simulator
+
+    model = docking_simulator()
+    offset = np.eye(4)
+    offset[:3, 3] = -0.0
+    text = model_to_toml(model.replace(world_base=offset), Units("mm", "deg", "xyz"))
+    assert "-0.0" not in text and len(text.splitlines()) < 45 and max(map(len, text.splitlines())) <= 100
+    assert "pose = [0.0, 0.0, 4000.0, 0.0, 0.0, 0.0]" in text
+    assert sum(line.startswith("    [") for line in text.splitlines()) == 12  # six joints in each table
+    (tmp_path / "m.toml").write_text(text)
+    back = read_model(tmp_path / "m.toml").model
+    np.testing.assert_allclose(back.base_joints, model.base_joints, rtol=1e-15)
+    np.testing.assert_allclose(back.platform_joints, model.platform_joints, rtol=1e-15)
+    assert tomllib.loads(text)["legs"]["max"] == [float(v * 1e3) for v in model.leg_max]

@@ -308,6 +308,6 @@ def test_cli_compensate_long_trajectory(calibrated, capsys, tmp_path, rng):
     )
     assert code == 0, err
     table = read_table(tmp_path / "c.csv")
-    assert len(table.rows) == n
+    assert len(table) == n
     got = table.numbers(["l3"])[:, 0] * 1e-3
     np.testing.assert_allclose(got, compensate(mf.model, T).readings[:, 2], atol=1e-12)

@@ -500,7 +500,13 @@ def test_cli_export_formats(fitted, capsys, tmp_path):
     )
     assert code == 0 and "convention" not in out
     assert json.loads((tmp_path / "m.json").read_text())["covariance"] is not None
-    code, _, err = run(["export", model_path, "--format", "json", "-o", tmp_path / "m2.json"], capsys)
+    code, out, err = run(["export", model_path, "--format", "json", "-o", tmp_path / "m2.json"], capsys)
+    assert code == 0 and "no --result" not in err and f"covariance from {d / 'result.json'}" in out
+    assert (tmp_path / "m2.json").read_text() == (tmp_path / "m.json").read_text()  # the result.json beside it
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(model_path, alone / "calibrated.toml")
+    code, _, err = run(["export", alone / "calibrated.toml", "--format", "json", "-o", tmp_path / "m3.json"], capsys)
     assert code == 0 and "no --result" in err
 
 

@@ -129,3 +129,14 @@ def test_nearest_rotation_is_the_polar_factor(rng):
     S = np.einsum("nij,njk->nik", rng.normal(size=(5, 3, 3)) * 0.01, np.swapaxes(rng.normal(size=(5, 3, 3)), 1, 2))
     M = R @ (np.eye(3) + S + np.swapaxes(S, 1, 2))  # R times a symmetric positive definite factor
     assert np.max(np.abs(frames.nearest_rotation(M) - R)) < 1e-12
+
+
+@pytest.mark.parametrize("seq", ["xyz", "zyx", "xzy", "zxz", "xyx", "XYZ", "ZYX", "ZXZ", "YXY"])
+def test_euler_matrix_matches_scipy_for_every_kind_of_sequence(seq):
+    from scipy.spatial.transform import Rotation
+
+    from hexcal.frames import euler_matrix
+
+    angles = np.random.default_rng(3).uniform(-np.pi, np.pi, size=(500, 3))
+    np.testing.assert_allclose(euler_matrix(seq, angles), Rotation.from_euler(seq, angles).as_matrix(), atol=2e-15)
+    np.testing.assert_allclose(euler_matrix(seq, angles[0]), Rotation.from_euler(seq, angles[0]).as_matrix(), atol=2e-15)

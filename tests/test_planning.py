@@ -397,7 +397,7 @@ def test_plan_command_writes_a_ready_plan(tmp_path, capsys):
     code, stdout, err = run(["plan", model_path, "--poses", 12, "-o", out, "--candidates", 1500, "--seed", 2], capsys)
     assert code == 0, err
     assert "O1" in stdout and "RMS position" in stdout and "condition" in stdout
-    assert "orientation floor for 12 poses: 0.005 deg RMS" in " ".join(stdout.split())  # 0.01 deg * sqrt(3/12)
+    assert "orientation floor for 12 poses: 5.000 mdeg RMS" in " ".join(stdout.split())  # 0.01 deg * sqrt(3/12)
     table = read_table(out)
     assert table.header == ("id", "x", "y", "z", "rx", "ry", "rz", "l1", "l2", "l3", "l4", "l5", "l6")
     assert table.strings("id") == [f"P{i:02d}" for i in range(1, 13)]

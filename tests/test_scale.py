@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pytest
 
-import hexcal.cli.compensate as compensate_cli
+import hexcal.io.tables as tables
 from hexcal.cli.common import FileProgress
 from hexcal.errors import InputFileError
 from hexcal.io.measurement_file import write_poses
@@ -110,7 +110,10 @@ def test_no_data_rows_fails_before_the_first_chunk(tmp_path):
         next(iter_table(tmp_path / "t.csv", chunk_rows=10))
 
 
-def test_writer_matches_csv_and_round_trips_floats_exactly(tmp_path):
+@pytest.mark.parametrize("fast", [True, False])
+def test_writer_quotes_like_csv_and_round_trips_floats_exactly(tmp_path, monkeypatch, fast):
+    """polars' writer (several columns) and the cell-by-cell one (forced here by a mixed-type
+    column) write what Python's csv module reads back to the same cells and the same doubles."""
     rng = np.random.default_rng(7)
     x = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-300, 300, size=500),
                         [5e-324, -0.0, 1e308, 0.1, 1 / 3, np.inf, np.nan]])
@@ -118,16 +121,20 @@ def test_writer_matches_csv_and_round_trips_floats_exactly(tmp_path):
     flags = rng.random(n) < 0.5
     names = [rng.choice(['a', 'b,c', 'say "hi"', ' pad ', 'é', '']) + str(k) for k in range(n)]
     keep = rng.random(n) < 0.7
+    last = np.arange(n) if fast else [k if k % 2 else str(k) for k in range(n)]  # mixed: the cell-by-cell path
     write_table(tmp_path / "t.csv", ["name", "x", "flag", "masked", "n"],
-                [names, x, flags, np.ma.masked_array(x, ~keep), np.arange(n)], ["note"])
-    expected = io.StringIO()
-    expected.write("# note\n")
-    w = csv.writer(expected, lineterminator="\n")  # the cell-by-cell reference
-    w.writerow(["name", "x", "flag", "masked", "n"])
-    for k in range(n):
-        w.writerow([names[k], repr(float(x[k])), "true" if flags[k] else "false", repr(float(x[k])) if keep[k] else "",
-                    str(k)])
-    assert (tmp_path / "t.csv").read_bytes() == expected.getvalue().encode("utf-8")
+                [names, x, flags, np.ma.masked_array(x, ~keep), last], ["note"])
+    lines = (tmp_path / "t.csv").read_text(encoding="utf-8").split("\n")
+    assert lines[:2] == ["# note", "name,x,flag,masked,n"] and lines[-1] == ""
+    rows = list(csv.reader(lines[2:-1]))
+    assert [r[0] for r in rows] == names and [r[4] for r in rows] == [str(k) for k in range(n)]
+    assert [r[2] for r in rows] == ["true" if f else "false" for f in flags]
+    assert [r[3] == "" for r in rows] == list(~keep)
+    for col in (1, 3):
+        got = np.array([float(r[col]) if r[col] else np.nan for r in rows])
+        same = np.isfinite(x) & (keep if col == 3 else True)
+        assert np.array_equal(got[same].view(np.int64), x[same].view(np.int64))  # bit for bit, -0.0 included
+        assert np.isposinf(got[n - 2]) or col == 3 and not keep[n - 2]
     back = read_table(tmp_path / "t.csv")
     finite = np.isfinite(x)
     got = np.array([float(v) for v in back.strings("x")])
@@ -153,7 +160,7 @@ def test_writer_chunks_concatenate_and_nothing_is_left_on_error(tmp_path):
 
 
 def compensate_run(calibrated, targets, out, capsys, chunk, monkeypatch, *extra):
-    monkeypatch.setattr(compensate_cli, "CHUNK", chunk)
+    monkeypatch.setattr(tables, "CHUNK_ROWS", chunk)
     monkeypatch.setattr(FileProgress, "MIN_ROWS", 0)  # the progress bar path too
     return run(["compensate", calibrated / "out" / "calibrated.toml", targets, "-o", out, *extra], capsys)
 
@@ -210,8 +217,6 @@ def test_compensate_late_errors_name_the_line_and_write_nothing(calibrated, tmp_
 
 def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path, capsys, monkeypatch):
     """5,000 rows: one chunk runs the parallel forward kinematics, chunks of 700 the serial one."""
-    import hexcal.cli.kinematics as kinematics_cli
-
     model = calibrated / "out" / "calibrated.toml"
     mf = read_model(model)
     n = 5000
@@ -222,7 +227,7 @@ def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path,
     outputs = {}
     monkeypatch.setattr(FileProgress, "MIN_ROWS", 0)  # the progress bar path too
     for chunk in (10**9, 700):
-        monkeypatch.setattr(kinematics_cli, "CHUNK", chunk)
+        monkeypatch.setattr(tables, "CHUNK_ROWS", chunk)
         legs, poses = tmp_path / f"legs-{chunk}.csv", tmp_path / f"poses-{chunk}.csv"
         code, out, err = run(["ik", model, tmp_path / "poses.csv", "-o", legs], capsys)
         assert code == 0 and "warning: 10 poses outside the stroke limits: p0, p500, p1000," in err
@@ -254,3 +259,47 @@ def test_outputs_get_the_usual_permissions_and_refusals_are_one_line(tmp_path):
     with pytest.raises(HexcalError, match="cannot write"):
         write_text(tmp_path / "a.txt" / "c.txt", "x")
     assert sorted(os.listdir(tmp_path)) == ["a.txt", "t.csv"]
+
+
+def test_fast_reader_gives_the_exact_readers_cells_lines_and_numbers(tmp_path, monkeypatch):
+    """polars parses the plain chunks, the exact reader the others (comments, blank lines, quotes,
+    CRLF): together they give what the exact reader gives for the whole file."""
+    rng = np.random.default_rng(9)
+    lines = ["\ufeff# made by a test", "id,x [mm],y"]
+    for k in range(6000):
+        lines.append(f"p{k},{rng.normal()!r},{rng.normal() * 1e-9!r}")
+    lines[3000:3000] = ["# a comment in the middle", "", 'q1,"2.5",3']
+    path = tmp_path / "t.csv"
+    path.write_bytes(("\r\n".join(lines[:4000]) + "\n" + "\n".join(lines[4000:])).encode("utf-8"))
+    exact = list(iter_table(path, chunk_rows=1000))
+    monkeypatch.setattr(tables, "FAST_BYTES", 0)
+    fast = list(iter_table(path, chunk_rows=1000))
+    assert sum(t.columns is not None for t in fast) >= 4 and sum(t.columns is None for t in fast) >= 1
+    for column in ("id", "x", "y"):
+        assert sum((t.strings(column) for t in fast), []) == sum((t.strings(column) for t in exact), [])
+    assert sum((list(t.lines) for t in fast), []) == sum((list(t.lines) for t in exact), [])
+    got = np.concatenate([t.numbers(["x", "y"]) for t in fast])
+    want = np.concatenate([t.numbers(["x", "y"]) for t in exact])
+    assert np.array_equal(got, want) and fast[0].units == {"x": "mm"} and fast[0].header_line == 2
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("p6,1.0,abc", "t.csv:9: column 'y': 'abc' is not a number"),
+    ("p6,1.0,", "t.csv:9: column 'y' is empty"),
+    ("p6,inf,1", "t.csv:9: column 'x': 'inf' is not a finite number"),
+    ("p6,1.0", "t.csv:9: expected 3 values as in the header, got 2"),
+    ("p3,1.0,2.0", "t.csv:9: duplicate id 'p3' (first on line 6)"),
+])
+def test_fast_reader_reports_the_exact_line(tmp_path, monkeypatch, bad, message):
+    from hexcal.io.measurement_file import ids_of
+
+    rows = [f"p{k},{k}.5,{k}" for k in range(20)]
+    rows[6] = bad
+    (tmp_path / "t.csv").write_text("# c\nid,x,y\n" + "\n".join(rows) + "\n")
+    monkeypatch.setattr(tables, "FAST_BYTES", 0)
+    with pytest.raises(InputFileError) as info:
+        seen = set()
+        for t in iter_table(tmp_path / "t.csv", chunk_rows=4):
+            ids_of(t, seen)
+            t.numbers(["x", "y"])
+    assert str(info.value).endswith(message)

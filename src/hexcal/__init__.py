@@ -6,11 +6,7 @@ The numerical core is pure and works in SI units (m, rad) with rotation matrices
 File formats live in :mod:`hexcal.io` and the command line in :mod:`hexcal.cli`.
 """
 
-from .identification import Calibrator
-from .kinematics import forward_kinematics, inverse_kinematics
-from .measurements import PoseMeasurements
-from .model import Hexapod, docking_simulator, precision_hexapod
-from .parameters import ParameterSpec
+import importlib
 
 __version__ = "0.1.0"
 __all__ = [
@@ -23,3 +19,20 @@ __all__ = [
     "forward_kinematics",
     "inverse_kinematics",
 ]
+
+_HOMES = {"Calibrator": "identification", "Hexapod": "model", "ParameterSpec": "parameters",
+          "PoseMeasurements": "measurements", "docking_simulator": "model", "precision_hexapod": "model",
+          "forward_kinematics": "kinematics", "inverse_kinematics": "kinematics"}
+
+
+def __getattr__(name):
+    """The public names load their modules on first use (the command line starts without them)."""
+    if name in _HOMES:
+        value = getattr(importlib.import_module(f".{_HOMES[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'hexcal' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_HOMES))

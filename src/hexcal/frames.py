@@ -16,7 +16,6 @@ Conventions (see ``docs/conventions.md``):
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "skew",
@@ -33,6 +32,7 @@ __all__ = [
     "check_euler",
     "nearest_rotation",
     "rigid_fit",
+    "euler_matrix",
 ]
 
 
@@ -81,25 +81,47 @@ def check_euler(seq: str) -> str:
     return seq
 
 
+def euler_matrix(euler: str, angles) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of Euler angles ``(..., 3)`` (radians) in the sequence
+    ``euler``, as ``Rotation.from_euler(euler, angles).as_matrix()``: lower case extrinsic (``"xyz"``
+    is ``Rz(a3) Ry(a2) Rx(a1)``), upper case intrinsic (``"XYZ"`` is ``Rx(a1) Ry(a2) Rz(a3)``).
+    Closed form, a batch at a time: a million trajectory rows convert in milliseconds."""
+    angles = np.asarray(angles, dtype=float)
+    mats = []
+    for n, axis in enumerate(check_euler(euler).lower()):
+        i = "xyz".index(axis)
+        j, k = (i + 1) % 3, (i + 2) % 3
+        c, s = np.cos(angles[..., n]), np.sin(angles[..., n])
+        R = np.zeros(angles.shape[:-1] + (3, 3))
+        R[..., i, i] = 1.0
+        R[..., j, j] = R[..., k, k] = c
+        R[..., j, k], R[..., k, j] = -s, s
+        mats.append(R)
+    return mats[2] @ mats[1] @ mats[0] if euler.islower() else mats[0] @ mats[1] @ mats[2]
+
+
 def transform_from_vector(vector: np.ndarray, euler: str = "xyz") -> np.ndarray:
     """Transforms from ``[x, y, z, a1, a2, a3]`` rows (SI, radians) in Euler sequence ``euler``.
 
     ``vector`` has shape ``(6,)`` or ``(N, 6)``; the result is ``(4, 4)`` or ``(N, 4, 4)``.
     """
     vector = np.asarray(vector, dtype=float)
-    R = Rotation.from_euler(check_euler(euler), vector[..., 3:6].reshape(-1, 3)).as_matrix()
-    return make_transform(R.reshape(vector.shape[:-1] + (3, 3)), vector[..., :3])
+    return make_transform(euler_matrix(euler, vector[..., 3:6]), vector[..., :3])
 
 
 def vector_from_transform(T: np.ndarray, euler: str = "xyz") -> np.ndarray:
     """``[x, y, z, a1, a2, a3]`` rows (SI, radians) of transforms ``(..., 4, 4)``, inverse of
     :func:`transform_from_vector`."""
+    from scipy.spatial.transform import Rotation  # here: importing scipy.spatial costs a command's start-up
+
     T = np.asarray(T, dtype=float)
     angles = Rotation.from_matrix(T[..., :3, :3].reshape(-1, 3, 3)).as_euler(check_euler(euler))
     return np.concatenate([T[..., :3, 3], angles.reshape(T.shape[:-2] + (3,))], axis=-1)
 
 
 def _rotvec_matrix(rotvec: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
     rotvec = np.asarray(rotvec, dtype=float)
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(rotvec.shape[:-1] + (3, 3))
 
@@ -166,6 +188,8 @@ def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
     out = v * factor[..., None]
     wide = c < np.cos(np.radians(150.0))
     if np.any(wide):
+        from scipy.spatial.transform import Rotation
+
         out[wide] = Rotation.from_matrix(R[wide]).as_rotvec()
     return out
 

@@ -40,7 +40,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from scipy.stats import qmc
 
 from .errors import HexcalError, KinematicsError
 from .identification import gauge_directions
@@ -278,6 +277,8 @@ def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None 
         raise HexcalError("workspace box: the translation and rotation half-ranges must be non-negative, not both zero")
     want = (size + 1) // 2 if boundary else size
     max_draws = max_draws or max(64 * size, 65536)
+    from scipy.stats import qmc  # here: scipy.stats takes a second to import, and a calibration seldom gets here
+
     sobol = qmc.Sobol(6, scramble=True, seed=np.random.default_rng(seed))
     units, flags = [], []
     drawn, found = 0, 0

@@ -7,27 +7,23 @@ import json
 from pathlib import Path
 
 import click
-import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.table import Table
 
-from .. import accuracy
 from ..errors import HexcalError
-from ..io.atomic import write_bytes, write_text
-from ..io.tables import write_table
-from ..io.tolerance_file import read_tolerances
-from ..parameters import ParameterSpec
-from ..report import CalibrationRun, resolve_result
-from ..report import figures
+from . import display
 from .common import (
     check_output_file,
     console,
     err_console,
     force_option,
     interrupt_between_chunks,
+    json_option,
     load_model,
     model_argument,
+    out_option,
     prepare_output_dir,
+    print_json,
+    quiet_option,
+    seed_option,
 )
 
 OUTPUTS = ["accuracy.csv", "sensitivity.csv", "accuracy.json", "accuracy.png", "accuracy.svg", "sensitivity.png",
@@ -41,38 +37,39 @@ def _box_options(f):
     f = click.option("--translation", type=float, default=None,
                      help="Workspace box half-width in translation, model length units [default: from the stroke "
                           "limits].")(f)
-    f = click.option("--seed", type=int, default=0, show_default=True, help="Seed of the Sobol sequences.")(f)
+    f = seed_option("Seed of the Sobol sequences.")(f)
     return f
 
 
-def _progress() -> Progress:
+def _progress():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("machines"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=False)
 
 
-def _summary_table(results, units) -> Table:
-    t = Table(title="Pose error over the workspace")
-    for col in ("method", "error", "RMS", "95th percentile", "max (worst pose 95%)", "worst pose: edge"):
-        t.add_column(col, justify="left" if col in ("method", "error") else "right")
-    for r in results:
-        for kind, s, scale, unit in (("position", r.position, units.length_scale, units.length),
-                                     ("orientation", r.orientation, units.angle_scale, units.angle)):
-            t.add_row(r.method, kind, f"{s.rms / scale:.4g} {unit}", f"{s.p95 / scale:.4g} {unit}",
-                      f"{s.max / scale:.4g} {unit}", f"{s.worst_edge:.2f}")
-    return t
+def _summary_tables(results) -> list:
+    """Position and orientation error over the workspace, one table each (one unit per column)."""
+    columns = [("method", "text"), ("RMS", None), ("95th percentile", None), ("max (worst pose 95%)", None),
+               ("worst pose: edge [1]", "number")]
+    tables = []
+    for kind, attr in (("length", "position"), ("angle", "orientation")):
+        rows = [[r.method, getattr(r, attr).rms, getattr(r, attr).p95, getattr(r, attr).max,
+                 getattr(r, attr).worst_edge] for r in results]
+        tables.append(display.table(f"{attr.capitalize()} error over the workspace",
+                                    [(h, kind if k is None else k) for h, k in columns], rows))
+    return tables
 
 
-def _sensitivity_table(sens, tol, units, top) -> Table:
-    t = Table(title=f"Sensitivity: the {top} largest contributions to the mean squared position error")
-    for col in ("rank", "parameter", "tolerance (1 sigma)", "position share", "orientation share"):
-        t.add_column(col, justify="right" if col != "parameter" else "left")
-    unit = {"length": (units.length_scale, units.length), "angle": (units.angle_scale, units.angle),
-            "gain": (units.length_scale, f"{units.length}/reading")}
-    for rank, k in enumerate(sens.order[:top], 1):
-        s, u = unit[tol.spec.units[k]]
-        t.add_row(str(rank), sens.names[k], f"{tol.sigma[k] / s:.4g} {u}", f"{100 * sens.position_share[k]:.1f}%",
-                  f"{100 * sens.orientation_share[k]:.1f}%")
-    return t
+def _sensitivity_table(sens, tol, units, top):
+    rows = [[str(rank), sens.names[k], display.quantity(tol.sigma[k], tol.spec.units[k]) if tol.spec.units[k] != "gain"
+             else f"{display.number(tol.sigma[k] / units.length_scale)} {units.length}/reading",
+             100 * sens.position_share[k], 100 * sens.orientation_share[k]]
+            for rank, k in enumerate(sens.order[:top], 1)]
+    columns = [("rank", "text"), ("parameter", "text"), ("tolerance (1 sigma)", "text"), ("position share [%]", "number"),
+               ("orientation share [%]", "number")]
+    return display.table(f"Sensitivity: the {top} largest contributions to the mean squared position error",
+                         columns, rows)
 
 
 def _pose_columns(model, workspace, units):
@@ -94,15 +91,27 @@ def _pose_columns(model, workspace, units):
               help="Workspace poses [default: 10000 linear, 100 with Monte Carlo].")
 @_box_options
 @click.option("--top", type=click.IntRange(1, 1000), default=10, show_default=True, help="Rows of the sensitivity table.")
-@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Folder for accuracy.csv, sensitivity.csv, accuracy.json and figures (written at the end).")
-@click.option("--force", is_flag=True, help="Overwrite existing outputs in --out.")
-def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, translation, rotation, top, out, force):
+@out_option("Folder for accuracy.csv, sensitivity.csv, accuracy.json and figures (written at the end).",
+            folder=True, required=False)
+@force_option
+@quiet_option
+@json_option
+def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, translation, rotation, top, out, force,
+                     quiet, as_json):
     """Pose error of machines built to the tolerances of TOL.toml, over the workspace of MODEL.toml.
 
     Reports RMS, 95th percentile and maximum (worst pose's 95%) position and orientation errors,
     where the worst pose lies, and which tolerances matter most.
     """
+    import numpy as np
+
+    from .. import accuracy
+    from ..io.atomic import write_bytes, write_text
+    from ..io.tables import write_table
+    from ..io.tolerance_file import read_tolerances
+    from ..parameters import ParameterSpec
+    from ..report import figures
+
     mf = load_model(model_path)
     model, units = mf.model, mf.units
     spec = ParameterSpec.for_model(model)
@@ -115,8 +124,8 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
         translation=None if translation is None else translation * units.length_scale,
         rotation=None if rotation is None else rotation * units.angle_scale,
     )
-    console.print(f"workspace: {len(ws)} poses in +/-{ws.translation / units.length_scale:.4g} {units.length}, "
-                  f"+/-{ws.rotation / units.angle_scale:.4g} {units.angle} around home")
+    console.print(f"workspace: {len(ws)} poses in +/-{display.length(ws.translation)}, "
+                  f"+/-{display.angle(ws.rotation)} around home")
     results = []
     if method in ("linear", "both"):
         with console.status("linearised propagation..."):
@@ -135,19 +144,17 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
             err_console.print(f"warning: forward kinematics failed for {results[-1].n_failed} of "
                               f"{samples * len(ws)} (machine, pose) pairs; they are left out of the figures")
     sens = results[0].sensitivity or accuracy.sensitivity(model, tol, ws)
-    console.print(_summary_table(results, units))
+    for t in _summary_tables(results):
+        display.show(t)
     worst = results[0].position.worst
     off = ws.offsets[worst]
-    console.print(f"worst pose ({results[0].method}): translation {np.array2string(off[:3] / units.length_scale, precision=4)} "
-                  f"{units.length}, rotation {np.array2string(off[3:] / units.angle_scale, precision=4)} {units.angle} "
+    console.print(f"worst pose ({results[0].method}): translation {', '.join(display.length(v) for v in off[:3])}, "
+                  f"rotation {', '.join(display.angle(v) for v in off[3:])} "
                   f"from home ({results[0].position.worst_edge:.2f} of the way to the box edge)")
-    console.print(_sensitivity_table(sens, tol, units, top))
+    display.show(_sensitivity_table(sens, tol, units, top))
     groups = sens.group_shares(spec)
     console.print("by group (position / orientation share): " + ", ".join(
         f"{g} {100 * p:.1f}% / {100 * o:.1f}%" for g, (p, o) in groups.items()))
-    if out is None:
-        return
-    # everything is computed: render, then write each file atomically
     ls, a = units.length_scale, units.angle_scale
     header, cols = ["pose", "x", "y", "z", "rx", "ry", "rz", "edge"], [list(range(1, len(ws) + 1))]
     cols += _pose_columns(model, ws, units) + [list(ws.edge_fraction())]
@@ -175,6 +182,11 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
         } for r in results],
         "groups": {g: {"position": p, "orientation": o} for g, (p, o) in groups.items()},
     }
+    if as_json:
+        print_json(document)
+    if out is None:
+        return
+    # everything is computed: render, then write each file atomically
     err_png, err_svg = figures.render(figures.error_distribution(results, units))
     sens_png, sens_svg = figures.render(figures.sensitivity_bars(sens))
     write_table(out / "accuracy.csv", header, cols, comments)
@@ -191,7 +203,7 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
 
 @click.command("accuracy-map")
 @click.argument("calibration", metavar="CALIBRATED_DIR_OR_RESULT", type=click.Path(path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="CSV to write.")
+@out_option("CSV to write.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also draw the map (PNG, or SVG by extension).")
 @click.option("--poses", type=click.IntRange(1, 10**7), default=2000, show_default=True,
@@ -201,13 +213,23 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
                    "+/- --rotation tilts when given).")
 @_box_options
 @force_option
-def accuracy_map_command(calibration, output, plot, poses, grid, seed, translation, rotation, force):
+@quiet_option
+@json_option
+def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation, rotation, force, quiet, as_json):
     """Predicted pose uncertainty (1 sigma per axis and 95%) of a calibrated model over the workspace.
 
     CALIBRATED_DIR_OR_RESULT is the output folder of `hexcal calibrate` (or its result.json): the
     calibrated model and the parameter covariance are propagated to the tool pose. The default box
     is the one spanned by the measured poses when measurements.csv is beside result.json.
     """
+    import numpy as np
+
+    from .. import accuracy
+    from ..io.atomic import write_bytes
+    from ..io.tables import write_table
+    from ..report import CalibrationRun, figures, resolve_result
+
+    output = out
     if plot is not None and plot.suffix.lower() not in (".png", ".svg"):
         raise click.BadParameter("expected a .png or .svg file name", param_hint="--plot")
     run = CalibrationRun.from_folder(calibration)
@@ -246,15 +268,19 @@ def accuracy_map_command(calibration, output, plot, poses, grid, seed, translati
     write_table(output, header, cols, comments)
     if fig is not None:
         write_bytes(plot, fig)
-    t = Table(title=f"Predicted uncertainty over {len(ws)} poses")
-    for col in ("", "RMS of 1 sigma", "median 95%", "worst 95%"):
-        t.add_column(col, justify="right")
-    for name, s, p, sc, unit in (("position", amap.sigma_position, amap.p95_position, ls, units.length),
-                                 ("orientation", amap.sigma_orientation, amap.p95_orientation, a, units.angle)):
-        t.add_row(name, f"{np.sqrt(np.mean(s ** 2)) / sc:.4g} {unit}", f"{np.median(p) / sc:.4g} {unit}",
-                  f"{p.max() / sc:.4g} {unit}")
-    console.print(t)
+    summary = {name: {"rms_sigma": float(np.sqrt(np.mean(s ** 2))), "median_p95": float(np.median(p)),
+                      "worst_p95": float(p.max())}
+               for name, s, p in (("position", amap.sigma_position, amap.p95_position),
+                                  ("orientation", amap.sigma_orientation, amap.p95_orientation))}
+    for name, kind in (("position", "length"), ("orientation", "angle")):
+        v = summary[name]
+        display.show(display.table(f"Predicted {name} uncertainty over {len(ws)} poses",
+                                   [("RMS of 1 sigma", kind), ("median 95%", kind), ("worst 95%", kind)],
+                                   [[v["rms_sigma"], v["median_p95"], v["worst_p95"]]]))
     console.print(f"wrote {output}" + (f" and {plot}" if plot is not None else ""))
+    if as_json:
+        print_json({"poses": len(ws), "units": "SI (m, rad)", **summary, "output": str(output),
+                    "plot": None if plot is None else str(plot)})
 
 
 COMMANDS = [accuracy_command, accuracy_map_command]

@@ -7,10 +7,7 @@ Commands live one per module in this package and are registered below.
 
 from __future__ import annotations
 
-import datetime
 import sys
-import tempfile
-import traceback
 from pathlib import Path
 
 import click
@@ -42,6 +39,10 @@ _register()
 
 
 def _crash_log(exc: BaseException) -> Path:
+    import datetime
+    import tempfile
+    import traceback
+
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     for folder in (Path.cwd(), Path(tempfile.gettempdir())):
         path = folder / f"hexcal-crash-{stamp}.log"

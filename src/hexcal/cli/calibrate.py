@@ -2,53 +2,49 @@
 
 from __future__ import annotations
 
+import math
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
-from rich.table import Table
 
-from ..identification import Calibrator
-from ..io.model_file import write_model
-from ..io.results import (calibration_table, cross_validation_document, result_document, targets_frame_document,
-                          write_result)
-from ..planning import suggest_poses
-from ..validation import cross_validate
+from . import display
 from .common import (
     console,
+    force_option,
     err_console,
-    fmt_angle,
-    fmt_length,
+    json_option,
     load_model,
     model_argument,
+    out_option,
     prepare_output_dir,
+    print_json,
+    quiet_option,
     unit_options,
 )
 from .measurement_options import calibrator_settings, given_targets, load_data, measurement_options
+
+if TYPE_CHECKING:
+    from ..identification import Calibrator
 
 
 def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested: dict | None = None) -> None:
     """The terminal summary of a fit: convergence table, before/after errors, the solver's status
     and the ``suggested`` poses (:func:`hexcal.planning.suggest_poses`), if any."""
+    import numpy as np
+
     legs = any(np.isfinite(h.get("rmsle", np.nan)) for h in cal.history_)
-    hist = Table(title=f"{title}: convergence (RMSPE, RMSOE{', RMS leg residual' if legs else ''} per iteration)")
-    hist.add_column("iteration", justify="right")
-    hist.add_column(f"RMSPE [{units.length}]", justify="right")
-    hist.add_column(f"RMSOE [{units.angle}]", justify="right")
-    if legs:
-        hist.add_column(f"RMS leg [{units.length}]", justify="right")
-    for h in cal.history_:
-        cells = [f"{h['rmspe'] / units.length_scale:.4g}", f"{h['rmsoe'] / units.angle_scale:.4g}"]
-        cells += [f"{h['rmsle'] / units.length_scale:.4g}"] if legs else []
-        hist.add_row(str(h["iteration"]), *[c.replace("nan", "-") for c in cells])
-    console.print(hist)
+    columns = [("iteration", "text"), ("RMSPE", "length"), ("RMSOE", "angle")] + [("RMS leg", "length")] * legs
+    rows = [[str(h["iteration"]), h["rmspe"], h["rmsoe"]] + [h["rmsle"]] * legs for h in cal.history_]
+    display.show(display.table(f"{title}: convergence (RMS position, orientation{', leg residual' if legs else ''} "
+                               "error per iteration)", columns, rows))
     b, a = cal.residuals_before_, cal.residuals_after_
     rows = [("before", b), ("after", a)]
     if cal.outliers_:  # least squares leaves the flagged poses' errors in "after"; show the clean ones too
         clean = ~np.isin(np.asarray(cal.ids_), [o["id"] for o in cal.outliers_])
         rows.append(("after, clean", a.subset(clean)))
-    console.print(residual_table("Fit residuals", rows, units))
+    display.show(residual_table("Fit residuals", rows, units))
     if cal.outliers_:
         console.print(f"after, clean: the {int(clean.sum())} poses other than the {len(cal.outliers_)} outliers")
     console.print(
@@ -69,7 +65,7 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested:
     if len(cal.targets_):
         tf = cal.target_frame_
         console.print("targets: in the CAD-aligned {D} (layout departs from the CAD positions by "
-                      f"{fmt_length(tf.rms, units)} RMS)" if tf is not None else
+                      f"{display.length(tf.rms)} RMS)" if tf is not None else
                       "targets: in the {D} fixed by the gauge, which may sit a rigid motion away from CAD positions "
                       "(--targets-frame cad aligns them)", markup=False)
     if cal.registration_ is not None and cal.registration_.suspect():
@@ -86,17 +82,15 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested:
                           "(listed in result.json under 'unidentifiable'); the model is the best fit of the rest. "
                           f"Measuring these {len(sp['poses'])} poses would show them (also in result.json under "
                           "'suggested_poses'; or plan more with `hexcal plan --existing`):")
-        t = Table()
-        for c in ("x", "y", "z", "rx", "ry", "rz"):
-            t.add_column(f"{c} [{units.length if c in 'xyz' else units.angle}]", justify="right")
-        for p in units.pose_from_si(sp["poses"]):
-            t.add_row(*(f"{v:.6g}" for v in p))
-        err_console.print(t)
+        columns = [(f"{c} [{units.length if c in 'xyz' else units.angle}]", "number") for c in ("x", "y", "z", "rx", "ry", "rz")]
+        display.show(display.table(None, columns, units.pose_from_si(sp["poses"]).tolist()), err_console)
 
 
 def targets_table(cal: Calibrator, units) -> tuple[dict, dict]:
     """``{"targets": {name: [x, y, z]}}`` (target positions in {D}, model units) for calibrated.toml
     when point targets were used, and the comment that says which {D}; ``({}, {})`` otherwise."""
+    from ..io.results import targets_frame_document
+
     if not len(cal.targets_):
         return {}, {}
     note = targets_frame_document(cal, units)["note"]
@@ -104,42 +98,33 @@ def targets_table(cal: Calibrator, units) -> tuple[dict, dict]:
     return {"targets": table}, {"targets": "\n".join(textwrap.wrap(note, 96))}
 
 
-def residual_table(title: str, rows, units) -> Table:
-    """Position, orientation and leg-residual RMS/max per row of ``(name, ResidualSummary)``;
-    columns with no data (e.g. orientation for point targets) are left out."""
-    import math
+RESIDUAL_COLUMNS = (("RMS position", "rms_position", "length"), ("max position", "max_position", "length"),
+                    ("RMS orientation", "rms_orientation", "angle"), ("max orientation", "max_orientation", "angle"),
+                    ("RMS leg residual", "rms_legs", "length"), ("max leg residual", "max_legs", "length"))
 
-    def has(attr):
-        return any(not math.isnan(getattr(s, attr)) for _, s in rows)
 
-    cols = [("RMS position", "rms_position", fmt_length), ("max position", "max_position", fmt_length),
-            ("RMS orientation", "rms_orientation", fmt_angle), ("max orientation", "max_orientation", fmt_angle),
-            ("RMS leg residual", "rms_legs", fmt_length), ("max leg residual", "max_legs", fmt_length)]
-    cols = [c for c in cols if has(c[1])]
-    t = Table(title=title)
-    t.add_column("", justify="right")
-    for name, _, _ in cols:
-        t.add_column(name, justify="right")
-    for name, s in rows:
-        t.add_row(name, *[fmt(getattr(s, attr), units) for _, attr, fmt in cols])
-    return t
+def residual_table(title: str, rows, units=None):
+    """Position, orientation and leg-residual RMS/max (rows) of each ``(name, ResidualSummary)``
+    (columns); quantities with no data (e.g. orientation for point targets) are left out."""
+    quantities = [c for c in RESIDUAL_COLUMNS if any(not math.isnan(getattr(s, c[1])) for _, s in rows)]
+    return display.quantity_table(title, [name for name, _ in rows],
+                                  [(label, kind, [getattr(s, attr) for _, s in rows]) for label, attr, kind in quantities])
 
 
 def print_cross_validation(cv, units) -> None:
     """Held-out errors of each fold and their mean."""
     rows = [(f"fold {f.fold} ({len(f.test_ids)} poses)", f.errors) for f in cv.folds] + [("all held-out poses", cv.pooled)]
-    console.print(residual_table(f"{len(cv.folds)}-fold cross-validation: held-out errors", rows, units))
-    means = [(label, cv.mean(attr), fmt) for label, attr, fmt in (
-        ("RMS position", "rms_position", fmt_length), ("RMS orientation", "rms_orientation", fmt_angle),
-        ("RMS leg residual", "rms_legs", fmt_length)) if np.isfinite(cv.mean(attr))]
-    console.print("mean over folds: " + ", ".join(f"{label} {fmt(v, units)}" for label, v, fmt in means))
+    display.show(residual_table(f"{len(cv.folds)}-fold cross-validation: held-out errors", rows, units))
+    means = [(label, cv.mean(attr), kind) for label, attr, kind in (
+        ("RMS position", "rms_position", "length"), ("RMS orientation", "rms_orientation", "angle"),
+        ("RMS leg residual", "rms_legs", "length")) if math.isfinite(cv.mean(attr))]
+    console.print("mean over folds: " + ", ".join(f"{label} {display.quantity(v, kind)}" for label, v, kind in means))
 
 
 @click.command("calibrate")
 @model_argument
 @click.argument("measurements_path", metavar="MEASUREMENTS.csv", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Output folder for calibrated.toml and result.json.")
+@out_option("Output folder for calibrated.toml and result.json.", folder=True)
 @click.option("--method", type=click.Choice(["lm", "paper"]), default="lm", show_default=True,
               help="Levenberg-Marquardt, or the paper's iterative least squares (Gauss-Newton, Eq. 31 stop).")
 @measurement_options
@@ -156,19 +141,28 @@ def print_cross_validation(cv, units) -> None:
 @click.option("--targets-frame", type=click.Choice(["gauge", "cad"]), default="gauge", show_default=True,
               help="Point targets: write the targets in the {D} the gauge leaves, or in the frame where they best "
                    "fit the given CAD positions (--targets or [targets]; moves [frames].platform_tool with them).")
-@click.option("--force", is_flag=True, help="Overwrite existing outputs in --out.")
+@force_option
 @click.option("--report", "report", is_flag=True, help="Also write OUT/report.html and OUT/figures/ (see `hexcal report`).")
 @unit_options
+@quiet_option
+@json_option
 def calibrate_command(model_path, measurements_path, out, method, sigma_position, sigma_orientation, fixed, gauge,
                       max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
                       formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
-                      loss="linear", cv=None, outlier_level=1e-3, targets_path=None, targets_frame="gauge"):
+                      loss="linear", cv=None, outlier_level=1e-3, targets_path=None, targets_frame="gauge",
+                      quiet=False, as_json=False):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
     r11..r33; optional id and session), or on point targets with --points.
 
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
     OUT/result.json (parameters, standard deviations, rank, history, residuals).
     """
+    from ..identification import Calibrator
+    from ..io.model_file import write_model
+    from ..io.results import calibration_table, cross_validation_document, result_document, write_result
+    from ..planning import suggest_poses
+    from ..validation import cross_validate
+
     mf = load_model(model_path)
     units = mf.units
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
@@ -202,6 +196,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     if cv:
         print_cross_validation(cv_result, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
+    if as_json:
+        print_json(document)
     if report:
         from ..report import CalibrationRun
         from .report import make_report

@@ -1,26 +1,113 @@
-"""Options and helpers shared by the commands: unit overrides, model loading, output folders."""
+"""Options and helpers shared by the commands: the option vocabulary (``-o/--out``, ``--force``,
+``--quiet``, ``--seed``, ``--json``, units), model loading, output folders.
+
+Start-up is part of the interface: this module and every command module import only click, rich's
+console and hexcal's light modules at the top; the numerical stack (numpy, scipy, numba,
+matplotlib) loads inside the commands that use it, so that ``hexcal --help`` and ``hexcal CMD
+--help`` answer at once.
+"""
 
 from __future__ import annotations
 
+import json
+import math
 import signal
 import threading
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 from rich.console import Console
-from rich.progress import Progress
 
 from ..errors import HexcalError
-from ..io.model_file import ModelFile, read_model
-from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
+from ..io.units import ANGLE_UNITS, LENGTH_UNITS
+
+if TYPE_CHECKING:
+    from ..io.model_file import ModelFile
+    from ..io.units import Units
 
 console = Console(stderr=False, highlight=False)
 err_console = Console(stderr=True, highlight=False)
 
 DEFAULT_SIGMA_POSITION = 1e-5  # m: 10 um, laser-tracker class
-DEFAULT_SIGMA_ORIENTATION = np.radians(0.01)  # rad: 0.01 deg, 6-DoF probe class
+DEFAULT_SIGMA_ORIENTATION = math.radians(0.01)  # rad: 0.01 deg, 6-DoF probe class
+
+
+class AliasedOption(click.Option):
+    """An option with old spellings that still work but are left out of the help
+    (``hidden_aliases``: e.g. ``--output`` for ``-o/--out``)."""
+
+    def __init__(self, *args, hidden_aliases=(), **kwargs):
+        super().__init__(*args, **kwargs)
+        self.hidden_aliases = tuple(hidden_aliases)
+
+    def get_error_hint(self, ctx):
+        return " / ".join(f"'{o}'" for o in self.opts if o not in self.hidden_aliases)
+
+    def get_help_record(self, ctx):
+        shown = [o for o in self.opts if o not in self.hidden_aliases]
+        opts, self.opts = self.opts, shown
+        try:
+            return super().get_help_record(ctx)
+        finally:
+            self.opts = opts
+
+
+def out_option(help: str, folder: bool = False, required: bool = True, default: Path | None = None):
+    """``-o/--out PATH``: where a command writes (a file, or a ``folder``); the older spelling
+    ``--output`` still works."""
+    kind = click.Path(file_okay=not folder, dir_okay=folder, path_type=Path)
+    return click.option("-o", "--out", "--output", "out", cls=AliasedOption, hidden_aliases=("--output",),
+                        required=required and default is None, default=default, show_default=default is not None,
+                        type=kind, metavar="DIR" if folder else "FILE", help=help)
+
+
+def force_option(f):
+    """``--force``: allow overwriting existing output files."""
+    return click.option("--force", is_flag=True, help="Overwrite existing output files.")(f)
+
+
+def seed_option(help: str = "Seed of every random draw.", default: int = 0):
+    """``--seed N``: the seed of every random draw of the command (same seed, same output)."""
+    return click.option("--seed", type=int, default=default, show_default=True, help=help)
+
+
+def _set_quiet(ctx, param, value):
+    console.quiet = bool(value) or bool(ctx.params.get("as_json"))
+    return value
+
+
+def _set_json(ctx, param, value):
+    console.quiet = bool(value) or bool(ctx.params.get("quiet"))
+    return value
+
+
+def quiet_option(f):
+    """``-q/--quiet``: no progress or summary on stdout (warnings and errors still go to stderr)."""
+    return click.option("-q", "--quiet", is_flag=True, callback=_set_quiet, is_eager=True,
+                        help="Print nothing but warnings and errors.")(f)
+
+
+def json_option(f):
+    """``--json``: the command's results as one JSON document on stdout, instead of the tables."""
+    return click.option("--json", "as_json", is_flag=True, callback=_set_json, is_eager=True,
+                        help="Print the results as JSON on stdout (for scripts) instead of tables.")(f)
+
+
+def print_json(document) -> None:
+    """Write ``document`` to stdout as JSON (NaN as null), whatever ``--quiet`` says."""
+    click.echo(json.dumps(_finite(document), indent=1, allow_nan=False))
+
+
+def _finite(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
 
 
 @contextmanager
@@ -76,6 +163,8 @@ class FileProgress:
         """A transient bar on stderr (for files of ``MIN_ROWS`` rows or more, estimated from the
         ``first_rows`` of the first chunk), with Ctrl-C deferred to the chunk ends
         (:func:`interrupt_between_chunks`). Yields ``step()``, to call after each chunk."""
+        from rich.progress import Progress
+
         estimated_rows = first_rows * self.size / max(self.done, 1)
         with (
             interrupt_between_chunks() as checkpoint,
@@ -108,6 +197,8 @@ def model_argument(f):
 
 
 def load_model(path: Path) -> ModelFile:
+    from ..io.model_file import read_model
+
     return read_model(path)
 
 
@@ -127,11 +218,6 @@ def prepare_output_dir(out: Path, names: list[str], force: bool) -> Path:
     return out
 
 
-def force_option(f):
-    """``--force``: allow overwriting existing output files."""
-    return click.option("--force", is_flag=True, help="Overwrite existing output files.")(f)
-
-
 def check_output_file(path: Path, inputs: list[Path], force: bool) -> None:
     """Refuse to write an output over one of the input files (even with ``force``), or over an
     existing file without ``force``."""
@@ -140,11 +226,3 @@ def check_output_file(path: Path, inputs: list[Path], force: bool) -> None:
             raise HexcalError(f"{path}: is also an input file; choose another output name")
     if path.exists() and not force:
         raise HexcalError(f"{path}: already exists; use --force to overwrite, or choose another output name")
-
-
-def fmt_length(value_si: float, units: Units) -> str:
-    return f"{value_si / units.length_scale:.6g} {units.length}"
-
-
-def fmt_angle(value_si: float, units: Units) -> str:
-    return f"{value_si / units.angle_scale:.6g} {units.angle}"

@@ -8,40 +8,44 @@ rows are independent, so the output does not depend on the chunk size.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import click
-import numpy as np
-from rich.table import Table
 
-from ..compensation import compensate, nominal_from_correction, round_trip
-from ..errors import HexcalError
-from ..io.measurement_file import ids_of
-from ..io.results import read_calibration
-from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
+from ..errors import HexcalError, InputFileError
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
+from . import display
 from .common import (
     FileProgress,
     check_output_file,
     console,
     data_units,
     err_console,
-    fmt_angle,
-    fmt_length,
     force_option,
+    json_option,
     load_model,
     model_argument,
+    out_option,
+    print_json,
+    quiet_option,
     unit_options,
 )
 
-CHUNK = CHUNK_ROWS  # rows read, compensated and written per step
 
-
-def _parse_targets(table) -> tuple[np.ndarray, list[str]]:
+def _parse_targets(table):
     """Pose columns as floats ``(N, 6)`` (NaN where a cell is bad) and a problem text per row."""
-    values = np.full((len(table.rows), 6), np.nan)
-    problems = [""] * len(table.rows)
+    import numpy as np
+
+    from ..io.tables import POSE_COLUMNS
+
+    try:
+        return table.numbers(POSE_COLUMNS), [""] * len(table)
+    except InputFileError:  # some cells are bad: find them all, row by row
+        pass
+    values = np.full((len(table), 6), np.nan)
+    problems = [""] * len(table)
     for c, name in enumerate(POSE_COLUMNS):
         cells = table.strings(name)
         try:
@@ -59,9 +63,11 @@ def _parse_targets(table) -> tuple[np.ndarray, list[str]]:
     return values, problems
 
 
-def _unit_hints(model, raw: np.ndarray, rows: np.ndarray, units: Units) -> dict[int, str]:
+def _unit_hints(model, raw, rows, units: Units) -> dict[int, str]:
     """For unreachable rows, the nearest other reading of the units (one unit changed before two)
     in which the target would be reachable."""
+    from ..compensation import compensate
+
     current = (units.length, units.angle)
     others = [(lu, au) for lu in LENGTH_UNITS for au in ANGLE_UNITS if (lu, au) != current]
     others.sort(key=lambda pair: (pair[0] != current[0]) + (pair[1] != current[1]))
@@ -79,17 +85,18 @@ def _unit_hints(model, raw: np.ndarray, rows: np.ndarray, units: Units) -> dict[
     return hints
 
 
-def _limit_text(excess_row: np.ndarray, units: Units) -> str:
+def _limit_text(excess_row, units: Units) -> str:
     parts = []
-    for i in np.flatnonzero(excess_row != 0):
-        side = "above its maximum" if excess_row[i] > 0 else "below its minimum"
-        parts.append(f"leg {i + 1} {fmt_length(abs(excess_row[i]), units)} {side}")
+    for i, excess in enumerate(excess_row):
+        if excess != 0:
+            side = "above its maximum" if excess > 0 else "below its minimum"
+            parts.append(f"leg {i + 1} {display.length(abs(excess))} {side}")
     return "unreachable: " + ", ".join(parts)
 
 
 def _fmt_reading(value: float, model, units: Units) -> str:
     """A reading (or reading change) for the terminal: metres for length readings, else encoder units."""
-    return fmt_length(value, units) if model.readings == "length" else f"{value:.6g} encoder units"
+    return display.length(value) if model.readings == "length" else f"{display.number(value)} encoder units"
 
 
 def _reading_scale(model, units: Units) -> float:
@@ -102,17 +109,17 @@ class _Spread:
 
     count: int = 0
     sumsq: float = 0.0
-    max: float = -np.inf
+    max: float = -math.inf
 
-    def add(self, values: np.ndarray) -> None:
+    def add(self, values) -> None:
         if values.size:
             self.count += values.size
-            self.sumsq += float(np.sum(values**2))
+            self.sumsq += float((values**2).sum())
             self.max = max(self.max, float(values.max()))
 
     @property
     def rms(self) -> float:
-        return float(np.sqrt(self.sumsq / self.count))
+        return math.sqrt(self.sumsq / self.count)
 
 
 @dataclass
@@ -131,6 +138,10 @@ class _Run:
 
 def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run) -> list:
     """The output columns for one chunk of targets (rows are independent); adds to the totals."""
+    import numpy as np
+
+    from ..compensation import compensate, round_trip
+
     raw, problems = _parse_targets(table)
     n = len(ids)
     good = np.all(np.isfinite(raw), axis=1)
@@ -181,13 +192,7 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
 @click.command("compensate")
 @model_argument
 @click.argument("targets_path", metavar="TARGETS.csv", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Command file to write (id, l1..l6, reachable, correction, dl1..dl6, status).",
-)
+@out_option("Command file to write (id, l1..l6, reachable, correction, dl1..dl6, status).")
 @click.option(
     "--check",
     "truth_path",
@@ -203,8 +208,10 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
 )
 @force_option
 @unit_options
-def compensate_command(model_path, targets_path, output, truth_path, allow_uncalibrated, force, length_unit,
-                       angle_unit):
+@quiet_option
+@json_option
+def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibrated, force, length_unit,
+                       angle_unit, quiet, as_json):
     """Leg commands that put the tool frame {D} at each target of TARGETS.csv, by the calibrated model.
 
     TARGETS.csv has columns x y z rx ry rz (pose of {D} in {W}, model units and Euler sequence;
@@ -214,6 +221,11 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
     change of the commands against the nominal model, dl1..dl6 the changes per leg, and `status`
     says what is wrong with a row.
     """
+    from ..compensation import nominal_from_correction
+    from ..io.measurement_file import ids_of
+    from ..io.results import read_calibration
+    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
+
     mf = load_model(model_path)
     model = mf.model
     record = read_calibration(mf, model_path)
@@ -231,18 +243,18 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
             raise HexcalError(f"{truth_path}: readings are {truth.readings!r}, but {model_path} has {model.readings!r}")
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
-    chunks = iter_table(targets_path, CHUNK, progress=read)
+    chunks = iter_table(targets_path, CHUNK_ROWS, progress=read)
     first = next(chunks)
     first.require(POSE_COLUMNS, "target pose of {D} in {W}")
-    seen = {}  # id -> line, for duplicates across chunks
+    seen = set()  # the ids so far, for duplicates across chunks
     first_ids = ids_of(first, seen)
-    check_output_file(output, [p for p in (model_path, targets_path, truth_path) if p is not None], force)
+    check_output_file(out, [p for p in (model_path, targets_path, truth_path) if p is not None], force)
 
     header = ("id",) + LEG_COLUMNS + ("reachable", "correction") + tuple(f"dl{i + 1}" for i in range(6))
     header += ("check_position", "check_orientation") * (truth is not None) + ("status",)
     run = _Run()
-    with TableWriter(output, header) as writer:
-        with read.bar("compensating", len(first.rows)) as step:
+    with TableWriter(out, header) as writer:
+        with read.bar("compensating", len(first)) as step:
             for table in itertools.chain([first], chunks):
                 ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
                 writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
@@ -285,21 +297,29 @@ def compensate_command(model_path, targets_path, output, truth_path, allow_uncal
         )
     if truth is not None:
         _print_check(run, units, truth_path)
-    console.print(f"wrote {n} rows to {output}", markup=False, soft_wrap=True)
+    console.print(f"wrote {n} rows to {out}", markup=False, soft_wrap=True)
+    if as_json:
+        spread = lambda s: {"count": s.count, "rms": s.rms if s.count else None,  # noqa: E731
+                            "max": s.max if s.count else None}
+        print_json({"rows": n, "valid": run.valid, "reachable": run.reachable, "bad": run.bad,
+                    "first_bad": [{"id": i, "status": p} for i, p in run.first_bad], "output": str(out),
+                    "units": "SI (m, rad; readings as in the model)", "correction": spread(run.correction),
+                    **({"check": {"position": spread(run.position), "orientation": spread(run.orientation)}}
+                       if truth is not None else {})})
 
 
 def print_compensation_trial(trial, title: str = "Compensation") -> None:
     """The terminal table of a :class:`~hexcal.compensation.CompensationTrial` (mm and degrees)."""
     n = int(trial.compensated.executed.sum())
-    t = Table(title=f"{title}: {n} random targets on the true machine")
-    for col in ("commands", "RMS position [mm]", "max position [mm]", "RMS orientation [deg]", "max orientation [deg]"):
-        t.add_column(col, justify="right")
+    rows = []
     for name, rt in (("nominal", trial.nominal), ("calibrated", trial.compensated)):
         (rp, ro), (mp, mo) = rt.rms(), rt.max()
-        t.add_row(name, f"{rp * 1e3:.3g}", f"{mp * 1e3:.3g}", f"{np.degrees(ro):.3g}", f"{np.degrees(mo):.3g}")
+        rows.append([name, rp, mp, ro, mo])
     pp, po = trial.predicted_rms
-    t.add_row("predicted", f"{pp * 1e3:.3g}", "", f"{np.degrees(po):.3g}", "")
-    console.print(t)
+    rows.append(["predicted", pp, None, po, None])
+    columns = [("commands", "text"), ("RMS position", "length"), ("max position", "length"),
+               ("RMS orientation", "angle"), ("max orientation", "angle")]
+    display.show(display.table(f"{title}: {n} random targets on the true machine", columns, rows))
     (cp, co), (ip, io) = trial.compensated.rms(), trial.improvement
     console.print(
         f"compensated / predicted RMS: {cp / pp:.3f} (position), {co / po:.3f} (orientation); nominal / "
@@ -312,21 +332,13 @@ def print_compensation_trial(trial, title: str = "Compensation") -> None:
 
 
 def _print_check(run: _Run, units, truth_path) -> None:
-    t = Table(title=f"Round trip through {truth_path.name}: commands executed by forward kinematics")
-    for col in ("executed", "RMS position", "max position", "RMS orientation", "max orientation"):
-        t.add_column(col, justify="right")
     pos, ori = run.position, run.orientation
-    if pos.count:
-        t.add_row(
-            f"{pos.count} of {run.reachable} reachable",
-            fmt_length(pos.rms, units),
-            fmt_length(pos.max, units),
-            fmt_angle(ori.rms, units),
-            fmt_angle(ori.max, units),
-        )
-    else:
-        t.add_row(f"0 of {run.reachable} reachable", "-", "-", "-", "-")
-    console.print(t)
+    row = [f"{pos.count} of {run.reachable} reachable"]
+    row += [pos.rms, pos.max, ori.rms, ori.max] if pos.count else [None] * 4
+    columns = [("executed", "text"), ("RMS position", "length"), ("max position", "length"),
+               ("RMS orientation", "angle"), ("max orientation", "angle")]
+    display.show(display.table(f"Round trip through {truth_path.name}: commands executed by forward kinematics",
+                               columns, [row]))
 
 
 COMMANDS = [compensate_command]

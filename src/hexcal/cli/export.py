@@ -9,23 +9,8 @@ from pathlib import Path
 import click
 
 from ..errors import HexcalError
-from ..io.atomic import write_text
-from ..io.controllers import (
-    C_HEADER_CONVENTION,
-    COMPONENT_CONVENTION,
-    GENHEXKINS_CONVENTION,
-    c_header,
-    check_component_name,
-    frames_folded,
-    json_document,
-    linuxcnc_component,
-    linuxcnc_hal,
-    linuxcnc_ini,
-    merge_ini,
-)
-from ..io.results import read_calibration, read_result
 from ..io.units import LENGTH_UNITS
-from .common import check_output_file, console, err_console, force_option, load_model, model_argument
+from .common import check_output_file, console, err_console, force_option, load_model, model_argument, out_option, quiet_option
 
 
 @click.command("export")
@@ -38,14 +23,15 @@ from .common import check_output_file, console, err_console, force_option, load_
     help="linuxcnc: genhexkins HAL file + INI settings; linuxcnc-kins: calibrated kinematics component "
     "(NAME.comp for halcompile) + INI settings; json: generic, SI; c-header: data + C inverse and forward kinematics.",
 )
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="File to write.")
+@out_option("File to write.")
 @click.option(
     "--result",
     "result_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
     metavar="result.json",
-    help="The calibration's result.json: parameter vector and covariance (json format).",
+    help="The calibration's result.json: parameter vector and covariance (json format) [default: the "
+    "result.json beside MODEL.toml, if any].",
 )
 @click.option(
     "--length-unit",
@@ -58,7 +44,7 @@ from .common import check_output_file, console, err_console, force_option, load_
     "ini_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="linuxcnc, linuxcnc-kins: where to write the INI settings [default: OUTPUT with suffix .ini].",
+    help="linuxcnc, linuxcnc-kins: where to write the INI settings [default: OUT with suffix .ini].",
 )
 @click.option(
     "--ini-template",
@@ -76,16 +62,34 @@ from .common import check_output_file, console, err_console, force_option, load_
     "units): HOME_OFFSET is the joint position there [default: the model's home pose, HOME_OFFSET = HOME].",
 )
 @force_option
-def export_command(model_path, fmt, output, result_path, length_unit, ini_path, ini_template, home_switch, force):
+@quiet_option
+def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini_template, home_switch, force, quiet):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
 
-    linuxcnc writes OUTPUT (the genhexkins HAL file: `setp genhexkins.base.N.x ...`) and the INI
+    linuxcnc writes OUT (the genhexkins HAL file: `setp genhexkins.base.N.x ...`) and the INI
     settings (homing keys, [TRAJ]HOME, limits, units). The base and tool frames are folded into the
     joints: genhexkins' world is {W} and its platform frame is {D}, so its pose is T_D^W.
-    linuxcnc-kins writes OUTPUT = NAME.comp, a kinematics component with hexcal's compensated
+    linuxcnc-kins writes OUT = NAME.comp, a kinematics component with hexcal's compensated
     inverse kinematics and Newton forward kinematics (build it with `halcompile --install`), and the
     INI settings for it.
     """
+    from ..io.atomic import write_text
+    from ..io.controllers import (
+        C_HEADER_CONVENTION,
+        COMPONENT_CONVENTION,
+        GENHEXKINS_CONVENTION,
+        c_header,
+        check_component_name,
+        frames_folded,
+        json_document,
+        linuxcnc_component,
+        linuxcnc_hal,
+        linuxcnc_ini,
+        merge_ini,
+    )
+    from ..io.results import read_calibration, read_result
+
+    output = out
     mf = load_model(model_path)
     model = mf.model
     record = read_calibration(mf, model_path)
@@ -97,6 +101,9 @@ def export_command(model_path, fmt, output, result_path, length_unit, ini_path, 
         raise click.UsageError("--result applies to the json export (linuxcnc and c-header carry no covariance)")
     if not fmt.startswith("linuxcnc") and (ini_path, ini_template, home_switch) != (None, None, None):
         raise click.UsageError("--ini, --ini-template and --home-switch apply to the linuxcnc and linuxcnc-kins exports")
+    beside = model_path.parent / "result.json"  # written beside calibrated.toml by `hexcal calibrate`
+    if fmt == "json" and result_path is None and beside.is_file() and record is not None:
+        result_path = beside
     switch = None if home_switch is None else _readings_option(home_switch)
     unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
     inputs = [p for p in (model_path, result_path) if p is not None]
@@ -111,15 +118,15 @@ def export_command(model_path, fmt, output, result_path, length_unit, ini_path, 
         ini = ini_path or output.with_suffix(".ini")
         if ini == output:
             raise click.BadParameter(
-                "OUTPUT must not end in .ini (the INI settings are written beside it)", param_hint="--output"
+                "the file must not end in .ini (the INI settings are written beside it)", param_hint="--out"
             )
         if fmt == "linuxcnc-kins":
             if output.suffix != ".comp":
-                raise click.BadParameter("the component file must be NAME.comp (halcompile's rule)", param_hint="--output")
+                raise click.BadParameter("the component file must be NAME.comp (halcompile's rule)", param_hint="--out")
             try:
                 kinematics = check_component_name(output.stem)
             except ValueError as exc:
-                raise click.BadParameter(str(exc), param_hint="--output") from None
+                raise click.BadParameter(str(exc), param_hint="--out") from None
         else:
             kinematics = "genhexkins"
         check_output_file(ini, inputs + ([ini_template] if ini_template else []), force)
@@ -147,6 +154,8 @@ def export_command(model_path, fmt, output, result_path, length_unit, ini_path, 
         console.print(f"wrote {output}", markup=False, soft_wrap=True)
     else:
         result = None if result_path is None else read_result(result_path, model)
+        if result is not None:
+            console.print(f"standard deviations and covariance from {result_path}", markup=False, soft_wrap=True)
         if result is None:
             err_console.print(
                 "warning: no --result result.json: the JSON has no standard deviations or covariance",

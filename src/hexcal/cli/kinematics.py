@@ -10,11 +10,7 @@ import itertools
 from pathlib import Path
 
 import click
-import numpy as np
 
-from ..kinematics import forward_kinematics, inverse_kinematics
-from ..io.measurement_file import iter_legs, iter_poses
-from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter
 from .common import (
     FileProgress,
     check_output_file,
@@ -22,15 +18,19 @@ from .common import (
     data_units,
     err_console,
     force_option,
+    json_option,
     load_model,
     model_argument,
+    out_option,
+    print_json,
+    quiet_option,
     unit_options,
 )
 
-CHUNK = CHUNK_ROWS  # rows read, solved and written per step
 
+def _within_limits(model, readings):
+    import numpy as np
 
-def _within_limits(model, readings) -> np.ndarray:
     L = model.actual_lengths(readings)
     ok = np.ones(len(L), dtype=bool)
     if model.leg_min is not None:
@@ -43,24 +43,32 @@ def _within_limits(model, readings) -> np.ndarray:
 @click.command("ik")
 @model_argument
 @click.argument("poses_path", metavar="POSES.csv", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Leg file to write.")
+@out_option("Leg file to write.")
 @force_option
 @unit_options
-def ik_command(model_path, poses_path, output, force, length_unit, angle_unit):
+@quiet_option
+@json_option
+def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, quiet, as_json):
     """Leg readings (l1..l6) that put the tool frame {D} at each pose of POSES.csv (x y z rx ry rz in {W}).
 
     Readings are commanded lengths (joint-to-joint length minus the leg offset), exactly as the
     measurement file's l1..l6. A `within_limits` column flags stroke-limit violations.
     """
+    import numpy as np
+
+    from ..io.measurement_file import iter_poses
+    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, TableWriter
+    from ..kinematics import inverse_kinematics
+
     mf = load_model(model_path)
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
-    chunks = iter_poses(poses_path, units, CHUNK, progress=read)
+    chunks = iter_poses(poses_path, units, CHUNK_ROWS, progress=read)
     first = next(chunks)
-    check_output_file(output, [model_path, poses_path], force)
+    check_output_file(out, [model_path, poses_path], force)
     scale = units.length_scale if mf.model.readings == "length" else 1.0
     n, n_bad, bad = 0, 0, []
-    with TableWriter(output, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer:
+    with TableWriter(out, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer:
         with read.bar("inverse kinematics", len(first[1])) as step:
             for T, ids in itertools.chain([first], chunks):
                 q = inverse_kinematics(mf.model, T)
@@ -72,31 +80,41 @@ def ik_command(model_path, poses_path, output, force, length_unit, angle_unit):
         writer.close()
     if n_bad:
         err_console.print(f"warning: {n_bad} poses outside the stroke limits: {', '.join(bad)}")
-    console.print(f"wrote {n} rows to {output}")
+    console.print(f"wrote {n} rows to {out}")
+    if as_json:
+        print_json({"rows": n, "outside_limits": n_bad, "first_outside": bad, "output": str(out)})
 
 
 @click.command("fk")
 @model_argument
 @click.argument("legs_path", metavar="LEGS.csv", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Pose file to write.")
+@out_option("Pose file to write.")
 @click.option("--tol", type=click.FloatRange(min=0, min_open=True), default=1e-12, show_default=True,
               help="Leg residual tolerance, metres.")
 @force_option
 @unit_options
-def fk_command(model_path, legs_path, output, tol, force, length_unit, angle_unit):
+@quiet_option
+@json_option
+def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, quiet, as_json):
     """Tool poses (x y z rx ry rz of {D} in {W}) for the leg readings l1..l6 of LEGS.csv.
 
     Newton's method from the home pose; rows that do not converge are written with empty pose
     cells and `converged` = false, and listed on stderr.
     """
+    import numpy as np
+
+    from ..io.measurement_file import iter_legs
+    from ..io.tables import CHUNK_ROWS, POSE_COLUMNS, TableWriter
+    from ..kinematics import forward_kinematics
+
     mf = load_model(model_path)
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
-    chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK, progress=read)
+    chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read)
     first = next(chunks)
-    check_output_file(output, [model_path, legs_path], force)
+    check_output_file(out, [model_path, legs_path], force)
     n, n_bad, bad = 0, 0, []
-    with TableWriter(output, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
+    with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:
             for q, ids in itertools.chain([first], chunks):
                 fk = forward_kinematics(mf.model, q, tol=tol)
@@ -110,7 +128,9 @@ def fk_command(model_path, legs_path, output, tol, force, length_unit, angle_uni
         writer.close()
     if n_bad:
         err_console.print(f"warning: forward kinematics did not converge for {n_bad} rows: {', '.join(bad)}")
-    console.print(f"wrote {n} rows to {output}")
+    console.print(f"wrote {n} rows to {out}")
+    if as_json:
+        print_json({"rows": n, "not_converged": n_bad, "first_not_converged": bad, "output": str(out)})
 
 
 COMMANDS = [ik_command, fk_command]

@@ -7,11 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import HexcalError, IdentificationError
-from ..identification import check_points
-from ..io.measurement_file import (QUATERNION_ORDERS, model_file_settings, read_measurements, read_points,
-                                   read_target_positions)
-from ..io.model_file import read_targets
-from ..measurements import PointMeasurements
+from ..io.units import QUATERNION_ORDERS
 from .common import DEFAULT_SIGMA_ORIENTATION, DEFAULT_SIGMA_POSITION, data_units
 
 
@@ -44,7 +40,8 @@ def measurement_options(f):
         click.option("--outlier-level", type=click.FloatRange(0, 0.5, min_open=True, max_open=True), default=1e-3,
                      show_default=True,
                      help="Robust loss: a pose is an outlier when its chi-square tail probability is below this. "
-                          "Expect about level x poses false flags: use 1e-6 for large campaigns."),
+                          "About level times the number of poses are flagged by chance: use 1e-6 for large "
+                          "campaigns."),
     ]
     for option in reversed(options):
         f = option(f)
@@ -52,6 +49,8 @@ def measurement_options(f):
 
 
 def per_session_kinds(mf, text, model_path="model file") -> tuple:
+    from ..io.measurement_file import model_file_settings
+
     if text is None:
         return model_file_settings(mf.raw, model_path)["per_session"] or ("world_base", "offsets")
     kinds = tuple(k.strip() for k in text.split(",") if k.strip())
@@ -63,6 +62,9 @@ def per_session_kinds(mf, text, model_path="model file") -> tuple:
 
 def load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path="model file"):
     """Pose or point measurements in SI, as the files and options say."""
+    from ..identification import check_points
+    from ..io.measurement_file import model_file_settings, read_measurements, read_points
+
     units = data_units(mf, length_unit, angle_unit)
     if points_path is not None:
         data = read_points(points_path, measurements_path, units, mf.model.readings)
@@ -97,6 +99,10 @@ def given_targets(mf, model_path, targets_path, data, points_path, length_unit=N
     """Approximate (CAD) target positions in {D}, SI, and where they come from: the ``--targets``
     file (``target, x, y, z``), else the model file's ``[targets]`` table, else ``(None, "")``.
     Every given name must be a target of the point file and every target of it must be given."""
+    from ..io.measurement_file import read_target_positions
+    from ..io.model_file import read_targets
+    from ..measurements import PointMeasurements
+
     if targets_path is not None:
         if not isinstance(data, PointMeasurements):
             raise click.BadParameter("target positions need point-target data (--points)", param_hint="--targets")

@@ -4,35 +4,42 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
-from rich.table import Table
 
 from ..errors import HexcalError, InputFileError, ModelError
-from ..io.atomic import write_bytes
-from ..io.measurement_file import read_legs
-from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, write_table
-from ..io.workspace_file import read_limits
-from ..kinematics import forward_kinematics
-from ..planning import CRITERIA, Plan, orientation_floor, plan_poses
+from . import display
 from .common import (
     DEFAULT_SIGMA_ORIENTATION,
     DEFAULT_SIGMA_POSITION,
     check_output_file,
     console,
     data_units,
-    fmt_angle,
-    fmt_length,
     force_option,
+    json_option,
     load_model,
     model_argument,
+    out_option,
+    print_json,
+    quiet_option,
+    seed_option,
     unit_options,
 )
 
+if TYPE_CHECKING:
+    from ..planning import Plan
 
-def _existing_poses(model, path: Path, units) -> np.ndarray:
+CRITERIA = ("accuracy", "D", "A", "E")  # hexcal.planning.CRITERIA, here so that the help loads without it
+
+
+def _existing_poses(model, path: Path, units):
     """Platform poses ``T_A^B`` of already measured leg readings (nominal forward kinematics)."""
+    import numpy as np
+
+    from ..io.measurement_file import read_legs
+    from ..kinematics import forward_kinematics
+
     q, ids = read_legs(path, units, model.readings)
     fk = forward_kinematics(model, q)
     if not fk.all_converged:
@@ -43,6 +50,8 @@ def _existing_poses(model, path: Path, units) -> np.ndarray:
 
 
 def _write_plan(path: Path, plan: Plan, units, readings: str, comments: list[str]) -> list[str]:
+    from ..io.tables import LEG_COLUMNS, POSE_COLUMNS, write_table
+
     width = len(str(len(plan.poses)))
     ids = [f"P{i + 1:0{width}d}" for i in range(len(plan.poses))]
     v = units.pose_from_si(plan.tool_poses)
@@ -55,6 +64,10 @@ def _write_plan(path: Path, plan: Plan, units, readings: str, comments: list[str
 def _plot(path: Path, plan: Plan, units, n_existing: int) -> None:
     """Predicted RMS accuracy against the number of poses, planned vs random feasible (PNG)."""
     import matplotlib
+    import numpy as np
+
+    from ..io.atomic import write_bytes
+    from ..planning import orientation_floor
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -84,27 +97,26 @@ def _plot(path: Path, plan: Plan, units, n_existing: int) -> None:
 def _print(plan: Plan, units, n_existing: int) -> None:
     pool = plan.pool
     console.print(
-        f"workspace box: +/-{fmt_length(pool.translation, units)}, +/-{fmt_angle(pool.rotation, units)} around home; "
+        f"workspace box: +/-{display.length(pool.translation)}, +/-{display.angle(pool.rotation)} around home; "
         f"{pool.feasibility.summary()}; {len(pool)} used as candidates"
     )
-    t = Table(title=f"Planned {len(plan.poses)} poses" + (f" + {n_existing} measured" if n_existing else "")
-              + f" (criterion {plan.criterion}, {plan.exchanges} exchange steps)")
-    for col in ("", "planned", "random (median of 5)", "better"):
-        t.add_column(col, justify="right", no_wrap=True)
+    title = (f"Planned {len(plan.poses)} poses" + (f" + {n_existing} measured" if n_existing else "")
+             + f" (criterion {plan.criterion}, {plan.exchanges} exchange steps)")
     p, r = plan.indices, plan.random_indices
-    for name, key, better in (("O1", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"),
-                              ("condition", "condition", "smaller"), ("E (min sing. value)", "e", "larger"),
-                              ("O4 (noise ampl.)", "o4", "larger"), ("A (mean variance)", "a", "smaller")):
-        t.add_row(name, f"{getattr(p, key):.4g}", f"{getattr(r, key):.4g}", better)
+    rows = [(f"{name} [1]", "number", [getattr(p, key), getattr(r, key), better])
+            for name, key, better in (("O1", "o1", "larger"), ("det(F)^(1/r)", "d", "larger"),
+                                      ("condition", "condition", "smaller"), ("E (min sing. value)", "e", "larger"),
+                                      ("O4 (noise ampl.)", "o4", "larger"), ("A (mean variance)", "a", "smaller"))]
+    display.show(display.quantity_table(title, ["planned", "random (median of 5)", "better"], rows))
     a, b = plan.accuracy, plan.random_accuracy
-    for name, key, fmt in (("RMS position", "rms_position", fmt_length), ("max position", "max_position", fmt_length),
-                           ("RMS orientation", "rms_orientation", fmt_angle),
-                           ("max orientation", "max_orientation", fmt_angle)):
-        t.add_row(name, fmt(getattr(a, key), units), fmt(getattr(b, key), units), "smaller")
-    console.print(t)
+    rows = [(name, kind, [getattr(a, key), getattr(b, key), "smaller"])
+            for name, key, kind in (("RMS position", "rms_position", "length"), ("max position", "max_position", "length"),
+                                    ("RMS orientation", "rms_orientation", "angle"),
+                                    ("max orientation", "max_orientation", "angle"))]
+    display.show(display.quantity_table("Predicted errors", ["planned", "random (median of 5)", "better"], rows))
     console.print("indices of the scaled identification Jacobian (see docs/planning.md); errors: predicted held-out "
-                  "errors over the workspace")
-    floor = fmt_angle(plan.orientation_floor, units)
+                  "errors over the workspace (smaller is better)")
+    floor = display.angle(plan.orientation_floor)
     console.print(f"orientation floor for {len(plan.poses) + n_existing} poses: {floor} RMS, whatever the poses "
                   "(the rotation of {D} on the platform is seen only by orientation readings; only more poses lower it)")
 
@@ -112,8 +124,7 @@ def _print(plan: Plan, units, n_existing: int) -> None:
 @click.command("plan")
 @model_argument
 @click.option("--poses", "n_poses", required=True, type=click.IntRange(1, 100_000), help="Number of poses to plan.")
-@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Plan file (CSV); the plot is written next to it with the suffix .png.")
+@out_option("Plan file (CSV); the plot is written next to it with the suffix .png.")
 @click.option("--translation", type=float, default=None,
               help="Workspace half-range of translations, model length units [default: the stroke box].")
 @click.option("--rotation", type=float, default=None,
@@ -122,8 +133,7 @@ def _print(plan: Plan, units, n_existing: int) -> None:
               help="accuracy: predicted workspace accuracy (I-optimal); D, A, E: optimal design criteria.")
 @click.option("--candidates", type=click.IntRange(1, 1_000_000), default=5000, show_default=True,
               help="Feasible candidate poses to choose from.")
-@click.option("--seed", type=int, default=0, show_default=True,
-              help="Seed of the Sobol sample and the random baseline.")
+@seed_option("Seed of the Sobol sample and the random baseline.")
 @click.option("--existing", "existing_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Poses already measured (a measurement or leg file, columns l1..l6): plan poses to add to them.")
 @click.option("--sigma-position", type=float, default=None,
@@ -132,8 +142,10 @@ def _print(plan: Plan, units, n_existing: int) -> None:
               help="Std. dev. of measured orientations, model angle units [default: 0.01 deg].")
 @force_option
 @unit_options
+@quiet_option
+@json_option
 def plan_command(model_path, n_poses, out, translation, rotation, criterion, candidates, seed, existing_path,
-                 sigma_position, sigma_orientation, force, length_unit, angle_unit):
+                 sigma_position, sigma_orientation, force, length_unit, angle_unit, quiet, as_json):
     """Plan N measurement poses for MODEL.toml and write them to PLAN.csv.
 
     Columns: id, x y z rx ry rz (commanded pose of {D} in {W}) and l1..l6 (commanded leg readings),
@@ -141,6 +153,9 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     [limits] table of the model file (see docs/planning.md). Also prints the observability indices
     and the predicted accuracy, and writes PLAN.png (predicted accuracy against number of poses).
     """
+    from ..io.workspace_file import read_limits
+    from ..planning import plan_poses
+
     mf = load_model(model_path)
     units = mf.units
     limits = read_limits(mf, model_path)
@@ -177,9 +192,9 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     comments = [
         f"planned by hexcal plan: {n_poses} poses, criterion {criterion}, seed {seed}, {candidates} candidates"
         + (f", added to {n_existing} measured poses in {existing_path.name}" if n_existing else ""),
-        f"workspace box +/-{_box(plan, units)}; sigma {fmt_length(sp, units)}, {fmt_angle(so, units)}",
-        f"predicted RMS error over the workspace: {fmt_length(a.rms_position, units)}, "
-        f"{fmt_angle(a.rms_orientation, units)}",
+        f"workspace box +/-{_box(plan, units)}; sigma {display.length(sp)}, {display.angle(so)}",
+        f"predicted RMS error over the workspace: {display.length(a.rms_position)}, "
+        f"{display.angle(a.rms_orientation)}",
         f"units {units.length}/{units.angle}/{units.euler}; x y z rx ry rz: commanded pose of {{D}} in {{W}}; "
         "l1..l6: commanded leg readings",
     ]
@@ -187,10 +202,19 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     _plot(plot_path, plan, units, n_existing)
     _print(plan, units, n_existing)
     console.print(f"wrote {out} and {plot_path}")
+    if as_json:
+        acc = lambda e: {k: getattr(e, k) for k in ("rms_position", "max_position", "rms_orientation",  # noqa: E731
+                                                     "max_orientation")}
+        idx = lambda i: {k: getattr(i, k) for k in ("o1", "d", "condition", "e", "o4", "a")}  # noqa: E731
+        print_json({"plan": str(out), "plot": str(plot_path), "poses": n_poses, "existing": n_existing,
+                    "criterion": criterion, "seed": seed, "units": "SI (m, rad)",
+                    "predicted": {"planned": acc(plan.accuracy), "random": acc(plan.random_accuracy)},
+                    "indices": {"planned": idx(plan.indices), "random": idx(plan.random_indices)},
+                    "orientation_floor": plan.orientation_floor})
 
 
 def _box(plan: Plan, units) -> str:
-    return f"{fmt_length(plan.pool.translation, units)}, +/-{fmt_angle(plan.pool.rotation, units)}"
+    return f"{display.length(plan.pool.translation)}, +/-{display.angle(plan.pool.rotation)}"
 
 
 COMMANDS = [plan_command]

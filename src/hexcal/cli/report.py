@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-from rich.table import Table
 
-from ..io.measurement_file import read_legs
-from ..report import AccuracySpec, CalibrationRun, Report, build_report, write_report
 from ..errors import HexcalError
-from .common import console, force_option, unit_options
+from .common import console, force_option, quiet_option, unit_options
+
+if TYPE_CHECKING:
+    from ..report import AccuracySpec, CalibrationRun, Report
 
 
 def spec_options(f):
@@ -23,6 +24,8 @@ def spec_options(f):
 
 
 def accuracy_spec(units, position, orientation) -> AccuracySpec | None:
+    from ..report import AccuracySpec
+
     for name, v in (("--spec-position", position), ("--spec-orientation", orientation)):
         if v is not None and not v > 0:
             raise click.BadParameter("must be positive", param_hint=name)
@@ -35,6 +38,10 @@ def accuracy_spec(units, position, orientation) -> AccuracySpec | None:
 def make_report(run: CalibrationRun, folder: Path, position, orientation, plan=None) -> Report:
     """Build and write ``folder/report.html``, then print the terminal summary. ``plan``: leg
     readings ``(K, 6)`` of a measurement plan, in planned order."""
+    from rich.table import Table
+
+    from ..report import build_report, write_report
+
     with console.status("drawing the report..."):
         report = build_report(run, accuracy_spec(run.units, position, orientation), plan=plan)
     path = write_report(report, folder)
@@ -63,9 +70,14 @@ def make_report(run: CalibrationRun, folder: Path, position, orientation, plan=N
 @spec_options
 @force_option
 @unit_options
-def report_command(folder, measurements, plan_path, spec_position, spec_orientation, force, length_unit, angle_unit):
+@quiet_option
+def report_command(folder, measurements, plan_path, spec_position, spec_orientation, force, length_unit, angle_unit,
+                   quiet):
     """Write DIR/report.html (self-contained, opens offline) and DIR/figures/*.png|svg for the
     calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`)."""
+    from ..io.measurement_file import read_legs
+    from ..report import CalibrationRun
+
     run = CalibrationRun.from_folder(folder, measurements, length_unit, angle_unit)
     if (folder / "report.html").exists() and not force:
         raise HexcalError(f"{folder}: already holds report.html; use --force to overwrite")

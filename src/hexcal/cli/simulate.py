@@ -5,17 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
-from ..io.measurement_file import read_legs, write_measurements
-from ..io.model_file import write_model
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
-from ..model import docking_simulator, precision_hexapod
-from ..parameters import ParameterSpec
-from ..simulation import simulate_campaign
-from .common import console, load_model, prepare_output_dir
+from .common import console, force_option, load_model, out_option, prepare_output_dir, quiet_option, seed_option
 
-DESIGNS = {"docking-simulator": docking_simulator, "precision-hexapod": precision_hexapod}
+DESIGNS = {"docking-simulator": "docking_simulator", "precision-hexapod": "precision_hexapod"}  # in hexcal.model
 
 
 @click.command("simulate")
@@ -28,7 +22,7 @@ DESIGNS = {"docking-simulator": docking_simulator, "precision-hexapod": precisio
 @click.option("--legs", "legs_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Leg file (l1..l6) of given actuator sets, instead of random workspace poses.")
 @click.option("--poses", type=click.IntRange(1, 10_000_000), default=40, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@seed_option("Seed of the true machine's errors, the poses and the noise.")
 @click.option("--sigma-position", type=float, default=0.0, show_default=True, help="Noise, file length units.")
 @click.option("--sigma-orientation", type=float, default=0.0, show_default=True, help="Noise, file angle units.")
 @click.option("--joint-error", type=float, default=None, help="Std. dev. of true joint errors, file length units [default: 3 mm].")
@@ -37,21 +31,30 @@ DESIGNS = {"docking-simulator": docking_simulator, "precision-hexapod": precisio
 @click.option("--length-unit", type=click.Choice(sorted(LENGTH_UNITS)), default=None, help="Units of the files written.")
 @click.option("--angle-unit", type=click.Choice(sorted(ANGLE_UNITS)), default=None)
 @click.option("--euler", default=None, help="Euler sequence of the files written (scipy notation).")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
-@click.option("--force", is_flag=True, help="Overwrite existing files in --out.")
+@out_option("Folder for nominal.toml, truth.toml and measurements.csv.", folder=True)
+@force_option
+@quiet_option
 def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sigma_position, sigma_orientation, joint_error, translation, rotation,
-                     length_unit, angle_unit, euler, out, force):
+                     length_unit, angle_unit, euler, out, force, quiet):
     """Write OUT/nominal.toml, OUT/truth.toml and OUT/measurements.csv.
 
     The truth is a seeded random perturbation of the nominal model, or --truth; the leg readings
     are the nominal inverse kinematics of random workspace poses, or --legs. The true machine is
     moved by forward kinematics and measured with Gaussian noise.
     """
+    import numpy as np
+
+    from .. import model as designs
+    from ..io.measurement_file import read_legs, write_measurements
+    from ..io.model_file import write_model
+    from ..parameters import ParameterSpec
+    from ..simulation import simulate_campaign
+
     if model_path is not None:
         mf = load_model(model_path)
         nominal, base_units = mf.model, mf.units
     else:
-        nominal, base_units = DESIGNS[design](), Units("m", "deg", "xyz")
+        nominal, base_units = getattr(designs, DESIGNS[design])(), Units("m", "deg", "xyz")
     try:
         units = Units(length_unit or base_units.length, angle_unit or base_units.angle, euler or base_units.euler)
     except ValueError as exc:

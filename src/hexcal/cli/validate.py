@@ -6,23 +6,33 @@ import json
 from pathlib import Path
 
 import click
-import numpy as np
-from rich.table import Table
 
 from ..errors import HexcalError
-from ..io.atomic import write_text
-from ..io.model_file import read_targets
-from ..io.results import summary_document
-from ..measurements import PointMeasurements, session_labels
-from ..parameters import CalibrationState
-from ..validation import refit_session, score
+from . import display
 from .calibrate import residual_table
-from .common import console, err_console, fmt_angle, fmt_length, load_model, model_argument, prepare_output_dir, unit_options
+from .common import (
+    console,
+    err_console,
+    force_option,
+    json_option,
+    load_model,
+    model_argument,
+    out_option,
+    prepare_output_dir,
+    print_json,
+    quiet_option,
+    unit_options,
+)
 from .measurement_options import calibrator_settings, load_data, measurement_options
 
 
-def _targets(mf, path, data) -> np.ndarray | None:
+def _targets(mf, path, data):
     """Target positions in {D} (SI) from the model file's ``[targets]`` table, in ``data``'s order."""
+    import numpy as np
+
+    from ..io.model_file import read_targets
+    from ..measurements import PointMeasurements
+
     if not isinstance(data, PointMeasurements):
         return None
     table = read_targets(mf, path)
@@ -36,6 +46,10 @@ def _targets(mf, path, data) -> np.ndarray | None:
 
 
 def _state(model_path, data, refit: bool, settings: dict):
+    from ..measurements import session_labels
+    from ..parameters import CalibrationState
+    from ..validation import refit_session
+
     mf = load_model(model_path)
     targets = _targets(mf, model_path, data)
     if not refit:
@@ -56,13 +70,15 @@ def _state(model_path, data, refit: bool, settings: dict):
               help="Re-estimate only the per-session parameters (world frame, leg offsets) on this data first.")
 @measurement_options
 @click.option("--per-pose", is_flag=True, help="Also print the errors of every pose.")
-@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Folder for validation.json (per-pose errors).")
-@click.option("--force", is_flag=True, help="Overwrite an existing validation.json in --out.")
+@out_option("Folder for validation.json (per-pose errors).", folder=True, required=False)
+@force_option
 @unit_options
+@quiet_option
+@json_option
 def validate_command(model_path, measurements_path, nominal_path, refit_session, points_path, quaternion_order,
                      formulation, sigma_position, sigma_orientation, sigma_point, sigma_leg, targets_route, per_session,
-                     loss, per_pose, out, force, length_unit, angle_unit, outlier_level=1e-3):
+                     loss, per_pose, out, force, length_unit, angle_unit, outlier_level=1e-3, quiet=False,
+                     as_json=False):
     """Held-out errors of CALIBRATED.toml on MEASUREMENTS.csv (data it was not fitted to).
 
     Pose errors come from forward kinematics of the leg readings (position and orientation);
@@ -70,6 +86,13 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     measured poses. With --refit-session the geometry is kept and only the world frame and leg
     offsets (the tracker placement and the homing of a new day) are re-estimated on this data.
     """
+    import numpy as np
+
+    from ..io.atomic import write_text
+    from ..io.results import summary_document
+    from ..measurements import PointMeasurements, session_labels
+    from ..validation import score
+
     mf = load_model(model_path)
     units = mf.units
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
@@ -77,6 +100,9 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
         prepare_output_dir(out, ["validation.json"], force)
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
                                    targets_route, per_session, loss, model_path, outlier_level)
+    if "calibration" not in mf.raw:
+        err_console.print(f"warning: {model_path} has no [calibration] table: it looks like a nominal model, so "
+                          "'after' below is not a calibrated model's error", markup=False, soft_wrap=True)
     rows, refits = [], {}
     with console.status("validating..."):
         for name, path in (("before (nominal)", nominal_path), ("after (calibrated)", model_path)):
@@ -101,22 +127,15 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
         err_console.print(f"warning: {measurements_path} holds session(s) {', '.join(labels)}; the model file carries "
                           "one world frame and one set of leg offsets, which score every pose here: use "
                           "--refit-session for data of another day")
-    console.print(residual_table(f"Held-out errors on {measurements_path.name}"
-                                 + (" (session parameters re-fitted)" if refit_session else ""), rows, units))
+    display.show(residual_table(f"Held-out errors on {measurements_path.name}"
+                                + (" (session parameters re-fitted)" if refit_session else ""), rows, units))
     if per_pose:
-        t = Table(title="Per pose")
-        t.add_column("id")
-        for name, _ in rows:
-            for col in ("position", "orientation", "legs RMS"):
-                t.add_column(f"{col} {name.split()[0]}", justify="right")
-        for k, pid in enumerate(data.ids):
-            cells = []
-            for _, s in rows:
-                cells.append(fmt_length(s.position[k], units))
-                cells.append(fmt_angle(s.orientation[k], units) if s.orientation is not None else "-")
-                cells.append(fmt_length(float(np.sqrt(np.mean(s.legs[k] ** 2))), units) if s.legs is not None else "-")
-            t.add_row(pid, *cells)
-        console.print(t)
+        columns = [("id", "text"), ("position", "length"), ("orientation", "angle"), ("legs RMS", "length")]
+        for name, s in rows:
+            cells = [[pid, s.position[k], s.orientation[k] if s.orientation is not None else None,
+                      float(np.sqrt(np.mean(s.legs[k] ** 2))) if s.legs is not None else None]
+                     for k, pid in enumerate(data.ids)]
+            display.show(display.table(f"Per pose: {name}", columns, cells))
     cal = refits.get("after (calibrated)")
     if cal is not None and cal.outliers_:
         console.print(f"outliers flagged in the session refit: {', '.join(o['id'] for o in cal.outliers_)}")
@@ -125,6 +144,9 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
                "errors": {name: summary_document(s, data.ids, units) for name, s in rows}}
         write_text(out / "validation.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
         console.print(f"wrote {out / 'validation.json'}")
+    if as_json:
+        print_json({"measurements": str(measurements_path), "refit_session": bool(refit_session),
+                    "errors": {name: summary_document(s, data.ids, units) for name, s in rows}})
 
 
 COMMANDS = [validate_command]

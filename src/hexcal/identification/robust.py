@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri  # chi-square upper quantile chdtri(dof, p), lighter to import than scipy.stats
 
 __all__ = ["LOSSES", "TUNING_QUANTILE", "REWEIGHT_ROUNDS", "WEIGHT_TOL", "FLAG_ROUNDS", "Flags", "standardize",
            "robust_weights", "flag_outliers", "robust_fit"]
@@ -54,7 +54,7 @@ def standardize(residuals, ev, weights):
     squared robust scale (median of the chi-square ratios of the poses with non-zero weight)."""
     q = np.bincount(residuals.group, weights=ev.r**2, minlength=residuals.n)
     d = residuals.dims()
-    ratio = q / chi2.ppf(0.5, np.maximum(d, 1))
+    ratio = q / chdtri(np.maximum(d, 1), 0.5)
     use = weights > 0
     scale2 = float(np.median(ratio[use])) if use.any() else float(np.median(ratio))
     return q, d, max(scale2, _TINY)
@@ -64,7 +64,7 @@ def robust_weights(residuals, ev, loss: str) -> np.ndarray:
     """Per-pose weights ``(N,)`` of the ``"huber"`` or ``"cauchy"`` loss at the residuals ``ev``."""
     q, d, scale2 = standardize(residuals, ev, np.ones(residuals.n))
     e = np.sqrt(q / (scale2 * np.maximum(d, 1)))
-    c = np.sqrt(chi2.ppf(TUNING_QUANTILE, np.maximum(d, 1)) / np.maximum(d, 1))
+    c = np.sqrt(chdtri(np.maximum(d, 1), 1.0 - TUNING_QUANTILE) / np.maximum(d, 1))
     if loss == "huber":
         return np.where(e <= c, 1.0, c / np.maximum(e, _TINY))
     return 1.0 / (1.0 + (e / c) ** 2)
@@ -74,7 +74,7 @@ def flag_outliers(residuals, ev, weights, loss: str, outlier_level: float) -> Fl
     """Poses whose standardized residual is beyond the ``outlier_level`` chi-square tail (only with
     a robust ``loss``: least squares flags none)."""
     q, d, scale2 = standardize(residuals, ev, weights)
-    mask = q / scale2 > chi2.isf(outlier_level, np.maximum(d, 1))
+    mask = q / scale2 > chdtri(np.maximum(d, 1), outlier_level)
     if loss == "linear":
         mask = np.zeros(residuals.n, dtype=bool)
     return Flags(float(np.sqrt(scale2)), np.sqrt(q / (scale2 * np.maximum(d, 1))), mask)

@@ -25,39 +25,54 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import InputFileError
-from ..frames import make_transform
+from ..frames import euler_matrix, make_transform
 from ..measurements import PointMeasurements, PoseMeasurements
 from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, iter_table,
                      read_table, write_table)
-from .units import ANGLE_UNITS, LENGTH_UNITS, Units
+from .units import ANGLE_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
 
 __all__ = [
     "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
     "write_legs", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
-QUATERNION_ORDERS = ("xyzw", "wxyz")
 QUATERNION_TOLERANCE = 1e-3  # | ||q|| - 1 | above this is an error
 MATRIX_TOLERANCE = 1e-3  # max | R^T R - I | above this is an error
 
 
-def ids_of(table: Table, seen: dict | None = None, start: int = 0) -> tuple[str, ...]:
+def ids_of(table: Table, seen: set | None = None, start: int = 0) -> tuple[str, ...]:
     """Pose ids (column ``id``, or row numbers from 1); duplicates are an error.
 
     For a file read in chunks (:func:`~hexcal.io.tables.iter_table`), pass every chunk the same
-    ``seen`` dict (id -> line, filled in here) and ``start``, the number of rows before the chunk.
+    ``seen`` set (the ids so far, filled in here) and ``start``, the number of rows before the chunk.
     """
     if not table.has("id"):
-        return tuple(str(start + i + 1) for i in range(len(table.rows)))
+        return tuple(str(start + i + 1) for i in range(len(table)))
     ids = [s.strip() for s in table.strings("id")]
-    seen = {} if seen is None else seen
+    seen = set() if seen is None else seen
+    chunk = set(ids)
+    if len(chunk) == len(ids) and "" not in chunk and seen.isdisjoint(chunk):  # the usual case, at C speed
+        seen |= chunk
+        return tuple(ids)
+    here = {}
     for name, line in zip(ids, table.lines):
         if not name:
             raise InputFileError(table.path, "column 'id' is empty", line=line)
-        if name in seen:
-            raise InputFileError(table.path, f"duplicate id {name!r} (first on line {seen[name]})", line=line)
-        seen[name] = line
-    return tuple(ids)
+        if name in here or name in seen:
+            first = _first_line(table.path, name) if name in seen else here[name]
+            raise InputFileError(table.path, f"duplicate id {name!r} (first on line {first})", line=line)
+        here[name] = line
+    raise AssertionError("unreachable: a duplicate was detected")
+
+
+def _first_line(path, name: str) -> int:
+    """The line of the first row of ``path`` whose id is ``name`` (for the message of a duplicate
+    found chunks later: the ids kept in memory are a set, without their lines)."""
+    for table in iter_table(path):
+        for cell, line in zip(table.strings("id"), table.lines):
+            if cell.strip() == name:
+                return line
+    raise AssertionError(f"{path}: id {name!r} not found again")
 
 
 def sessions_of(table: Table) -> tuple[str, ...] | None:
@@ -110,7 +125,7 @@ def _rotations(table: Table, units: Units, quaternion: str | None) -> np.ndarray
     if kind == "euler":
         table.require(POSE_COLUMNS[3:], "measured orientation of {D} in {W}")
         angles = table.numbers(POSE_COLUMNS[3:]) * units.angle_scale
-        return Rotation.from_euler(units.euler, angles).as_matrix()
+        return euler_matrix(units.euler, angles)
     if kind == "quaternion":
         table.require(QUATERNION_COLUMNS, "measured orientation quaternion")
         in_header = "".join(c[1] for c in sorted(QUATERNION_COLUMNS, key=table.header.index))
@@ -234,7 +249,7 @@ def read_poses(path, units: Units) -> tuple[np.ndarray, tuple[str, ...]]:
 def iter_poses(path, units: Units, chunk_rows: int | None = CHUNK_ROWS, progress=None):
     """:func:`read_poses` a chunk of the file at a time (bounded memory): yields ``(T (n, 4, 4), ids)``;
     ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
-    seen, start = {}, 0
+    seen, start = set(), 0
     for table in iter_table(path, chunk_rows, progress):
         table.require(POSE_COLUMNS, "pose of {D} in {W}")
         T = _poses(table, _file_units(table, units, POSE_COLUMNS[:3], POSE_COLUMNS[3:]))
@@ -252,7 +267,7 @@ def read_legs(path, units: Units, readings: str = "length") -> tuple[np.ndarray,
 def iter_legs(path, units: Units, readings: str = "length", chunk_rows: int | None = CHUNK_ROWS, progress=None):
     """:func:`read_legs` a chunk of the file at a time (bounded memory): yields ``(q (n, 6), ids)``;
     ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
-    seen, start = {}, 0
+    seen, start = set(), 0
     for table in iter_table(path, chunk_rows, progress):
         table.require(LEG_COLUMNS, "leg readings")
         q = _readings(table, _units_for(table, units, readings), readings)

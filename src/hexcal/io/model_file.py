@@ -19,6 +19,7 @@ The whole TOML table is kept in :attr:`ModelFile.raw`, so modules that define fu
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,8 +158,38 @@ def read_targets(mf: ModelFile, path) -> dict | None:
 
 
 def _round(x):
-    """Plain floats for TOML (repr round-trips exactly)."""
-    return [_round(v) for v in x] if isinstance(x, (list, np.ndarray)) else float(x)
+    """Plain floats for TOML (repr round-trips exactly); -0.0 is written 0.0."""
+    return [_round(v) for v in x] if isinstance(x, (list, np.ndarray)) else float(x) + 0.0
+
+
+_ITEM = r'(?:"[^"\\\n,]*"|[-+]?(?:\d[\d.eE+-]*|inf|nan)|\[[^\[\]\n]*\])'
+_ARRAY = re.compile(r"\[\n((?:[ \t]*" + _ITEM + r",\n)+)([ \t]*)\]")
+LINE = 100  # characters: arrays that fit are written on one line, longer ones a few items per line
+
+
+def _compact(text: str) -> str:
+    """tomli_w's text with its one-item-per-line arrays of numbers and plain strings packed
+    (``pose = [0.0, 0.0, 2.5, 0.0, 0.0, 0.0]``, a joint table as six lines of three numbers)."""
+
+    def pack(match):
+        items = [line.strip()[:-1] for line in match.group(1).splitlines()]
+        indent = match.group(2)
+        one = "[" + ", ".join(items) + "]"
+        if len(one) + len(indent) <= LINE - 20:
+            return one
+        rows = items[0].startswith("[")  # rows of a table (the joints): one per line
+        lines = [] if not rows else items
+        for item in items if not rows else ():
+            if not lines or len(indent) + 4 + len(lines[-1]) + len(item) + 2 > LINE:
+                lines.append(item)
+            else:
+                lines[-1] = f"{lines[-1]}, {item}"
+        return "[\n" + "".join(f"{indent}    {line},\n" for line in lines) + f"{indent}]"
+
+    packed = None
+    while packed != text:
+        packed, text = text, _ARRAY.sub(pack, text)
+    return text
 
 
 def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None, comments: dict | None = None) -> str:
@@ -185,7 +216,7 @@ def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None, comme
         "home": {"pose": _round(units.pose_from_si(model.home))},
     }
     doc.update(extra or {})
-    text = tomli_w.dumps(doc)
+    text = _compact(tomli_w.dumps(doc))
     for name, comment in (comments or {}).items():
         header = f"[{name}]\n"
         if not text.startswith(header) and f"\n{header}" not in text:

@@ -16,6 +16,15 @@ the end. The pose and leg columns of hexcal's files are::
 
 A header cell may carry its unit in brackets, ``x [mm]`` or ``rx[deg]``; the column is then
 named ``x`` and :attr:`Table.units` records the unit.
+
+Two parsers, one result. Files of :data:`FAST_BYTES` and more are split into chunks of whole lines
+and each chunk is parsed by polars' CSV reader (Rust, multi-threaded) and converted to numbers by
+its casts. A chunk that is not plain rows of as many cells as the header (a comment or blank line,
+a quoted cell, a short row) is parsed by the exact reader, line by line, and a column with a cell
+that is not a finite number is converted cell by cell, which gives the line-numbered message of
+every problem: both paths accept the same files, give the same numbers and report the same
+errors. The writer formats with polars too: each float as the shortest text that reads back to
+the same double (``0.1``, ``1.0``; ``1e-05`` is written ``0.00001``), cells quoted only where needed.
 """
 
 from __future__ import annotations
@@ -36,28 +45,35 @@ import numpy as np
 from ..errors import InputFileError
 from .atomic import atomic_write, cannot_write
 
-__all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "LEG_COLUMNS",
-           "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
+__all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "FAST_BYTES",
+           "LEG_COLUMNS", "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
 
 LEG_COLUMNS = tuple(f"l{i}" for i in range(1, 7))
 POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
 QUATERNION_COLUMNS = ("qx", "qy", "qz", "qw")
 MATRIX_COLUMNS = tuple(f"r{i}{j}" for i in range(1, 4) for j in range(1, 4))
 _UNIT = re.compile(r"^(.*?)\s*\[\s*([^\]]*?)\s*\]$")
-CHUNK_ROWS = 50_000  # data rows per chunk of a long file: ~50 MB of cell strings
+CHUNK_ROWS = 20_000  # data rows per chunk of a long file: bounds the memory of a million-row run
+FAST_BYTES = 1 << 20  # files from this size on are parsed by Arrow (smaller ones start faster without it)
+_READ_BYTES = 1 << 20  # bytes read from the file at a time
 
 
 @dataclass(frozen=True)
 class Table:
     """Rows of a CSV file (or of one chunk of it): header names, the cell strings, each row's line
-    number in the file and the header's."""
+    number in the file and the header's. The cells are ``rows`` (lists of strings, from the exact
+    reader) or ``columns`` (polars string Series by name, from the fast one)."""
 
     path: str
     header: tuple
-    rows: list
-    lines: list
+    rows: list | None
+    lines: list | range
     units: dict = field(default_factory=dict)
     header_row: int = 1
+    columns: dict | None = None
+
+    def __len__(self) -> int:
+        return len(self.lines)
 
     def has(self, *names) -> bool:
         return all(n in self.header for n in names)
@@ -75,27 +91,45 @@ class Table:
         return self.header_row
 
     def strings(self, name: str) -> list[str]:
+        if self.columns is not None:
+            return self.columns[name].to_list()
         k = self.header.index(name)
         return [r[k] for r in self.rows]
 
     def numbers(self, names) -> np.ndarray:
         """Columns ``names`` as a float array ``(n_rows, len(names))``; non-numbers and non-finite
         values are errors naming the line and column."""
-        idx = [self.header.index(n) for n in names]
-        out = np.empty((len(self.rows), len(idx)))
-        for r, (row, line) in enumerate(zip(self.rows, self.lines)):
-            for c, k in enumerate(idx):
-                cell = row[k].strip()
-                try:
-                    v = float(cell)
-                except ValueError:
-                    raise InputFileError(
-                        self.path, f"column '{names[c]}': {cell!r} is not a number" if cell else f"column '{names[c]}' is empty",
-                        line=line,
-                    ) from None
-                if not math.isfinite(v):
-                    raise InputFileError(self.path, f"column '{names[c]}': {cell!r} is not a finite number", line=line)
-                out[r, c] = v
+        out = np.empty((len(self), len(names)))
+        for c, name in enumerate(names):
+            values = self._fast_numbers(name) if self.columns is not None else None
+            out[:, c] = values if values is not None else self._exact_numbers(name)
+        return out
+
+    def _fast_numbers(self, name: str) -> np.ndarray | None:
+        """Column ``name`` by polars' cast, or None when a cell needs the exact check."""
+        import polars as pl
+
+        try:
+            values = self.columns[name].cast(pl.Float64, strict=True).to_numpy()
+        except pl.exceptions.PolarsError:
+            return None
+        return values if np.isfinite(values).all() else None
+
+    def _exact_numbers(self, name: str) -> np.ndarray:
+        cells = self.strings(name)
+        out = np.empty(len(cells))
+        for r, (cell, line) in enumerate(zip(cells, self.lines)):
+            cell = cell.strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                raise InputFileError(
+                    self.path, f"column '{name}': {cell!r} is not a number" if cell else f"column '{name}' is empty",
+                    line=line,
+                ) from None
+            if not math.isfinite(v):
+                raise InputFileError(self.path, f"column '{name}': {cell!r} is not a finite number", line=line)
+            out[r] = v
         return out
 
 
@@ -121,15 +155,36 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
         raise InputFileError(path, "no such file") from None
     except IsADirectoryError:
         raise InputFileError(path, "is a directory, not a file") from None
-    with f, io.TextIOWrapper(f, encoding="utf-8-sig", newline=None) as text:
+    with f:
         size = os.fstat(f.fileno()).st_size
+        header, units, header_row = _binary_header(f, path) if size >= FAST_BYTES else (None, {}, 0)
+        if header is None:  # a small file, or a header the fast path leaves to the exact reader
+            f.seek(0)
+            yield from _exact_table(f, path, size, chunk_rows, progress)
+            return
+        chunks = 0
+        for block, first_line, n_lines in _blocks(f, header_row + 1, chunk_rows):
+            table = _fast_chunk(block, n_lines, path, header, units, header_row, first_line)
+            tables = [table] if table is not None else _exact_chunk(block, path, header, units, header_row, first_line)
+            for t in tables:
+                if len(t):
+                    chunks += 1
+                    if progress is not None:
+                        progress(f.tell(), size)
+                    yield t
+        if not chunks:
+            raise InputFileError(path, "no data rows after the header")
+
+
+def _exact_table(f, path, size, chunk_rows, progress) -> Iterator[Table]:
+    """:func:`iter_table` by the exact reader, line by line, from the start of the open file ``f``."""
+    with io.TextIOWrapper(f, encoding="utf-8-sig", newline=None) as text:
         header, units, header_row, rows, lines, chunks = None, {}, 1, [], [], 0
         for line_no, raw_line in enumerate(_text_lines(text, path), start=1):
             stripped = raw_line.strip()
             if not stripped or stripped.startswith("#"):
                 continue
-            # csv splits a line without quotes exactly as str.split does, much faster
-            cells = next(csv.reader([raw_line])) if '"' in raw_line else raw_line.rstrip("\n").split(",")
+            cells = _split(raw_line)
             if header is None:
                 (header, units), header_row = _header(cells, path, line_no), line_no
                 continue
@@ -151,6 +206,93 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
             if progress is not None:
                 progress(size, size)
             yield Table(str(path), header, rows, lines, units, header_row)
+
+
+def _split(raw_line: str) -> list[str]:
+    # csv splits a line without quotes exactly as str.split does, much faster
+    return next(csv.reader([raw_line])) if '"' in raw_line else raw_line.rstrip("\n").split(",")
+
+
+def _binary_header(f, path) -> tuple:
+    """The header of a file opened in binary, read as the exact reader reads it, leaving ``f`` at
+    the first data line: ``(header, units, header_row)``; ``header`` is None when the lines up to
+    the header are not plain UTF-8 lines ended by ``\n`` (the exact reader then reads the file)."""
+    for line_no, raw in enumerate(iter(f.readline, b""), start=1):
+        if line_no == 1 and raw.startswith(b"\xef\xbb\xbf"):
+            raw = raw[3:]
+        body = raw[:-2] if raw.endswith(b"\r\n") else raw.rstrip(b"\n")
+        try:
+            text = body.decode("utf-8")
+        except UnicodeDecodeError:
+            return None, {}, 0
+        if "\r" in text or not raw.endswith(b"\n"):
+            return None, {}, 0
+        stripped = text.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        header, units = _header(_split(text), path, line_no)
+        return header, units, line_no
+    return None, {}, 0
+
+
+def _blocks(f, first_line: int, chunk_rows: int | None) -> Iterator[tuple[bytes, int, int]]:
+    """The rest of the open binary file ``f`` as ``(block, line number of its first line, lines in
+    it)``, each block ``chunk_rows`` whole lines (``\n``-ended but perhaps the last)."""
+    buf, ends, line = bytearray(), np.empty(0, dtype=np.int64), first_line
+    while True:
+        data = f.read(_READ_BYTES if chunk_rows is not None else -1)
+        ends = np.concatenate([ends, np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 10) + len(buf)])
+        buf += data
+        start, taken = 0, 0
+        while chunk_rows is not None and len(ends) - taken >= chunk_rows:
+            end = int(ends[taken + chunk_rows - 1]) + 1
+            yield bytes(buf[start:end]), line, chunk_rows
+            start, taken, line = end, taken + chunk_rows, line + chunk_rows
+        del buf[:start]
+        ends = ends[taken:] - start
+        if not data:
+            if buf:
+                yield bytes(buf), line, len(ends) + (not buf.endswith(b"\n"))
+            return
+
+
+def _fast_chunk(block: bytes, n_lines: int, path, header, units, header_row, first_line) -> Table | None:
+    """One block of data lines parsed by polars, or None when the exact reader must parse it: any
+    line other than a plain row of as many cells as the header (no quotes, comments, blank lines;
+    ``\r`` only in ``\r\n``)."""
+    import polars as pl
+
+    if (b'"' in block or b"#" in block or block.count(b",") != n_lines * (len(header) - 1)
+            or b"\r" in block and block.count(b"\r") != block.count(b"\r\n")):
+        return None
+    try:
+        parsed = pl.read_csv(block, has_header=False, new_columns=list(header), infer_schema=False,
+                             empty_string_is_null=False, truncate_ragged_lines=False, raise_if_empty=False)
+    except pl.exceptions.PolarsError:
+        return None
+    if parsed.height != n_lines or parsed.width != len(header):
+        return None
+    columns = {c: parsed.get_column(c) for c in header}
+    return Table(str(path), header, None, range(first_line, first_line + n_lines), units, header_row, columns)
+
+
+def _exact_chunk(block: bytes, path, header, units, header_row, first_line) -> list[Table]:
+    """One block of data lines parsed line by line, with the exact reader's checks and messages."""
+    try:
+        text = block.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputFileError(path, "not a UTF-8 text file") from None
+    rows, lines = [], []
+    for line_no, raw_line in enumerate(io.StringIO(text, newline=None), start=first_line):
+        stripped = raw_line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        cells = _split(raw_line)
+        if len(cells) != len(header):
+            raise InputFileError(path, f"expected {len(header)} values as in the header, got {len(cells)}", line=line_no)
+        rows.append(cells)
+        lines.append(line_no)
+    return [Table(str(path), header, rows, lines, units, header_row)]
 
 
 def _text_lines(text, path) -> Iterator[str]:
@@ -232,6 +374,11 @@ class TableWriter:
 
     def write(self, columns) -> None:
         """Append rows: ``columns`` holds one sequence per header column, all of the same length."""
+        frame = _frame(columns)
+        if frame is not None:
+            if frame.height:
+                frame.write_csv(self._body, include_header=False, line_terminator="\n", quote_style="necessary")
+            return
         cells = [_cells(col) for col in columns]
         n = len(cells[0]) if cells else 0
         if any(len(c) != n for c in cells):
@@ -252,6 +399,38 @@ class TableWriter:
             f.write(head.getvalue().encode("utf-8"))
             shutil.copyfileobj(self._body, f, 1 << 20)
         self._body.close()
+
+
+def _frame(columns):
+    """The columns as a polars DataFrame, for polars' writer; None for what the cell-by-cell
+    formatter writes (a single column, whose empty cell must be quoted, or mixed-type cells)."""
+    if len(columns) < 2 or len({len(c) for c in columns}) != 1:
+        return None
+    import polars as pl
+
+    series = []
+    for k, col in enumerate(columns):
+        if isinstance(col, np.ma.MaskedArray):
+            s = pl.Series(f"c{k}", np.ma.getdata(col), nan_to_null=False)
+            masked = np.flatnonzero(np.ma.getmaskarray(col))
+            s = s.scatter(masked, None) if masked.size else s
+        elif isinstance(col, np.ndarray) and col.ndim == 1 and col.dtype.kind in "fiub":
+            s = pl.Series(f"c{k}", col, nan_to_null=False)
+        else:
+            values = list(col)
+            kinds = {type(v) for v in values}
+            if kinds <= {str}:
+                s = pl.Series(f"c{k}", values, dtype=pl.String)
+            elif kinds <= {float, int, np.float64} and not kinds <= {int}:
+                s = pl.Series(f"c{k}", np.asarray(values, dtype=float), nan_to_null=False)
+            elif kinds <= {bool, np.bool_}:
+                s = pl.Series(f"c{k}", np.asarray(values, dtype=bool))
+            elif kinds <= {int}:
+                s = pl.Series(f"c{k}", values, dtype=pl.Int64)
+            else:
+                return None
+        series.append(s)
+    return pl.DataFrame(series)
 
 
 def _cells(col) -> list[str]:

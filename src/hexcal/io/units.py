@@ -6,16 +6,16 @@ converts back through the same object, so a file is written in the units it was 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-import numpy as np
+__all__ = ["Units", "LENGTH_UNITS", "ANGLE_UNITS", "QUATERNION_ORDERS"]
 
-from ..frames import check_euler, transform_from_vector, vector_from_transform
-
-__all__ = ["Units", "LENGTH_UNITS", "ANGLE_UNITS"]
-
+# numpy and hexcal.frames are imported where they are used: the command line's help reads these
+# names, and must not wait for the numerical stack to load
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6}
-ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+QUATERNION_ORDERS = ("xyzw", "wxyz")  # scalar last, scalar first
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,8 @@ class Units:
             raise ValueError(f"unknown length unit {self.length!r}: expected one of {', '.join(LENGTH_UNITS)}")
         if self.angle not in ANGLE_UNITS:
             raise ValueError(f"unknown angle unit {self.angle!r}: expected one of {', '.join(ANGLE_UNITS)}")
+        from ..frames import check_euler
+
         check_euler(self.euler)
 
     @property
@@ -53,12 +55,20 @@ class Units:
 
     def pose_to_si(self, vector) -> np.ndarray:
         """Transforms ``(..., 4, 4)`` from ``[x, y, z, a1, a2, a3]`` rows in file units."""
+        import numpy as np
+
+        from ..frames import transform_from_vector
+
         v = np.asarray(vector, dtype=float)
         si = np.concatenate([v[..., :3] * self.length_scale, v[..., 3:6] * self.angle_scale], axis=-1)
         return transform_from_vector(si, self.euler)
 
     def pose_from_si(self, T) -> np.ndarray:
         """``[x, y, z, a1, a2, a3]`` rows in file units of transforms ``(..., 4, 4)``."""
+        import numpy as np
+
+        from ..frames import vector_from_transform
+
         v = vector_from_transform(T, self.euler)
         return np.concatenate([v[..., :3] / self.length_scale, v[..., 3:6] / self.angle_scale], axis=-1)
 
