@@ -198,3 +198,12 @@ def test_validate_warns_when_the_model_is_not_calibrated(tmp_path, capsys):
     code, out, err = run(["validate", tmp_path / "sim" / "nominal.toml", tmp_path / "sim" / "measurements.csv"], capsys)
     assert code == 0 and "no [calibration] table: it looks like a nominal model" in err
     assert "after (calibrated)" in out  # the table still says which model is which
+
+
+def test_choices_kept_light_for_the_help_match_the_library():
+    """The few choice lists the help shows without importing the numerical modules are theirs."""
+    from hexcal import model, planning
+    from hexcal.cli import plan, simulate
+
+    assert plan.CRITERIA == planning.CRITERIA
+    assert all(callable(getattr(model, name)) for name in simulate.DESIGNS.values())
