@@ -155,7 +155,9 @@ BAD_MODELS = {
     "unknown length unit": (lambda: model_text(units='length = "inch"'), "[units]: unknown length unit 'inch'"),
     "unknown angle unit": (lambda: model_text(units='angle = "grad"'), "[units]: unknown angle unit 'grad'"),
     "unknown euler": (lambda: model_text(units='euler = "xyq"'), "[units]: unknown euler sequence 'xyq'"),
-    "missing home": (lambda: model_text(home="x = 1"), "[home].pose: missing"),
+    "missing home": (lambda: model_text(home=""), "[home].pose: missing"),
+    "misspelt home key": (lambda: model_text(home="pse = [0.0, 0.0, 4.0, 0.0, 0.0, 0.0]"),
+                          "[home].pse: unknown key (did you mean pose?); expected one of pose"),
     "not toml": (lambda: "joints = [1, 2\n", "not valid TOML"),
 }
 

@@ -8,7 +8,9 @@ from hexcal.frames import transform_from_vector
 from hexcal.identification import Calibrator, apply_gauge, prediction_errors
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.measurements import PoseMeasurements
+from hexcal.io.units import Units
 from hexcal.paper import paper_readings
+from hexcal.quality import assess
 from hexcal.simulation import measure, workspace_poses
 
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
@@ -71,6 +73,7 @@ def test_held_out_error_matches_cramer_rao_and_intervals_cover(paper_case):
     mse_p, mse_o, crb_p, crb_o, z = [], [], [], [], []
     for seed in range(30):
         cal, rng = _noisy_fit(nominal, truth, seed)
+        assert assess(cal, Units()).status == "ok", assess(cal, Units()).reasons  # a clean campaign
         test = held_out_data(nominal, truth, rng)
         err, _ = prediction_errors(cal.model_, test)
         cov = cal.predicted_covariance(test.readings)
@@ -89,8 +92,10 @@ def test_held_out_error_matches_cramer_rao_and_intervals_cover(paper_case):
 
 def test_fit_residual_rms_matches_degrees_of_freedom(paper_case):
     nominal, truth, _ = paper_case
-    factors = [_noisy_fit(nominal, truth, seed, n=60)[0].variance_factor_ for seed in range(10)]
+    fits = [_noisy_fit(nominal, truth, seed, n=60)[0] for seed in range(10)]
+    factors = [cal.variance_factor_ for cal in fits]
     assert 0.85 <= np.mean(factors) <= 1.15
+    assert all(assess(cal, Units()).ok for cal in fits)
 
 
 def test_fixed_parameters_stay_nominal_and_anchor_the_frame(paper_case, rng):

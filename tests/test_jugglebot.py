@@ -35,6 +35,8 @@ def test_cross_validated_leg_residual_beats_the_design_geometry(results):
     assert cv["rms_legs"] < 1.1 / 2  # the data README's design-geometry figure is about 1.1 mm
     # held-out pose errors by forward kinematics, mm and degrees
     assert cv["rms_position"] < 1.2 and cv["rms_orientation"] < 0.25
+    assert cal["quality"] == {"status": "ok", "reasons": []}  # real data of a clean campaign
+    assert design["quality"]["status"] == "ok"
     gains = [p["estimate"] for p in cal["parameters"] if p["name"].endswith(".gain")]
     assert len(gains) == 6 and all(70.0 < g < 73.0 for g in gains)  # mm/rev, README: near 71-72
 

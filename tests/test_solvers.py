@@ -128,7 +128,8 @@ def test_result_json_and_summary_carry_the_status(noisy, tmp_path, capsys):
         with pytest.raises(SystemExit) as info:
             main([str(a) for a in ("calibrate", tmp_path / "m.toml", tmp_path / "d.csv", "--out", tmp_path / out,
                                    "--sigma-position", SP * 1e3, "--sigma-orientation", np.degrees(SO), *extra)])
-        assert info.value.code == 0
+        # one iteration from the nominal leaves the residuals far above the noise: the verdict fails (exit 4)
+        assert info.value.code == (0 if out == "ok" else 4)
         captured = capsys.readouterr()
         stdout, stderr = " ".join(captured.out.split()), " ".join(captured.err.split())  # undo the line wrapping
         doc = json.loads((tmp_path / out / "result.json").read_text())

@@ -3,6 +3,7 @@
 :class:`HexcalError` and its subclasses are *user* errors (bad input, impossible requests). The
 CLI prints their message on one line and exits with status 1. Any other exception is a bug in
 hexcal: the CLI prints a bug-report hint, writes the traceback to a log file and exits with 3.
+A calibration whose fit-quality verdict is *failed* (:class:`CalibrationFailed`) exits with 4.
 """
 
 from __future__ import annotations
@@ -40,3 +41,10 @@ class KinematicsError(HexcalError):
 
 class IdentificationError(HexcalError):
     """The calibration cannot be carried out with the data given."""
+
+
+class CalibrationFailed(HexcalError):
+    """The calibration ran, but its fit-quality verdict is *failed* (see :mod:`hexcal.quality`):
+    the outputs are written, marked failed, and the controller path refuses them."""
+
+    exit_code = 4

@@ -1,7 +1,8 @@
 """The ``hexcal`` command group and its error policy.
 
 Exit codes: 0 success; 1 user or input error (one line on stderr, no traceback); 2 usage error
-(click); 3 internal error (a bug-report hint on stderr, the traceback in ``hexcal-crash-*.log``).
+(click); 3 internal error (a bug-report hint on stderr, the traceback in ``hexcal-crash-*.log``);
+4 a calibration whose fit-quality verdict is failed (outputs written and marked failed).
 Commands live one per module in this package and are registered below.
 """
 
@@ -12,10 +13,11 @@ from pathlib import Path
 
 import click
 
-from ..errors import HexcalError
+from ..errors import CalibrationFailed, HexcalError
 
 EXIT_USER_ERROR = 1
 EXIT_INTERNAL_ERROR = 3
+EXIT_CALIBRATION_FAILED = CalibrationFailed.exit_code
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -64,6 +66,9 @@ def main(argv=None) -> None:
     except click.ClickException as exc:  # usage errors and bad parameter values
         exc.show()
         sys.exit(exc.exit_code)
+    except CalibrationFailed as exc:
+        click.echo(f"hexcal: error: {exc}", err=True)
+        sys.exit(EXIT_CALIBRATION_FAILED)
     except HexcalError as exc:
         click.echo(f"hexcal: error: {exc}", err=True)
         sys.exit(EXIT_USER_ERROR)

@@ -12,6 +12,7 @@ import click
 from . import display
 from .common import (
     console,
+    data_units,
     force_option,
     err_console,
     json_option,
@@ -27,12 +28,17 @@ from .measurement_options import calibrator_settings, given_targets, load_data, 
 
 if TYPE_CHECKING:
     from ..identification import Calibrator
+    from ..quality import Verdict
 
 
-def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested: dict | None = None) -> None:
-    """The terminal summary of a fit: convergence table, before/after errors, the solver's status
-    and the ``suggested`` poses (:func:`hexcal.planning.suggest_poses`), if any."""
+def print_summary(cal: Calibrator, units, verdict: Verdict | None = None, title: str = "Calibration",
+                  suggested: dict | None = None) -> None:
+    """The terminal summary of a fit: convergence table, before/after errors, the solver's status,
+    the fit-quality verdict (default: :func:`hexcal.quality.assess`) and the ``suggested`` poses
+    (:func:`hexcal.planning.suggest_poses`), if any."""
     import numpy as np
+
+    from ..quality import assess
 
     legs = any(np.isfinite(h.get("rmsle", np.nan)) for h in cal.history_)
     columns = [("iteration", "text"), ("RMSPE", "length"), ("RMSOE", "angle")] + [("RMS leg", "length")] * legs
@@ -56,6 +62,10 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested:
     )
     if not cal.converged_:
         err_console.print(f"warning: the iterations stopped before converging ({cal.status_}): {cal.message_}")
+    verdict = verdict or assess(cal, units)
+    colour = {"ok": "green", "suspect": "yellow", "failed": "red"}[verdict.status]
+    console.print(f"fit quality: [bold {colour}]{verdict.status}[/bold {colour}]"
+                  + "".join(f"\n  - {r}" for r in verdict.reasons))
     if cal.excluded_:
         err_console.print(f"warning: {len(cal.excluded_)} poses excluded (forward kinematics did not converge): "
                           f"{', '.join(cal.excluded_[:10])}")
@@ -84,6 +94,52 @@ def print_summary(cal: Calibrator, units, title: str = "Calibration", suggested:
                           "'suggested_poses'; or plan more with `hexcal plan --existing`):")
         columns = [(f"{c} [{units.length if c in 'xyz' else units.angle}]", "number") for c in ("x", "y", "z", "rx", "ry", "rz")]
         display.show(display.table(None, columns, units.pose_from_si(sp["poses"]).tolist()), err_console)
+
+
+def detective(cal, data, make_calibrator, mf, measurements_path, quaternion_order, length_unit, angle_unit,
+              model_path) -> list[str]:
+    """The convention detective's findings for a fit (or for data that could not be fitted, ``cal``
+    None), one line each in the model file's units (see :mod:`hexcal.conventions`)."""
+    from ..conventions import detect
+    from ..io.measurement_file import measurement_conventions, model_file_settings
+    from ..measurements import PoseMeasurements
+
+    if not isinstance(data, PoseMeasurements):
+        return []
+    orientation, file_units, angles = measurement_conventions(
+        measurements_path, data_units(mf, length_unit, angle_unit), mf.model.readings)
+    order = quaternion_order or model_file_settings(mf.raw, model_path)["quaternion"]
+    with console.status("checking the file's conventions..."):
+        found = detect(cal, data, make_calibrator, mf.model, file_units, orientation=orientation,
+                       readings=mf.model.readings, quaternion=order, angles=angles)
+    return [f.message(mf.units) for f in found[:1]]
+
+
+def judge(cal, data, make_calibrator, mf, measurements_path, quaternion_order, length_unit, angle_unit,
+          model_path) -> Verdict:
+    """The fit-quality verdict, with the convention detective's finding when the fit is not ok
+    or the errors before it look like a convention problem."""
+    from ..conventions import looks_like_convention_problem
+    from ..quality import assess
+
+    verdict = assess(cal, mf.units)
+    if not verdict.ok or looks_like_convention_problem(cal):
+        found = detective(cal, data, make_calibrator, mf, measurements_path, quaternion_order, length_unit,
+                          angle_unit, model_path)
+        verdict = verdict.with_causes(found)
+    return verdict
+
+
+def report_verdict(verdict: Verdict, out: Path) -> None:
+    """Warn on stderr for a suspect fit; raise :class:`CalibrationFailed` (exit 4) for a failed one."""
+    from ..errors import CalibrationFailed
+
+    if verdict.status == "failed":
+        raise CalibrationFailed(f"the calibration failed its quality check: {'; '.join(verdict.reasons)}. "
+                                f"{out / 'calibrated.toml'} is marked failed; compensate and export refuse it")
+    if verdict.status == "suspect":
+        err_console.print(f"warning: the calibration is suspect: {'; '.join(verdict.reasons)}. compensate and "
+                          "export refuse it without --accept-suspect", soft_wrap=True)
 
 
 def targets_table(cal: Calibrator, units) -> tuple[dict, dict]:
@@ -157,6 +213,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
     OUT/result.json (parameters, standard deviations, rank, history, residuals).
     """
+    from ..errors import IdentificationError
     from ..identification import Calibrator
     from ..io.model_file import write_model
     from ..io.results import calibration_table, cross_validation_document, result_document, write_result
@@ -166,7 +223,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     mf = load_model(model_path)
     units = mf.units
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
-    prepare_output_dir(out, ["calibrated.toml", "result.json"] + (["report.html"] if report else []), force)
+    prepare_output_dir(out, ["calibrated.toml", "result.json", "report.html"], force)
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
                                    targets_route, per_session, loss, model_path, outlier_level)
     given, source = given_targets(mf, model_path, targets_path, data, points_path, length_unit)
@@ -177,11 +234,23 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     if given is not None and targets_route == "registration" and targets_frame == "gauge":
         err_console.print(f"note: the registration route estimates the target layout from the data; the positions in "
                           f"{source} are used only with --targets-frame cad", markup=False, soft_wrap=True)
-    cal = Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
-    with console.status("calibrating..."):
-        cal.fit(mf.model, data)
+
+    def make_calibrator():
+        return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
+
+    args = (mf, measurements_path, quaternion_order, length_unit, angle_unit, model_path)
+    cal = make_calibrator()
+    try:
+        with console.status("calibrating..."):
+            cal.fit(mf.model, data)
+    except IdentificationError as exc:  # nothing to fit: a convention may explain why
+        found = detective(None, data, make_calibrator, *args) if "forward kinematics failed" in str(exc) else []
+        if found:
+            raise IdentificationError(f"{exc}; {found[0]}") from None
+        raise
+    verdict = judge(cal, data, make_calibrator, *args)
     suggested = suggest_poses(cal, data)
-    document = result_document(cal, units, cal.ids_, suggested)
+    document = result_document(cal, units, cal.ids_, suggested, verdict)
     if cv:
         with console.status(f"{cv}-fold cross-validation..."):
             cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
@@ -190,19 +259,24 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     # both files at the end, so that a failed cross-validation leaves no partial output
     targets, comments = targets_table(cal, units)
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
-                extra={"calibration": calibration_table(cal, units, measurements_path.name), **targets}, comments=comments)
+                extra={"calibration": calibration_table(cal, units, measurements_path.name, verdict), **targets},
+                comments=comments)
     write_result(out / "result.json", document)
-    print_summary(cal, units, suggested=suggested)
+    print_summary(cal, units, verdict, suggested=suggested)
     if cv:
         print_cross_validation(cv_result, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
     if as_json:
         print_json(document)
+    from ..report import CalibrationRun, remove_report
+
     if report:
-        from ..report import CalibrationRun
         from .report import make_report
 
-        make_report(CalibrationRun.from_calibrator(cal, units, data), out, None, None)
+        make_report(CalibrationRun.from_calibrator(cal, units, data, verdict), out, None, None)
+    else:  # an earlier run's report would contradict this result
+        remove_report(out)
+    report_verdict(verdict, out)
 
 
 COMMANDS = [calibrate_command]

@@ -226,3 +226,25 @@ def check_output_file(path: Path, inputs: list[Path], force: bool) -> None:
             raise HexcalError(f"{path}: is also an input file; choose another output name")
     if path.exists() and not force:
         raise HexcalError(f"{path}: already exists; use --force to overwrite, or choose another output name")
+
+
+def accept_suspect_option(f):
+    """``--accept-suspect``: use a calibration whose fit-quality verdict is suspect or failed."""
+    return click.option("--accept-suspect", is_flag=True,
+                        help="Use a calibration whose fit-quality verdict is suspect or failed (see its "
+                             "[calibration.quality] reasons).")(f)
+
+
+def check_quality(record, model_path, accept: bool) -> None:
+    """Refuse a calibration record whose verdict is suspect or failed unless ``accept``; then warn.
+    Records written before hexcal kept a verdict, and models without a record, pass."""
+    quality = None if record is None else record.quality
+    if quality is None or quality.ok:
+        return
+    reasons = "; ".join(quality.reasons) or "no reason recorded"
+    if not accept:
+        raise HexcalError(f"{model_path}: the calibration is {quality.status} ({reasons}); refusing to use it: "
+                          "recalibrate after fixing the cause, or pass --accept-suspect")
+    err_console.print(f"warning: {model_path}: using a {quality.status} calibration ({reasons})",
+                      markup=False, soft_wrap=True)
+

@@ -18,6 +18,8 @@ from ..errors import HexcalError, InputFileError
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
 from . import display
 from .common import (
+    accept_suspect_option,
+    check_quality,
     FileProgress,
     check_output_file,
     console,
@@ -206,12 +208,13 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
     is_flag=True,
     help="Accept a model without a [calibration] table (e.g. a nominal model): plain inverse kinematics.",
 )
+@accept_suspect_option
 @force_option
 @unit_options
 @quiet_option
 @json_option
 def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibrated, force, length_unit,
-                       angle_unit, quiet, as_json):
+                       angle_unit, quiet, as_json, accept_suspect=False):
     """Leg commands that put the tool frame {D} at each target of TARGETS.csv, by the calibrated model.
 
     TARGETS.csv has columns x y z rx ry rz (pose of {D} in {W}, model units and Euler sequence;
@@ -235,6 +238,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
             "change nothing; use the calibrated.toml written by `hexcal calibrate`, `hexcal ik` for plain inverse "
             "kinematics, or --allow-uncalibrated"
         )
+    check_quality(record, model_path, accept_suspect)
     nominal = None if record is None else nominal_from_correction(model, record.spec, record.correction)
     truth = None
     if truth_path is not None:

@@ -10,7 +10,7 @@ import click
 
 from ..errors import HexcalError
 from ..io.units import LENGTH_UNITS
-from .common import check_output_file, console, err_console, force_option, load_model, model_argument, out_option, quiet_option
+from .common import accept_suspect_option, check_output_file, check_quality, console, err_console, force_option, load_model, model_argument, out_option, quiet_option
 
 
 @click.command("export")
@@ -61,9 +61,11 @@ from .common import check_output_file, console, err_console, force_option, load_
     help="linuxcnc, linuxcnc-kins: the six leg readings at the home switch (machine length unit, or encoder "
     "units): HOME_OFFSET is the joint position there [default: the model's home pose, HOME_OFFSET = HOME].",
 )
+@accept_suspect_option
 @force_option
 @quiet_option
-def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini_template, home_switch, force, quiet):
+def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini_template, home_switch, force, quiet,
+                   accept_suspect=False):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
 
     linuxcnc writes OUT (the genhexkins HAL file: `setp genhexkins.base.N.x ...`) and the INI
@@ -93,6 +95,7 @@ def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini
     mf = load_model(model_path)
     model = mf.model
     record = read_calibration(mf, model_path)
+    check_quality(record, model_path, accept_suspect)
     if fmt == "json" and length_unit is not None:
         raise click.UsageError(
             "--length-unit applies to linuxcnc and c-header; the json export is always in SI (m, rad)"

@@ -27,6 +27,23 @@ from .common import (
     unit_options,
 )
 
+HINT_ROWS = 100  # failed rows tried in other length units for the hint
+
+
+def _unit_hint(model, q_failed, units) -> str:
+    """For length readings whose forward kinematics failed (SI as read), the other length unit in
+    which most of them (90%) converge, as a hint; "" when none does."""
+    from ..io.units import LENGTH_UNITS
+    from ..kinematics import forward_kinematics
+
+    if model.readings != "length" or not len(q_failed):
+        return ""
+    for name, scale in LENGTH_UNITS.items():
+        if name != units.length:
+            ok = forward_kinematics(model, q_failed / units.length_scale * scale).converged
+            if ok.mean() >= 0.9:
+                return f"; they converge if the readings are in {name}: check --length-unit or the header's unit"
+    return ""
 
 def _within_limits(model, readings):
     import numpy as np
@@ -113,7 +130,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read)
     first = next(chunks)
     check_output_file(out, [model_path, legs_path], force)
-    n, n_bad, bad = 0, 0, []
+    n, n_bad, bad, failed = 0, 0, [], []
     with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:
             for q, ids in itertools.chain([first], chunks):
@@ -124,10 +141,13 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
                 writer.write([list(ids)] + cols + [fk.converged])
                 n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
                 bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
+                failed += list(q[~fk.converged][: HINT_ROWS - len(failed)])
                 step()
         writer.close()
     if n_bad:
-        err_console.print(f"warning: forward kinematics did not converge for {n_bad} rows: {', '.join(bad)}")
+        hint = _unit_hint(mf.model, np.array(failed).reshape(-1, 6), units)
+        err_console.print(f"warning: forward kinematics did not converge for {n_bad} rows: {', '.join(bad)}{hint}",
+                          soft_wrap=True)
     console.print(f"wrote {n} rows to {out}")
     if as_json:
         print_json({"rows": n, "not_converged": n_bad, "first_not_converged": bad, "output": str(out)})

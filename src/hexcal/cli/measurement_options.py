@@ -74,7 +74,12 @@ def load_data(mf, measurements_path, points_path, quaternion_order, length_unit,
             raise HexcalError(f"{points_path}: {exc}") from None
         return data
     order = quaternion_order or model_file_settings(mf.raw, model_path)["quaternion"]
-    return read_measurements(measurements_path, units, mf.model.readings, order)
+    data = read_measurements(measurements_path, units, mf.model.readings, order)
+    if len(data) > 1 and len(set(data.sessions)) == len(data):
+        raise HexcalError(f"{measurements_path}: column 'session' gives each of the {len(data)} poses its own session, "
+                          "so no pose shares a world frame or leg offsets with another: is it a pose counter? A "
+                          "session is one set-up (tracker placement, homing) of several poses")
+    return data
 
 
 def calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation, targets_route,

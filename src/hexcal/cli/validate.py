@@ -11,6 +11,8 @@ from ..errors import HexcalError
 from . import display
 from .calibrate import residual_table
 from .common import (
+    accept_suspect_option,
+    check_quality,
     console,
     err_console,
     force_option,
@@ -72,13 +74,14 @@ def _state(model_path, data, refit: bool, settings: dict):
 @click.option("--per-pose", is_flag=True, help="Also print the errors of every pose.")
 @out_option("Folder for validation.json (per-pose errors).", folder=True, required=False)
 @force_option
+@accept_suspect_option
 @unit_options
 @quiet_option
 @json_option
 def validate_command(model_path, measurements_path, nominal_path, refit_session, points_path, quaternion_order,
                      formulation, sigma_position, sigma_orientation, sigma_point, sigma_leg, targets_route, per_session,
                      loss, per_pose, out, force, length_unit, angle_unit, outlier_level=1e-3, quiet=False,
-                     as_json=False):
+                     as_json=False, accept_suspect=False):
     """Held-out errors of CALIBRATED.toml on MEASUREMENTS.csv (data it was not fitted to).
 
     Pose errors come from forward kinematics of the leg readings (position and orientation);
@@ -89,12 +92,14 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     import numpy as np
 
     from ..io.atomic import write_text
-    from ..io.results import summary_document
+    from ..io.results import read_calibration, summary_document
     from ..measurements import PointMeasurements, session_labels
     from ..validation import score
 
     mf = load_model(model_path)
     units = mf.units
+    if refit_session:  # the refit starts from this calibration: it must be one to trust
+        check_quality(read_calibration(mf, model_path), model_path, accept_suspect)
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
     if out is not None:
         prepare_output_dir(out, ["validation.json"], force)

@@ -248,6 +248,8 @@ class Calibrator:
         The alignment to the CAD positions, with ``targets_frame="cad"``.
     variance_factor_ : float
         ``chi^2 / (m - rank)`` at the solution: near 1 when the sigmas are right.
+    dof_ : int
+        ``m - rank``, the degrees of freedom of ``variance_factor_`` (m residual rows of the poses used).
     null_space_ : ndarray, shape (P, k)
         The directions of the correction the data cannot see (parameter units, SI), gauge included.
     unseen_gauge_ : tuple of str
@@ -359,7 +361,8 @@ class Calibrator:
         self.covariance_, self.identifiable_, self.std_ = u.covariance, u.identifiable, u.std
         self.n_poses_ = problem.residuals.n
         used = weights[problem.residuals.group] > 0
-        self.variance_factor_ = float(eqs.cost(ev, weights) / max(1, int(used.sum()) - dec.rank))
+        self.dof_ = max(1, int(used.sum()) - dec.rank)
+        self.variance_factor_ = float(eqs.cost(ev, weights) / self.dof_)
         self.nominal_values_ = spec.reference_values(nominal)
         self.correction_ = spec.difference(nominal, state)
         self.estimate_values_ = self.nominal_values_ + self.correction_

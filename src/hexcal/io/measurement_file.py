@@ -33,7 +33,7 @@ from .units import ANGLE_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
 
 __all__ = [
     "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
-    "write_legs", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
+    "write_legs", "measurement_conventions", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
 QUATERNION_TOLERANCE = 1e-3  # | ||q|| - 1 | above this is an error
@@ -170,6 +170,16 @@ def _units_for(table: Table, units: Units, readings: str) -> Units:
                                  f"no unit (remove the [{table.units[annotated[0]]}])", line=table.header_line)
     lengths = POSE_COLUMNS[:3] + (LEG_COLUMNS if readings == "length" else ())
     return _file_units(table, units, lengths, POSE_COLUMNS[3:])
+
+
+def measurement_conventions(path, units: Units, readings: str = "length") -> tuple[str, Units, np.ndarray | None]:
+    """The orientation column set of a measurement file (``"euler"``, ``"quaternion"`` or
+    ``"matrix"``), the units it is read in (``units`` unless the header annotates columns) and,
+    for Euler angles, the angle values as written ``(N, 3)`` (file units; None otherwise)."""
+    table = read_table(path)
+    kind = _orientation_columns(table)
+    angles = table.numbers(POSE_COLUMNS[3:]) if kind == "euler" else None
+    return kind, _units_for(table, units, readings), angles
 
 
 def read_measurements(path, units: Units, readings: str = "length", quaternion: str | None = None) -> PoseMeasurements:

@@ -13,11 +13,17 @@ Schema (every length in ``[units].length``, every angle in ``[units].angle``, ev
     [targets]   name = [x, y, z] per point target (positions in {D}; optional): the start of a
                 point-target fit, and the positions ``validate`` scores point data with
 
+Optional tables that other modules read: ``[units].quaternion`` and ``[sessions].per_session``
+(measurement files), ``[limits]`` (planning), ``[targets]`` (point targets), ``[calibration]`` (the
+record of ``hexcal calibrate``). Every other table or key is an error naming the closest known
+name: a misspelt ``[unit]`` must not silently read a mm/deg model as m/rad.
+
 The whole TOML table is kept in :attr:`ModelFile.raw`, so modules that define further keys read them there.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 import tomllib
@@ -32,7 +38,21 @@ from ..model import Hexapod
 from .atomic import write_text
 from .units import Units
 
-__all__ = ["ModelFile", "read_model", "read_toml", "read_targets", "write_model", "model_to_toml"]
+__all__ = ["ModelFile", "read_model", "read_toml", "read_targets", "write_model", "model_to_toml", "unknown_key", "MODEL_KEYS"]
+
+# the known tables and keys of a model file (None: any key, e.g. target names)
+MODEL_KEYS = {
+    "name": (),
+    "units": ("length", "angle", "euler", "quaternion"),
+    "frames": ("world_base", "platform_tool"),
+    "joints": ("base", "platform"),
+    "legs": ("offset", "min", "max", "readings", "gain"),
+    "home": ("pose",),
+    "sessions": ("per_session",),
+    "limits": None,  # hexcal.io.workspace_file's keys
+    "targets": None,  # target names
+    "calibration": None,  # checked by hexcal.io.results
+}
 
 
 @dataclass(frozen=True)
@@ -83,10 +103,45 @@ def read_toml(path) -> dict:
         raise InputFileError(path, "not a UTF-8 text file") from None
 
 
+def unknown_key(path, name: str, known, where: str, kind: str = "key", expected: str | None = None) -> InputFileError:
+    """The error for an unknown ``name`` (a key, table or group) at ``where`` (e.g. ``"[legs].minimum"``):
+    the closest of the ``known`` names, when one is close, and the list of expected ones."""
+    close = difflib.get_close_matches(name.strip("[]"), [k.strip("[]") for k in known], n=1, cutoff=0.6)
+    hint = ""
+    if close:
+        match = next(k for k in known if k.strip("[]") == close[0])
+        hint = f" (did you mean {match}?)"
+    return InputFileError(path, f"unknown {kind}{hint}; expected {expected or 'one of ' + ', '.join(known)}", key=where)
+
+
+def _check_keys(path, raw: dict) -> None:
+    """Every table and key of a model file known (see :data:`MODEL_KEYS`)."""
+    top = [k if v == () else f"[{k}]" for k, v in MODEL_KEYS.items()]
+    for key, value in raw.items():
+        if key not in MODEL_KEYS:
+            label = f"[{key}]" if isinstance(value, dict) else key
+            raise unknown_key(path, label, top, label, "table" if isinstance(value, dict) else "key")
+        known = MODEL_KEYS[key]
+        if isinstance(value, dict) and known:
+            for k in value:
+                if k not in known:
+                    raise unknown_key(path, k, known, f"[{key}].{k}")
+    limits = raw.get("limits")
+    if isinstance(limits, dict):  # every command, not only plan, refuses a misspelt limit
+        from .workspace_file import LIMIT_KEYS, TRACKER_KEYS
+
+        tracker = limits.get("tracker")
+        for table, keys, name in ((limits, LIMIT_KEYS, "limits"), (tracker, TRACKER_KEYS, "limits.tracker")):
+            for k in table if isinstance(table, dict) else ():
+                if k not in keys:
+                    raise unknown_key(path, k, keys, f"[{name}].{k}")
+
+
 def read_model(path) -> ModelFile:
     """Read and validate a model file; every problem names the file and the key."""
     path = Path(path)
     raw = read_toml(path)
+    _check_keys(path, raw)
 
     def table(name):
         value = raw.get(name, {})

@@ -19,7 +19,8 @@ registered constellation), ``targets_frame`` (which {D} those coordinates are in
 route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose ``legs`` RMS when leg
 residuals exist; values that were not measured are null. ``hexcal calibrate --cv K`` adds
 ``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, and ``mean``: the
-mean over folds of their RMS values).
+mean over folds of their RMS values). ``quality`` is the fit-quality verdict
+(``{status: ok|suspect|failed, reasons: [...]}``, see :mod:`hexcal.quality`).
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ from ..errors import InputFileError
 from ..identification import Calibrator, ResidualSummary
 from ..model import Hexapod
 from ..parameters import ParameterSpec
+from ..quality import STATUSES, Verdict, assess
 from .atomic import write_text
-from .model_file import ModelFile
+from .model_file import ModelFile, unknown_key
 from .units import Units
 
 __all__ = [
@@ -47,6 +49,7 @@ __all__ = [
     "summary_document",
     "cross_validation_document",
     "CalibrationRecord",
+    "CALIBRATION_KEYS",
     "calibration_table",
     "read_calibration",
     "ResultParameters",
@@ -123,9 +126,12 @@ def suggested_poses_document(cal, units: Units, sp: dict | None) -> dict | None:
             "poses": [dict(zip(keys, map(float, p))) | {f"l{i + 1}": float(r[i]) for i in range(6)} for p, r in zip(v, q)]}
 
 
-def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None = None) -> dict:
-    """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids and
-    ``suggested`` the poses :func:`hexcal.planning.suggest_poses` advises (or None)."""
+def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None = None,
+                    verdict: Verdict | None = None) -> dict:
+    """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids,
+    ``suggested`` the poses :func:`hexcal.planning.suggest_poses` advises (or None) and ``verdict``
+    its quality verdict (default: :func:`hexcal.quality.assess`)."""
+    verdict = verdict or assess(cal, units)
     scale = parameter_unit_scales(cal.spec_.units, units)
     unit_name = {"length": units.length, "angle": units.angle, "gain": f"{units.length}/reading"}
     params = [
@@ -156,6 +162,7 @@ def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None =
         "gauge": cal.gauge,
         "sigma": {"position": cal.sigma_position / ls, "orientation": cal.sigma_orientation / a},
         "variance_factor": cal.variance_factor_,
+        "quality": verdict.to_dict(),
         "history": [{"iteration": h["iteration"], "rmspe": _num(h["rmspe"] / ls), "rmsoe": _num(h["rmsoe"] / a),
                      "rmsle": _num(h.get("rmsle", np.nan) / ls)} for h in cal.history_],
         "parameters": params,
@@ -239,16 +246,26 @@ class CalibrationRecord:
     spec : ParameterSpec
     info : dict
         The other keys (tool, measurements, n_poses, rank, ...), as written.
+    quality : Verdict or None
+        The fit-quality verdict (None in records written before hexcal kept one).
     """
 
     names: tuple
     correction: np.ndarray
     spec: ParameterSpec
     info: dict
+    quality: Verdict | None = None
 
 
-def calibration_table(cal: Calibrator, units: Units, measurements: str) -> dict:
-    """The ``[calibration]`` TOML table of a fitted calibrator, in model-file ``units``."""
+# the keys of the [calibration] record (calibration_table writes them; read_calibration knows no others)
+CALIBRATION_KEYS = ("tool", "measurements", "n_poses", "rank", "method", "gauge", "converged", "rms_position",
+                    "rms_orientation", "parameters", "correction", "quality")
+
+
+def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict: Verdict | None = None) -> dict:
+    """The ``[calibration]`` TOML table of a fitted calibrator, in model-file ``units``, with its
+    quality verdict (default: :func:`hexcal.quality.assess`) as ``[calibration.quality]``."""
+    verdict = verdict or assess(cal, units)
     scale = parameter_unit_scales(cal.spec_.units, units)
     after = cal.residuals_after_
     return {
@@ -263,6 +280,7 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str) -> dict:
         "rms_orientation": float(after.rms_orientation / units.angle_scale),
         "parameters": list(cal.names_),
         "correction": [float(v) for v in cal.correction_ / scale],
+        "quality": verdict.to_dict(),
     }
 
 
@@ -288,6 +306,9 @@ def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
         return None
     if not isinstance(table, dict):
         raise InputFileError(path, "expected a table", key="[calibration]")
+    for key in table:
+        if key not in CALIBRATION_KEYS:
+            raise unknown_key(path, key, CALIBRATION_KEYS, f"[calibration].{key}")
     names, values = table.get("parameters"), table.get("correction")
     spec, index = _model_entries(names, mf.model, path, "[calibration].parameters")
     if (
@@ -298,8 +319,23 @@ def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
         raise InputFileError(path, f"expected {len(names)} finite numbers, one per parameter",
                              key="[calibration].correction")
     y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
-    info = {k: v for k, v in table.items() if k not in ("parameters", "correction")}
-    return CalibrationRecord(spec.names, y, spec, info)
+    info = {k: v for k, v in table.items() if k not in ("parameters", "correction", "quality")}
+    return CalibrationRecord(spec.names, y, spec, info, _quality(table.get("quality"), path))
+
+
+def _quality(table, path) -> Verdict | None:
+    """The ``[calibration.quality]`` verdict, checked (None when the record has none)."""
+    if table is None:
+        return None
+    key = "[calibration.quality]"
+    if not isinstance(table, dict) or set(table) - {"status", "reasons"}:
+        raise InputFileError(path, "expected a table with status and reasons", key=key)
+    status, reasons = table.get("status"), table.get("reasons", [])
+    if status not in STATUSES:
+        raise InputFileError(path, f"expected one of {', '.join(STATUSES)}, got {status!r}", key=f"{key}.status")
+    if not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
+        raise InputFileError(path, "expected a list of strings", key=f"{key}.reasons")
+    return Verdict(status, tuple(reasons))
 
 
 # -- result.json ----------------------------------------------------------------------------------

@@ -189,7 +189,10 @@ def _exact_table(f, path, size, chunk_rows, progress) -> Iterator[Table]:
                 (header, units), header_row = _header(cells, path, line_no), line_no
                 continue
             if len(cells) != len(header):
-                raise InputFileError(path, f"expected {len(header)} values as in the header, got {len(cells)}",
+                # decimal commas split most numbers in two: half as many values again, or more
+                commas = 2 * len(cells) >= 3 * len(header) and all(_is_number(c) for c in cells if c.strip())
+                hint = "; decimal commas? hexcal reads '.' as the decimal mark and ',' between values" if commas else ""
+                raise InputFileError(path, f"expected {len(header)} values as in the header, got {len(cells)}{hint}",
                                      line=line_no)
             rows.append(cells)
             lines.append(line_no)
@@ -314,6 +317,13 @@ def _header(cells, path, line_no) -> tuple[tuple, dict]:
             units[c] = match.group(2)
         header.append(c)
     header = tuple(header)
+    other = next((sep for sep in (";", "\t", "|") if len(header) == 1 and len(header[0].split(sep)) > 2), None)
+    if other is not None:
+        name = {";": "';'", "\t": "tab", "|": "'|'"}[other]
+        raise InputFileError(path, f"the header is one column holding {name} between names: the file looks "
+                             f"{name}-separated (spreadsheet exports with {name} often use decimal commas too); "
+                             "hexcal reads comma-separated files with '.' as the decimal mark: export it so",
+                             line=line_no)
     if any(not c for c in header):
         raise InputFileError(path, "empty column name in the header row", line=line_no)
     if all(_is_number(c) for c in header):

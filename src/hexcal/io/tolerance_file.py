@@ -35,7 +35,7 @@ import numpy as np
 from ..accuracy import Tolerances, parameter_group
 from ..errors import InputFileError
 from ..parameters import ParameterSpec
-from .model_file import read_toml
+from .model_file import read_toml, unknown_key
 from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
 __all__ = ["read_tolerances", "GROUPS"]
@@ -79,7 +79,8 @@ def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances
     raw = read_toml(path)
     for key in raw:
         if key not in ("units", "defaults", "parameters"):
-            raise InputFileError(path, "unknown key; expected [units], [defaults] or [parameters]", key=key)
+            raise unknown_key(path, key, ("[units]", "[defaults]", "[parameters]"), key,
+                              expected="[units], [defaults] or [parameters]")
     for key in raw:
         if not isinstance(raw[key], dict):
             raise InputFileError(path, "expected a table", key=f"[{key}]")
@@ -87,7 +88,7 @@ def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances
     u = raw.get("units", {})
     for key in u:
         if key not in ("length", "angle"):
-            raise InputFileError(path, "unknown key; expected length or angle", key=f"units.{key}")
+            raise unknown_key(path, key, ("length", "angle"), f"units.{key}", expected="length or angle")
     length = u.get("length", model_units.length)
     angle = u.get("angle", model_units.angle)
     if not isinstance(length, str) or length not in LENGTH_UNITS:
@@ -104,7 +105,7 @@ def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances
     defaults = raw.get("defaults", {})
     for key, value in defaults.items():
         if key not in GROUPS:
-            raise InputFileError(path, f"unknown group; expected one of {', '.join(GROUPS)}", key=f"defaults.{key}")
+            raise unknown_key(path, key, GROUPS, f"defaults.{key}", "group")
         s, un = _value(path, f"defaults.{key}", value)
         for k, n in enumerate(names):
             if _group(n) == key:

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import InputFileError
 from ..workspace import WorkspaceLimits
-from .model_file import ModelFile, _numbers
+from .model_file import ModelFile, _numbers, unknown_key
 
 __all__ = ["read_limits", "LIMIT_KEYS", "TRACKER_KEYS"]
 
@@ -47,7 +47,7 @@ def _table(path, value, name: str, keys) -> dict:
         raise InputFileError(path, "expected a table", key=f"[{name}]")
     unknown = [k for k in value if k not in keys]
     if unknown:
-        raise InputFileError(path, f"unknown key (expected one of {', '.join(keys)})", key=f"[{name}].{unknown[0]}")
+        raise unknown_key(path, unknown[0], keys, f"[{name}].{unknown[0]}")
     return value
 
 

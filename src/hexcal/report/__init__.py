@@ -5,7 +5,8 @@ plus the figures as PNG and SVG under ``figures/``.
 ``build_report`` computes and draws everything in memory, ``write_report`` writes it atomically.
 """
 
-from .build import AccuracySpec, Report, build_report, write_report
+from .build import AccuracySpec, Report, build_report, remove_report, write_report
 from .run import CalibrationRun, resolve_result
 
-__all__ = ["AccuracySpec", "CalibrationRun", "Report", "build_report", "resolve_result", "write_report"]
+__all__ = ["AccuracySpec", "CalibrationRun", "Report", "build_report", "remove_report", "resolve_result",
+           "write_report"]

@@ -19,7 +19,10 @@ from ..kinematics import forward_kinematics
 from . import figures, html
 from .run import CalibrationRun
 
-__all__ = ["AccuracySpec", "Report", "build_report", "write_report", "OUTLIER_LEVEL"]
+__all__ = ["AccuracySpec", "Report", "build_report", "write_report", "remove_report", "FIGURES", "OUTLIER_LEVEL"]
+
+# every figure a report may hold (figures/NAME.png and .svg): a new report removes the others
+FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
 
 OUTLIER_LEVEL = 1e-3  # tail probability of the chi-square(6) test on a pose's normalised residual
 MAP_POSES = 1000
@@ -132,7 +135,7 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
         ("poses", doc["n_poses"]), ("parameters", doc["n_parameters"]), ("rank", doc["rank"]),
         ("iterations", doc["iterations"]), ("converged", "yes" if doc["converged"] else "NO"),
         ("method", doc["method"]), ("variance factor", _fmt(doc["variance_factor"])),
-    ]
+    ] + ([("fit quality", doc["quality"]["status"])] if "quality" in doc else [])
     resid = [
         ("before", _fmt(b["rms_position"]), _fmt(b["max_position"]), _fmt(b["rms_orientation"]), _fmt(b["max_orientation"])),
         ("after", _fmt(a["rms_position"]), _fmt(a["max_position"]), _fmt(a["rms_orientation"]), _fmt(a["max_orientation"])),
@@ -151,6 +154,12 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     if doc.get("excluded"):
         summary += f'<p class="fail">{len(doc["excluded"])} poses excluded (forward kinematics did not converge): ' \
                    f'{html.esc(", ".join(doc["excluded"][:20]))}</p>'
+    quality = doc.get("quality")
+    if quality and quality["status"] != "ok":
+        reasons = "".join(f"<li>{html.esc(r)}</li>" for r in quality["reasons"])
+        summary = (f'<div class="banner"><strong>Fit quality: {html.esc(quality["status"].upper())}.</strong> '
+                   "Do not load this model into a controller before the cause is found; compensate and export "
+                   f"refuse it without --accept-suspect.<ul>{reasons}</ul></div>" + summary)
     sections = [("summary", "Summary", summary)]
 
     # -- convergence ----------------------------------------------------------------------------
@@ -283,11 +292,34 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
 
 
 def write_report(report: Report, folder) -> Path:
-    """Write ``figures/NAME.png|svg`` and ``report.html`` into ``folder`` (each atomically);
-    returns the path of ``report.html``."""
+    """Write ``figures/NAME.png|svg`` and ``report.html`` into ``folder`` (each atomically), and
+    remove the figures of an earlier report that this one does not have; returns the path of
+    ``report.html``."""
     folder = Path(folder)
+    _remove_figures(folder, keep=report.figures)
     for name, (png, svg) in report.figures.items():
         write_bytes(folder / "figures" / f"{name}.png", png)
         write_bytes(folder / "figures" / f"{name}.svg", svg)
     write_text(folder / "report.html", report.html)
     return folder / "report.html"
+
+
+def _remove_figures(folder: Path, keep=()) -> None:
+    """Remove ``figures/NAME.png|svg`` of :data:`FIGURES` other than ``keep`` (other files stay),
+    and the ``figures`` folder when that leaves it empty."""
+    figs = Path(folder) / "figures"
+    if not figs.is_dir():
+        return
+    for name in FIGURES:
+        if name not in keep:
+            for ext in ("png", "svg"):
+                (figs / f"{name}.{ext}").unlink(missing_ok=True)
+    if not any(figs.iterdir()):
+        figs.rmdir()
+
+
+def remove_report(folder) -> None:
+    """Remove the report an earlier run wrote into ``folder`` (``report.html`` and its figures),
+    so that the folder never mixes two runs."""
+    (Path(folder) / "report.html").unlink(missing_ok=True)
+    _remove_figures(folder)

@@ -24,6 +24,7 @@ th { background: #f4f4f4; } td.name, th.name { text-align: left; font-family: mo
 .pass { color: #11772d; font-weight: bold; } .fail { color: #b00020; font-weight: bold; }
 .verdict { font-size: 1.3em; padding: 0.4em 0.8em; display: inline-block; border-radius: 4px; }
 .verdict.pass { background: #e3f5e6; } .verdict.fail { background: #fbe4e7; }
+.banner { background: #fbe4e7; border: 2px solid #b00020; color: #5c0010; padding: 0.6em 1em; border-radius: 4px; }
 figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #555; } .note { color: #555; font-size: 0.9em; }
 details { margin: 0.6em 0; } code { background: #f4f4f4; padding: 0 0.2em; }

@@ -104,9 +104,12 @@ class CalibrationRun:
         return cls(document, model, nominal, units, spec, cov, measurements)
 
     @classmethod
-    def from_calibrator(cls, cal, units: Units, data: PoseMeasurements | None = None) -> "CalibrationRun":
-        """From a fitted calibrator (and the data it was fitted on)."""
-        return cls.from_document(json.loads(json.dumps(result_document(cal, units, cal.ids_))), cal.model_, units, data)
+    def from_calibrator(cls, cal, units: Units, data: PoseMeasurements | None = None,
+                        verdict=None) -> "CalibrationRun":
+        """From a fitted calibrator (and the data it was fitted on), with its fit-quality
+        ``verdict`` (default: :func:`hexcal.quality.assess`)."""
+        document = result_document(cal, units, cal.ids_, verdict=verdict)
+        return cls.from_document(json.loads(json.dumps(document)), cal.model_, units, data)
 
     @classmethod
     def from_folder(cls, path, measurements: Path | None = None, length_unit: str | None = None,
