@@ -202,8 +202,9 @@ def test_validate_warns_when_the_model_is_not_calibrated(tmp_path, capsys):
 
 def test_choices_kept_light_for_the_help_match_the_library():
     """The few choice lists the help shows without importing the numerical modules are theirs."""
-    from hexcal import model, planning
-    from hexcal.cli import plan, simulate
+    from hexcal import model, planning, validation
+    from hexcal.cli import plan, simulate, validate
 
     assert plan.CRITERIA == planning.CRITERIA
+    assert validate.CV_FOLDS == validation.SESSION_FOLDS
     assert all(callable(getattr(model, name)) for name in simulate.DESIGNS.values())

@@ -17,7 +17,8 @@ def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("jugglebot")
     module.main(["--out", str(out), "--no-readme"])
     load = lambda p: json.loads((out / p).read_text())  # noqa: E731
-    return load("calibration/result.json"), load("design/result.json"), load("validation/validation.json")["errors"]
+    return (load("calibration/result.json"), load("design/result.json"), load("validation/validation.json")["errors"],
+            load("validation/validation.json"), load("validation_gains/validation.json"))
 
 
 def test_data_and_licence_travel_with_the_example():
@@ -27,7 +28,7 @@ def test_data_and_licence_travel_with_the_example():
 
 
 def test_cross_validated_leg_residual_beats_the_design_geometry(results):
-    cal, design, _ = results
+    cal, design = results[:2]
     cv, dcv = cal["cross_validation"]["pooled"], design["cross_validation"]["pooled"]
     assert len(cal["cross_validation"]["folds"]) == 6
     assert cv["rms_legs"] <= 0.45, cv["rms_legs"]  # mm, held out
@@ -42,8 +43,34 @@ def test_cross_validated_leg_residual_beats_the_design_geometry(results):
 
 
 def test_next_day_with_session_refit(results):
-    _, _, val = results
+    val = results[2]
     after, before = val["after (calibrated)"], val["before (nominal)"]
     assert after["rms_legs"] <= 0.35, after["rms_legs"]
     assert after["rms_position"] < 0.7 and after["rms_orientation"] < 0.2
     assert before["rms_legs"] > 3 * after["rms_legs"]
+
+
+def test_next_day_cross_fitted_with_and_without_the_encoder_gains(results):
+    """The session refit fitted on 4 of 5 folds of the 60 set and scored on the fifth: frame and
+    offsets about 0.33 mm, the encoder gains too about 0.30 mm (issue aim: <= 0.31 mm)."""
+    plain, gains = results[3], results[4]
+    assert plain["per_session"] == ["world_base", "offsets"]
+    assert gains["per_session"] == ["world_base", "offsets", "gains"]
+    crossed, gcrossed = plain["cross_fitted"]["after (calibrated)"], gains["cross_fitted"]["after (calibrated)"]
+    assert crossed["k"] == gcrossed["k"] == 5
+    in_sample = plain["errors"]["after (calibrated)"]["rms_legs"]
+    g_in_sample = gains["errors"]["after (calibrated)"]["rms_legs"]
+    cf, gcf = crossed["pooled"]["rms_legs"], gcrossed["pooled"]["rms_legs"]
+    assert 0.32 <= cf <= 0.34, cf  # mm
+    assert gcf <= 0.30, gcf
+    assert in_sample < cf and g_in_sample < gcf  # scored on its own poses, the refit is optimistic
+    # the gains lower the held-out error in every fold (the same folds in both runs)
+    assert [f["test_ids"] for f in crossed["folds"]] == [f["test_ids"] for f in gcrossed["folds"]]
+    assert all(g["errors"]["rms_legs"] < f["errors"]["rms_legs"] for f, g in zip(crossed["folds"], gcrossed["folds"]))
+    assert 0.01 < gcrossed["scatter"]["rms_legs"] < 0.05
+    refit = {p["name"]: p for p in gains["session_refit"]["parameters"]}
+    assert sorted(refit) == sorted([f"world_base.{c}" for c in ("x", "y", "z", "rx", "ry", "rz")]
+                                   + [f"leg{i}.{k}" for i in range(1, 7) for k in ("offset", "gain")])
+    z = [(refit[f"leg{i}.gain"]["estimate"] - refit[f"leg{i}.gain"]["nominal"]) / refit[f"leg{i}.gain"]["std"]
+         for i in range(1, 7)]
+    assert max(abs(v) for v in z) > 4  # the new day's gains differ from the 108 set's beyond their sigma

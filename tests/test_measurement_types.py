@@ -60,11 +60,13 @@ def _fd_check(problem, spec, state, step=1e-7):
 @pytest.mark.parametrize("kind", ["pose", "implicit", "points"])
 def test_jacobians_match_finite_differences_with_sessions_gains_and_targets(kind):
     nominal, truth, rng = truth_state(1, sessions=("a", "b"), gains=True)
+    truth = truth.replace(session_gains=np.vstack([np.zeros(6), rng.normal(0, 1e-8, 6)]))
     q = readings(nominal, 8, rng)
     sessions = ["a", "b"] * 4
     points = kind == "points"
     spec = ParameterSpec.for_model(nominal, targets=("1", "2", "3") if points else (), sessions=("a", "b"),
-                                   per_session=("world_base", "offsets"))
+                                   per_session=("world_base", "offsets", "gains"))
+    assert spec.names[-1] == "session.b.leg6.gain_shift" and spec.units[-1] == "gain"
     if points:
         data = measure_targets(truth, q, rng, sessions=sessions)
         problem = PointResiduals(data, ("a", "b"), 1e-5)

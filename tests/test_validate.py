@@ -78,6 +78,25 @@ def test_calibrate_then_validate_a_new_day_with_session_refit(days, tmp_path, ca
     assert after["rms_position"] < 0.05 and after["rms_legs"] < 0.05
     assert before["rms_position"] > 1.5 * after["rms_position"]  # the joint errors are small (0.2 mm)
     assert len(after["per_pose"]) == 30 and after["per_pose"][0]["id"] == "1"
+    # cross-fitted beside it: the session refit on 4 of 5 folds of day 2, scored on the fifth
+    doc = json.loads((tmp_path / "v1" / "validation.json").read_text())
+    crossed = doc["cross_fitted"]["after (calibrated)"]
+    assert doc["per_session"] == ["world_base", "offsets"] and crossed["k"] == 5 and len(crossed["folds"]) == 5
+    assert sorted(i for f in crossed["folds"] for i in f["test_ids"]) == sorted(p["id"] for p in after["per_pose"])
+    assert all(f["n_train"] == 24 for f in crossed["folds"])
+    folds = [f["errors"]["rms_legs"] for f in crossed["folds"]]
+    assert crossed["scatter"]["rms_legs"] == pytest.approx(np.std(folds, ddof=1))
+    # 12 session parameters on 24 poses: held out, the error is larger than on the fitted poses
+    assert after["rms_legs"] < crossed["pooled"]["rms_legs"] < 1.3 * after["rms_legs"]
+    assert "after (calibrated), 5-fold cross-fitted, mean ± fold-to-fold scatter: RMS position" in out
+    code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--refit-session",
+                          "--cv-folds", 3, "--out", tmp_path / "v2", *sig], capsys)
+    assert code == 0, err
+    assert len(json.loads((tmp_path / "v2" / "validation.json").read_text())["cross_fitted"]["after (calibrated)"]
+               ["folds"]) == 3
+    code, out, err = run(["validate", cal, days / "day2.csv", "--quaternion-order", "wxyz", "--refit-session",
+                          "--per-session", "world_base,offsets,gains", *sig], capsys)
+    assert code == 1 and "per_session 'gains'" in err and "readings are lengths" in err and len(err.splitlines()) == 1
 
 
 def test_points_files_calibrate_and_validate(tmp_path, capsys):

@@ -10,7 +10,8 @@ Steps (all through the ``hexcal`` command line):
 2. convert the upstream CSV files in ``data/`` to hexcal measurement files (one session each);
 3. calibrate on the 108-pose set with 6-fold cross-validation, and the design-geometry baseline
    (joints held at the design, only gains, offsets and frames fitted);
-4. validate on the 60-pose set, another day, with ``--refit-session``;
+4. validate on the 60-pose set, another day, with ``--refit-session`` (mocap frame and leg
+   offsets re-fitted; then the encoder gains too), in-sample and 5-fold cross-fitted;
 5. write the figures into ``README.md`` between the ``results`` markers.
 """
 
@@ -110,7 +111,16 @@ def hexcal(*args) -> None:
 def figures(out: Path) -> str:
     cal = json.loads((out / "calibration" / "result.json").read_text())
     design = json.loads((out / "design" / "result.json").read_text())
-    val = json.loads((out / "validation" / "validation.json").read_text())["errors"]
+    doc = json.loads((out / "validation" / "validation.json").read_text())
+    gdoc = json.loads((out / "validation_gains" / "validation.json").read_text())
+    val, crossed = doc["errors"], doc["cross_fitted"]["after (calibrated)"]
+    gval, gcrossed = gdoc["errors"]["after (calibrated)"], gdoc["cross_fitted"]["after (calibrated)"]
+    k = crossed["k"]
+    refit = {p["name"]: p for p in gdoc["session_refit"]["parameters"]}
+    day_gains = ", ".join(f"{refit[f'leg{i}.gain']['estimate'] - refit[f'leg{i}.gain']['nominal']:+.3f} "
+                          f"± {refit[f'leg{i}.gain']['std']:.3f}" for i in range(1, 7))
+    scatter = lambda c: (f"{c['pooled']['rms_legs']:.3f} mm (fold mean {c['mean']['rms_legs']:.3f} "  # noqa: E731
+                         f"± {c['scatter']['rms_legs']:.3f} mm fold-to-fold)")
     cv, dcv = cal["cross_validation"]["pooled"], design["cross_validation"]["pooled"]
     after, before = val["after (calibrated)"], val["before (nominal)"]
     params = {p["name"]: p for p in cal["parameters"]}
@@ -124,10 +134,15 @@ def figures(out: Path) -> str:
 | design geometry, 108 set, 6-fold CV held-out | {line(dcv)[2:]}
 | calibrated, 108 set, 6-fold CV held-out | {line(cv)[2:]}
 | calibrated, 108 set, fit residuals | {line(cal['residuals']['after'])[2:]}
-| nominal design (upstream gains), 60 set, session refit | {line(before)[2:]}
-| calibrated on 108, 60 set, session refit | {line(after)[2:]}
+| nominal design (upstream gains), 60 set, session refit, in-sample | {line(before)[2:]}
+| calibrated on 108, 60 set, session refit, in-sample | {line(after)[2:]}
+| calibrated on 108, 60 set, session refit, {k}-fold cross-fitted | {line(crossed['pooled'])[2:]}
+| calibrated on 108, 60 set, session refit with gains, in-sample | {line(gval)[2:]}
+| calibrated on 108, 60 set, session refit with gains, {k}-fold cross-fitted | {line(gcrossed['pooled'])[2:]}
 
 - 6-fold cross-validation on the 108 set: held-out RMS leg residual per fold {folds} mm.
+- 60 set, {k}-fold cross-fitted RMS leg residual: frame and offsets re-fitted {scatter(crossed)}; with the gains too {scatter(gcrossed)}.
+- 60 set, encoder gains re-fitted (mm/rev) minus the 108 set's: {day_gains}.
 - Fit: rank {cal['rank']} of {cal['n_parameters']} parameters, {cal['iterations']} iterations, {'converged' if cal['converged'] else 'not converged'}.
 - Encoder gains (mm/rev): {gains}; leg offsets at zero revolutions (mm): {offsets}.
 """
@@ -150,6 +165,9 @@ def main(argv=None) -> None:
            *SETTINGS, "--fix", "base*", "--fix", "platform?.*")
     hexcal("validate", out / "calibration" / "calibrated.toml", out / "measurements_60.csv", "--refit-session",
            "--nominal", model, "--quaternion-order", "xyzw", "--out", out / "validation", "--force", *SETTINGS)
+    hexcal("validate", out / "calibration" / "calibrated.toml", out / "measurements_60.csv", "--refit-session",
+           "--per-session", "world_base,offsets,gains", "--quaternion-order", "xyzw", "--out",
+           out / "validation_gains", "--force", *SETTINGS)
     table = figures(out)
     print(table)
     if not args.no_readme:

@@ -15,10 +15,12 @@ Optional blocks are appended after the core, in this order:
   ``k`` is the target's name, as in ``target.t1.x``);
 * ``session.{s}.world_shift.x ... .rz``: per-session change of ``T_B^W`` (a moved tracker), a
   twist in {W}'s axes applied on the left, ``T_B^W(s) = [Rot(rx, ry, rz), (x, y, z)] . T_B^W``;
-* ``session.{s}.leg{i}.offset_shift``: per-session change of the leg offsets (a re-homing).
+* ``session.{s}.leg{i}.offset_shift``: per-session change of the leg offsets (a re-homing);
+* ``session.{s}.leg{i}.gain_shift``: per-session change of the encoder gains (opt-in; a gain and
+  an offset of one session are told apart only by a spread of strut lengths within that session).
 
 Session blocks exist for every session except the first (the reference session), whose world
-frame and offsets are the shared ``world_base`` and ``leg{i}.offset``. Blocks that act on more
+frame, offsets and gains are the shared ``world_base``, ``leg{i}.offset`` and ``leg{i}.gain``. Blocks that act on more
 than the :class:`~hexcal.model.Hexapod` (targets, sessions) act on a :class:`CalibrationState`.
 
 The *value* of a parameter is the reference model's value plus the correction: joint coordinates,
@@ -38,7 +40,7 @@ __all__ = ["ParameterSpec", "CalibrationState", "FRAME_COORDS", "LEG_FIELDS", "S
 
 FRAME_COORDS = ("x", "y", "z", "rx", "ry", "rz")
 LEG_FIELDS = ("offset", "platform.x", "platform.y", "platform.z", "base.x", "base.y", "base.z")
-SESSION_KINDS = ("world_base", "offsets")
+SESSION_KINDS = ("world_base", "offsets", "gains")
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +59,8 @@ class CalibrationState:
         Left shift of ``T_B^W`` per session (identity for the reference).
     session_offsets : ndarray, shape (S, 6)
         Leg-offset shift per session, m (zero for the reference).
+    session_gains : ndarray, shape (S, 6)
+        Encoder-gain shift per session, m per reading unit (zero for the reference).
     """
 
     model: Hexapod
@@ -64,15 +68,17 @@ class CalibrationState:
     sessions: tuple = ("1",)
     session_world: np.ndarray = None
     session_offsets: np.ndarray = None
+    session_gains: np.ndarray = None
 
     def __post_init__(self):
         S = len(self.sessions)
         t = np.zeros((0, 3)) if self.targets is None else np.array(self.targets, dtype=float).reshape(-1, 3)
         w = np.broadcast_to(np.eye(4), (S, 4, 4)).copy() if self.session_world is None else np.array(self.session_world, dtype=float)
         o = np.zeros((S, 6)) if self.session_offsets is None else np.array(self.session_offsets, dtype=float)
-        if w.shape != (S, 4, 4) or o.shape != (S, 6):
-            raise ValueError(f"session frames/offsets: expected ({S}, 4, 4) and ({S}, 6)")
-        for name, value in (("targets", t), ("session_world", w), ("session_offsets", o)):
+        g = np.zeros((S, 6)) if self.session_gains is None else np.array(self.session_gains, dtype=float)
+        if w.shape != (S, 4, 4) or o.shape != (S, 6) or g.shape != (S, 6):
+            raise ValueError(f"session frames/offsets/gains: expected ({S}, 4, 4), ({S}, 6) and ({S}, 6)")
+        for name, value in (("targets", t), ("session_world", w), ("session_offsets", o), ("session_gains", g)):
             value.flags.writeable = False
             object.__setattr__(self, name, value)
         object.__setattr__(self, "sessions", tuple(self.sessions))
@@ -84,11 +90,13 @@ class CalibrationState:
 
     def session_model(self, s: int) -> Hexapod:
         """The model seen in session ``s`` (index into ``sessions``)."""
-        if s == 0 and np.allclose(self.session_offsets[0], 0) and np.allclose(self.session_world[0], np.eye(4)):
+        if (s == 0 and np.allclose(self.session_offsets[0], 0) and np.allclose(self.session_gains[0], 0)
+                and np.allclose(self.session_world[0], np.eye(4))):
             return self.model
         return self.model.replace(
             world_base=self.session_world[s] @ self.model.world_base,
             leg_offsets=self.model.leg_offsets + self.session_offsets[s],
+            leg_gains=self.model.leg_gains + self.session_gains[s],
         )
 
 
@@ -200,27 +208,28 @@ class _SessionWorldBlock:
         return np.zeros(len(self.names))
 
 
-class _SessionOffsetBlock:
-    """Per-session leg-offset shift, ``session.{s}.leg{i}.offset_shift`` (sessions 2..S)."""
+class _SessionLegBlock:
+    """Per-session additive shift of a per-leg quantity (sessions 2..S): the leg offsets
+    (``session.{s}.leg{i}.offset_shift``, m) or the encoder gains (``session.{s}.leg{i}.gain_shift``,
+    m per reading unit)."""
 
-    key = "session_offsets"
     state = True
 
-    def __init__(self, sessions):
-        self.sessions = tuple(sessions)
-        self.names = tuple(f"session.{s}.leg{i}.offset_shift" for s in self.sessions[1:] for i in range(1, 7))
-        self.units = ("length",) * len(self.names)
+    def __init__(self, sessions, quantity: str):
+        self.sessions, self.key = tuple(sessions), f"session_{quantity}s"
+        self.names = tuple(f"session.{s}.leg{i}.{quantity}_shift" for s in self.sessions[1:] for i in range(1, 7))
+        self.units = ("length" if quantity == "offset" else "gain",) * len(self.names)
 
     def apply(self, state, y):
-        o = np.array(state.session_offsets)
-        o[1:] += y.reshape(-1, 6)
-        return {"session_offsets": o}
+        v = np.array(getattr(state, self.key))
+        v[1:] += y.reshape(-1, 6)
+        return {self.key: v}
 
     def difference(self, reference, state):
-        return (state.session_offsets[1:] - reference.session_offsets[1:]).ravel()
+        return (getattr(state, self.key)[1:] - getattr(reference, self.key)[1:]).ravel()
 
     def reference_values(self, reference):
-        return reference.session_offsets[1:].ravel().copy()
+        return getattr(reference, self.key)[1:].ravel().copy()
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,8 +248,8 @@ class ParameterSpec:
     ) -> "ParameterSpec":
         """The paper's 54 parameters, plus the 6 encoder gains when ``gains`` is true (default:
         when ``model.readings == "encoder"``), the coordinates of the named point ``targets``, and
-        per-session shifts of the kinds in ``per_session`` (``"world_base"``, ``"offsets"``) for
-        every session label in ``sessions`` after the first."""
+        per-session shifts of the kinds in ``per_session`` (``"world_base"``, ``"offsets"``,
+        ``"gains"``) for every session label in ``sessions`` after the first."""
         if gains is None:
             gains = model.readings == "encoder"
         unknown = [k for k in per_session if k not in SESSION_KINDS]
@@ -251,7 +260,12 @@ class ParameterSpec:
         blocks += (_TargetBlock(targets),) if len(targets) else ()
         if len(sessions) > 1:
             blocks += (_SessionWorldBlock(sessions),) if "world_base" in per_session else ()
-            blocks += (_SessionOffsetBlock(sessions),) if "offsets" in per_session else ()
+            blocks += (_SessionLegBlock(sessions, "offset"),) if "offsets" in per_session else ()
+            if "gains" in per_session:
+                if not gains:
+                    raise ValueError("per_session 'gains': the encoder gains are not calibration parameters here "
+                                     "(leg readings in length units, or gains turned off)")
+                blocks += (_SessionLegBlock(sessions, "gain"),)
         return cls(blocks)
 
     @property

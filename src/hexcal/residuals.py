@@ -152,6 +152,9 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
         if "session_offsets" in sl:
             c = sl["session_offsets"].start + 6 * (s - 1)
             J[idx, :, c:c + 6] = J[idx][:, :, sl["legs"].start:sl["legs"].stop:7]
+        if "session_gains" in sl:
+            c = sl["session_gains"].start + 6 * (s - 1)
+            J[idx, :, c:c + 6] = J[idx][:, :, sl["gains"]]
     return J
 
 
@@ -291,6 +294,9 @@ class LegResiduals(_Base):
             if s > 0 and "session_offsets" in sl:
                 c = sl["session_offsets"].start + 6 * (s - 1)
                 Ji[:, :, c:c + 6] = -eye
+            if s > 0 and "session_gains" in sl:
+                c = sl["session_gains"].start + 6 * (s - 1)
+                Ji[:, :, c:c + 6] = -eye * readings[idx][:, None, :]
             J[idx] = Ji
         return res, J, K
 

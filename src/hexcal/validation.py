@@ -5,8 +5,11 @@
   (actual length from the reading minus the inverse kinematics of the measured pose), or point
   errors for point targets.
 * :func:`refit_session`: re-estimate only the per-session nuisance parameters (world frame:
-  tracker or mocap placement; leg offsets: homing) on new data, the geometry kept: the model
-  of a new day.
+  tracker or mocap placement; leg offsets: homing; encoder gains, opt-in) on new data, the
+  geometry kept: the model of a new day.
+* :func:`cross_fit_session`: the same refit K-fold cross-fitted over the new day's poses (fitted on
+  some, scored on the others): the new-day error without the optimism of scoring the poses the
+  session parameters were fitted to.
 * :func:`cross_validate`: k-fold cross-validation of a calibrator's settings.
 """
 
@@ -20,10 +23,15 @@ from .errors import IdentificationError
 from .identification import Calibrator
 from .measurements import PointMeasurements, session_labels
 from .model import Hexapod
-from .parameters import CalibrationState
+from .parameters import SESSION_KINDS, CalibrationState
 from .residuals import PointResiduals, PoseResiduals, ResidualSummary
 
-__all__ = ["score", "refit_session", "cross_validate", "Fold", "CrossValidation", "folds"]
+__all__ = ["SESSION_FOLDS", "score", "session_calibrator", "refit_session", "cross_fit_session", "cross_validate",
+           "Fold", "CrossValidation", "folds"]
+
+#: Default number of folds of :func:`cross_fit_session`: each fold refits the session on 80 % of
+#: the new day's poses (on the Jugglebot 60 set, K = 5, 6, 10 and 60 agree within 0.003 mm).
+SESSION_FOLDS = 5
 
 
 def score(model, data) -> ResidualSummary:
@@ -40,24 +48,46 @@ def score(model, data) -> ResidualSummary:
     return problem.summary(state, problem.evaluate(state))
 
 
-def refit_session(model: Hexapod, data, per_session=("world_base", "offsets"), **settings) -> Calibrator:
-    """A calibrator fitted on ``data`` with only the nuisance parameters of ``per_session`` free
-    (``world_base.*`` and/or ``leg{i}.offset``, and their per-session shifts when ``data`` has
-    several sessions); everything else is held at ``model``'s values. ``settings`` go to
-    :class:`Calibrator` (sigmas, formulation, loss)."""
-    bad = [k for k in per_session if k not in ("world_base", "offsets")]
+def session_calibrator(model: Hexapod, data, per_session=("world_base", "offsets"), **settings) -> Calibrator:
+    """The unfitted calibrator of a session refit of ``model`` on ``data``: only the nuisance
+    parameters of ``per_session`` free (``world_base.*``, ``leg{i}.offset``, and with ``"gains"``,
+    opt-in, ``leg{i}.gain``; and their per-session shifts when ``data`` has several sessions);
+    everything else held at ``model``'s values. ``settings`` go to :class:`Calibrator` (sigmas,
+    formulation, loss)."""
+    bad = [k for k in per_session if k not in SESSION_KINDS]
     if bad or not per_session:
-        raise IdentificationError(f"per_session: expected 'world_base' and/or 'offsets', got {list(per_session)!r}")
+        raise IdentificationError(f"per_session: expected some of {', '.join(map(repr, SESSION_KINDS))}, "
+                                  f"got {list(per_session)!r}")
+    if "gains" in per_session and (model.readings != "encoder" or settings.get("gains") is False):
+        raise IdentificationError("per_session 'gains': the model's leg readings are lengths, not encoder units, "
+                                  "so there are no gains to re-fit")
     fixed = ["base*", "platform*"]
     fixed += [] if "world_base" in per_session else ["world_base.*"]
     fixed += [] if "offsets" in per_session else ["leg?.offset"]
-    if model.readings == "encoder" and settings.get("gains") is not False:
+    if model.readings == "encoder" and settings.get("gains") is not False and "gains" not in per_session:
         fixed.append("leg?.gain")
     if isinstance(data, PointMeasurements):
         fixed.append("target*")
     settings = {**settings, "fixed": tuple(settings.get("fixed", ())) + tuple(fixed), "per_session": tuple(per_session),
                 "align": False, "gauge": "none"}
-    return Calibrator(**settings).fit(model, data)
+    return Calibrator(**settings)
+
+
+def refit_session(model: Hexapod, data, per_session=("world_base", "offsets"), **settings) -> Calibrator:
+    """:func:`session_calibrator` fitted on ``data``: the model of a new day. Scored on the same
+    poses it is fitted to, so optimistic by the parameters it fits (see :func:`cross_fit_session`)."""
+    return session_calibrator(model, data, per_session, **settings).fit(model, data)
+
+
+def cross_fit_session(model: Hexapod, data, per_session=("world_base", "offsets"), k: int = SESSION_FOLDS,
+                      seed: int = 0, **settings) -> "CrossValidation":
+    """Honest new-day errors: K-fold cross-fitting of the session refit over the new day's poses.
+
+    Each fold's session parameters are fitted (:func:`session_calibrator`) on the other K-1 folds
+    and scored on its held-out poses; the geometry stays ``model``'s throughout. The pooled errors
+    estimate what a refit on about ``(K-1)/K`` of the poses does on poses it has not seen, and
+    :meth:`CrossValidation.scatter` gives the fold-to-fold scatter."""
+    return cross_validate(session_calibrator(model, data, per_session, **settings), model, data, k, seed)
 
 
 def folds(n: int, k: int, seed: int = 0) -> np.ndarray:
@@ -92,6 +122,12 @@ class CrossValidation:
         not measured)."""
         values = [getattr(f.errors, attribute) for f in self.folds]
         return float("nan") if any(np.isnan(values)) else float(np.mean(values))
+
+    def scatter(self, attribute: str) -> float:
+        """Fold-to-fold standard deviation (``ddof=1``) of a :class:`ResidualSummary` property over
+        the folds (NaN when not measured): how much the held-out figure moves with the split."""
+        values = [getattr(f.errors, attribute) for f in self.folds]
+        return float("nan") if any(np.isnan(values)) else float(np.std(values, ddof=1))
 
 
 def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0) -> CrossValidation:

@@ -33,8 +33,9 @@ def measurement_options(f):
         click.option("--targets-route", type=click.Choice(["direct", "registration"]), default="direct", show_default=True,
                      help="Point targets: fit the points directly, or register a pose per measurement first (>= 3 targets)."),
         click.option("--per-session", default=None, metavar="LIST",
-                     help="Comma list of per-session parameters: world_base, offsets "
-                          "[default: the model file's [sessions].per_session, else both]."),
+                     help="Comma list of per-session parameters: world_base, offsets, gains (encoder gains; "
+                          "needs a spread of strut lengths in each session) [default: the model file's "
+                          "[sessions].per_session, else world_base,offsets]."),
         click.option("--loss", type=click.Choice(["linear", "huber", "cauchy"]), default="linear", show_default=True,
                      help="Least squares, or a robust loss that flags and drops outlier poses."),
         click.option("--outlier-level", type=click.FloatRange(0, 0.5, min_open=True, max_open=True), default=1e-3,
@@ -50,13 +51,15 @@ def measurement_options(f):
 
 def per_session_kinds(mf, text, model_path="model file") -> tuple:
     from ..io.measurement_file import model_file_settings
+    from ..parameters import SESSION_KINDS
 
     if text is None:
         return model_file_settings(mf.raw, model_path)["per_session"] or ("world_base", "offsets")
     kinds = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in kinds if k not in ("world_base", "offsets")]
+    bad = [k for k in kinds if k not in SESSION_KINDS]
     if bad or not kinds:
-        raise click.BadParameter(f"expected world_base and/or offsets, got {text!r}", param_hint="--per-session")
+        raise click.BadParameter(f"expected some of world_base, offsets, gains, got {text!r}",
+                                 param_hint="--per-session")
     return kinds
 
 

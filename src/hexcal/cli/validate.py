@@ -47,20 +47,37 @@ def _targets(mf, path, data):
     return np.array([table[k] for k in data.targets])
 
 
-def _state(model_path, data, refit: bool, settings: dict):
+#: Default ``--cv-folds``: :data:`hexcal.validation.SESSION_FOLDS`, kept here so that the help
+#: needs no numerical import.
+CV_FOLDS = 5
+
+
+def _state(model_path, data, refit: bool, settings: dict, folds: int):
+    """The state that scores ``data``, the session refit (or None) and its K-fold cross-fit (or None)."""
     from ..measurements import session_labels
     from ..parameters import CalibrationState
-    from ..validation import refit_session
+    from ..validation import cross_fit_session, refit_session
 
     mf = load_model(model_path)
     targets = _targets(mf, model_path, data)
     if not refit:
-        return mf, CalibrationState(mf.model, targets, session_labels(data.sessions)), None
+        return CalibrationState(mf.model, targets, session_labels(data.sessions)), None, None
     per_session = settings.pop("per_session")
     if targets is not None:
         settings["targets"] = dict(zip(data.targets, targets))
     cal = refit_session(mf.model, data, per_session, **settings)
-    return mf, cal.state_, cal
+    return cal.state_, cal, cross_fit_session(mf.model, data, per_session, folds, **settings)
+
+
+def _print_scatter(name, cv) -> None:
+    """The mean over folds and the fold-to-fold scatter of a cross-fit's RMS errors."""
+    import math
+
+    parts = [f"{label} {show(cv.mean(attr))} ± {show(cv.scatter(attr))}" for label, attr, show in (
+        ("RMS position", "rms_position", display.length), ("RMS orientation", "rms_orientation", display.angle),
+        ("RMS leg residual", "rms_legs", display.length)) if math.isfinite(cv.mean(attr))]
+    console.print(f"{name}, {len(cv.folds)}-fold cross-fitted, mean ± fold-to-fold scatter: " + ", ".join(parts),
+                  markup=False, soft_wrap=True)
 
 
 @click.command("validate")
@@ -69,7 +86,11 @@ def _state(model_path, data, refit: bool, settings: dict):
 @click.option("--nominal", "nominal_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The nominal MODEL.toml, to report the errors before calibration too.")
 @click.option("--refit-session", is_flag=True,
-              help="Re-estimate only the per-session parameters (world frame, leg offsets) on this data first.")
+              help="Re-estimate only the per-session parameters (world frame, leg offsets; gains with "
+                   "--per-session ...,gains) on this data first, and report them cross-fitted too.")
+@click.option("--cv-folds", "cv_folds", type=click.IntRange(2, None), default=CV_FOLDS, show_default=True,
+              metavar="K", help="--refit-session: folds of the cross-fitted figure (session parameters fitted on "
+                                "K-1 folds of this data, scored on the held-out one).")
 @measurement_options
 @click.option("--per-pose", is_flag=True, help="Also print the errors of every pose.")
 @out_option("Folder for validation.json (per-pose errors).", folder=True, required=False)
@@ -78,21 +99,24 @@ def _state(model_path, data, refit: bool, settings: dict):
 @unit_options
 @quiet_option
 @json_option
-def validate_command(model_path, measurements_path, nominal_path, refit_session, points_path, quaternion_order,
-                     formulation, sigma_position, sigma_orientation, sigma_point, sigma_leg, targets_route, per_session,
-                     loss, per_pose, out, force, length_unit, angle_unit, outlier_level=1e-3, quiet=False,
-                     as_json=False, accept_suspect=False):
+def validate_command(model_path, measurements_path, nominal_path, refit_session, cv_folds, points_path,
+                     quaternion_order, formulation, sigma_position, sigma_orientation, sigma_point, sigma_leg,
+                     targets_route, per_session, loss, per_pose, out, force, length_unit, angle_unit,
+                     outlier_level=1e-3, quiet=False, as_json=False, accept_suspect=False):
     """Held-out errors of CALIBRATED.toml on MEASUREMENTS.csv (data it was not fitted to).
 
     Pose errors come from forward kinematics of the leg readings (position and orientation);
     leg residuals are the actual lengths from the readings minus the inverse kinematics of the
     measured poses. With --refit-session the geometry is kept and only the world frame and leg
-    offsets (the tracker placement and the homing of a new day) are re-estimated on this data.
+    offsets (the tracker placement and the homing of a new day; the encoder gains too with
+    --per-session world_base,offsets,gains) are re-estimated on this data. Scored on the poses it
+    was fitted to, that refit is optimistic; the cross-fitted rows refit on K-1 of K folds of the
+    poses and score the held-out fold, and print the fold-to-fold scatter.
     """
     import numpy as np
 
     from ..io.atomic import write_text
-    from ..io.results import read_calibration, summary_document
+    from ..io.results import cross_validation_document, parameters_document, read_calibration, summary_document
     from ..measurements import PointMeasurements, session_labels
     from ..validation import score
 
@@ -108,7 +132,7 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     if "calibration" not in mf.raw:
         err_console.print(f"warning: {model_path} has no [calibration] table: it looks like a nominal model, so "
                           "'after' below is not a calibrated model's error", markup=False, soft_wrap=True)
-    rows, refits = [], {}
+    rows, refits, crossed = [], {}, {}
     with console.status("validating..."):
         for name, path in (("before (nominal)", nominal_path), ("after (calibrated)", model_path)):
             if path is None:
@@ -118,9 +142,11 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
                                   f"{path} has no [targets] table; add the targets' CAD positions in {{D}} to it "
                                   "(name = [x, y, z]) to score the nominal model", markup=False, soft_wrap=True)
                 continue
-            _, state, cal = _state(path, data, refit_session, dict(settings))
+            state, cal, cv = _state(path, data, refit_session, dict(settings), cv_folds)
             rows.append((name, score(state, data)))
             refits[name] = cal
+            if cv is not None:
+                crossed[name] = cv
     for name, s in rows:  # pose errors exist only where the forward kinematics converged
         failed = [pid for pid, p in zip(data.ids, s.position) if not np.isfinite(p)]
         if failed:
@@ -132,8 +158,13 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
         err_console.print(f"warning: {measurements_path} holds session(s) {', '.join(labels)}; the model file carries "
                           "one world frame and one set of leg offsets, which score every pose here: use "
                           "--refit-session for data of another day")
+    table_rows = [r for name, s in rows
+                  for r in [(name, s)] + ([(f"{name.split()[0]}, {cv_folds}-fold cross-fitted", crossed[name].pooled)]
+                                          if name in crossed else [])]
     display.show(residual_table(f"Held-out errors on {measurements_path.name}"
-                                + (" (session parameters re-fitted)" if refit_session else ""), rows, units))
+                                + (" (session parameters re-fitted)" if refit_session else ""), table_rows, units))
+    for name, cv in crossed.items():
+        _print_scatter(name, cv)
     if per_pose:
         columns = [("id", "text"), ("position", "length"), ("orientation", "angle"), ("legs RMS", "length")]
         for name, s in rows:
@@ -144,14 +175,24 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     cal = refits.get("after (calibrated)")
     if cal is not None and cal.outliers_:
         console.print(f"outliers flagged in the session refit: {', '.join(o['id'] for o in cal.outliers_)}")
+    if cal is not None and cal.unidentifiable_:
+        err_console.print("warning: the session refit cannot see "
+                          + "; ".join(u["description"] for u in cal.unidentifiable_)
+                          + ": measure a wider spread of poses, or re-fit fewer per-session parameters",
+                          markup=False, soft_wrap=True)
+    doc = {"measurements": str(measurements_path), "refit_session": bool(refit_session),
+           "errors": {name: summary_document(s, data.ids, units) for name, s in rows}}
+    if crossed:
+        doc["per_session"] = list(cal.per_session)
+        doc["session_refit"] = {"rank": cal.rank_, "status": cal.status_,
+                                "parameters": parameters_document(cal, units, free_only=True)}
+        doc["cross_fitted"] = {name: {"k": cv_folds, "seed": 0, **cross_validation_document(cv, units)}
+                               for name, cv in crossed.items()}
     if out is not None:
-        doc = {"measurements": str(measurements_path), "refit_session": bool(refit_session),
-               "errors": {name: summary_document(s, data.ids, units) for name, s in rows}}
         write_text(out / "validation.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
         console.print(f"wrote {out / 'validation.json'}")
     if as_json:
-        print_json({"measurements": str(measurements_path), "refit_session": bool(refit_session),
-                    "errors": {name: summary_document(s, data.ids, units) for name, s in rows}})
+        print_json(doc)
 
 
 COMMANDS = [validate_command]

@@ -33,11 +33,13 @@ Measurement types (see :mod:`hexcal.residuals` and ``docs/measurements.md``):
   are given in) and the platform gauge moves the targets with the platform joints.
 
 Sessions: poses carry a session label; ``per_session`` chooses which nuisance parameters
-(``"world_base"``: tracker placement, ``"offsets"``: homing) are re-estimated per session, the
-geometry being shared. Robust loss (``loss="huber"`` or ``"cauchy"``): iteratively reweighted
-least squares by pose around the LM solve; poses whose standardized residual exceeds the
-``outlier_level`` quantile are flagged (``outliers_``) and left out of the final solve, so the
-estimate and its covariance are those of the clean poses.
+(``"world_base"``: tracker placement, ``"offsets"``: homing, ``"gains"``: encoder gains, opt-in)
+are re-estimated per session, the geometry being shared; per-session gains need each leg's readings
+to spread within every session (:func:`~.problem.check_gain_spread`). Robust loss
+(``loss="huber"`` or ``"cauchy"``): iteratively reweighted least squares by pose around the LM
+solve; poses whose standardized residual exceeds the ``outlier_level`` quantile are flagged
+(``outliers_``) and left out of the final solve, so the estimate and its covariance are those of
+the clean poses.
 
 The package, one concept per module (``docs/architecture.md``):
 

@@ -18,6 +18,7 @@ from ..information import RANK_RTOL
 from ..kinematics import blas_single_threaded, forward_kinematics
 from ..measurements import PointMeasurements, PoseMeasurements
 from ..model import Hexapod
+from ..parameters import SESSION_KINDS
 from ..residuals import ResidualSummary
 from ..target_frame import express_in_cad_frame
 from .gauge import align_frames
@@ -59,9 +60,10 @@ def check_settings(cal: "Calibrator") -> None:
             raise IdentificationError(f"{name} must be a positive number, got {v!r}")
     if int(cal.max_iter) < 1:
         raise IdentificationError(f"max_iter must be at least 1, got {cal.max_iter!r}")
-    bad = [k for k in cal.per_session if k not in _PER_SESSION]
+    bad = [k for k in cal.per_session if k not in SESSION_KINDS]
     if bad:
-        raise IdentificationError(f"per_session: expected 'world_base' and/or 'offsets', got {bad[0]!r}")
+        raise IdentificationError(f"per_session: expected some of {', '.join(map(repr, SESSION_KINDS))}, "
+                                  f"got {bad[0]!r}")
     if not (np.isfinite(cal.sigma_leg) and cal.sigma_leg >= 0):
         raise IdentificationError(f"sigma_leg must be zero or positive, got {cal.sigma_leg!r}")
     if not 0 < cal.outlier_level < 0.5:
@@ -173,8 +175,10 @@ class Calibrator:
         Point targets: report the targets and ``T_D^A`` in the {D} the platform gauge leaves
         (default), or in the frame where the calibrated targets best fit ``targets``
         (:mod:`hexcal.target_frame`; three or more targets).
-    per_session : sequence of {"world_base", "offsets"}
-        Nuisance parameters re-estimated per session (default both); ignored with one session.
+    per_session : sequence of {"world_base", "offsets", "gains"}
+        Nuisance parameters re-estimated per session (default ``world_base`` and ``offsets``;
+        ``gains``, opt-in, needs the encoder gains and a spread of strut lengths within each
+        session); ignored with one session.
     loss : {"linear", "huber", "cauchy"}
         Least squares (default) or a robust loss on each pose's standardized residual.
     outlier_level : float

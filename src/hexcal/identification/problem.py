@@ -25,10 +25,13 @@ from ..registration import register_points
 from ..residuals import Evaluation, LegResiduals, PointResiduals, PoseResiduals
 from .gauge import gauge_directions
 
-__all__ = ["MIN_TARGET_POSES", "Problem", "build_problem", "check_points"]
+__all__ = ["MIN_TARGET_POSES", "SPREAD_RTOL", "Problem", "build_problem", "check_gain_spread", "check_points"]
 
 #: A target must be seen in at least this many poses to be calibrated.
 MIN_TARGET_POSES = 3
+
+#: Readings whose range within a session is below this fraction of their size count as constant.
+SPREAD_RTOL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,12 +122,35 @@ def _initial_targets(model: Hexapod, data: PointMeasurements, labels, given) -> 
     return state.targets + out
 
 
+def check_gain_spread(data, labels) -> None:
+    """Per-session gains need each leg's readings to vary within each session: a gain and an
+    offset of one session are told apart only by a spread of strut lengths. Constant readings
+    raise; a small spread is left to the rank analysis and shows as a large standard deviation."""
+    sess = np.asarray(data.sessions)
+    for s in labels:
+        q = data.readings[sess == s]
+        span = np.ptp(q, axis=0)
+        flat = np.flatnonzero(span <= SPREAD_RTOL * np.maximum(1.0, np.abs(q).max(axis=0)))
+        if flat.size:
+            i = flat[0]
+            raise IdentificationError(
+                f"per_session 'gains': leg {i + 1} reads {q[0, i]:g} in all {len(q)} poses of session {s!r}, so its "
+                "gain cannot be told from its offset there: measure a spread of strut lengths in every session, "
+                "or leave 'gains' out of per_session")
+
+
 def _layout(model: Hexapod, data, settings):
     """Sessions, parameters, fixed mask and nominal state of the poses in ``data``."""
     points = isinstance(data, PointMeasurements)
     labels = session_labels(data.sessions)
     per_session = settings.per_session if len(labels) > 1 else ()
-    spec = ParameterSpec.for_model(model, gains=settings.gains, targets=data.targets if points else (),
+    gains = model.readings == "encoder" if settings.gains is None else settings.gains
+    if "gains" in settings.per_session and gains:
+        check_gain_spread(data, labels)
+    if "gains" in per_session and not gains:
+        raise IdentificationError("per_session 'gains': the encoder gains are not calibration parameters here "
+                                  "(the model's leg readings are lengths, or gains are turned off)")
+    spec = ParameterSpec.for_model(model, gains=gains, targets=data.targets if points else (),
                                    sessions=labels, per_session=per_session)
     fixed = np.array([any(fnmatch.fnmatchcase(n, p) for p in settings.fixed) for n in spec.names], dtype=bool)
     unknown = [p for p in settings.fixed if not any(fnmatch.fnmatchcase(n, p) for n in spec.names)]

@@ -27,6 +27,7 @@ from scipy.spatial.transform import Rotation
 from ..errors import InputFileError
 from ..frames import euler_matrix, make_transform
 from ..measurements import PointMeasurements, PoseMeasurements
+from ..parameters import SESSION_KINDS
 from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, iter_table,
                      read_table, write_table)
 from .units import ANGLE_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
@@ -323,7 +324,7 @@ def write_measurements(path, data: PoseMeasurements, units: Units, readings: str
 def model_file_settings(raw: dict, path="model file") -> dict:
     """Measurement settings a model file may carry (its :attr:`ModelFile.raw` table):
     ``[units].quaternion`` (``"xyzw"`` or ``"wxyz"``) and ``[sessions].per_session`` (a list of
-    ``"world_base"``, ``"offsets"``). Missing keys give None."""
+    ``"world_base"``, ``"offsets"``, ``"gains"``). Missing keys give None."""
     out = {"quaternion": None, "per_session": None}
     q = raw.get("units", {}).get("quaternion") if isinstance(raw.get("units"), dict) else None
     if q is not None:
@@ -333,8 +334,8 @@ def model_file_settings(raw: dict, path="model file") -> dict:
     sessions = raw.get("sessions", {})
     if isinstance(sessions, dict) and "per_session" in sessions:
         ps = sessions["per_session"]
-        if not isinstance(ps, list) or any(k not in ("world_base", "offsets") for k in ps):
-            raise InputFileError(path, f"expected a list of 'world_base' and/or 'offsets', got {ps!r}",
+        if not isinstance(ps, list) or any(k not in SESSION_KINDS for k in ps):
+            raise InputFileError(path, f"expected a list of some of 'world_base', 'offsets', 'gains', got {ps!r}",
                                  key="[sessions].per_session")
         out["per_session"] = tuple(ps)
     return out

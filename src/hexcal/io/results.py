@@ -18,9 +18,10 @@ registered constellation), ``targets_frame`` (which {D} those coordinates are in
 :func:`targets_frame_document`) and ``registration`` (per-pose rigid fit RMS, registration
 route). Residual summaries add ``rms_legs``/``max_legs`` and a per-pose ``legs`` RMS when leg
 residuals exist; values that were not measured are null. ``hexcal calibrate --cv K`` adds
-``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, and ``mean``: the
-mean over folds of their RMS values). ``quality`` is the fit-quality verdict
-(``{status: ok|suspect|failed, reasons: [...]}``, see :mod:`hexcal.quality`).
+``cross_validation`` (``folds``: ``{fold, n_train, test_ids, errors}``, ``pooled``, ``mean``: the
+mean over folds of their RMS values, and ``scatter``: their fold-to-fold standard deviation).
+``quality`` is the fit-quality verdict (``{status: ok|suspect|failed, reasons: [...]}``, see
+:mod:`hexcal.quality`).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ __all__ = [
     "parameter_unit_scales",
     "summary_document",
     "cross_validation_document",
+    "parameters_document",
     "CalibrationRecord",
     "CALIBRATION_KEYS",
     "calibration_table",
@@ -105,6 +107,8 @@ def cross_validation_document(cv, units: Units) -> dict:
         "pooled": summary_document(cv.pooled, ids, units),
         "mean": {key: _num(cv.mean(key) / (units.angle_scale if "orientation" in key else units.length_scale))
                  for key in ("rms_position", "rms_orientation", "rms_legs")},
+        "scatter": {key: _num(cv.scatter(key) / (units.angle_scale if "orientation" in key else units.length_scale))
+                    for key in ("rms_position", "rms_orientation", "rms_legs")},
     }
 
 
@@ -126,15 +130,12 @@ def suggested_poses_document(cal, units: Units, sp: dict | None) -> dict | None:
             "poses": [dict(zip(keys, map(float, p))) | {f"l{i + 1}": float(r[i]) for i in range(6)} for p, r in zip(v, q)]}
 
 
-def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None = None,
-                    verdict: Verdict | None = None) -> dict:
-    """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids,
-    ``suggested`` the poses :func:`hexcal.planning.suggest_poses` advises (or None) and ``verdict``
-    its quality verdict (default: :func:`hexcal.quality.assess`)."""
-    verdict = verdict or assess(cal, units)
+def parameters_document(cal: Calibrator, units: Units, free_only: bool = False) -> list:
+    """The ``parameters`` entries ``{name, unit, nominal, estimate, std, identifiable, fixed}`` of a
+    fitted calibrator, in file units (only the free parameters with ``free_only``)."""
     scale = parameter_unit_scales(cal.spec_.units, units)
     unit_name = {"length": units.length, "angle": units.angle, "gain": f"{units.length}/reading"}
-    params = [
+    return [
         {
             "name": n,
             "unit": unit_name[k],
@@ -148,7 +149,18 @@ def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None =
             cal.names_, cal.spec_.units, cal.nominal_values_, cal.estimate_values_, cal.std_,
             cal.identifiable_, cal.fixed_, scale,
         )
+        if not (free_only and fx)
     ]
+
+
+def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None = None,
+                    verdict: Verdict | None = None) -> dict:
+    """The ``result.json`` content of a fitted calibrator; ``ids`` are the fitted poses' ids,
+    ``suggested`` the poses :func:`hexcal.planning.suggest_poses` advises (or None) and ``verdict``
+    its quality verdict (default: :func:`hexcal.quality.assess`)."""
+    verdict = verdict or assess(cal, units)
+    scale = parameter_unit_scales(cal.spec_.units, units)
+    params = parameters_document(cal, units)
     ls, a = units.length_scale, units.angle_scale
     return {
         "n_poses": cal.n_poses_,
