@@ -20,8 +20,9 @@ Optional blocks are appended after the core, in this order:
   an offset of one session are told apart only by a spread of strut lengths within that session).
 
 Session blocks exist for every session except the first (the reference session), whose world
-frame, offsets and gains are the shared ``world_base``, ``leg{i}.offset`` and ``leg{i}.gain``. Blocks that act on more
-than the :class:`~hexcal.model.Hexapod` (targets, sessions) act on a :class:`CalibrationState`.
+frame, offsets and gains are the shared ``world_base``, ``leg{i}.offset`` and ``leg{i}.gain``.
+Blocks that act on more than the :class:`~hexcal.model.Hexapod` (targets, sessions) act on a
+:class:`CalibrationState`.
 
 The *value* of a parameter is the reference model's value plus the correction: joint coordinates,
 offsets and gains are absolute; frame twists are relative to the reference frame (reference 0).

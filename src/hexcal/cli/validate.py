@@ -73,9 +73,14 @@ def _print_scatter(name, cv) -> None:
     """The mean over folds and the fold-to-fold scatter of a cross-fit's RMS errors."""
     import math
 
-    parts = [f"{label} {show(cv.mean(attr))} ± {show(cv.scatter(attr))}" for label, attr, show in (
-        ("RMS position", "rms_position", display.length), ("RMS orientation", "rms_orientation", display.angle),
-        ("RMS leg residual", "rms_legs", display.length)) if math.isfinite(cv.mean(attr))]
+    parts = []
+    for label, attr, kind in (("RMS position", "rms_position", "length"),
+                              ("RMS orientation", "rms_orientation", "angle"),
+                              ("RMS leg residual", "rms_legs", "length")):
+        mean, scatter = cv.mean(attr), cv.scatter(attr)
+        if math.isfinite(mean):
+            unit, scale = display.unit_for([mean, scatter], kind)
+            parts.append(f"{label} {display.number(mean / scale)} ± {display.number(scatter / scale)} {unit}")
     console.print(f"{name}, {len(cv.folds)}-fold cross-fitted, mean ± fold-to-fold scatter: " + ", ".join(parts),
                   markup=False, soft_wrap=True)
 
