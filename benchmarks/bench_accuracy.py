@@ -19,6 +19,7 @@ import numpy as np
 from hexcal import accuracy
 from hexcal.model import docking_simulator
 from hexcal.parameters import ParameterSpec
+from hexcal.workspace import Box
 
 from benchmarks import best_of
 
@@ -35,13 +36,14 @@ def tolerances(spec) -> accuracy.Tolerances:
 
 def main() -> None:
     model = docking_simulator()
+    box = Box.default(model)
     tol = tolerances(ParameterSpec.for_model(model))
     # warm-up: compile or load the kernels
-    small = accuracy.sample_workspace(model, 256, seed=0)
+    small = box.sample(model, 256, seed=0)
     accuracy.linearised(model, tol, small)
     accuracy.monte_carlo(model, tol, small, 64)
 
-    t_ws, ws = best_of(lambda: accuracy.sample_workspace(model, LINEAR_POSES, seed=1), repeat=2)
+    t_ws, ws = best_of(lambda: box.sample(model, LINEAR_POSES, seed=1), repeat=2)
     t_lin, lin = best_of(lambda: accuracy.linearised(model, tol, ws), 3)
     t_sens, _ = best_of(lambda: accuracy.sensitivity(model, tol, ws), repeat=2)
     print(f"linearised, {LINEAR_POSES:,} poses: {t_lin:.2f} s (target <= {LINEAR_TARGET_S:g} s) "
@@ -50,7 +52,7 @@ def main() -> None:
     print(f"  workspace sampling (Sobol box, stroke check): {t_ws:.2f} s; sensitivity ranking: {t_sens:.2f} s; "
           f"sampling + analysis: {t_ws + t_lin:.2f} s")
 
-    mc_ws = accuracy.sample_workspace(model, MC_POSES, seed=2)
+    mc_ws = box.sample(model, MC_POSES, seed=2)
     t_mc, mc = best_of(lambda: accuracy.monte_carlo(model, tol, mc_ws, MC_SAMPLES, seed=3), repeat=2)
     lin_small = accuracy.linearised(model, tol, mc_ws)
     print(f"monte carlo, {MC_SAMPLES:,} machines x {MC_POSES} poses: {t_mc:.2f} s (target <= {MC_TARGET_S:g} s) "

@@ -18,7 +18,8 @@ from hexcal.compensation import compensate, round_trip
 from hexcal.identification import Calibrator
 from hexcal.kinematics import inverse_kinematics
 from hexcal.paper import paper_truth
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 from benchmarks import best_of
 
@@ -30,7 +31,7 @@ SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
 def main() -> None:
     nominal, truth, _ = paper_truth()
     rng = np.random.default_rng(0)
-    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
+    P = Box(0.3, np.radians(8.0)).random(nominal, 40, rng)
     data = measure(
         truth,
         inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool),
@@ -41,7 +42,7 @@ def main() -> None:
     model = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, data).model_
     targets = (
         model.world_base
-        @ workspace_poses(model, N, rng, translation=0.3, rotation=np.radians(8.0))
+        @ Box(0.3, np.radians(8.0)).random(model, N, rng)
         @ model.platform_tool
     )
     round_trip(truth, targets[:10], compensate(model, targets[:10]).readings)  # compile the forward kinematics

@@ -20,7 +20,8 @@ from hexcal.identification import Calibrator
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.paper import paper_truth
 from hexcal.parameters import ParameterSpec
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 from benchmarks import best_of
 
@@ -31,7 +32,7 @@ TARGETS = {100: 0.020, 10_000: 0.5, 100_000: 5.0}  # seconds, for a full calibra
 def campaign(n, seed=0):
     nominal, truth, _ = paper_truth()
     rng = np.random.default_rng(seed)
-    P = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, n, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)
     return nominal, data
 
@@ -81,7 +82,7 @@ def main(argv):
     nominal = paper_truth()[0]
     rng = np.random.default_rng(0)
     n = 1_000_000
-    P = workspace_poses(nominal, n, rng, translation=0.4, rotation=np.radians(10))
+    P = Box(0.4, np.radians(10)).random(nominal, n, rng)
     q = inverse_kinematics(nominal, P)
     forward_kinematics(nominal, q[:1000])
     t, fk = best_of(lambda: forward_kinematics(nominal, q), 5)

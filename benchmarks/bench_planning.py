@@ -25,7 +25,8 @@ from hexcal.identification import Calibrator
 from hexcal.kinematics import forward_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
-from hexcal.planning import CRITERIA, candidate_pool, commanded, orientation_floor, plan_poses, select_poses
+from hexcal.planning import CRITERIA, candidate_pool, orientation_floor, plan_poses, select_poses
+from hexcal.prediction import commanded
 from hexcal.simulation import measure, random_errors
 
 from benchmarks import best_of
@@ -95,7 +96,7 @@ def main(argv):
         pool = candidate_pool(model, 5000, seed=0)
         print(f"  candidate pool alone: {time.perf_counter() - t0:.2f} s ({pool.feasibility.summary()})")
         plans = {15: plan_poses(model, 15, candidates=5000, seed=0), 30: plans[30]}
-        test = candidate_pool(model, 500, translation=pool.translation, rotation=pool.rotation, seed=99,
+        test = candidate_pool(model, 500, box=pool.box, seed=99,
                               boundary=False).poses
         results = [("predicted", predicted(plans, pool, test))]
         if not quick:

@@ -26,7 +26,8 @@ from hexcal.io.measurement_file import write_measurements, write_poses
 from hexcal.io.model_file import read_model, write_model
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
-from hexcal.simulation import simulate_campaign, workspace_poses
+from hexcal.simulation import simulate_campaign
+from hexcal.workspace import Box
 
 TARGET_BYTES = 500 << 20
 TARGET_SECONDS = 5.0
@@ -52,15 +53,14 @@ def setup(d: Path, rows: int) -> Path:
     """A calibrated model in ``d/out`` and a target file of ``rows`` poses; returns the target file."""
     u = Units("mm", "deg", "xyz")
     camp = simulate_campaign(docking_simulator(), np.random.default_rng(11), n_poses=40, sigma_position=20e-6,
-                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8.0))
+                             sigma_orientation=np.radians(0.005), box=Box(0.3, np.radians(8.0)))
     write_model(d / "nominal.toml", camp.nominal, u)
     write_model(d / "truth.toml", camp.truth, u)
     write_measurements(d / "measurements.csv", camp.measurements, u)
     subprocess.run(hexcal("calibrate", d / "nominal.toml", d / "measurements.csv", "--out", d / "out"), check=True,
                    capture_output=True)
     model = read_model(d / "out" / "calibrated.toml").model
-    T = model.world_base @ workspace_poses(model, rows, np.random.default_rng(1), translation=0.3,
-                                           rotation=np.radians(8.0)) @ model.platform_tool
+    T = model.world_base @ Box(0.3, np.radians(8.0)).random(model, rows, np.random.default_rng(1)) @ model.platform_tool
     T[::1000, 2, 3] += 2.0
     write_poses(d / "targets.csv", T, [f"p{k:07d}" for k in range(rows)], u)
     return d / "targets.csv"

@@ -9,6 +9,7 @@ from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.paper import paper_truth
+from hexcal.workspace import Box
 from hexcal.simulation import simulate_campaign
 
 TRACKER_SIGMA_POSITION = 20e-6  # m: laser tracker at a few metres
@@ -34,7 +35,7 @@ def calibrated(tmp_path_factory):
     u = Units("mm", "deg", "xyz")
     camp = simulate_campaign(docking_simulator(), np.random.default_rng(11), n_poses=40,
                              sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION,
-                             translation=0.3, rotation=np.radians(8.0))
+                             box=Box(0.3, np.radians(8.0)))
     write_model(d / "nominal.toml", camp.nominal, u)
     write_model(d / "truth.toml", camp.truth, u)
     write_measurements(d / "measurements.csv", camp.measurements, u)

@@ -16,19 +16,41 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from hexcal.identification import Calibrator
-from hexcal.kinematics import inverse_kinematics
+from hexcal.kinematics import inverse_kinematics, joint_lengths
 from hexcal.measurements import PoseMeasurements
 from hexcal.paper import paper_readings, paper_truth
 from hexcal.parameters import CalibrationState
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
 from hexcal.targets import measure_targets
 
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
 N_NOISY = 30
 VARIANTS = ("lm", "paper", "huber", "implicit", "sessions", "points")
 TARGETS = np.array([[0.15, 0.0, 0.05], [-0.08, 0.13, 0.05], [-0.08, -0.13, 0.08]])
+
+
+def _box_poses(model, n, rng, translation, rotation):
+    """``n`` random platform poses of the box around home inside the strokes, drawn here (angles,
+    then translations, redrawn outside the strokes) so that the reference data do not depend on
+    the code under test."""
+    out = np.empty((0, 4, 4))
+    while len(out) < n:
+        m = max(2 * (n - len(out)), 16)
+        R = Rotation.from_euler("xyz", rng.uniform(-rotation, rotation, (m, 3))).as_matrix()
+        T = np.tile(np.eye(4), (m, 1, 1))
+        T[:, :3, :3] = R @ model.home[:3, :3]
+        T[:, :3, 3] = rng.uniform(-translation, translation, (m, 3)) + model.home[:3, 3]
+        L = joint_lengths(model, T)
+        ok = np.ones(m, dtype=bool)
+        if model.leg_min is not None:
+            ok &= np.all(L >= model.leg_min, axis=1)
+        if model.leg_max is not None:
+            ok &= np.all(L <= model.leg_max, axis=1)
+        out = np.concatenate([out, T[ok]])[:n]
+    return out
 
 
 def _paper(method):
@@ -43,7 +65,7 @@ def _noisy(seed):
     nominal, truth, _ = paper_truth(2018)
     rng = np.random.default_rng(seed)
     variant = VARIANTS[seed % len(VARIANTS)]
-    q = inverse_kinematics(nominal, workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8)))
+    q = inverse_kinematics(nominal, _box_poses(nominal, 40, rng, 0.3, np.radians(8)))
     settings = {"sigma_position": SIGMA_P, "sigma_orientation": SIGMA_O}
     if variant == "points":
         data = measure_targets(CalibrationState(truth, TARGETS), q, rng, sigma=SIGMA_P)

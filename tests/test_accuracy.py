@@ -26,6 +26,8 @@ from hexcal.jacobian import pose_jacobian
 from hexcal.kinematics import forward_kinematics, joint_lengths
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
+from hexcal.prediction import accuracy_map
+from hexcal.workspace import Box, BoxSample
 from hexcal.simulation import simulate_campaign
 from clirun import run
 
@@ -43,6 +45,13 @@ frame_angle = 0.01
 "leg*.offset" = { bounds = 0.05 }
 """
 
+
+
+def inner_box(model):
+    """A box well inside the strokes: 30% of the smallest half stroke in translation, and 30% of it
+    over the mean platform-joint radius in rotation."""
+    half = float(np.min(model.leg_max - model.leg_min)) / 2.0
+    return Box(0.3 * half, 0.3 * half / float(np.mean(np.linalg.norm(model.platform_joints, axis=1))))
 
 def realistic(spec):
     """Machining-class tolerances: 0.1 mm joints and offsets, 0.2 mm / 0.01 deg frames."""
@@ -80,32 +89,73 @@ def test_linear_covariance_equals_pose_jacobian_propagation(rng):
     spec = ParameterSpec.for_model(model)
     assert "leg1.gain" in spec.names
     tol = acc.Tolerances(spec, rng.uniform(0.5, 2.0, spec.size) * 1e-4, np.zeros(spec.size, bool))
-    ws = acc.sample_workspace(model, 300, seed=4)
-    Cp, Co, ok, colsq = acc._propagate(model, tol, ws)
-    assert ok.all()
+    ws = inner_box(model).sample(model, 300, seed=4)
+    lin = acc.linearised(model, tol, ws)
     P = ws.platform(model)
     J = pose_jacobian(model, spec, P, model.readings_for(joint_lengths(model, P)))
     C = J @ np.diag(tol.sigma**2) @ np.swapaxes(J, 1, 2)
-    np.testing.assert_allclose(Cp, C[:, :3, :3], rtol=0, atol=1e-12 * np.abs(C[:, :3, :3]).max())
-    np.testing.assert_allclose(Co, C[:, 3:, 3:], rtol=0, atol=1e-12 * np.abs(C[:, 3:, 3:]).max())
-    expected = np.stack([(J[:, :3] ** 2).sum(1).mean(0), (J[:, 3:] ** 2).sum(1).mean(0)], axis=1)
-    np.testing.assert_allclose(colsq, expected, rtol=1e-10, atol=1e-14)
+    Cp, Co = C[:, :3, :3], C[:, 3:, 3:]
+    # RMS: sqrt of the trace; the 95% point depends on the whole block (its trace and trace of square)
+    np.testing.assert_allclose(lin.errors.position_rms, np.sqrt(np.trace(Cp, axis1=1, axis2=2)), rtol=1e-10)
+    np.testing.assert_allclose(lin.errors.orientation_rms, np.sqrt(np.trace(Co, axis1=1, axis2=2)), rtol=1e-10)
+    np.testing.assert_allclose(lin.errors.position_p95, acc.norm_quantile(Cp), rtol=1e-9)
+    np.testing.assert_allclose(lin.errors.orientation_p95, acc.norm_quantile(Co), rtol=1e-9)
+    assert lin.position.p95 == pytest.approx(acc.pooled_quantile(Cp), rel=1e-9)
+    # each column's RMS norm over the poses: the sensitivity per unit parameter error
+    gains = np.sqrt(np.stack([(J[:, :3] ** 2).sum(1).mean(0), (J[:, 3:] ** 2).sum(1).mean(0)], axis=1))
+    np.testing.assert_allclose(lin.sensitivity.position_gain, gains[:, 0], rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(lin.sensitivity.orientation_gain, gains[:, 1], rtol=1e-10, atol=1e-14)
 
 
-def test_box_poses_follow_the_scipy_xyz_convention_and_stay_in_stroke():
-    model = precision_hexapod()
-    ws = acc.sample_workspace(model, 500, seed=2)
-    assert len(ws) == 500
-    assert np.all(np.abs(ws.offsets[:, :3]) <= ws.translation) and np.all(np.abs(ws.offsets[:, 3:]) <= ws.rotation)
-    P = ws.platform(model)
-    R = Rotation.from_euler("xyz", ws.offsets[:, 3:]).as_matrix() @ model.home[:3, :3]
-    np.testing.assert_allclose(P[:, :3, :3], R, atol=1e-14)
-    L = joint_lengths(model, P)
-    assert np.all(L >= model.leg_min) and np.all(L <= model.leg_max)
-    again = acc.sample_workspace(model, 500, seed=2)
-    np.testing.assert_array_equal(again.offsets, ws.offsets)
-    grid = acc.grid_workspace(model, 5, rotation=0.01)
-    assert len(grid) <= 5**3 * 7 and np.all(joint_lengths(model, grid.platform(model)) <= model.leg_max)
+def kernel_case():
+    """The precision hexapod with gains, distinct tolerances and 64 seeded box poses."""
+    m = precision_hexapod()
+    spec = ParameterSpec.for_model(m, gains=True)
+    sigma = np.linspace(1e-5, 3e-5, spec.size)
+    sigma[spec.slices()["gains"]] = 1e-4
+    off = np.random.default_rng(7).uniform(-1, 1, (64, 6)) * np.array([0.004] * 3 + [0.01] * 3)
+    return m, spec, sigma, np.arange(spec.size) % 3 == 0, BoxSample(Box(0.004, 0.01), off)
+
+
+def test_linearised_kernel_reproduces_the_figures_of_the_literal_layout():
+    """The numbers the kernel gave when it wrote its columns at the literal offsets 6 + 7 i,
+    48 + j and 54 + i (recorded before it took them from the ParameterSpec)."""
+    m, spec, sigma, uniform, ws = kernel_case()
+    r = acc.linearised(m, acc.Tolerances(spec, sigma, uniform), ws)
+    rel = dict(rtol=1e-12, atol=0)
+    np.testing.assert_allclose([r.position.rms, r.position.p95, r.orientation.rms, r.orientation.p95],
+                               [9.248015614073155e-05, 0.00015346403749397032, 0.0005327198959229942,
+                                0.0008849861205709551], **rel)
+    assert r.position.worst == 53
+    np.testing.assert_allclose(r.errors.position_rms[:4], [9.321012338899588e-05, 9.322825727439292e-05,
+                                                           9.242541252825785e-05, 9.171932905529027e-05], **rel)
+    np.testing.assert_allclose(r.errors.orientation_p95[:4], [0.00089052755487917, 0.00089179098166297,
+                                                              0.00088541387762015, 0.0008780005607817], **rel)
+    k = [0, 5, 6, 9, 13, 48, 53, 54, 59]
+    np.testing.assert_allclose(r.sensitivity.position_share[k], [
+        1.1692379190920962e-02, 1.7814876698558815e-07, 1.0625185548473767e-02, 1.0072411060125821e-02,
+        1.5233943777832083e-02, 8.0697905791978192e-02, 0.0, 3.6437274439252425e-02, 3.6247939443941016e-02],
+        rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(r.sensitivity.orientation_gain[k], [
+        0.0, 1.0, 5.373733298051636, 4.824528569057012, 5.373028372033006, 0.0, 1.0, 1.197332061970333,
+        1.196277119197888], rtol=1e-10, atol=1e-18)
+
+
+def test_linearised_kernel_follows_the_spec_block_order():
+    """The same tolerances under a spec with its blocks in another order: the same pose errors, and
+    each parameter's sensitivity at its own place."""
+    m, spec, sigma, uniform, ws = kernel_case()
+    shuffled = ParameterSpec(tuple(spec.blocks[i] for i in (3, 2, 0, 1)))
+    perm = np.array([spec.index(n) for n in shuffled.names])
+    a = acc.linearised(m, acc.Tolerances(spec, sigma, uniform), ws)
+    b = acc.linearised(m, acc.Tolerances(shuffled, sigma[perm], uniform[perm]), ws)
+    np.testing.assert_allclose(b.errors.position_rms, a.errors.position_rms, rtol=1e-13)
+    np.testing.assert_allclose(b.errors.orientation_p95, a.errors.orientation_p95, rtol=1e-13)
+    np.testing.assert_allclose(b.sensitivity.position_share, a.sensitivity.position_share[perm], rtol=1e-12,
+                               atol=1e-20)
+    np.testing.assert_allclose(b.sensitivity.orientation_gain, a.sensitivity.orientation_gain[perm], rtol=1e-12)
+    assert [b.sensitivity.names[k] for k in b.sensitivity.order[:10]] == \
+        [a.sensitivity.names[k] for k in a.sensitivity.order[:10]]
 
 
 def test_batched_perturbation_equals_spec_apply(rng):
@@ -125,7 +175,7 @@ def test_monte_carlo_equals_brute_force_forward_kinematics(rng):
     sigma = rng.uniform(0.5, 2.0, spec.size) * 1e-3
     sigma[spec.slices()["gains"]] = 1e-7  # m per count, of gains of 1e-3
     tol = acc.Tolerances(spec, sigma, rng.random(spec.size) < 0.5)
-    ws = acc.sample_workspace(model, 20, seed=5)
+    ws = inner_box(model).sample(model, 20, seed=5)
     n = 32
     res = acc.monte_carlo(model, tol, ws, n, seed=9, chunk=7)
     pe, oe = brute_force_errors(model, tol, ws, tol.sample(n, seed=9))
@@ -162,13 +212,13 @@ def test_pooled_quantile_of_a_mixture():
     C = np.array([np.diag(rng.uniform(0.1, 2.0, 3)) for _ in range(40)])
     z = rng.standard_normal((40, 50_000, 3)) * np.sqrt(np.diagonal(C, axis1=1, axis2=2))[:, None, :]
     exact = np.quantile(np.linalg.norm(z, axis=2), 0.95)
-    assert abs(acc._pooled_quantile(C) / exact - 1) < 0.01
+    assert abs(acc.pooled_quantile(C) / exact - 1) < 0.01
 
 
 def test_linearised_and_monte_carlo_agree_for_small_tolerances():
     model = docking_simulator()
     spec = ParameterSpec.for_model(model)
-    ws = acc.sample_workspace(model, 64, seed=3)
+    ws = inner_box(model).sample(model, 64, seed=3)
     tol = realistic(spec)
     lin, mc = acc.linearised(model, tol, ws), acc.monte_carlo(model, tol, ws, 4096, seed=1)
     for kind in ("position", "orientation"):
@@ -186,7 +236,7 @@ def test_linearisation_diverges_for_large_frame_tolerances():
     overestimates the position error more and more as the angle tolerances grow."""
     model = docking_simulator()
     spec = ParameterSpec.for_model(model)
-    ws = acc.sample_workspace(model, 32, seed=3)
+    ws = inner_box(model).sample(model, 32, seed=3)
     angles = np.array([n.startswith(("world_base.r", "platform_tool.r")) for n in spec.names])
     ratios = []
     for s in (1e-3, 0.1, 0.3, 0.6):
@@ -207,7 +257,7 @@ def test_sensitivity_ranking_matches_one_at_a_time_perturbation():
     sigma = 1e-5 * 10 ** rng.uniform(0, 1.5, spec.size)  # distinct tolerances, 10 um to 0.3 mm
     sigma[[k for k, n in enumerate(spec.names) if ".r" in n]] *= 0.1  # rad
     tol = acc.Tolerances(spec, sigma, np.zeros(spec.size, bool))
-    ws = acc.sample_workspace(model, 200, seed=6)
+    ws = inner_box(model).sample(model, 200, seed=6)
     sens = acc.sensitivity(model, tol, ws)
     # brute force: perturb each parameter alone by +/- sigma through the full kinematics
     y = np.concatenate([np.diag(sigma), -np.diag(sigma)])
@@ -220,30 +270,6 @@ def test_sensitivity_ranking_matches_one_at_a_time_perturbation():
     np.testing.assert_array_equal(sens.order[:15], brute_order[:15])
     assert abs(sum(p for p, _ in sens.group_shares(spec).values()) - 1) < 1e-12
     np.testing.assert_array_equal(acc.linearised(model, tol, ws).sensitivity.position_share, sens.position_share)
-
-
-def test_accuracy_map_equals_the_calibrators_predicted_covariance():
-    nominal = docking_simulator()
-    camp = simulate_campaign(nominal, np.random.default_rng(2), n_poses=30, sigma_position=2e-5,
-                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8))
-    cal = Calibrator(sigma_position=2e-5, sigma_orientation=np.radians(0.005)).fit(nominal, camp.measurements)
-    ws = acc.sample_workspace(cal.model_, 50, seed=1)
-    P = ws.platform(cal.model_)
-    amap = acc.accuracy_map(cal.model_, cal.spec_, cal.covariance_, P)
-    q = cal.model_.readings_for(joint_lengths(cal.model_, P))
-    C = cal.predicted_covariance(q)
-    np.testing.assert_allclose(amap.sigma_position, np.sqrt(np.trace(C[:, :3, :3], axis1=1, axis2=2)), rtol=1e-6)
-    np.testing.assert_allclose(amap.sigma_orientation, np.sqrt(np.trace(C[:, 3:, 3:], axis1=1, axis2=2)), rtol=1e-6)
-    np.testing.assert_allclose((amap.sigma_xyz**2).sum(axis=1), amap.sigma_position**2, rtol=1e-10)
-    assert np.all(amap.p95_position > amap.sigma_position)  # 95% of a 3-D error is beyond its RMS
-    # accuracy against number of poses: all poses reproduce the calibrator's Cramer-Rao figure
-    Pm = forward_kinematics(cal.model_, camp.measurements.readings).platform
-    n, rp, ro = acc.accuracy_vs_poses(cal.model_, cal.spec_, Pm, 2e-5, np.radians(0.005), P, [8, 15, 30])
-    np.testing.assert_allclose(rp[-1], np.sqrt(np.mean(np.trace(C[:, :3, :3], axis1=1, axis2=2))), rtol=1e-3)
-    assert rp[0] > rp[1] > rp[2] and ro[0] > ro[1] > ro[2]
-
-
-# -- tolerance file -----------------------------------------------------------------------------
 
 
 def test_tolerance_file_groups_overrides_bounds_and_units(tmp_path):
@@ -312,7 +338,7 @@ def test_accuracy_command_writes_the_library_figures(model_files, tmp_path, caps
     m = docking_simulator()
     spec = ParameterSpec.for_model(m)
     t = read_tolerances(tol, spec, Units("mm", "deg"))
-    ws = acc.sample_workspace(m, 40, seed=0)
+    ws = Box.default(m).sample(m, 40, seed=0)
     lin = acc.linearised(m, t, ws)
     assert doc["results"][0]["method"] == "linear"
     assert doc["results"][0]["position"]["rms"] == pytest.approx(lin.position.rms * 1e3, rel=1e-12)
@@ -342,7 +368,7 @@ def test_accuracy_map_command(tmp_path, capsys):
     model = tmp_path / "nominal.toml"
     write_model(model, nominal, u)
     camp = simulate_campaign(nominal, np.random.default_rng(3), n_poses=25, sigma_position=2e-5,
-                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8))
+                             sigma_orientation=np.radians(0.005), box=Box(0.3, np.radians(8)))
     from hexcal.io.measurement_file import write_measurements
 
     meas = tmp_path / "measurements.csv"
@@ -358,8 +384,8 @@ def test_accuracy_map_command(tmp_path, capsys):
     table = read_table(out)
     assert len(table) == 60
     cal = Calibrator(sigma_position=2e-5, sigma_orientation=np.radians(0.005)).fit(nominal, camp.measurements)
-    ws = acc.sample_workspace(cal.model_, 60, translation=0.2, rotation=np.radians(5), seed=0)
-    amap = acc.accuracy_map(cal.model_, cal.spec_, cal.covariance_, ws.platform(cal.model_))
+    ws = Box(0.2, np.radians(5)).sample(cal.model_, 60, seed=0)
+    amap = accuracy_map(cal.model_, cal.spec_, cal.covariance_, ws.platform(cal.model_))
     np.testing.assert_allclose(table.numbers(["sigma_position"])[:, 0], amap.sigma_position * 1e3, rtol=1e-6)
     np.testing.assert_allclose(table.numbers(["p95_orientation"])[:, 0], np.degrees(amap.p95_orientation), rtol=1e-6)
     assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"

@@ -16,7 +16,8 @@ from hexcal.kinematics import inverse_kinematics
 from hexcal.model import docking_simulator
 from hexcal.paper import paper_truth
 from hexcal.parameters import ParameterSpec
-from hexcal.simulation import measure, random_errors, workspace_poses
+from hexcal.simulation import measure, random_errors
+from hexcal.workspace import Box
 from clirun import run
 
 TRACKER_SIGMA_POSITION = 20e-6  # m
@@ -32,8 +33,8 @@ def encoder_model(rng):
     return spec.apply(m.replace(readings="encoder"), y)
 
 
-def targets_of(model, n, rng, **kw):
-    return model.world_base @ workspace_poses(model, n, rng, **kw) @ model.platform_tool
+def targets_of(model, n, rng, translation=0.2):
+    return model.world_base @ Box(translation, np.radians(5.0)).random(model, n, rng) @ model.platform_tool
 
 
 def test_commands_are_the_closed_form_with_offsets_and_gains(rng):
@@ -128,7 +129,7 @@ def test_round_trip_measures_the_true_error(paper_case, rng):
 def _trial(seed):
     nominal, truth, _ = paper_truth(seed)
     rng = np.random.default_rng(seed)
-    platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
+    platform = Box(0.3, np.radians(8.0)).random(nominal, 40, rng)
     readings = inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool)
     data = measure(
         truth, readings, rng, sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION
@@ -166,7 +167,7 @@ def test_acceptance_fails_for_an_uncalibrated_model():
     the prediction: the test above can fail."""
     nominal, truth, _ = paper_truth(3)
     rng = np.random.default_rng(3)
-    platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
+    platform = Box(0.3, np.radians(8.0)).random(nominal, 40, rng)
     data = measure(
         truth,
         inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool),

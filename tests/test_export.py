@@ -31,7 +31,8 @@ from hexcal.io.units import Units
 from hexcal.kinematics import forward_kinematics, inverse_kinematics, joint_lengths, platform_pose
 from hexcal.model import Hexapod, docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
-from hexcal.simulation import random_errors, simulate_campaign, workspace_poses
+from hexcal.simulation import random_errors, simulate_campaign
+from hexcal.workspace import Box
 
 UNITS = Units("mm", "deg", "xyz")
 
@@ -46,8 +47,7 @@ def fitted(tmp_path_factory):
         n_poses=40,
         sigma_position=20e-6,
         sigma_orientation=np.radians(0.005),
-        translation=0.3,
-        rotation=np.radians(8.0),
+        box=Box(0.3, np.radians(8.0)),
         error_scale={"frame_position": 0.05, "frame_angle": 0.05},
     )
     cal = Calibrator(sigma_position=20e-6, sigma_orientation=np.radians(0.005)).fit(camp.nominal, camp.measurements)
@@ -60,7 +60,7 @@ def random_tool_poses(model, n, seed):
     rng = np.random.default_rng(seed)
     return (
         model.world_base
-        @ workspace_poses(model, n, rng, translation=0.3, rotation=np.radians(8.0))
+        @ Box(0.3, np.radians(8.0)).random(model, n, rng)
         @ model.platform_tool
     )
 
@@ -467,7 +467,7 @@ def test_folding_is_a_rigid_change_of_frames():
     m = spec.apply(m, random_errors(m, rng, frame_position=1.0, frame_angle=0.5))
     base, plat = parse_hal(linuxcnc_hal(m, "m"))
     for _ in range(5):
-        P = workspace_poses(m, 1, rng)[0]
+        P = Box(0.2, np.radians(5.0)).random(m, 1, rng)[0]
         T = m.world_base @ P @ m.platform_tool
         L = np.linalg.norm(plat @ T[:3, :3].T + T[:3, 3] - base, axis=1)
         np.testing.assert_allclose(L, joint_lengths(m, P[None])[0], atol=1e-12)

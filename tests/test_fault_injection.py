@@ -15,7 +15,8 @@ from hexcal.io.units import Units
 from hexcal.kinematics import inverse_kinematics
 from hexcal.measurements import PoseMeasurements
 from hexcal.paper import paper_truth
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 SP, SO = 20e-6, np.radians(0.005)
 UNITS = Units("mm", "deg", "xyz")
@@ -27,7 +28,7 @@ def files(tmp_path_factory):
     nominal, truth, _ = paper_truth()
     rng = np.random.default_rng(2024)
     n = 10_000
-    P = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, n, rng)
     clean = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO,
                     ids=[f"pose{i:05d}" for i in range(n)])
     bad = np.sort(rng.choice(n, n // 100, replace=False))

@@ -7,11 +7,12 @@ from hexcal.frames import transform_from_vector
 from hexcal.identification import align_frames, apply_gauge, gauge_constraints, gauge_directions
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.parameters import CalibrationState, ParameterSpec
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 
 def _readings(nominal, n, seed):
-    P = workspace_poses(nominal, n, np.random.default_rng(seed), translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(nominal, n, np.random.default_rng(seed))
     return inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool)
 
 
@@ -50,7 +51,7 @@ def test_align_frames_finds_planted_frames_in_closed_form(paper_case):
     W = transform_from_vector([3.0, -2.0, 1.0, 0.5, 2.0, -1.0]) @ nominal.world_base
     V = nominal.platform_tool @ transform_from_vector([0.01, 0.02, -0.03, 0.02, -0.01, 0.03])
     truth = nominal.replace(world_base=W, platform_tool=V)
-    P = workspace_poses(nominal, 30, np.random.default_rng(2), translation=0.3, rotation=0.3)
+    P = Box(0.3, 0.3).random(nominal, 30, np.random.default_rng(2))
     q = inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool)
     data = measure(truth, q, np.random.default_rng(0))
     platform = forward_kinematics(nominal, q).platform

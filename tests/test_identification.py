@@ -11,13 +11,14 @@ from hexcal.measurements import PoseMeasurements
 from hexcal.io.units import Units
 from hexcal.paper import paper_readings
 from hexcal.quality import assess
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
 
 
 def held_out_data(nominal, truth, rng, n=200):
-    P = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, n, rng)
     return measure(truth, inverse_kinematics(nominal, P), rng)
 
 
@@ -61,7 +62,7 @@ def test_gauge_changes_no_prediction_and_removes_rigid_offsets(paper_case, rng):
 
 def _noisy_fit(nominal, truth, seed, n=40):
     rng = np.random.default_rng(seed)
-    P = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, n, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)
     cal = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, data)
     return cal, rng
@@ -100,7 +101,7 @@ def test_fit_residual_rms_matches_degrees_of_freedom(paper_case):
 
 def test_fixed_parameters_stay_nominal_and_anchor_the_frame(paper_case, rng):
     nominal, truth, _ = paper_case
-    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(nominal, 40, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng)
     cal = Calibrator(fixed=["base*"]).fit(nominal, data)
     assert np.array_equal(cal.model_.base_joints, nominal.base_joints)
@@ -135,7 +136,7 @@ def test_instrument_far_from_the_base_frame(method, paper_case, rng):
     iteration near the solution, which is then reached to rounding level."""
     nominal, truth, _ = paper_case
     truth = truth.replace(world_base=transform_from_vector([3.0, -2.0, 1.0, 0.5, 2.0, -1.0]) @ truth.world_base)
-    P = workspace_poses(nominal, 30, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(nominal, 30, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng)
     cal = Calibrator(method=method).fit(nominal, data)
     assert cal.converged_ and cal.n_iter_ <= 8

@@ -8,7 +8,8 @@ from hexcal.jacobian import finite_difference_jacobian, pose_jacobian
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
-from hexcal.simulation import random_errors, workspace_poses
+from hexcal.simulation import random_errors
+from hexcal.workspace import Box
 
 
 @pytest.mark.parametrize("design", [docking_simulator, precision_hexapod])
@@ -23,7 +24,7 @@ def test_analytic_matches_central_differences(design, gains, rng):
     )
     spec = ParameterSpec.for_model(model)
     model = spec.apply(model, random_errors(model, rng, joint=0.01 * h, offset=0.01 * h, spec=spec))
-    P = workspace_poses(model, 8, rng, translation=0.08 * h, rotation=0.1)
+    P = Box(0.08 * h, 0.1).random(model, 8, rng)
     q = inverse_kinematics(model, model.world_base @ P @ model.platform_tool)
     fk = forward_kinematics(model, q)
     Ja = pose_jacobian(model, spec, fk.platform, q)
@@ -38,7 +39,7 @@ def test_rank_of_full_pose_jacobian_is_42(rng):
     model = docking_simulator()
     spec = ParameterSpec.for_model(model)
     for n in (9, 40, 60):
-        P = workspace_poses(model, n, rng, translation=0.3, rotation=0.1)
+        P = Box(0.3, 0.1).random(model, n, rng)
         q = inverse_kinematics(model, P)
         J = pose_jacobian(model, spec, forward_kinematics(model, q).platform, q).reshape(-1, 54)
         J = J / np.linalg.norm(J, axis=0)

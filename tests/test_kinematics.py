@@ -12,7 +12,7 @@ from hexcal.kinematics import (
     kinematic_jacobian,
 )
 from hexcal.model import Hexapod, docking_simulator, precision_hexapod
-from hexcal.simulation import workspace_poses
+from hexcal.workspace import Box
 
 
 def rubin_camera_hexapod():
@@ -49,7 +49,7 @@ def test_forward_inverse_round_trip(design, rng):
         leg_offsets=rng.normal(scale=1e-3, size=6),
     )
     h = float(model.home[2, 3])
-    P = workspace_poses(model, 2000, rng, translation=0.08 * h, rotation=np.radians(8))
+    P = Box(0.08 * h, np.radians(8)).random(model, 2000, rng)
     T = model.world_base @ P @ model.platform_tool
     q = inverse_kinematics(model, T)
     fk = forward_kinematics(model, q)
@@ -62,7 +62,7 @@ def test_forward_inverse_round_trip(design, rng):
 
 def test_batch_equals_loop_and_single_shapes(rng):
     model = docking_simulator()
-    P = workspace_poses(model, 7, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(model, 7, rng)
     q = inverse_kinematics(model, P)
     batch = forward_kinematics(model, q)
     for k in range(7):
@@ -74,7 +74,7 @@ def test_batch_equals_loop_and_single_shapes(rng):
 
 def test_warm_start_needs_fewer_iterations(rng):
     model = docking_simulator()
-    P = workspace_poses(model, 500, rng, translation=0.4, rotation=0.15)
+    P = Box(0.4, 0.15).random(model, 500, rng)
     q = inverse_kinematics(model, P)
     cold = forward_kinematics(model, q)
     warm = forward_kinematics(model, q + 1e-4, initial=cold.platform)
@@ -94,7 +94,7 @@ def test_unreachable_readings_are_reported_not_returned():
 
 def test_kinematic_jacobian_matches_finite_differences(rng):
     model = docking_simulator()
-    P = workspace_poses(model, 5, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(model, 5, rng)
     M = kinematic_jacobian(model, P)
     h = 1e-6
     for k in range(6):

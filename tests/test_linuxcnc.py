@@ -19,7 +19,8 @@ from hexcal.io.tables import read_table
 from hexcal.io.units import Units
 from hexcal.kinematics import joint_lengths, platform_pose
 from hexcal.model import docking_simulator, precision_hexapod
-from hexcal.simulation import simulate_campaign, workspace_poses
+from hexcal.simulation import simulate_campaign
+from hexcal.workspace import Box
 
 REASON = real_linuxcnc.missing()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
@@ -53,7 +54,7 @@ def _calibrated_design(tmp_path_factory, name, readings):
         )
     camp = simulate_campaign(
         nominal, np.random.default_rng(5), n_poses=40, sigma_position=SIGMA_P, sigma_orientation=SIGMA_O,
-        translation=reach, rotation=np.radians(5.0),
+        box=Box(reach, np.radians(5.0)),
     )
     cal = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(camp.nominal, camp.measurements)
     folder = tmp_path_factory.mktemp(f"{name}-{readings}")
@@ -71,7 +72,7 @@ ALL = [(d, r) for d in DESIGNS for r in ("length", "encoder")]
 
 def tool_poses(model, n, reach, seed):
     """``n`` reachable tool poses T_D^W and their LinuxCNC pose vectors (mm, degrees)."""
-    P = workspace_poses(model, n, np.random.default_rng(seed), translation=reach, rotation=np.radians(5.0))
+    P = Box(reach, np.radians(5.0)).random(model, n, np.random.default_rng(seed))
     T = model.world_base @ P @ model.platform_tool
     return T, UNITS.pose_from_si(T)
 

@@ -12,7 +12,8 @@ from hexcal.measurements import PoseMeasurements
 from hexcal.model import precision_hexapod
 from hexcal.parameters import CalibrationState, ParameterSpec
 from hexcal.residuals import LegResiduals, PointResiduals, PoseResiduals
-from hexcal.simulation import measure, random_errors, workspace_poses
+from hexcal.simulation import measure, random_errors
+from hexcal.workspace import Box
 from hexcal.targets import measure_sessions, measure_targets
 from hexcal.validation import score
 
@@ -38,7 +39,7 @@ def truth_state(seed, targets=TARGETS, sessions=("1",), gains=False):
 
 
 def readings(nominal, n, rng):
-    plat = workspace_poses(nominal, n, rng, translation=0.01, rotation=np.radians(3))
+    plat = Box(0.01, np.radians(3)).random(nominal, n, rng)
     return inverse_kinematics(nominal, nominal.world_base @ plat @ nominal.platform_tool)
 
 

@@ -5,14 +5,15 @@ import numpy as np
 
 from hexcal.identification import CHUNK, Calibrator, NormalEquations, build_problem
 from hexcal.kinematics import inverse_kinematics
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 
 def test_chunked_assembly_equals_the_whole_and_is_cached(paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(6)
     n = CHUNK + 300  # two blocks
-    q = inverse_kinematics(nominal, workspace_poses(nominal, n, rng, translation=0.3, rotation=0.1))
+    q = inverse_kinematics(nominal, Box(0.3, 0.1).random(nominal, n, rng))
     data = measure(truth, q, rng, sigma_position=2e-5, sigma_orientation=1e-4)
     cal = Calibrator(sigma_position=2e-5, sigma_orientation=1e-4, fixed=["leg1.offset"])
     problem = build_problem(nominal, data, cal)

@@ -26,13 +26,13 @@ from hexcal.planning import (
     _remove_cost,
     accuracy_weights,
     candidate_pool,
-    commanded,
     orientation_floor,
     plan_poses,
     select_poses,
 )
+from hexcal.prediction import commanded
 from hexcal.simulation import measure, random_errors
-from hexcal.workspace import WorkspaceLimits, check_poses
+from hexcal.workspace import Box, WorkspaceLimits, check_poses
 from clirun import run
 
 SP, SO = 1e-5, np.radians(0.01)
@@ -48,7 +48,7 @@ def case():
         plans = {n: plan_poses(m, n, candidates=3000, seed=0, sigma_position=SP, sigma_orientation=SO)
                  for n in (15, 30)}
         pool = plans[30].pool
-        test = candidate_pool(m, 300, translation=pool.translation, rotation=pool.rotation, seed=99).poses
+        test = candidate_pool(m, 300, box=pool.box, seed=99).poses
         out[name] = {"model": m, "plans": plans, "pool": pool, "info": plans[30].info, "test": test}
     return out
 
@@ -367,7 +367,7 @@ def test_more_poses_than_candidates_names_what_removed_them():
     (dict(n=5), "at least 7"),
     (dict(n=0), "at least 1"),
     (dict(n=10, criterion="G"), "criterion"),
-    (dict(n=10, translation=0.0, rotation=0.0), "half-ranges"),
+    (dict(n=10, box=Box(0.0, 0.0)), "half-ranges"),
     (dict(n=10, sigma_position=0.0), "sigma_position"),
 ])
 def test_bad_requests(kwargs, message):

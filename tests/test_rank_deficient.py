@@ -16,7 +16,8 @@ from hexcal.kinematics import inverse_kinematics, joint_lengths
 from hexcal.measurements import PoseMeasurements
 from hexcal.parameters import ParameterSpec
 from hexcal.planning import suggest_poses
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 SP, SO = 20e-6, 1e-4
 
@@ -29,7 +30,7 @@ def fit(nominal, data):
 def translations_only(paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(11)
-    P = workspace_poses(nominal, 60, rng, translation=0.3, rotation=0.0)
+    P = Box(0.3, 0.0).random(nominal, 60, rng)
     return nominal, truth, measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO), rng
 
 
@@ -41,7 +42,7 @@ def test_pure_translations_lose_directions_and_get_suggested_poses(translations_
     assert len(lost) >= 42 - cal.rank_ and all(u["parameters"] for u in lost)
     # the best model for the rest: residuals at the noise floor, and poses like the measured ones predicted well
     assert cal.residuals_after_.rms_position < 2 * SP * np.sqrt(3)
-    P = workspace_poses(nominal, 100, rng, translation=0.3, rotation=0.0)
+    P = Box(0.3, 0.0).random(nominal, 100, rng)
     err, _ = prediction_errors(cal.model_, measure(truth, inverse_kinematics(nominal, P), rng))
     assert err.rms_position < 5 * SP and np.all(np.isfinite(cal.estimate_values_))
     # the suggested poses, once measured, make every direction visible
@@ -85,10 +86,10 @@ def test_one_height_and_fewer_poses_than_parameters(case, paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(5)
     if case == "one height":
-        P = workspace_poses(nominal, 60, rng, translation=0.3, rotation=0.1)
+        P = Box(0.3, 0.1).random(nominal, 60, rng)
         P[:, 2, 3] = nominal.home[2, 3]
     else:
-        P = workspace_poses(nominal, 8, rng, translation=0.3, rotation=0.1)  # 48 equations < 54 parameters
+        P = Box(0.3, 0.1).random(nominal, 8, rng)  # 48 equations < 54 parameters
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
     cal = fit(nominal, data)
     assert cal.converged_ and cal.rank_ >= 40 and np.all(np.isfinite(cal.estimate_values_))
@@ -107,7 +108,7 @@ def test_bad_start_without_alignment_falls_back_to_damping_never_nan(paper_case)
     big[:6] *= 12.0  # 0.36 rad of world-frame rotation: plain Gauss-Newton leaves the workspace
     truth = spec.apply(nominal, big)
     rng = np.random.default_rng(8)
-    P = workspace_poses(nominal, 30, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(nominal, 30, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng)
     with pytest.raises(Exception, match="left the workspace"):
         Calibrator(method="paper", align=False).fit(nominal, data)
@@ -119,7 +120,7 @@ def test_bad_start_without_alignment_falls_back_to_damping_never_nan(paper_case)
 def test_no_gauge_means_no_advice_for_the_gauge_and_no_pose_usable_is_an_error(paper_case, translations_only):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(3)
-    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(nominal, 40, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
     cal = Calibrator(gauge="none", sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
     assert cal.rank_ == 42 and suggest_poses(cal, data) is None  # the 12 gauge motions are no pose's business

@@ -10,7 +10,7 @@ from hexcal.kinematics import inverse_kinematics
 from hexcal.measurements import PointMeasurements
 from hexcal.parameters import CalibrationState
 from hexcal.registration import register_points
-from hexcal.simulation import workspace_poses
+from hexcal.workspace import Box
 from hexcal.targets import measure_targets, tool_poses
 
 TARGETS = np.array([[0.15, 0.0, 0.05], [-0.08, 0.13, 0.05], [-0.08, -0.13, 0.08], [0.02, 0.03, 0.2]])
@@ -19,7 +19,7 @@ TARGETS = np.array([[0.15, 0.0, 0.05], [-0.08, 0.13, 0.05], [-0.08, -0.13, 0.08]
 def _campaign(paper_case, n, sigma, seed):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(seed)
-    q = inverse_kinematics(nominal, workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8)))
+    q = inverse_kinematics(nominal, Box(0.3, np.radians(8)).random(nominal, n, rng))
     state = CalibrationState(truth, TARGETS)
     return nominal, state, q, measure_targets(state, q, rng, sigma=sigma)
 

@@ -18,8 +18,9 @@ from hexcal.io.model_file import write_model
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.report import CalibrationRun
-from hexcal.report.build import _outliers
+from hexcal.report.build import outliers
 from hexcal.simulation import simulate_campaign
+from hexcal.workspace import Box
 from clirun import run
 
 UNITS = Units("mm", "deg", "xyz")
@@ -33,7 +34,7 @@ CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 def campaign():
     nominal = docking_simulator()
     camp = simulate_campaign(nominal, np.random.default_rng(21), n_poses=30, sigma_position=SIGMA_P,
-                             sigma_orientation=SIGMA_O, translation=0.3, rotation=np.radians(8))
+                             sigma_orientation=SIGMA_O, box=Box(0.3, np.radians(8)))
     data = camp.measurements
     poses = data.poses.copy()
     poses[int(OUTLIER) - 1, :3, 3] += [2e-3, 0, 0]  # a 2 mm blunder (100 sigma)
@@ -97,9 +98,9 @@ def test_report_numbers_come_from_the_calibration(calibrated):
 def test_no_outlier_is_flagged_on_clean_data(campaign):
     nominal, _ = campaign
     camp = simulate_campaign(nominal, np.random.default_rng(5), n_poses=30, sigma_position=SIGMA_P,
-                             sigma_orientation=SIGMA_O, translation=0.3, rotation=np.radians(8))
+                             sigma_orientation=SIGMA_O, box=Box(0.3, np.radians(8)))
     cal = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, camp.measurements)
-    assert _outliers(CalibrationRun.from_calibrator(cal, UNITS, camp.measurements)) == set()
+    assert outliers(CalibrationRun.from_calibrator(cal, UNITS, camp.measurements)) == set()
 
 
 def test_report_command_pass_and_fail_against_a_spec(calibrated, capsys):
@@ -118,10 +119,9 @@ def test_report_command_pass_and_fail_against_a_spec(calibrated, capsys):
 def test_report_with_a_measurement_plan(calibrated, campaign, tmp_path, capsys):
     from hexcal.io.measurement_file import write_legs
     from hexcal.kinematics import inverse_kinematics
-    from hexcal.simulation import workspace_poses
 
     nominal, _ = campaign
-    T = workspace_poses(nominal, 20, np.random.default_rng(4), translation=0.3, rotation=np.radians(8))
+    T = Box(0.3, np.radians(8)).random(nominal, 20, np.random.default_rng(4))
     q = inverse_kinematics(nominal, nominal.world_base @ T @ nominal.platform_tool)
     plan = tmp_path / "plan.csv"
     write_legs(plan, q, [f"P{i}" for i in range(20)], UNITS)
@@ -174,8 +174,9 @@ def test_run_from_folder_rebuilds_the_nominal_model_and_covariance(calibrated, c
     cal = Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O).fit(nominal, data)
     np.testing.assert_allclose(run_.covariance, cal.covariance_, rtol=1e-4, atol=1e-6 * np.abs(cal.covariance_).max())
     assert run_.measurements.ids == cal.ids_
-    t, r = run_.workspace_box()
-    assert 0.25 < t < 0.45 and np.radians(6) < r < np.radians(10)
+    box = run_.workspace_box()
+    assert 0.25 < box.translation < 0.45 and np.radians(6) < box.rotation < np.radians(10)
+    assert box == Box.spanned(run_.model, run_.measured_platform())
 
 
 def _chrome(profile: Path):
@@ -245,3 +246,22 @@ def test_convergence_figure_takes_short_and_long_histories(n):
     else:  # matplotlib's own ticks, on whole iterations
         assert 3 <= len(ticks) < n and np.all(ticks == np.round(ticks))
     assert np.all(fig.axes[1].lines[0].get_ydata() > 0)
+
+
+def test_verdicts_compare_the_worst_figures_with_the_spec(calibrated):
+    from hexcal.prediction import accuracy_map
+    from hexcal.report import AccuracySpec
+    from hexcal.report.build import verdicts
+
+    run_ = CalibrationRun.from_folder(calibrated)
+    T = run_.workspace_box().sample(run_.model, 200, seed=0).platform(run_.model)
+    amap = accuracy_map(run_.model, run_.spec, run_.covariance, T)
+    residual = run_.document["residuals"]["after"]["max_position"] * run_.units.length_scale
+    predicted = float(amap.p95_position.max())
+    assert verdicts(run_, None, amap) == []
+    checks = verdicts(run_, AccuracySpec(position=1.001 * max(residual, predicted)), amap)
+    assert [c[0] for c in checks] == ["max position residual after calibration",
+                                      "worst predicted 95% position uncertainty"] and all(c[3] for c in checks)
+    between = verdicts(run_, AccuracySpec(position=0.5 * (residual + predicted)), amap)
+    assert [c[3] for c in between] == [residual < predicted, predicted < residual]
+    assert len(verdicts(run_, AccuracySpec(position=1.0, orientation=1.0), amap)) == 4

@@ -9,7 +9,8 @@ from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.measurements import PoseMeasurements
 from hexcal.parameters import CalibrationState, ParameterSpec
 from hexcal.residuals import LegResiduals, PointResiduals, PoseResiduals, ResidualSummary, leg_residuals, session_index
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 from hexcal.targets import measure_targets
 
 SP, SO = 2e-5, 1e-4
@@ -20,7 +21,7 @@ TARGETS = np.array([[0.15, 0.0, 0.05], [-0.08, 0.13, 0.05], [-0.08, -0.13, 0.08]
 def campaign(paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(4)
-    q = inverse_kinematics(nominal, workspace_poses(nominal, 12, rng, translation=0.3, rotation=0.1))
+    q = inverse_kinematics(nominal, Box(0.3, 0.1).random(nominal, 12, rng))
     return nominal, truth, q, measure(truth, q, rng, sigma_position=SP, sigma_orientation=SO)
 
 

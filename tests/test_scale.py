@@ -16,7 +16,7 @@ from hexcal.errors import InputFileError
 from hexcal.io.measurement_file import write_poses
 from hexcal.io.model_file import read_model
 from hexcal.io.tables import TableWriter, iter_table, read_table, write_table
-from hexcal.simulation import workspace_poses
+from hexcal.workspace import Box
 from clirun import run
 
 
@@ -31,8 +31,7 @@ def calibrated(calibrated):
 def targets_file(path, d, n, seed, ids=True):
     """``n`` random targets, with bad numbers, targets out of reach and comment and blank lines."""
     mf = read_model(d / "out" / "calibrated.toml")
-    T = (mf.model.world_base @ workspace_poses(mf.model, n, np.random.default_rng(seed), translation=0.3,
-                                               rotation=np.radians(8.0)) @ mf.model.platform_tool)
+    T = (mf.model.world_base @ Box(0.3, np.radians(8.0)).random(mf.model, n, np.random.default_rng(seed)) @ mf.model.platform_tool)
     write_poses(path, T, [f"t{k}" for k in range(n)], mf.units)
     lines = path.read_text().splitlines()
     for k in range(2, n, 97):
@@ -220,8 +219,7 @@ def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path,
     model = calibrated / "out" / "calibrated.toml"
     mf = read_model(model)
     n = 5000
-    T = (mf.model.world_base @ workspace_poses(mf.model, n, np.random.default_rng(8), translation=0.3,
-                                               rotation=np.radians(8.0)) @ mf.model.platform_tool)
+    T = (mf.model.world_base @ Box(0.3, np.radians(8.0)).random(mf.model, n, np.random.default_rng(8)) @ mf.model.platform_tool)
     T[::500, 2, 3] += 2.0  # out of the stroke limits: flagged, still solved
     write_poses(tmp_path / "poses.csv", T, [f"p{k}" for k in range(n)], mf.units)
     outputs = {}

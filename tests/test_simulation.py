@@ -1,5 +1,5 @@
 """Simulated campaigns: workspace poses inside their box and limits, noise of the stated size,
-the truth as the stated correction, every draw seeded."""
+the truth as the stated correction, the default box, every draw seeded."""
 
 import numpy as np
 import pytest
@@ -8,31 +8,33 @@ from scipy.spatial.transform import Rotation
 from hexcal.errors import KinematicsError
 from hexcal.frames import pose_error
 from hexcal.kinematics import forward_kinematics, inverse_kinematics, joint_lengths
-from hexcal.simulation import measure, random_errors, simulate_campaign, workspace_poses
+from hexcal.model import docking_simulator
+from hexcal.parameters import ParameterSpec
+from hexcal.simulation import measure, random_errors, simulate_campaign
+from hexcal.workspace import Box
 
 
-def test_workspace_poses_stay_in_the_box_and_the_stroke(paper_case):
+def test_box_poses_stay_in_the_box_and_the_stroke(paper_case):
     nominal, _, _ = paper_case
     L = joint_lengths(nominal, nominal.home)
     limited = nominal.replace(leg_min=L - 0.2, leg_max=L + 0.2)
-    P = workspace_poses(limited, 500, np.random.default_rng(0), translation=0.3, rotation=np.radians(6))
+    P = Box(0.3, np.radians(6)).random(limited, 500, np.random.default_rng(0))
     assert P.shape == (500, 4, 4)
     assert np.max(np.abs(P[:, :3, 3] - nominal.home[:3, 3])) <= 0.3
     angles = Rotation.from_matrix(P[:, :3, :3] @ nominal.home[:3, :3].T).as_euler("xyz")
     assert np.max(np.abs(angles)) <= np.radians(6) + 1e-12
     legs = joint_lengths(limited, P)
     assert np.all(legs >= L - 0.2) and np.all(legs <= L + 0.2)
-    again = workspace_poses(limited, 500, np.random.default_rng(0), translation=0.3, rotation=np.radians(6))
+    again = Box(0.3, np.radians(6)).random(limited, 500, np.random.default_rng(0))
     assert np.array_equal(P, again)
     with pytest.raises(KinematicsError, match="shrink the workspace box"):
-        workspace_poses(nominal.replace(leg_min=L - 1e-6, leg_max=L + 1e-6), 50, np.random.default_rng(0),
-                        translation=0.3)
+        Box(0.3, np.radians(5.0)).random(nominal.replace(leg_min=L - 1e-6, leg_max=L + 1e-6), 50, np.random.default_rng(0))
 
 
 def test_measurement_noise_has_the_stated_size(paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(1)
-    P = workspace_poses(nominal, 4000, rng, translation=0.3, rotation=0.1)
+    P = Box(0.3, 0.1).random(nominal, 4000, rng)
     q = inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool)
     exact = measure(truth, q, rng)
     assert np.max(np.abs(exact.poses - forward_kinematics(truth, q).poses)) == 0.0
@@ -54,3 +56,18 @@ def test_campaign_truth_is_the_correction_and_errors_have_their_scale(paper_case
     offsets = [k for k, n in enumerate(names) if n.endswith(".offset")]
     assert np.std(y[:, joints]) == pytest.approx(1e-3, rel=0.05)
     assert np.std(y[:, offsets]) == pytest.approx(2e-3, rel=0.1)
+
+
+def test_noise_free_campaign_on_the_default_box_is_the_truth_at_the_nominal_commands():
+    m = docking_simulator()
+    camp = simulate_campaign(m, np.random.default_rng(3), n_poses=25)
+    spec = ParameterSpec.for_model(m)
+    np.testing.assert_allclose(spec.difference(m, camp.truth), camp.correction, atol=1e-12)
+    fk = forward_kinematics(camp.truth, camp.measurements.readings)
+    np.testing.assert_allclose(camp.measurements.poses, fk.poses, atol=1e-12)
+    # the commands are the nominal inverse kinematics of poses of the default box, drawn by Box.random
+    rng = np.random.default_rng(3)
+    random_errors(m, rng, spec=spec)
+    platform = Box.default(m).random(m, 25, rng)
+    expected = inverse_kinematics(m, m.world_base @ platform @ m.platform_tool)
+    np.testing.assert_allclose(camp.measurements.readings, expected, rtol=0, atol=1e-12)

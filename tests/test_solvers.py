@@ -15,7 +15,8 @@ from hexcal.io.units import Units
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.measurements import PoseMeasurements
 from hexcal.paper import paper_readings
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 
 SP, SO = 20e-6, np.radians(0.005)
 
@@ -29,7 +30,7 @@ def platform_height(fk):
 def noisy(paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(3)
-    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, 40, rng)
     return nominal, measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
 
 
@@ -85,7 +86,7 @@ def test_implicit_formulation_converges_on_the_cost_test(paper_case):
     convergence on the cost test, and the fit matches the forward formulation's."""
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(3)
-    P = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, 40, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SP, sigma_orientation=SO)
     cal = Calibrator(formulation="implicit", sigma_position=SP, sigma_orientation=SO).fit(nominal, data)
     assert cal.status_ == "converged" and cal.converged_ and "predicts a reduction" in cal.message_
@@ -102,7 +103,7 @@ def test_step_failed_kinematics_at_the_singular_base_plane(paper_case):
     rng = np.random.default_rng(1)
     low = nominal.home.copy()
     low[2, 3] = 0.5
-    P = np.concatenate([workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8)), low[None]])
+    P = np.concatenate([Box(0.3, np.radians(8)).random(nominal, 40, rng), low[None]])
     q = inverse_kinematics(truth, truth.world_base @ P @ truth.platform_tool)
     data = measure(truth, q, rng, sigma_position=SP, sigma_orientation=SO)
     poses = np.array(data.poses)

@@ -7,7 +7,8 @@ import pytest
 from hexcal.errors import IdentificationError
 from hexcal.identification import Calibrator
 from hexcal.kinematics import inverse_kinematics
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 from hexcal.validation import cross_validate, folds, score
 
 SP, SO = 20e-6, np.radians(0.005)
@@ -24,7 +25,7 @@ def test_folds_partition_the_poses_evenly_and_are_seeded():
 def test_cross_validation_uses_the_settings_and_leaves_the_calibrator_as_it_was(paper_case):
     nominal, truth, _ = paper_case
     rng = np.random.default_rng(9)
-    q = inverse_kinematics(nominal, workspace_poses(nominal, 60, rng, translation=0.3, rotation=np.radians(8)))
+    q = inverse_kinematics(nominal, Box(0.3, np.radians(8)).random(nominal, 60, rng))
     data = measure(truth, q, rng, sigma_position=SP, sigma_orientation=SO)
     cal = Calibrator(sigma_position=SP, sigma_orientation=SO, fixed=["leg1.offset"]).fit(nominal, data)
     before = cal.estimate_values_.copy()

@@ -1,9 +1,11 @@
-"""Workspace feasibility: every constraint against an independent computation, the default box,
-and the ``[limits]`` table of the model file (units, errors naming the key)."""
+"""Workspace feasibility: every constraint against an independent computation; the workspace box
+(its poses against an independent construction, its samples, grid and random draws, the default
+stroke box); and the ``[limits]`` table of the model file (units, errors naming the key)."""
 
 import numpy as np
 import pytest
 from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
 
 from hexcal.errors import HexcalError, InputFileError
 from hexcal.frames import make_transform
@@ -14,12 +16,16 @@ from hexcal.kinematics import joint_lengths, kinematic_jacobian
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.workspace import (
     CONSTRAINTS,
+    Box,
     WorkspaceLimits,
-    box_poses,
     check_poses,
     segment_distances,
-    stroke_box,
 )
+
+
+def box_poses(model, unit, translation, rotation):
+    box = Box(translation, rotation)
+    return box.poses(model, box.from_unit(unit))
 
 
 def random_poses(model, n, rng, translation, rotation):
@@ -181,7 +187,8 @@ def test_the_platform_plate_hides_a_target_from_a_tracker_below_it():
 @pytest.mark.parametrize("design", [docking_simulator, precision_hexapod])
 def test_stroke_box_is_the_axis_reach(design):
     m = design()
-    t, r = stroke_box(m)
+    box = Box.default(m)
+    t, r = box.translation, box.rotation
     def axis_poses(scale):
         u = 0.5 + 0.5 * scale * np.vstack([np.eye(6), -np.eye(6)])
         return box_poses(m, u, t, r)
@@ -226,7 +233,105 @@ def test_stroke_box_rejects_home_outside_the_strokes():
     m = docking_simulator()
     bad = m.replace(leg_min=m.home_lengths + 0.1, leg_max=m.home_lengths + 0.5)
     with pytest.raises(HexcalError, match=r"\[legs\].min / max: the home pose itself is outside the stroke limits"):
-        stroke_box(bad)
+        Box.default(bad)
+
+
+def explicit_pose(model, offset):
+    """The pose of box coordinates ``offset`` built by hand: Rz(az) Ry(ay) Rx(ax) R_home, t_home + d."""
+    dx, dy, dz, ax, ay, az = offset
+    c, s = np.cos, np.sin
+    Rx = np.array([[1, 0, 0], [0, c(ax), -s(ax)], [0, s(ax), c(ax)]])
+    Ry = np.array([[c(ay), 0, s(ay)], [0, 1, 0], [-s(ay), 0, c(ay)]])
+    Rz = np.array([[c(az), -s(az), 0], [s(az), c(az), 0], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = Rz @ Ry @ Rx @ model.home[:3, :3]
+    T[:3, 3] = model.home[:3, 3] + [dx, dy, dz]
+    return T
+
+
+def test_box_poses_match_an_explicit_construction_and_round_trip(rng):
+    m = precision_hexapod()
+    box = Box(0.01, np.radians(4))
+    off = box.from_unit(rng.uniform(0, 1, (50, 6)))
+    assert np.all(np.abs(off) <= box.half_widths)
+    T = box.poses(m, off)
+    np.testing.assert_allclose(T, np.stack([explicit_pose(m, o) for o in off]), rtol=0, atol=1e-15)
+    R = Rotation.from_euler("xyz", off[:, 3:]).as_matrix() @ m.home[:3, :3]  # scipy's convention
+    np.testing.assert_allclose(T[:, :3, :3], R, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(Box.coordinates(m, T), off, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(box.poses(m, box.from_unit(np.full((1, 6), 0.5)))[0], m.home, atol=1e-16)
+    spanned = Box.spanned(m, T)
+    assert spanned.translation == pytest.approx(np.abs(off[:, :3]).max(), rel=1e-12)
+    assert spanned.rotation == pytest.approx(np.abs(off[:, 3:]).max(), rel=1e-12)
+    edge = box.edge_fraction(off)
+    np.testing.assert_allclose(edge, np.max(np.abs(off) / box.half_widths, axis=1), rtol=1e-15)
+    assert Box(0.01, 0.0).edge_fraction([[0.005, 0, 0, 0.3, 0, 0]])[0] == 0.5  # a zero-width axis is left out
+
+
+def test_box_sample_is_a_seeded_sobol_sample_inside_the_strokes():
+    m = precision_hexapod()
+    box = Box.default(m)
+    ws = box.sample(m, 500, seed=2)
+    assert len(ws) == 500 and ws.box == box
+    assert np.all(np.abs(ws.offsets) <= box.half_widths)
+    L = joint_lengths(m, ws.platform(m))
+    assert np.all(L >= m.leg_min) and np.all(L <= m.leg_max)
+    np.testing.assert_array_equal(box.sample(m, 500, seed=2).offsets, ws.offsets)
+    assert not np.array_equal(box.sample(m, 500, seed=3).offsets, ws.offsets)
+    # the Sobol sample covers the box: every coordinate reaches past 60% of its half-width
+    assert np.all(np.abs(ws.offsets / box.half_widths).max(axis=0) > 0.6)
+
+
+def test_box_grid_keeps_exactly_the_grid_points_inside_the_strokes():
+    m = precision_hexapod()
+    box = Box(0.025, 0.25)
+    g = box.grid(m, 5, tilts=True)
+    axis = np.linspace(-0.025, 0.025, 5)
+    expected = []
+    for tilt in [np.zeros(3)] + [sgn * 0.25 * e for e in np.eye(3) for sgn in (-1, 1)]:
+        for x in axis:
+            for y in axis:
+                for z in axis:
+                    o = np.r_[x, y, z, tilt]
+                    L = joint_lengths(m, explicit_pose(m, o)[None])[0]
+                    if np.all(L >= m.leg_min) and np.all(L <= m.leg_max):
+                        expected.append(o)
+    assert 0 < len(expected) < 7 * 125  # the box's corners leave the strokes
+    np.testing.assert_allclose(g.offsets, np.array(expected), atol=1e-15)
+    flat = box.grid(m, 5)
+    assert flat.box.rotation == 0 and np.all(flat.offsets[:, 3:] == 0)
+
+
+def test_box_random_draws_angles_then_translations_and_redraws_outside_the_strokes():
+    m = docking_simulator()
+    box = Box(0.5, np.radians(12))
+    T = box.random(m, 300, np.random.default_rng(4))
+    L = joint_lengths(m, T)
+    assert T.shape == (300, 4, 4) and np.all(L >= m.leg_min) and np.all(L <= m.leg_max)
+    rng = np.random.default_rng(4)
+    r = rng.uniform(-box.rotation, box.rotation, (600, 3))
+    t = rng.uniform(-box.translation, box.translation, (600, 3))
+    first = np.stack([explicit_pose(m, o) for o in np.column_stack([t, r])])
+    Lf = joint_lengths(m, first)
+    inside = first[np.all((Lf >= m.leg_min) & (Lf <= m.leg_max), axis=1)]
+    assert len(inside) < 600  # some were redrawn
+    k = min(len(inside), 300)
+    np.testing.assert_allclose(T[:k], inside[:k], atol=1e-14)
+    with pytest.raises(HexcalError, match="could not draw enough poses"):
+        Box(5.0, 1.0).random(m, 10, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("kwargs", [dict(translation=-1.0, rotation=0.1), dict(translation=0.1, rotation=np.nan)])
+def test_box_rejects_negative_or_undefined_half_ranges(kwargs):
+    with pytest.raises(HexcalError, match="workspace box: the (translation|rotation) half-range"):
+        Box(**kwargs)
+
+
+def test_default_box_overrides_one_half_range():
+    m = docking_simulator()
+    full = Box.default(m)
+    assert Box.default(m, rotation=0.01) == Box(full.translation, 0.01)
+    assert Box.default(m, 0.2, 0.01) == Box(0.2, 0.01)
 
 
 LIMITS_MM = """

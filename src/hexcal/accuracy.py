@@ -1,36 +1,29 @@
-"""Accuracy analysis: how parameter errors become tool-pose errors over the workspace.
+"""Tolerance analysis: how parameter errors become tool-pose errors over the workspace.
 
-Two questions, one module:
+Given independent tolerances on the parameters (:class:`Tolerances`: a standard deviation, or
+symmetric bounds of a uniform error, per parameter), what is the distribution of the tool pose
+error of a machine built to those tolerances, over the workspace? The error of a perturbed machine
+is taken *at fixed leg readings*: the controller commands the nominal legs, the perturbed machine
+goes elsewhere, and the error is the body twist ``[R^T dt, rotvec]`` of {D} from the nominal tool
+pose to the actual one (as :func:`hexcal.frames.pose_error`).
 
-* **Design stage (tolerance analysis).** Given independent tolerances on the parameters
-  (:class:`Tolerances`: a standard deviation, or symmetric bounds of a uniform error, per
-  parameter), what is the distribution of the tool pose error of a machine built to those
-  tolerances, over the workspace? The error of a perturbed machine is taken *at fixed leg
-  readings*: the controller commands the nominal legs, the perturbed machine goes elsewhere, and
-  the error is the body twist ``[R^T dt, rotvec]`` of {D} from the nominal tool pose to the actual
-  one (as :func:`hexcal.frames.pose_error`).
+- :func:`linearised`: exact covariance propagation through the identification Jacobian,
+  ``C_k = J_k diag(sigma^2) J_k^T`` per pose, assembled in the paper's factorised form (Eq. 8 for
+  the legs, ``dL = J_s de_g`` carried to the platform by ``J_p``; Eq. 27 for the frames): the
+  same columns as :func:`hexcal.jacobian.pose_jacobian`, fused in one compiled pass per pose so
+  that 10^6 poses take about a second. The kernel takes the column offsets of each parameter
+  block from the :class:`~hexcal.parameters.ParameterSpec`.
+- :func:`monte_carlo`: Sobol quasi-Monte Carlo (``scipy.stats.qmc``, scrambled) over the
+  tolerance distribution, through the full nonlinear forward kinematics (the core's Newton
+  solver, warm-started at the nominal pose) for every (machine, pose) pair.
 
-  - :func:`linearised`: exact covariance propagation through the identification Jacobian,
-    ``C_k = J_k diag(sigma^2) J_k^T`` per pose, assembled in the paper's factorised form (Eq. 8 for
-    the legs, ``dL = J_s de_g`` carried to the platform by ``J_p``; Eq. 27 for the frames): the
-    same columns as :func:`hexcal.jacobian.pose_jacobian`, fused in one compiled pass per pose so
-    that 10^6 poses take about a second.
-  - :func:`monte_carlo`: Sobol quasi-Monte Carlo (``scipy.stats.qmc``, scrambled) over the
-    tolerance distribution, through the full nonlinear forward kinematics (the core's Newton
-    solver, warm-started at the nominal pose) for every (machine, pose) pair.
+Both give per-pose RMS and 95% errors and a :class:`WorkspaceSummary`: RMS and 95th percentile
+over workspace and machines, and the worst pose (largest 95% error) with its place in the box.
+:func:`sensitivity` ranks parameters by their share of the mean squared pose error.
 
-  Both give per-pose RMS and 95% errors and a :class:`WorkspaceSummary`: RMS and 95th percentile
-  over workspace and machines, and the worst pose (largest 95% error) with its place in the box.
-  :func:`sensitivity` ranks parameters by their share of the mean squared pose error.
-
-* **After calibration (accuracy map).** :func:`accuracy_map` propagates a calibration's full
-  parameter covariance to the predicted tool pose uncertainty (1 sigma per axis and 95%) over a
-  workspace sample or grid.
-
-Workspaces are boxes around home (:func:`sample_workspace`, :func:`grid_workspace`): translations
-``+/- translation`` (m) and rotations ``+/- rotation`` (rad) about the axes of {B} (extrinsic
-x-y-z Euler angles applied before the home rotation), keeping the poses inside the stroke limits,
-as :func:`hexcal.simulation.workspace_poses` does. Everything is SI (m, rad).
+The workspace is a sample of a :class:`hexcal.workspace.Box` (:meth:`~hexcal.workspace.Box.sample`
+or :meth:`~hexcal.workspace.Box.grid`, default box :meth:`~hexcal.workspace.Box.default`). The
+predicted accuracy of a *calibrated* model is :mod:`hexcal.prediction`. Everything is SI (m, rad).
 """
 
 from __future__ import annotations
@@ -40,39 +33,43 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy import linalg, special, stats
+from scipy import special, stats
 from scipy.optimize import brentq
 from scipy.stats import qmc
 
 from .errors import HexcalError
-from .frames import make_transform, twist_transform
-from .jacobian import _invert6, pose_jacobian
-from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, _fk_one, _leg_row, joint_lengths
+from .frames import twist_transform
+from .kernels import adjoint_inverse6, fk_one, invert6, leg_row, matmul6
+from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, joint_lengths
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .workspace import BoxSample
 
 __all__ = [
     "Tolerances",
-    "Workspace",
     "PoseErrors",
     "WorkspaceSummary",
     "AccuracyResult",
     "Sensitivity",
-    "AccuracyMap",
-    "default_box",
-    "sample_workspace",
-    "grid_workspace",
     "linearised",
     "monte_carlo",
     "sensitivity",
     "perturbed_arrays",
-    "accuracy_map",
-    "accuracy_vs_poses",
     "norm_quantile",
+    "pooled_quantile",
 ]
 
 QUANTILE = 0.95
 POOLED_SUBSAMPLE = 1 << 16  # poses used for the pooled 95th percentile of the linearised method
+PROPAGATE_BLOCK = 1024  # poses per parallel work item of the linearised propagation
+LEG_STRIDE = 7  # columns per leg in the legs block: offset, platform joint x y z, base joint x y z
+MC_CHUNK = 512  # Monte Carlo machines per compiled pass (and per progress call)
+SOBOL_CLIP = 1e-12  # Sobol points are kept this far inside (0, 1), where the Gaussian quantile is finite
+# the pooled quantile is below the largest per-pose one: its root search brackets up to that (with a
+# margin over the interpolation of :func:`norm_quantile`) and stops at these tolerances
+QUANTILE_BRACKET = 1.0001
+QUANTILE_XTOL = 1e-12  # relative to the bracket
+QUANTILE_RTOL = 1e-10
 
 
 # -- tolerances ---------------------------------------------------------------------------------
@@ -129,7 +126,7 @@ class Tolerances:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=".*balance properties.*")
                 u = sobol.random(k)
-            u = np.clip(u, 1e-12, 1.0 - 1e-12)
+            u = np.clip(u, SOBOL_CLIP, 1.0 - SOBOL_CLIP)
             y = np.zeros((k, self.spec.size))
             y[:, active] = np.where(uniform, (2.0 * u - 1.0) * np.sqrt(3.0) * s, special.ndtri(u) * s)
             return y
@@ -148,7 +145,7 @@ def perturbed_arrays(model: Hexapod, spec: ParameterSpec, y: np.ndarray) -> dict
     y = np.asarray(y, dtype=float)
     sl = spec.slices()
     n = y.shape[0]
-    legs = y[:, sl["legs"]].reshape(n, 6, 7)
+    legs = y[:, sl["legs"]].reshape(n, 6, LEG_STRIDE)
     out = {
         "world_base": model.world_base @ twist_transform(y[:, sl["world_base"]]),
         "platform_tool": model.platform_tool @ twist_transform(y[:, sl["platform_tool"]]),
@@ -160,135 +157,6 @@ def perturbed_arrays(model: Hexapod, spec: ParameterSpec, y: np.ndarray) -> dict
     if "gains" in sl:
         out["leg_gains"] = out["leg_gains"] + y[:, sl["gains"]]
     return out
-
-
-# -- workspace ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class Workspace:
-    """Poses in a box around home.
-
-    Attributes
-    ----------
-    offsets : ndarray, shape (N, 6)
-        Box coordinates ``[dx, dy, dz, ax, ay, az]`` of each pose (m, rad): translation from the
-        home position, and extrinsic x-y-z angles applied before the home rotation.
-    translation, rotation : float
-        Half-widths of the box (m, rad).
-    """
-
-    offsets: np.ndarray
-    translation: float
-    rotation: float
-
-    def __len__(self) -> int:
-        return len(self.offsets)
-
-    def platform(self, model: Hexapod) -> np.ndarray:
-        """Platform poses ``T_A^B`` ``(N, 4, 4)``."""
-        return _box_poses(model, self.offsets)
-
-    def edge_fraction(self) -> np.ndarray:
-        """How far each pose is towards the box edge: the largest ``|offset| / half-width``, (N,);
-        1 is on the edge, 0 at home."""
-        width = np.array([self.translation] * 3 + [self.rotation] * 3)
-        used = width > 0
-        return np.max(np.abs(self.offsets[:, used]) / width[used], axis=1) if used.any() else np.zeros(len(self))
-
-
-def _euler_xyz(angles: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``Rz(az) Ry(ay) Rx(ax)`` (scipy ``"xyz"``) of angles ``(N, 3)``."""
-    a, b, c = angles[:, 0], angles[:, 1], angles[:, 2]
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    R = np.empty((len(angles), 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
-    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
-    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sb, cb * sa, cb * ca
-    return R
-
-
-def _box_poses(model: Hexapod, offsets: np.ndarray) -> np.ndarray:
-    R = _euler_xyz(offsets[:, 3:6]) @ model.home[:3, :3]
-    return make_transform(R, offsets[:, :3] + model.home[:3, 3])
-
-
-def default_box(model: Hexapod) -> tuple[float, float]:
-    """Default workspace half-widths ``(translation m, rotation rad)``: 30% of the smallest half
-    stroke, and 30% of the half stroke over the mean platform-joint radius (radians); without
-    stroke limits, 10% of the home height and 5 degrees."""
-    if model.leg_min is not None and model.leg_max is not None:
-        half = float(np.min(model.leg_max - model.leg_min)) / 2.0
-        radius = float(np.mean(np.linalg.norm(model.platform_joints, axis=1)))
-        return 0.3 * half, 0.3 * half / radius
-    return 0.1 * float(np.linalg.norm(model.home[:3, 3])), np.radians(5.0)
-
-
-def _reachable(model: Hexapod, offsets: np.ndarray, chunk: int = 16384) -> np.ndarray:
-    """Which box poses keep every leg inside the stroke limits, (N,) bool (in cache-sized blocks)."""
-    ok = np.empty(len(offsets), dtype=bool)
-    for s in range(0, len(offsets), chunk):
-        L = joint_lengths(model, _box_poses(model, offsets[s : s + chunk]))
-        good = np.all(np.isfinite(L), axis=1)
-        if model.leg_min is not None:
-            good &= np.all(L >= model.leg_min, axis=1)
-        if model.leg_max is not None:
-            good &= np.all(L <= model.leg_max, axis=1)
-        ok[s : s + chunk] = good
-    return ok
-
-
-def sample_workspace(
-    model: Hexapod, n: int, *, translation: float | None = None, rotation: float | None = None, seed: int = 0
-) -> Workspace:
-    """``n`` poses from a scrambled Sobol sequence over the box, inside the stroke limits.
-
-    ``translation`` (m) and ``rotation`` (rad) default to :func:`default_box`.
-    """
-    dt, dr = default_box(model)
-    translation = dt if translation is None else float(translation)
-    rotation = dr if rotation is None else float(rotation)
-    if n < 1 or translation < 0 or rotation < 0:
-        raise HexcalError("workspace: need at least one pose and non-negative box half-widths")
-    width = np.array([translation] * 3 + [rotation] * 3)
-    sobol = qmc.Sobol(6, scramble=True, seed=seed)
-    out, drawn, kept = [], 0, 0
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*balance properties.*")
-        while kept < n:
-            # the next draw is sized by the acceptance rate so far (the Sobol sequence continues)
-            rate = kept / drawn if drawn else 1.0
-            if drawn >= 10**4 and rate < 1e-3:
-                raise HexcalError("workspace: almost no pose of the box is inside the stroke limits; shrink the box")
-            m = max(1024, int(np.ceil((n - kept) / max(rate, 1e-3) * (1.1 if drawn else 1.0))))
-            offsets = (2.0 * sobol.random(m) - 1.0) * width
-            drawn += m
-            out.append(offsets[_reachable(model, offsets)])
-            kept += len(out[-1])
-    return Workspace(np.concatenate(out)[:n], translation, rotation)
-
-
-def grid_workspace(
-    model: Hexapod, points: int, *, translation: float | None = None, rotation: float | None = None
-) -> Workspace:
-    """A regular translation grid of ``points`` per axis over the box (orientation at home, plus
-    the rotation corners ``+/- rotation`` about each axis when ``rotation`` > 0 is given), inside
-    the stroke limits."""
-    dt, _ = default_box(model)
-    translation = dt if translation is None else float(translation)
-    rotation = 0.0 if rotation is None else float(rotation)
-    if points < 1:
-        raise HexcalError("workspace grid: need at least one point per axis")
-    axis = np.linspace(-translation, translation, points) if points > 1 else np.zeros(1)
-    xyz = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
-    tilts = [np.zeros(3)]
-    if rotation > 0:
-        tilts += [s * rotation * e for e in np.eye(3) for s in (-1.0, 1.0)]
-    offsets = np.concatenate([np.column_stack([xyz, np.tile(t, (len(xyz), 1))]) for t in tilts])
-    offsets = offsets[_reachable(model, offsets)]
-    if not len(offsets):
-        raise HexcalError("workspace grid: no grid point is inside the stroke limits; shrink the box")
-    return Workspace(offsets, translation, rotation)
 
 
 # -- statistics ---------------------------------------------------------------------------------
@@ -316,7 +184,7 @@ def norm_quantile(C: np.ndarray, q: float = QUANTILE) -> np.ndarray:
     return out
 
 
-def _pooled_quantile(C: np.ndarray, q: float = QUANTILE) -> float:
+def pooled_quantile(C: np.ndarray, q: float = QUANTILE) -> float:
     """Quantile ``q`` of ``|e|`` over a mixture of Gaussians ``N(0, C_k)`` with equal weights
     (scaled chi-square per component), on at most :data:`POOLED_SUBSAMPLE` evenly spread poses."""
     step = max(1, len(C) // POOLED_SUBSAMPLE)
@@ -333,8 +201,8 @@ def _pooled_quantile(C: np.ndarray, q: float = QUANTILE) -> float:
         return (1.0 - w) + w * np.mean(special.gammainc(nu / 2.0, r * r / (2.0 * a)))
 
     single = norm_quantile(C[keep], q)
-    lo, hi = 0.0, float(single.max()) * 1.0001
-    return float(brentq(lambda r: cdf(r) - q, lo, hi, xtol=1e-12 * hi, rtol=1e-10))
+    lo, hi = 0.0, float(single.max()) * QUANTILE_BRACKET
+    return float(brentq(lambda r: cdf(r) - q, lo, hi, xtol=QUANTILE_XTOL * hi, rtol=QUANTILE_RTOL))
 
 
 @dataclass(frozen=True, eq=False)
@@ -375,7 +243,7 @@ class AccuracyResult:
     Attributes
     ----------
     method : {"linear", "monte-carlo"}
-    workspace : Workspace
+    workspace : hexcal.workspace.BoxSample
     errors : PoseErrors
     position, orientation : WorkspaceSummary
     n_samples : int
@@ -387,7 +255,7 @@ class AccuracyResult:
     """
 
     method: str
-    workspace: Workspace
+    workspace: BoxSample
     errors: PoseErrors
     position: WorkspaceSummary
     orientation: WorkspaceSummary
@@ -396,10 +264,10 @@ class AccuracyResult:
     sensitivity: "Sensitivity | None" = None
 
 
-def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace: Workspace) -> WorkspaceSummary:
+def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace: BoxSample) -> WorkspaceSummary:
     worst = int(np.nanargmax(per_pose_p95))
     return WorkspaceSummary(float(rms_all), float(p95_all), float(per_pose_p95[worst]), worst,
-                            float(workspace.edge_fraction()[worst]))
+                            float(workspace.box.edge_fraction(workspace.offsets[worst])[0]))
 
 
 # -- linearised propagation ---------------------------------------------------------------------
@@ -407,13 +275,15 @@ def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace
 
 @numba.njit(cache=True, nogil=True)
 def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh, th, off,
-                   w, v, perm, Cp, Co, colsq):
+                   cols, w, v, perm, Cp, Co, colsq):
     """Pose error covariance blocks of one box pose; returns False when unreachable or singular.
 
-    ``w`` (8, 6, 6), ``v`` (12, 6) and ``perm`` (6,) are scratch space; ``colsq`` (60, 2) receives each Jacobian
-    column's squared position and orientation norms (columns in
-    :class:`~hexcal.parameters.ParameterSpec` order).
+    ``cols`` (4,) are the first columns of the world_base, legs, platform_tool and gains blocks
+    (:meth:`~hexcal.parameters.ParameterSpec.slices`; -1: no gains). ``w`` (8, 6, 6), ``v`` (12, 6)
+    and ``perm`` (6,) are scratch space; ``colsq`` (P, 2) receives each Jacobian column's squared
+    position and orientation norms, in :class:`~hexcal.parameters.ParameterSpec` order.
     """
+    c_world, c_legs, c_tool, c_gain = cols[0], cols[1], cols[2], cols[3]
     M, Ms, Minv, G, Ad, C, B, X = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
     rhs, x, q, t, Up = v[0], v[1], v[2], v[3], v[4]
     u, uR = v[5:11, :3], v[5:11, 3:6]
@@ -430,7 +300,7 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
         for s in range(3):
             R[r, s] = Rb[r, 0] * Rh[0, s] + Rb[r, 1] * Rh[1, s] + Rb[r, 2] * Rh[2, s]
     for i in range(6):
-        L, u[i, 0], u[i, 1], u[i, 2] = _leg_row(base, plat, R, t, i, Ms)
+        L, u[i, 0], u[i, 1], u[i, 2] = leg_row(base, plat, R, t, i, Ms)
         if not (L >= lmin[i] and L <= lmax[i] and L > 0.0):
             return False
         q[i] = (L - offsets[i]) / gains[i]
@@ -438,41 +308,43 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
             uR[i, k] = u[i, 0] * R[0, k] + u[i, 1] * R[1, k] + u[i, 2] * R[2, k]
     # M^-1 column by column (mixed twist of {A} in {B} per unit leg change: the paper's J_p)
     M[:, :] = Ms
-    if not _invert6(M, Minv, perm, rhs, x):
+    if not invert6(M, Minv, perm, rhs, x):
         return False
     # B = blockdiag(R^T, R^T) M^-1, then G = Ad(V^-1) B: body twist of {D} per unit leg change
     for j in range(6):
         for r in range(3):
             B[r, j] = R[0, r] * Minv[0, j] + R[1, r] * Minv[1, j] + R[2, r] * Minv[2, j]
             B[3 + r, j] = R[0, r] * Minv[3, j] + R[1, r] * Minv[4, j] + R[2, r] * Minv[5, j]
-    _adjoint_inverse(Vr, Vp, Ad)
-    _matmul6(Ad, B, G)
+    adjoint_inverse6(Vr, Vp, Ad)
+    matmul6(Ad, B, G)
     # Ad(U^-1), U = T_A^B T_D^A: the world_base columns (Eq. 27)
     for r in range(3):
         Up[r] = R[r, 0] * Vp[0] + R[r, 1] * Vp[1] + R[r, 2] * Vp[2] + t[r]
         for s in range(3):
             Ur[r, s] = R[r, 0] * Vr[0, s] + R[r, 1] * Vr[1, s] + R[r, 2] * Vr[2, s]
-    _adjoint_inverse(Ur, Up, Ad)
+    adjoint_inverse6(Ur, Up, Ad)
     C[:, :] = 0.0
     for j in range(6):
         for r in range(6):
             a = var_wb[j] * Ad[r, j]
             for s in range(3 * (r // 3), 3 * (r // 3) + 3):  # the position and orientation blocks only
                 C[r, s] += a * Ad[s, j]
-        colsq[j, 0] = Ad[0, j] ** 2 + Ad[1, j] ** 2 + Ad[2, j] ** 2
-        colsq[j, 1] = Ad[3, j] ** 2 + Ad[4, j] ** 2 + Ad[5, j] ** 2
+        colsq[c_world + j, 0] = Ad[0, j] ** 2 + Ad[1, j] ** 2 + Ad[2, j] ** 2
+        colsq[c_world + j, 1] = Ad[3, j] ** 2 + Ad[4, j] ** 2 + Ad[5, j] ** 2
     # legs (Eq. 8): dL_i = d offset_i - (u_i^T R) d a_i + u_i^T d b_i (+ q_i d gain_i)
     for i in range(6):
         gp = G[0, i] ** 2 + G[1, i] ** 2 + G[2, i] ** 2
         go = G[3, i] ** 2 + G[4, i] ** 2 + G[5, i] ** 2
         vL = var_gain[i] * q[i] ** 2 + var_legs[i, 0]
-        colsq[6 + 7 * i, 0], colsq[6 + 7 * i, 1] = gp, go
+        c = c_legs + LEG_STRIDE * i  # the leg's offset, then its platform and base joint coordinates
+        colsq[c, 0], colsq[c, 1] = gp, go
         for k in range(3):
             c1, c2 = uR[i, k] ** 2, u[i, k] ** 2
             vL += var_legs[i, 1 + k] * c1 + var_legs[i, 4 + k] * c2
-            colsq[7 + 7 * i + k, 0], colsq[7 + 7 * i + k, 1] = gp * c1, go * c1
-            colsq[10 + 7 * i + k, 0], colsq[10 + 7 * i + k, 1] = gp * c2, go * c2
-        colsq[54 + i, 0], colsq[54 + i, 1] = gp * q[i] ** 2, go * q[i] ** 2
+            colsq[c + 1 + k, 0], colsq[c + 1 + k, 1] = gp * c1, go * c1
+            colsq[c + 4 + k, 0], colsq[c + 4 + k, 1] = gp * c2, go * c2
+        if c_gain >= 0:
+            colsq[c_gain + i, 0], colsq[c_gain + i, 1] = gp * q[i] ** 2, go * q[i] ** 2
         for r in range(6):
             a = vL * G[r, i]
             for s in range(3 * (r // 3), 3 * (r // 3) + 3):
@@ -480,8 +352,8 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
     # platform_tool twist: identity columns
     for j in range(6):
         C[j, j] += var_pt[j]
-        colsq[48 + j, 0] = 1.0 if j < 3 else 0.0
-        colsq[48 + j, 1] = 0.0 if j < 3 else 1.0
+        colsq[c_tool + j, 0] = 1.0 if j < 3 else 0.0
+        colsq[c_tool + j, 1] = 0.0 if j < 3 else 1.0
     for r in range(3):
         for s in range(3):
             Cp[r, s] = C[r, s]
@@ -489,47 +361,22 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
     return True
 
 
-@numba.njit(cache=True, nogil=True)
-def _matmul6(A, B, out):
-    for r in range(6):
-        for s in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += A[r, k] * B[k, s]
-            out[r, s] = acc
-
-
-@numba.njit(cache=True, nogil=True)
-def _adjoint_inverse(Rm, p, out):
-    """``Ad(T^-1) = [[R^T, -R^T [p]x], [0, R^T]]`` of ``T = [R, p]`` into ``out`` (6, 6)."""
-    out[:, :] = 0.0
-    for r in range(3):
-        for s in range(3):
-            out[r, s] = Rm[s, r]
-            out[3 + r, 3 + s] = Rm[s, r]
-    # (R^T [p]x)[r, s] = R[:, r] . (p x e_s) = (R[:, r] x p)[s]
-    for r in range(3):
-        c0, c1, c2 = Rm[0, r], Rm[1, r], Rm[2, r]
-        out[r, 3] = -(c1 * p[2] - c2 * p[1])
-        out[r, 4] = -(c2 * p[0] - c0 * p[2])
-        out[r, 5] = -(c0 * p[1] - c1 * p[0])
-
-
 @numba.njit(cache=True, parallel=True)
 def _propagate_kernel(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh, th,
-                      offs, Cp, Co, ok, sens):
-    """Covariance blocks for every box pose; per-block sums of squared column norms in ``sens``."""
+                      offs, cols, Cp, Co, ok, sens):
+    """Covariance blocks for every box pose; per-block sums of squared column norms in ``sens``
+    ``(blocks, P, 2)`` (blocks of :data:`PROPAGATE_BLOCK` poses)."""
     n = offs.shape[0]
-    block = 1024
+    block = PROPAGATE_BLOCK
     nb = (n + block - 1) // block
     for b in numba.prange(nb):
         w = np.zeros((8, 6, 6))
         v = np.zeros((12, 6))
         perm = np.empty(6, dtype=np.int64)
-        colsq = np.zeros((60, 2))
+        colsq = np.zeros((sens.shape[1], 2))
         for p in range(b * block, min(n, (b + 1) * block)):
             good = _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax,
-                                  Rh, th, offs[p], w, v, perm, Cp[p], Co[p], colsq)
+                                  Rh, th, offs[p], cols, w, v, perm, Cp[p], Co[p], colsq)
             ok[p] = good
             if good:
                 sens[b] += colsq
@@ -538,29 +385,37 @@ def _propagate_kernel(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, ga
                 Co[p] = np.nan
 
 
-_LAYOUTS = (["world_base", "legs", "platform_tool"], ["world_base", "legs", "platform_tool", "gains"])
+_MODEL_BLOCKS = {"world_base", "legs", "platform_tool"}  # and optionally "gains"
+
+
+def _columns(spec: ParameterSpec) -> np.ndarray:
+    """First columns ``(4,)`` of the world_base, legs, platform_tool and gains blocks (-1: no gains)."""
+    sl = spec.slices()
+    if not _MODEL_BLOCKS <= set(sl) <= _MODEL_BLOCKS | {"gains"}:
+        raise ValueError(f"tolerances: expected the model parameters (frames, legs, gains), got blocks {list(sl)}")
+    return np.array([sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start,
+                     sl["gains"].start if "gains" in sl else -1], dtype=np.int64)
 
 
 def _variances(tol: Tolerances) -> dict:
     sl = tol.spec.slices()
-    if list(sl) not in _LAYOUTS:
-        raise ValueError(f"tolerances: expected the model parameters (frames, legs, gains), got blocks {list(sl)}")
     var = tol.sigma**2
     return {
         "var_wb": np.ascontiguousarray(var[sl["world_base"]]),
-        "var_legs": np.ascontiguousarray(var[sl["legs"]].reshape(6, 7)),
+        "var_legs": np.ascontiguousarray(var[sl["legs"]].reshape(6, LEG_STRIDE)),
         "var_pt": np.ascontiguousarray(var[sl["platform_tool"]]),
         "var_gain": np.ascontiguousarray(var[sl["gains"]]) if "gains" in sl else np.zeros(6),
     }
 
 
-def _propagate(model: Hexapod, tol: Tolerances, workspace: Workspace):
+def _propagate(model: Hexapod, tol: Tolerances, workspace: BoxSample):
     """Run the compiled propagation; returns position/orientation covariance blocks ``(N, 3, 3)``
     each, a reachable mask and the squared column norms summed over good poses ``(P, 2)``."""
     n = len(workspace)
     Cp, Co = np.empty((n, 3, 3)), np.empty((n, 3, 3))
     ok = np.zeros(n, dtype=np.bool_)
-    sens = np.zeros(((n + 1023) // 1024, 60, 2))
+    cols = _columns(tol.spec)
+    sens = np.zeros((-(-n // PROPAGATE_BLOCK), tol.spec.size, 2))
     big = np.full(6, np.inf)
     c = np.ascontiguousarray
     v = _variances(tol)
@@ -568,13 +423,13 @@ def _propagate(model: Hexapod, tol: Tolerances, workspace: Workspace):
         c(model.base_joints), c(model.platform_joints), c(model.platform_tool[:3, :3]), c(model.platform_tool[:3, 3]),
         v["var_wb"], v["var_legs"], v["var_pt"], v["var_gain"], c(model.leg_gains), c(model.leg_offsets),
         -big if model.leg_min is None else c(model.leg_min), big if model.leg_max is None else c(model.leg_max),
-        c(model.home[:3, :3]), c(model.home[:3, 3]), c(workspace.offsets, dtype=float), Cp, Co, ok, sens,
+        c(model.home[:3, :3]), c(model.home[:3, 3]), c(workspace.offsets, dtype=float), cols, Cp, Co, ok, sens,
     )
-    colsq = sens.sum(axis=0)[: tol.spec.size] / max(1, int(ok.sum()))
+    colsq = sens.sum(axis=0) / max(1, int(ok.sum()))
     return Cp, Co, ok, colsq
 
 
-def linearised(model: Hexapod, tolerances: Tolerances, workspace: Workspace) -> AccuracyResult:
+def linearised(model: Hexapod, tolerances: Tolerances, workspace: BoxSample) -> AccuracyResult:
     """First-order pose error statistics over ``workspace`` (exact covariance propagation).
 
     Gaussian and uniform tolerances enter through their variances; per-pose 95% errors assume
@@ -589,8 +444,8 @@ def linearised(model: Hexapod, tolerances: Tolerances, workspace: Workspace) -> 
     )
     return AccuracyResult(
         "linear", workspace, errors,
-        _summary(np.sqrt(np.nanmean(errors.position_rms**2)), _pooled_quantile(Cp[ok]), errors.position_p95, workspace),
-        _summary(np.sqrt(np.nanmean(errors.orientation_rms**2)), _pooled_quantile(Co[ok]), errors.orientation_p95,
+        _summary(np.sqrt(np.nanmean(errors.position_rms**2)), pooled_quantile(Cp[ok]), errors.position_p95, workspace),
+        _summary(np.sqrt(np.nanmean(errors.orientation_rms**2)), pooled_quantile(Co[ok]), errors.orientation_p95,
                  workspace),
         sensitivity=_ranking(colsq, tolerances),
     )
@@ -640,7 +495,7 @@ def parameter_group(name: str) -> str:
     return "joints"
 
 
-def sensitivity(model: Hexapod, tolerances: Tolerances, workspace: Workspace) -> Sensitivity:
+def sensitivity(model: Hexapod, tolerances: Tolerances, workspace: BoxSample) -> Sensitivity:
     """Rank parameters by their share of the mean squared pose error (first order: parameter j
     contributes ``sigma_j^2 mean_k |J_k[:, j]|^2``, the terms of the propagated trace)."""
     _, _, ok, colsq = _propagate(model, tolerances, workspace)
@@ -680,7 +535,7 @@ def _mc_kernel(Wr, Wt, Vr, Vt, base, plat, offsets, gains, readings, P0, D0t, D0
                 lengths[i] = gains[s, i] * readings[k, i] + offsets[s, i]
             R[:, :] = P0[k, :3, :3]
             t[:] = P0[k, :3, 3]
-            ok, it, worst = _fk_one(base[s], plat[s], lengths, R, t, tol, max_iter, M, f, dx, perm)
+            ok, it, worst = fk_one(base[s], plat[s], lengths, R, t, tol, max_iter, M, f, dx, perm)
             if not ok:
                 perr[s, k] = np.nan
                 oerr[s, k] = np.nan
@@ -704,11 +559,11 @@ def _mc_kernel(Wr, Wt, Vr, Vt, base, plat, offsets, gains, readings, P0, D0t, D0
 def monte_carlo(
     model: Hexapod,
     tolerances: Tolerances,
-    workspace: Workspace,
+    workspace: BoxSample,
     n_samples: int,
     *,
     seed: int = 0,
-    chunk: int = 512,
+    chunk: int = MC_CHUNK,
     progress=None,
 ) -> AccuracyResult:
     """Pose error statistics by Sobol quasi-Monte Carlo through the full nonlinear kinematics.
@@ -753,129 +608,3 @@ def monte_carlo(
         _summary(np.sqrt(np.mean(oerr[good] ** 2)), np.quantile(oerr[good], QUANTILE), errors.orientation_p95, workspace),
         n_samples=n_samples, n_failed=int(failed.sum()),
     )
-
-
-# -- accuracy map of a calibrated model ----------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class AccuracyMap:
-    """Predicted tool pose uncertainty of a calibrated model at workspace poses.
-
-    Attributes
-    ----------
-    tool : ndarray, shape (N, 4, 4)
-        Tool poses ``T_D^W`` of the calibrated model.
-    sigma_xyz, sigma_rxyz : ndarray, shape (N, 3)
-        1-sigma position (m) and orientation (rad) uncertainty along the world axes.
-    sigma_position, sigma_orientation : ndarray, shape (N,)
-        RMS of the position (orientation) error magnitude, ``sqrt(trace)`` of the 3x3 block.
-    p95_position, p95_orientation : ndarray, shape (N,)
-        95% bound of the error magnitude.
-    """
-
-    tool: np.ndarray
-    sigma_xyz: np.ndarray
-    sigma_rxyz: np.ndarray
-    sigma_position: np.ndarray
-    sigma_orientation: np.ndarray
-    p95_position: np.ndarray
-    p95_orientation: np.ndarray
-
-
-def accuracy_map(model: Hexapod, spec: ParameterSpec, covariance: np.ndarray, platform: np.ndarray,
-                 chunk: int = 4096) -> AccuracyMap:
-    """Propagate a parameter covariance ``(P, P)`` (SI, order of ``spec``) to the tool pose at
-    platform poses ``T_A^B`` ``(N, 4, 4)``: ``C_k = J_k Cov J_k^T`` with
-    :func:`hexcal.jacobian.pose_jacobian` (gauge directions carry no pose change, so a
-    covariance in any gauge gives the same map)."""
-    platform = np.asarray(platform, dtype=float)
-    cov = np.asarray(covariance, dtype=float)
-    if cov.shape != (spec.size, spec.size):
-        raise HexcalError(f"accuracy map: covariance is {cov.shape}, expected ({spec.size}, {spec.size})")
-    readings = model.readings_for(joint_lengths(model, platform))
-    tool = model.world_base @ platform @ model.platform_tool
-    C = np.empty((len(platform), 6, 6))
-    for s in range(0, len(platform), chunk):
-        J = pose_jacobian(model, spec, platform[s : s + chunk], readings[s : s + chunk])
-        C[s : s + chunk] = J @ cov @ np.swapaxes(J, 1, 2)
-    R = tool[:, :3, :3]
-    Cp = R @ C[:, :3, :3] @ np.swapaxes(R, 1, 2)  # world axes (body-frame twist rotated by R_D)
-    Co = R @ C[:, 3:, 3:] @ np.swapaxes(R, 1, 2)
-    diag = lambda X: np.sqrt(np.clip(np.diagonal(X, axis1=1, axis2=2), 0.0, None))  # noqa: E731
-    return AccuracyMap(
-        tool, diag(Cp), diag(Co),
-        np.sqrt(np.clip(np.trace(Cp, axis1=1, axis2=2), 0, None)), np.sqrt(np.clip(np.trace(Co, axis1=1, axis2=2), 0, None)),
-        norm_quantile(Cp), norm_quantile(Co),
-    )
-
-
-
-def accuracy_vs_poses(
-    model: Hexapod,
-    spec: ParameterSpec,
-    platform: np.ndarray,
-    sigma_position: float,
-    sigma_orientation: float,
-    test_platform: np.ndarray,
-    sizes,
-    *,
-    measured: int | None = None,
-    free: np.ndarray | None = None,
-    draws: int = 5,
-    seed: int = 0,
-    rank_tol: float = 1e-6,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Predicted RMS position and orientation error over ``test_platform`` of a calibration on
-    ``n`` of the poses ``platform`` (``T_A^B`` (N, 4, 4)), for each ``n`` in ``sizes`` (the
-    paper's Figure 4, from the Cramer-Rao covariance ``(J^T S^-1 J)^+`` of random subsets).
-
-    Only the first ``measured`` poses (default all) are subsampled; a size above ``measured`` takes
-    them all plus the next poses in order, so list extra candidate poses after the measured ones,
-    e.g. random workspace poses to extend the curve. ``free`` masks the estimated parameters. A
-    subset whose Jacobian has a lower rank than all poses together cannot
-    identify every combination and is skipped (NaN if every draw is). Returns ``(sizes,
-    rms_position, rms_orientation)``, SI.
-    """
-    free = np.ones(spec.size, dtype=bool) if free is None else np.asarray(free, dtype=bool)
-    w = 1.0 / np.repeat([sigma_position, sigma_orientation], 3)
-
-    def jac(T):
-        q = model.readings_for(joint_lengths(model, T))
-        return pose_jacobian(model, spec, T, q)[:, :, free]
-
-    J = jac(platform) * w[None, :, None]
-    scale = np.sqrt(np.einsum("nij,nij->j", J, J))
-    scale[scale == 0] = 1.0
-    J /= scale
-    F = np.einsum("nij,nik->njk", J, J)  # per-pose information (N, F, F)
-    Jt = jac(test_platform) / scale
-    Mp = np.einsum("nij,nik->jk", Jt[:, :3], Jt[:, :3]) / len(Jt)
-    Mo = np.einsum("nij,nik->jk", Jt[:, 3:], Jt[:, 3:]) / len(Jt)
-
-    def rank_and_pinv(A):
-        lam, V = linalg.eigh(A)  # scipy's: numpy's is slowed down by thread contention after numba kernels
-        keep = lam > (rank_tol**2) * lam.max()
-        return int(keep.sum()), (V[:, keep] / lam[keep]) @ V[:, keep].T
-
-    full = rank_and_pinv(F.sum(axis=0))[0]
-    rng = np.random.default_rng(seed)
-    sizes = np.asarray(sorted(set(int(s) for s in sizes)))
-    out_p, out_o = np.full(len(sizes), np.nan), np.full(len(sizes), np.nan)
-    measured = len(F) if measured is None else int(measured)
-    for i, n in enumerate(sizes):
-        if n > len(F) or n < 1:
-            raise ValueError(f"sizes: {n} is not between 1 and {len(F)}")
-        if n >= measured:
-            subsets = [np.arange(n)]
-        else:
-            subsets = [rng.choice(measured, n, replace=False) for _ in range(draws)]
-        vp, vo = [], []
-        for idx in subsets:
-            r, C = rank_and_pinv(F[idx].sum(axis=0))
-            if r == full:
-                vp.append(np.sum(C * Mp))
-                vo.append(np.sum(C * Mo))
-        if vp:
-            out_p[i], out_o[i] = np.sqrt(np.mean(vp)), np.sqrt(np.mean(vo))
-    return sizes, out_p, out_o

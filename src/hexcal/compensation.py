@@ -32,7 +32,7 @@ from .frames import invert, pose_error, twist_from_transform, twist_transform
 from .kinematics import forward_kinematics, inverse_kinematics, joint_lengths, platform_pose
 from .model import Hexapod
 from .parameters import ParameterSpec
-from .simulation import workspace_poses
+from .workspace import Box
 
 __all__ = [
     "Compensation",
@@ -262,10 +262,10 @@ def compensation_trial(
     execute them on ``truth`` and compare with the nominal commands and the predicted uncertainty.
 
     Targets are random tool poses in the calibrated model's workspace box around home
-    (``translation`` m, ``rotation`` rad, as :func:`hexcal.simulation.workspace_poses`).
+    (``translation`` m, ``rotation`` rad, :meth:`hexcal.workspace.Box.random`).
     """
     model = calibrator.model_
-    platform = workspace_poses(model, n, rng, translation=translation, rotation=rotation)
+    platform = Box(translation, rotation).random(model, n, rng)
     targets = model.world_base @ platform @ model.platform_tool
     comp = compensate(model, targets, nominal)
     executed = round_trip(truth, targets, comp.readings, comp.reachable)

@@ -4,7 +4,10 @@ planning and accuracy prediction share.
 Rows of the identification Jacobian are whitened by the measurement standard deviations
 (:func:`sigma_weights`); the normal matrix ``A = J^T J`` of the whitened, column-scaled Jacobian is
 split into its singular values and directions once (:func:`rank_split`), and the rank is the number
-of singular values above ``rtol`` times the largest one.
+of singular values above ``rtol`` times the largest one (:data:`RANK_RTOL`). Its pseudo-inverse on
+that rank (:func:`pseudo_inverse`) is the Cramer-Rao covariance of the identifiable combinations;
+a matrix known to be full rank (the gauge-reduced information of planning) is inverted by
+Cholesky (:func:`spd_inverse`).
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-__all__ = ["RANK_RTOL", "sigma_weights", "rank_split"]
+__all__ = ["RANK_RTOL", "sigma_weights", "rank_split", "pseudo_inverse", "spd_inverse"]
 
 #: A scaled singular value below this fraction of the largest one counts as zero.
 RANK_RTOL = 1e-6
@@ -34,3 +37,22 @@ def rank_split(A: np.ndarray, rtol: float = RANK_RTOL) -> tuple[np.ndarray, np.n
     s = np.sqrt(np.clip(lam, 0.0, None))
     rank = int(np.sum(s > rtol * s[0])) if s[0] > 0 else 0
     return s, V, rank
+
+
+def pseudo_inverse(A: np.ndarray, rtol: float = RANK_RTOL) -> tuple[np.ndarray, int]:
+    """Pseudo-inverse ``(P, P)`` of the normal matrix ``A`` ``(P, P)`` on its rank (:func:`rank_split`),
+    and that rank."""
+    s, V, rank = rank_split(A, rtol)
+    Vr = V[:, :rank]
+    return (Vr / s[:rank] ** 2) @ Vr.T, rank
+
+
+def spd_inverse(A: np.ndarray) -> np.ndarray | None:
+    """Inverse of a symmetric positive definite matrix ``(r, r)`` by Cholesky, or None when it is
+    not (numerically) positive definite."""
+    try:
+        L = np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        return None
+    Li = np.linalg.inv(L)
+    return Li.T @ Li

@@ -20,25 +20,12 @@ import numba
 import numpy as np
 
 from .frames import pose_error
-from .kinematics import BLOCK, _leg_row, forward_kinematics, lu6, lu6_solve, run_batched
+from .kernels import invert6, leg_row
+from .kinematics import BLOCK, forward_kinematics, run_batched
 from .model import Hexapod
 from .parameters import ParameterSpec
 
 __all__ = ["pose_jacobian", "finite_difference_jacobian"]
-
-
-@numba.njit(cache=True, nogil=True)
-def _invert6(M, out, perm, e, col):
-    """Inverse of a 6x6 matrix (``M`` is overwritten by its LU factors); False when singular."""
-    if not lu6(M, perm):
-        return False
-    for j in range(6):
-        e[:] = 0.0
-        e[j] = 1.0
-        lu6_solve(M, perm, e, col)
-        for i in range(6):
-            out[i, j] = col[i]
-    return True
 
 
 @numba.njit(cache=True, nogil=True)
@@ -49,11 +36,11 @@ def _jacobian_one(base, plat, R, t, V, q, M, Minv, C, perm, e, col, u, uR, J, c_
     Explicit loops throughout: small matrix products inside a kernel would each call BLAS.
     """
     for i in range(6):
-        _, u0, u1, u2 = _leg_row(base, plat, R, t, i, M)
+        _, u0, u1, u2 = leg_row(base, plat, R, t, i, M)
         u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
         for k in range(3):
             uR[i, k] = u0 * R[0, k] + u1 * R[1, k] + u2 * R[2, k]
-    if not _invert6(M, Minv, perm, e, col):
+    if not invert6(M, Minv, perm, e, col):
         J[:, :] = np.nan
         return
     # C = Ad(V^-1) . blkdiag(R^T, R^T) takes the mixed twist of {A} in {B} to the body twist of {D}.

@@ -1,24 +1,12 @@
-"""Measurement planning: observability of a pose set, predicted accuracy, and optimal pose selection.
+"""Measurement planning: which poses to measure, chosen on the information model of
+:mod:`hexcal.prediction`.
 
-The identification Jacobian ``J`` (:func:`hexcal.jacobian.pose_jacobian`, ``(N, 6, P)``, SI) is
-prepared once per model and workspace (:class:`InformationModel`):
-
-1. rows are weighted by ``1 / sigma`` (position rows by ``1/sigma_position``, orientation rows by
-   ``1/sigma_orientation``), so a row is a measurement in units of its noise;
-2. columns are scaled to unit RMS norm per pose *over a uniform sample of the feasible workspace*
-   (``scale_j = ||J_w[:, :, j]|| / sqrt(K)``), the same scaling for every pose set, so sets can be
-   compared;
-3. the 12 exact gauge directions (:func:`hexcal.identification.gauge_directions`: rigid motions of
-   {B} against the base joints and of {D} against the platform joints) are projected out: ``Q``
-   ``(P, r)`` is an orthonormal basis of their orthogonal complement in scaled coordinates, and a
-   pose's rows are ``X = J_w S^-1 Q`` ``(6, r)``, ``r = P - 12`` (42 for the paper's parameters).
-
-The information matrix of a set is ``F = sum X_k^T X_k`` (``r x r``); its singular values are the
-non-zero singular values of the scaled Jacobian, so D, A and E below are pseudo-determinant,
-pseudo-inverse trace and smallest non-zero singular value of the full 54-column problem. The
-predicted covariance of a test pose is ``J_t S^-1 Q F^-1 Q^T S^-1 J_t^T``, which equals
-``J_t (J^T Sigma^-1 J)^+ J_t^T`` because ``J_t`` annihilates the gauge directions: it is gauge
-invariant and is the Cramer-Rao floor of the held-out error of a calibration on that set.
+Candidates are feasible poses of the workspace box (:func:`candidate_pool`, the box of
+:class:`hexcal.workspace.Box`, default :meth:`~hexcal.workspace.Box.default`), each reduced to its
+weighted, column-scaled, gauge-reduced rows ``X`` ``(6, r)`` by
+:class:`~hexcal.prediction.InformationModel`; a set's information is ``F = sum X_k^T X_k``, so D, A
+and E below are pseudo-determinant, pseudo-inverse trace and smallest non-zero singular value of
+the full 54-column problem.
 
 Pose selection (:func:`select_poses`) is greedy, then DETMAX-style exchange (add the best
 candidates, remove the least useful poses, repeat while the criterion improves; Mitchell 1974)
@@ -43,20 +31,17 @@ from scipy.spatial.transform import Rotation
 
 from .errors import HexcalError, KinematicsError
 from .identification import gauge_directions
-from .information import sigma_weights
+from .information import sigma_weights, spd_inverse
 from .jacobian import pose_jacobian
 from .kinematics import inverse_kinematics
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .prediction import Accuracy, InformationModel, Observability, commanded
 from .residuals import PoseResiduals
-from .simulation import workspace_poses
-from .workspace import Feasibility, WorkspaceLimits, box_poses, check_poses, stroke_box
+from .workspace import Box, Feasibility, WorkspaceLimits, check_poses
 
 __all__ = [
     "CRITERIA",
-    "Observability",
-    "Accuracy",
-    "InformationModel",
     "CandidatePool",
     "Plan",
     "candidate_pool",
@@ -64,134 +49,19 @@ __all__ = [
     "accuracy_weights",
     "orientation_floor",
     "plan_poses",
-    "commanded",
     "suggest_poses",
 ]
 
 CRITERIA = ("accuracy", "D", "A", "E")
 GAUGE = 12  # exact null directions of full-pose data (identification.gauge_directions)
-
-
-@dataclass(frozen=True)
-class Observability:
-    """Observability indices of a pose set, from the singular values ``s`` of its scaled,
-    weighted, gauge-reduced Jacobian (``m = 6 n`` rows, ``r`` identifiable combinations).
-
-    Attributes
-    ----------
-    n_poses, rank : int
-    o1 : float
-        ``(prod s)^(1/r) / sqrt(m)`` (Nahvi & Hollerbach's O1, D-optimality; larger is better).
-    d : float
-        ``det(F)^(1/r)``, the geometric mean eigenvalue of the information (larger is better).
-    condition : float
-        ``s_max / s_min`` (smaller is better).
-    e : float
-        ``s_min`` (E-optimality, larger is better).
-    o4 : float
-        Noise amplification index ``s_min^2 / s_max`` (larger is better).
-    a : float
-        ``trace(F^-1) / r``, mean variance of the scaled combinations (A-optimality, smaller is better).
-    """
-
-    n_poses: int
-    rank: int
-    o1: float
-    d: float
-    condition: float
-    e: float
-    o4: float
-    a: float
-
-
-@dataclass(frozen=True)
-class Accuracy:
-    """Predicted held-out accuracy over workspace poses: RMS and maximum over the poses of the
-    expected position (m) and orientation (rad) error, ``sqrt(trace)`` of the 3x3 blocks of
-    ``J_t Cov J_t^T``."""
-
-    rms_position: float
-    max_position: float
-    rms_orientation: float
-    max_orientation: float
-
-
-class InformationModel:
-    """Weighted, column-scaled, gauge-reduced identification rows of poses of one model.
-
-    Parameters
-    ----------
-    model : Hexapod
-        The nominal model (where the Jacobian is linearised).
-    reference : ndarray, shape (K, 4, 4)
-        Platform poses ``T_A^B`` that fix the column scaling (the uniform workspace sample).
-    sigma_position, sigma_orientation : float
-        Measurement standard deviations, m and rad (kept as attributes of the same names).
-    spec : ParameterSpec, optional
-        Parameters (default: :meth:`ParameterSpec.for_model`).
-    """
-
-    def __init__(self, model: Hexapod, reference: np.ndarray, *, sigma_position: float, sigma_orientation: float,
-                 spec: ParameterSpec | None = None):
-        for name, v in (("sigma_position", sigma_position), ("sigma_orientation", sigma_orientation)):
-            if not (np.isfinite(v) and v > 0):
-                raise HexcalError(f"{name} must be a positive number, got {v!r}")
-        self.model = model
-        self.spec = spec or ParameterSpec.for_model(model)
-        self.sigma_position, self.sigma_orientation = sigma_position, sigma_orientation
-        self.weights = 1.0 / np.repeat([sigma_position, sigma_orientation], 3)
-        J = self.jacobian(reference) * self.weights[None, :, None]
-        self.scale = np.sqrt(np.einsum("nij,nij->j", J, J) / len(J))
-        self.scale[self.scale == 0] = 1.0
-        N = np.hstack(list(gauge_directions(model, self.spec).values())) * self.scale[:, None]
-        U, sv, _ = np.linalg.svd(N, full_matrices=True)
-        k = int(np.sum(sv > 1e-10 * sv[0]))
-        self.basis = U[:, k:]  # Q: orthonormal complement of the gauge directions (scaled units)
-        self.rank = self.basis.shape[1]
-
-    def jacobian(self, T_base_platform: np.ndarray) -> np.ndarray:
-        """Unweighted identification Jacobian ``(N, 6, P)`` (SI) at the nominal model, for the
-        readings that command the poses."""
-        T = np.asarray(T_base_platform, dtype=float).reshape(-1, 4, 4)
-        return pose_jacobian(self.model, self.spec, T, commanded(self.model, T)[1])
-
-    def rows(self, T_base_platform: np.ndarray, weighted: bool = True) -> np.ndarray:
-        """Reduced rows ``X`` ``(N, 6, r)``: weighted by ``1/sigma`` (default), or in SI with
-        ``weighted=False`` (for predicted accuracies)."""
-        J = self.jacobian(T_base_platform)
-        if weighted:
-            J = J * self.weights[None, :, None]
-        return (J / self.scale) @ self.basis
-
-    @staticmethod
-    def information(X: np.ndarray) -> np.ndarray:
-        """``F = sum_k X_k^T X_k`` ``(r, r)`` of rows ``(N, 6, r)``."""
-        X2 = X.reshape(-1, X.shape[-1])
-        return X2.T @ X2
-
-    def indices(self, X: np.ndarray) -> Observability:
-        """Observability indices of the pose set with rows ``X`` ``(N, 6, r)``."""
-        s = np.linalg.svd(X.reshape(-1, X.shape[-1]), compute_uv=False)
-        r, m = X.shape[-1], X.shape[0] * 6
-        rank = int(np.sum(s > 1e-10 * s[0])) if len(s) and s[0] > 0 else 0
-        if rank < r:
-            return Observability(len(X), rank, 0.0, 0.0, np.inf, 0.0, 0.0, np.inf)
-        logs = np.mean(np.log(s))
-        return Observability(
-            n_poses=len(X), rank=rank, o1=float(np.exp(logs) / np.sqrt(m)), d=float(np.exp(2 * logs)),
-            condition=float(s[0] / s[-1]), e=float(s[-1]), o4=float(s[-1] ** 2 / s[0]), a=float(np.mean(1.0 / s**2)),
-        )
-
-    def accuracy(self, F: np.ndarray, test_rows_si: np.ndarray) -> Accuracy:
-        """Predicted accuracy over test poses (SI rows ``(T, 6, r)`` from ``rows(..., weighted=False)``)
-        of a calibration whose information is ``F``."""
-        Finv = _inverse(F)
-        if Finv is None:
-            return Accuracy(np.inf, np.inf, np.inf, np.inf)
-        var = np.einsum("tir,rs,tis->ti", test_rows_si, Finv, test_rows_si)
-        pos, ori = np.sqrt(var[:, :3].sum(axis=1)), np.sqrt(var[:, 3:].sum(axis=1))
-        return Accuracy(float(np.sqrt(np.mean(pos**2))), float(pos.max()),
-                        float(np.sqrt(np.mean(ori**2))), float(ori.max()))
+POOL_MIN_DRAWS = 65536  # Sobol poses drawn at least before the pool gives up (no feasible pose is an error)
+POOL_BATCH_MAX = 1 << 16  # largest Sobol draw of the pool
+EDGE_BISECTIONS = 14  # bisection steps pushing a pool pose to the edge of the feasible set
+EDGE_MIN_GAIN = 1e-3  # a pushed pose is kept when it moved at least this fraction further out
+RIDGE = 1e-9  # relative ridge keeping F invertible until the greedy pass covers every combination
+FULL_RANK_RTOL = 1e-12  # the candidates' mean information must have its smallest eigenvalue above this * trace
+SINGULAR_RTOL = 1e-12  # removing a pose leaves F singular when the Woodbury factor's eigenvalue is below this
+RANDOM_DRAWS = 5  # random feasible sets in the baseline (medians)
 
 
 def orientation_floor(n_poses, sigma_orientation: float):
@@ -209,23 +79,6 @@ def orientation_floor(n_poses, sigma_orientation: float):
     return sigma_orientation * np.sqrt(3.0 / np.asarray(n_poses, dtype=float))
 
 
-def _inverse(F: np.ndarray) -> np.ndarray | None:
-    """Inverse of a symmetric positive definite matrix, or None when it is (numerically) singular."""
-    try:
-        L = np.linalg.cholesky(F)
-    except np.linalg.LinAlgError:
-        return None
-    Li = np.linalg.inv(L)
-    return Li.T @ Li
-
-
-def commanded(model: Hexapod, T_base_platform: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Commanded tool poses ``T_D^W`` ``(N, 4, 4)`` and leg readings ``(N, 6)`` of the nominal
-    model for platform poses ``T_A^B`` ``(N, 4, 4)``."""
-    T_world_tool = model.world_base @ np.asarray(T_base_platform, dtype=float) @ model.platform_tool
-    return T_world_tool, inverse_kinematics(model, T_world_tool)
-
-
 # -- candidate pool -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CandidatePool:
@@ -241,22 +94,21 @@ class CandidatePool:
         accuracies are predicted and random baselines drawn.
     feasibility : Feasibility
         Constraint check of every Sobol pose drawn (feasible or not).
-    translation, rotation : float
-        Half-ranges of the box, m and rad.
+    box : Box
+        The workspace box the candidates were drawn from.
     """
 
     poses: np.ndarray
     sample: np.ndarray
     feasibility: Feasibility
-    translation: float
-    rotation: float
+    box: Box
 
     def __len__(self) -> int:
         return len(self.poses)
 
 
 def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None = None,
-                   translation: float | None = None, rotation: float | None = None, seed: int = 0,
+                   box: Box | None = None, seed: int = 0,
                    boundary: bool = True, max_draws: int | None = None) -> CandidatePool:
     """Up to ``size`` feasible candidate poses in the box around home, cut by the strokes and ``limits``.
 
@@ -267,48 +119,45 @@ def candidate_pool(model: Hexapod, size: int, *, limits: WorkspaceLimits | None 
     the other half its points pushed outward from home, along their ray in box coordinates, to
     the edge of the feasible set (bisection, 14 steps; every pushed pose is checked feasible).
     Informative poses lie on that edge, which a sample of the interior seldom reaches. The box defaults to
-    :func:`hexcal.workspace.stroke_box`.
+    :meth:`hexcal.workspace.Box.default` (the stroke box).
     """
-    if translation is None or rotation is None:
-        t0, r0 = stroke_box(model)
-        translation = t0 if translation is None else translation
-        rotation = r0 if rotation is None else rotation
-    if not (translation >= 0 and rotation >= 0) or translation + rotation == 0:
-        raise HexcalError("workspace box: the translation and rotation half-ranges must be non-negative, not both zero")
+    box = box or Box.default(model)
+    if box.translation + box.rotation == 0:
+        raise HexcalError("workspace box: the translation and rotation half-ranges must not both be zero")
     want = (size + 1) // 2 if boundary else size
-    max_draws = max_draws or max(64 * size, 65536)
+    max_draws = max_draws or max(64 * size, POOL_MIN_DRAWS)
     from scipy.stats import qmc  # here: scipy.stats takes a second to import, and a calibration seldom gets here
 
     sobol = qmc.Sobol(6, scramble=True, seed=np.random.default_rng(seed))
     units, flags = [], []
     drawn, found = 0, 0
     batch = 1 << max(8, int(np.ceil(np.log2(max(want, 1)))))
-    while found < want and drawn < max_draws and not (found == 0 and drawn >= 65536):
+    while found < want and drawn < max_draws and not (found == 0 and drawn >= POOL_MIN_DRAWS):
         u = sobol.random(batch)
-        f = check_poses(model, limits, box_poses(model, u, translation, rotation))
+        f = check_poses(model, limits, box.poses(model, box.from_unit(u)))
         units.append(u[f.ok])
         flags.append(f.violations)
         drawn += batch
         found += int(f.ok.sum())
-        batch = min(2 * batch, 1 << 16)
+        batch = min(2 * batch, POOL_BATCH_MAX)
     feas = Feasibility({k: np.concatenate([v[k] for v in flags]) for k in flags[0]})
     if found == 0:
         raise HexcalError(f"no feasible candidate pose in the workspace box: {feas.summary()}; relax those limits or "
                           "change the box (--translation / --rotation)")
     u = 2.0 * np.concatenate(units)[:want] - 1.0  # offsets in [-1, 1]^6
-    sample = box_poses(model, 0.5 + 0.5 * u, translation, rotation)
+    sample = box.poses(model, box.from_unit(0.5 + 0.5 * u))
     poses = sample
     if boundary:
         lo = np.ones(len(u))
-        hi = 1.0 / np.maximum(np.max(np.abs(u), axis=1), 1e-12)  # the box edge along the ray
-        for _ in range(14):
+        hi = 1.0 / np.maximum(np.max(np.abs(u), axis=1), np.finfo(float).tiny)  # the box edge along the ray
+        for _ in range(EDGE_BISECTIONS):
             mid = 0.5 * (lo + hi)
-            ok = check_poses(model, limits, box_poses(model, 0.5 + 0.5 * u * mid[:, None], translation, rotation)).ok
+            ok = check_poses(model, limits, box.poses(model, box.from_unit(0.5 + 0.5 * u * mid[:, None]))).ok
             lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-        moved = lo > 1.0 + 1e-3
-        edge = box_poses(model, 0.5 + 0.5 * u[moved] * lo[moved, None], translation, rotation)
+        moved = lo > 1.0 + EDGE_MIN_GAIN
+        edge = box.poses(model, box.from_unit(0.5 + 0.5 * u[moved] * lo[moved, None]))
         poses = np.concatenate([sample, edge[: size - len(sample)]])
-    return CandidatePool(poses, sample, feas, float(translation), float(rotation))
+    return CandidatePool(poses, sample, feas, box)
 
 
 def accuracy_weights(X: np.ndarray, test_rows_si: np.ndarray) -> np.ndarray:
@@ -335,7 +184,7 @@ def _loss(F: np.ndarray, criterion: str, M: np.ndarray) -> float:
         return -logdet if sign > 0 else np.inf
     if criterion == "E":
         return -float(np.linalg.eigvalsh(F)[0])
-    Finv = _inverse(F)
+    Finv = spd_inverse(F)
     if Finv is None:
         return np.inf
     return float(np.trace(Finv) if criterion == "A" else np.sum(Finv * M))
@@ -405,7 +254,7 @@ def _remove_cost(F, Finv, X, criterion, M) -> np.ndarray:
     if criterion == "E":
         return np.linalg.eigvalsh(F)[0] - np.linalg.eigvalsh(F - np.swapaxes(X, 1, 2) @ X)[:, 0]
     S, T = _rank6_terms(Finv, X, criterion, M, -1.0)
-    singular = np.linalg.eigvalsh(S)[:, 0] <= 1e-12
+    singular = np.linalg.eigvalsh(S)[:, 0] <= SINGULAR_RTOL
     S[singular] = np.eye(6)
     out = -_batch_logdet(S) if criterion == "D" else np.trace(np.linalg.solve(S, T), axis1=1, axis2=2)
     out[singular | ~np.isfinite(out)] = np.inf
@@ -447,73 +296,98 @@ def select_poses(X: np.ndarray, n: int, *, criterion: str = "accuracy", workspac
         raise HexcalError(f"asked for {n} poses but the candidate pool holds only {K}")
     M = workspace if workspace is not None else InformationModel.information(X) / K
     F0 = np.zeros((r, r)) if fixed is None or len(fixed) == 0 else InformationModel.information(fixed)
-    ridge = 1e-9 * np.trace(M) / r * np.eye(r)  # keeps F invertible until r combinations are covered
-    F = F0 + ridge
-    chosen: list[int] = []
-    free = np.ones(K, dtype=bool)
-
-    def add_best(F, allowed, crit=criterion, among=None):
-        if among is None:
-            return int(np.argmax(_add_gain(F, np.linalg.inv(F), X, crit, M, allowed)))
-        return int(among[np.argmax(_add_gain(F, np.linalg.inv(F), X[among], crit, M, allowed[among]))])
-
-    rows = 0 if fixed is None else 6 * len(fixed)
-    for _ in range(n):
-        # D-optimal picks until the information has full rank: the other criteria are dominated by
-        # the ridge before that
-        k = add_best(F, free, criterion if rows >= r else "D")
-        rows += 6
-        chosen.append(k)
-        free[k] = False
-        F = F + X[k].T @ X[k]
-    greedy_loss = loss = _loss(F - ridge if rows >= r else F, criterion, M)
-    steps = 0
-    limit = max_exchanges or 4 * n
-    while exchange and steps < limit:
+    ridge = RIDGE * np.trace(M) / r * np.eye(r)  # keeps F invertible until r combinations are covered
+    d = _Design(X, M, criterion, F0 + ridge, ridge, max_exchanges or 4 * n)
+    greedy_loss = d.greedy(n, 0 if fixed is None else 6 * len(fixed))
+    while exchange and d.steps < d.limit:
         # exchanges consider the candidates with the largest gains at the current set
-        gain = _add_gain(F, np.linalg.inv(F), X, criterion, M, free)
+        gain = _add_gain(d.F, np.linalg.inv(d.F), X, criterion, M, d.free)
         among = np.argsort(-gain)[:shortlist] if shortlist < K else None
-        # DETMAX excursions: add d best candidates, then remove the d least useful poses; keep the
-        # result if the criterion improved (then start again at d = 1), else try a deeper excursion
-        depth = 1
-        while depth <= max_depth and steps < limit:
-            trial, F_t, free_t = list(chosen), F, free.copy()
+        d.excursions(among, max_depth)
+        if not d.fedorov(among):
+            break
+    order = _greedy_order(X[d.chosen], criterion, M, F0 + ridge)
+    return {"index": np.array(d.chosen)[order], "greedy_loss": float(greedy_loss), "loss": float(d.loss),
+            "exchanges": d.steps}
+
+
+class _Design:
+    """The state of one pose selection: the chosen candidates, their information ``F`` (with the
+    ridge), the criterion value and the number of exchange steps spent."""
+
+    def __init__(self, X, M, criterion, F, ridge, limit):
+        self.X, self.M, self.criterion, self.ridge, self.limit = X, M, criterion, ridge, limit
+        self.F = F
+        self.chosen: list[int] = []
+        self.free = np.ones(len(X), dtype=bool)
+        self.loss = np.inf
+        self.steps = 0
+
+    def add_best(self, F, allowed, crit=None, among=None) -> int:
+        """The candidate (allowed, among ``among`` when given) whose addition to ``F`` helps most."""
+        crit = crit or self.criterion
+        if among is None:
+            return int(np.argmax(_add_gain(F, np.linalg.inv(F), self.X, crit, self.M, allowed)))
+        return int(among[np.argmax(_add_gain(F, np.linalg.inv(F), self.X[among], crit, self.M, allowed[among]))])
+
+    def greedy(self, n: int, rows: int) -> float:
+        """Add ``n`` poses one at a time (``rows`` equations already fixed); returns the loss."""
+        r = self.X.shape[-1]
+        for _ in range(n):
+            # D-optimal picks until the information has full rank: the other criteria are dominated by
+            # the ridge before that
+            k = self.add_best(self.F, self.free, self.criterion if rows >= r else "D")
+            rows += 6
+            self.chosen.append(k)
+            self.free[k] = False
+            self.F = self.F + self.X[k].T @ self.X[k]
+        self.loss = _loss(self.F - self.ridge if rows >= r else self.F, self.criterion, self.M)
+        return self.loss
+
+    def _better(self, new_loss: float) -> bool:
+        return new_loss < self.loss - IMPROVEMENT * abs(self.loss)
+
+    def excursions(self, among, max_depth: int) -> None:
+        """DETMAX excursions: add d best candidates, then remove the d least useful poses; keep the
+        result if the criterion improved (then start again at d = 1), else try a deeper excursion."""
+        X, depth = self.X, 1
+        while depth <= max_depth and self.steps < self.limit:
+            trial, F_t, free_t = list(self.chosen), self.F, self.free.copy()
             for _ in range(depth):
-                k = add_best(F_t, free_t, among=among)
+                k = self.add_best(F_t, free_t, among=among)
                 trial.append(k)
                 free_t[k] = False
                 F_t = F_t + X[k].T @ X[k]
             for _ in range(depth):
-                cost = _remove_cost(F_t, np.linalg.inv(F_t), X[trial], criterion, M)
+                cost = _remove_cost(F_t, np.linalg.inv(F_t), X[trial], self.criterion, self.M)
                 j = trial.pop(int(np.argmin(cost)))
                 free_t[j] = True
                 F_t = F_t - X[j].T @ X[j]
-            new_loss = _loss(F_t - ridge, criterion, M)
-            steps += 1
-            if new_loss < loss - IMPROVEMENT * abs(loss) and sorted(trial) != sorted(chosen):
-                chosen, F, free, loss, depth = trial, F_t, free_t, new_loss, 1
+            new_loss = _loss(F_t - self.ridge, self.criterion, self.M)
+            self.steps += 1
+            if self._better(new_loss) and sorted(trial) != sorted(self.chosen):
+                self.chosen, self.F, self.free, self.loss, depth = trial, F_t, free_t, new_loss, 1
             else:
                 depth += 1
-        # Fedorov pass: replace each pose, least useful first, by the best candidate without it
-        cost = _remove_cost(F, np.linalg.inv(F), X[chosen], criterion, M)
+
+    def fedorov(self, among) -> bool:
+        """Replace each pose, least useful first, by the best candidate without it; True if any was."""
+        X = self.X
+        cost = _remove_cost(self.F, np.linalg.inv(self.F), X[self.chosen], self.criterion, self.M)
         swapped = False
-        for j in [chosen[i] for i in np.argsort(cost)]:
-            F_minus = F - X[j].T @ X[j]
-            k = add_best(F_minus, free, among=among)
+        for j in [self.chosen[i] for i in np.argsort(cost)]:
+            F_minus = self.F - X[j].T @ X[j]
+            k = self.add_best(F_minus, self.free, among=among)
             F_t = F_minus + X[k].T @ X[k]
-            new_loss = _loss(F_t - ridge, criterion, M)
-            steps += 1
-            if new_loss < loss - IMPROVEMENT * abs(loss):
-                chosen[chosen.index(j)] = k
-                free[j], free[k] = True, False
-                F, loss, swapped = F_t, new_loss, True
-            if steps >= limit:
+            new_loss = _loss(F_t - self.ridge, self.criterion, self.M)
+            self.steps += 1
+            if self._better(new_loss):
+                self.chosen[self.chosen.index(j)] = k
+                self.free[j], self.free[k] = True, False
+                self.F, self.loss, swapped = F_t, new_loss, True
+            if self.steps >= self.limit:
                 break
-        if not swapped:
-            break
-    order = _greedy_order(X[chosen], criterion, M, F0 + ridge)
-    return {"index": np.array(chosen)[order], "greedy_loss": float(greedy_loss), "loss": float(loss),
-            "exchanges": steps}
+        return swapped
 
 
 def _greedy_order(X: np.ndarray, criterion: str, M: np.ndarray, F: np.ndarray) -> list[int]:
@@ -580,8 +454,8 @@ class Plan:
     orientation_floor: float
 
 
-def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None, translation: float | None = None,
-               rotation: float | None = None, criterion: str = "accuracy", candidates: int = 5000, seed: int = 0,
+def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None, box: Box | None = None,
+               criterion: str = "accuracy", candidates: int = 5000, seed: int = 0,
                existing: np.ndarray | None = None, sigma_position: float = 1e-5,
                sigma_orientation: float = np.radians(0.01)) -> Plan:
     """Plan ``n`` measurement poses for ``model`` (SI; see the module docstring).
@@ -595,14 +469,14 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     if 6 * (len(existing) + n) < r:
         raise HexcalError(f"{len(existing) + n} poses give too few equations for the {r} identifiable parameter "
                           f"combinations: plan at least {-(-r // 6) - len(existing)} poses")
-    pool = candidate_pool(model, candidates, limits=limits, translation=translation, rotation=rotation, seed=seed)
+    pool = candidate_pool(model, candidates, limits=limits, box=box, seed=seed)
     if n > len(pool):
         raise HexcalError(f"asked for {n} poses but only {len(pool)} feasible candidates were found "
                           f"({pool.feasibility.summary()}); plan fewer poses, raise --candidates or relax the limits")
     info = InformationModel(model, pool.sample, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
     X = info.rows(pool.poses)
     Fu = info.information(X) / len(X)
-    if np.linalg.eigvalsh(Fu)[0] <= 1e-12 * np.trace(Fu):
+    if np.linalg.eigvalsh(Fu)[0] <= FULL_RANK_RTOL * np.trace(Fu):
         raise HexcalError("the workspace box is too small to identify the parameters: widen --translation / --rotation")
     Xs = info.rows(pool.sample)  # the uniform workspace sample: accuracy and random baseline
     test = info.rows(pool.sample, weighted=False)
@@ -634,7 +508,7 @@ def _median(cls, items):
     return cls(*np.median([list(vars(x).values()) for x in items], axis=0))
 
 
-def _random_draws(size: int, n: int, seed: int, draws: int = 5) -> list[np.ndarray]:
+def _random_draws(size: int, n: int, seed: int, draws: int = RANDOM_DRAWS) -> list[np.ndarray]:
     """Seeded random sets of ``n`` distinct candidate indices (the random-feasible baseline)."""
     rng = np.random.default_rng([seed, 1])
     return [rng.permutation(size)[:n] for _ in range(draws)]
@@ -648,7 +522,7 @@ def _curve(info, X, Xp, fixed, test, perms) -> np.ndarray:
     Mo = np.einsum("tir,tis->rs", test[:, 3:], test[:, 3:]) / len(test)
 
     def rms(F):
-        Finv = _inverse(F)
+        Finv = spd_inverse(F)
         return (np.nan, np.nan) if Finv is None else (np.sqrt(np.sum(Finv * Mp)), np.sqrt(np.sum(Finv * Mo)))
 
     rows = []
@@ -718,9 +592,8 @@ def suggest_poses(cal, data, *, n_candidates: int = SUGGEST_CANDIDATES, seed: in
     spread_r = float(np.max(np.linalg.norm(Rotation.from_matrix(
         np.swapaxes(home[:3, :3], 0, 1) @ platform[:, :3, :3]).as_rotvec(), axis=1)))
     try:
-        P = workspace_poses(model, n_candidates, np.random.default_rng(seed),
-                            translation=max(spread_t, SUGGEST_MIN_TRANSLATION * height),
-                            rotation=max(spread_r, SUGGEST_MIN_ROTATION))
+        box = Box(max(spread_t, SUGGEST_MIN_TRANSLATION * height), max(spread_r, SUGGEST_MIN_ROTATION))
+        P = box.random(model, n_candidates, np.random.default_rng(seed))
     except KinematicsError:  # no room to draw candidates: the advice is left out, not the fit
         return None
     tool = model.world_base @ P @ model.platform_tool

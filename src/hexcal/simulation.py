@@ -12,16 +12,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .errors import KinematicsError
-from .frames import make_transform, twist_transform
-from .kinematics import forward_kinematics, inverse_kinematics, joint_lengths
+from .frames import twist_transform
+from .kinematics import forward_kinematics, inverse_kinematics
 from .measurements import PoseMeasurements
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .workspace import Box
 
-__all__ = ["Campaign", "random_errors", "workspace_poses", "measure", "simulate_campaign"]
+__all__ = ["Campaign", "random_errors", "measure", "simulate_campaign"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,39 +62,6 @@ def random_errors(
     return rng.normal(0.0, 1.0, spec.size) * sigma
 
 
-def workspace_poses(
-    model: Hexapod,
-    n: int,
-    rng: np.random.Generator,
-    *,
-    translation: float = 0.2,
-    rotation: float = np.radians(5.0),
-    margin: float = 0.0,
-) -> np.ndarray:
-    """``n`` random platform poses ``T_A^B`` ``(n, 4, 4)`` in a box around home.
-
-    Translations are uniform in ``+/- translation`` (m) and rotations uniform in ``+/- rotation``
-    (rad) about each axis of {B} (xyz extrinsic), applied to the home pose. Poses whose legs leave
-    the stroke limits (shrunk by ``margin``, m) are redrawn.
-    """
-    out = np.empty((0, 4, 4))
-    for _ in range(100):
-        m = max(2 * (n - len(out)), 16)
-        R = Rotation.from_euler("xyz", rng.uniform(-rotation, rotation, (m, 3))).as_matrix()
-        t = rng.uniform(-translation, translation, (m, 3))
-        T = make_transform(R @ model.home[:3, :3], t + model.home[:3, 3])
-        L = joint_lengths(model, T)
-        ok = np.ones(m, dtype=bool)
-        if model.leg_min is not None:
-            ok &= np.all(L >= model.leg_min + margin, axis=1)
-        if model.leg_max is not None:
-            ok &= np.all(L <= model.leg_max - margin, axis=1)
-        out = np.concatenate([out, T[ok]])[:n]
-        if len(out) == n:
-            return out
-    raise KinematicsError("could not draw enough poses inside the stroke limits: shrink the workspace box")
-
-
 def measure(
     truth: Hexapod,
     readings: np.ndarray,
@@ -126,22 +93,23 @@ def simulate_campaign(
     correction: np.ndarray | None = None,
     sigma_position: float = 0.0,
     sigma_orientation: float = 0.0,
-    translation: float = 0.2,
-    rotation: float = np.radians(5.0),
+    box: Box | None = None,
     error_scale: dict | None = None,
 ) -> Campaign:
     """Simulate a campaign on ``nominal``.
 
     The truth is ``nominal`` with ``correction`` applied (default: :func:`random_errors` with
     ``error_scale`` keyword overrides). Leg readings are ``readings`` when given, otherwise the
-    nominal inverse kinematics of ``n_poses`` random workspace poses.
+    nominal inverse kinematics of ``n_poses`` random poses of ``box`` (default:
+    :meth:`hexcal.workspace.Box.default`, the stroke box), drawn by :meth:`~hexcal.workspace.Box.random`.
     """
     spec = ParameterSpec.for_model(nominal)
     if correction is None:
         correction = random_errors(nominal, rng, spec=spec, **(error_scale or {}))
     truth = spec.apply(nominal, correction)
     if readings is None:
-        platform = workspace_poses(nominal, n_poses, rng, translation=translation, rotation=rotation)
+        box = box or Box.default(nominal)
+        platform = box.random(nominal, n_poses, rng)
         readings = inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool)
     data = measure(truth, readings, rng, sigma_position=sigma_position, sigma_orientation=sigma_orientation)
     return Campaign(nominal, truth, np.asarray(correction, dtype=float), data, spec)

@@ -21,19 +21,25 @@ the controller will command. It is feasible when it passes every constraint that
   cylinder crosses it.
 
 Every rejection is recorded per constraint (:class:`Feasibility`), so a pose's rejection names
-what it broke. The module also defines the default workspace box (:func:`stroke_box`). SI units.
+what it broke.
+
+The module also defines the workspace box (:class:`Box`), the one description of "the workspace"
+that planning, simulation, tolerance analysis, the accuracy map and the report share, with one
+default (:meth:`Box.default`, the stroke box). SI units.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import ModelError
-from .frames import make_transform
-from .kinematics import condition_number
+from .errors import HexcalError, KinematicsError, ModelError
+from .frames import make_transform, vector_from_transform
+from .kinematics import condition_number, joint_lengths
 from .model import Hexapod
 
 __all__ = [
@@ -43,9 +49,14 @@ __all__ = [
     "check_poses",
     "leg_directions",
     "segment_distances",
-    "box_poses",
-    "stroke_box",
+    "Box",
+    "BoxSample",
 ]
+
+#: Two segments closer to parallel than this (``1 - cos^2`` of their angle) are treated as parallel.
+PARALLEL_RTOL = 1e-12
+#: A sight line meeting the plate within this fraction of its length from the target is not blocked by it.
+SIGHT_START = 1e-9
 
 CONSTRAINTS = ("stroke", "base joint angle", "platform joint angle", "leg clearance", "singularity", "line of sight")
 
@@ -217,12 +228,23 @@ def segment_distances(p0, p1, q0, q1) -> np.ndarray:
     b = np.einsum("...i,...i", d1, d2)
     denom = a * e - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > 1e-12 * a * e, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        s = np.where(denom > PARALLEL_RTOL * a * e, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
         t = (b * s + f) / e
         s = np.where(t < 0, np.clip(-c / a, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / a, 0.0, 1.0), s))
     t = np.clip(t, 0.0, 1.0)
     diff = (p0 + s[..., None] * d1) - (q0 + t[..., None] * d2)
     return np.linalg.norm(diff, axis=-1)
+
+
+def _in_stroke(model: Hexapod, L: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """``(N,)`` True where every joint-to-joint length of ``L`` ``(N, 6)`` is finite and inside the
+    strokes shrunk by ``margin`` (m) at both ends."""
+    ok = np.all(np.isfinite(L), axis=1)
+    if model.leg_min is not None:
+        ok &= np.all(L >= model.leg_min + margin, axis=1)
+    if model.leg_max is not None:
+        ok &= np.all(L <= model.leg_max - margin, axis=1)
+    return ok
 
 
 _PAIRS = np.array([(i, j) for i in range(6) for j in range(i + 1, 6)])
@@ -235,13 +257,7 @@ def check_poses(model: Hexapod, limits: WorkspaceLimits | None, T_base_platform:
     n = len(T)
     a, u = leg_directions(model, T)
     L = np.linalg.norm(a - model.base_joints, axis=-1)
-    out = {}
-    stroke = np.zeros(n, dtype=bool)
-    if model.leg_min is not None:
-        stroke |= np.any(L < model.leg_min, axis=1)
-    if model.leg_max is not None:
-        stroke |= np.any(L > model.leg_max, axis=1)
-    out["stroke"] = stroke
+    out = {"stroke": ~_in_stroke(model, L)}
     if limits.base_joint_angle is not None or limits.platform_joint_angle is not None:
         _, u_home = leg_directions(model, model.home[None])
         if limits.base_joint_angle is not None:
@@ -303,66 +319,266 @@ def _through_plate(model: Hexapod, limits: WorkspaceLimits, T_world_platform: np
     with np.errstate(divide="ignore", invalid="ignore"):  # parallel to the plane: masked below
         s = p0[:, 2] / (p0[:, 2] - p1[:, 2])  # where the segment meets the plate's plane
         hit = p0[:, :2] + s[:, None] * (p1[:, :2] - p0[:, :2])
-    crosses = (p0[:, 2] * p1[:, 2] < 0) & (s > 1e-9)
+    crosses = (p0[:, 2] * p1[:, 2] < 0) & (s > SIGHT_START)
     return crosses & (np.einsum("ni,ni->n", hit, hit) < radius**2)
 
 
-def box_poses(model: Hexapod, unit_samples: np.ndarray, translation, rotation) -> np.ndarray:
-    """Platform poses ``T_A^B`` ``(N, 4, 4)`` for samples ``(N, 6)`` of the unit cube ``[0, 1)^6``.
+# -- the workspace box --------------------------------------------------------------------------
 
-    The box is centred on home: translations ``+/- translation`` (m, scalar or (3,)) added to the
-    home position, rotations ``+/- rotation`` (rad, scalar or (3,)) as xyz-extrinsic angles about
-    the axes of {B}, applied before the home orientation (as in
-    :func:`hexcal.simulation.workspace_poses`).
+REACH_GRID = 201  # points of the scan along each axis in the stroke-box search
+REACH_BISECTIONS = 40  # bisection steps on the first violation of that scan
+RANDOM_ROUNDS = 100  # rounds of redraws of random poses outside the strokes before giving up
+SOBOL_BATCH = 1 << 16  # Sobol poses drawn and checked at a time by :meth:`Box.sample` (bounds the memory)
+MIN_ACCEPTANCE = 1e-3  # fewer box poses than this fraction inside the strokes is an error ...
+MIN_ACCEPTANCE_DRAWS = 10**4  # ... once this many have been drawn
+
+
+@dataclass(frozen=True)
+class Box:
+    """A workspace box around home.
+
+    A pose of the box has *box coordinates* ``[dx, dy, dz, ax, ay, az]`` (m, rad): the
+    translation ``[dx, dy, dz]`` along the axes of {B} is added to the home position, the rotation
+    ``[ax, ay, az]`` (xyz-extrinsic Euler angles about the axes of {B}, scipy ``"xyz"``) is applied
+    before the home orientation. The box holds ``|d*| <= translation`` and ``|a*| <= rotation``.
+
+    The default box of a model is the stroke box (:meth:`default`); planning, simulation,
+    tolerance analysis, the accuracy map and the report all use it when no half-range is given.
+
+    Attributes
+    ----------
+    translation : float
+        Half-range of the translations, m (>= 0).
+    rotation : float
+        Half-range of the rotation angles about each axis, rad (>= 0).
     """
-    u = 2.0 * np.asarray(unit_samples, dtype=float) - 1.0
-    t = u[:, :3] * np.broadcast_to(np.asarray(translation, dtype=float), (3,))
-    r = u[:, 3:] * np.broadcast_to(np.asarray(rotation, dtype=float), (3,))
-    R = Rotation.from_euler("xyz", r).as_matrix()
-    return make_transform(R @ model.home[:3, :3], t + model.home[:3, 3])
+
+    translation: float
+    rotation: float
+
+    def __post_init__(self):
+        for name in ("translation", "rotation"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise HexcalError(f"workspace box: the {name} half-range must be a non-negative number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @classmethod
+    def default(cls, model: Hexapod, translation: float | None = None, rotation: float | None = None) -> Box:
+        """The default box of ``model``, the *stroke box*, with either half-range overridden.
+
+        The translation half-range is the shortest reach, over the six pure translations along
+        +/-x, +/-y, +/-z of {B} from home, before a leg leaves its stroke; the rotation half-range
+        is the same over the six pure rotations about +/-x, +/-y, +/-z. So every axis of the box
+        reaches the stroke limit along at least one direction, and every pose on the box's axes is
+        reachable; the corners that are not are removed by the stroke checks of the users of the
+        box. Without stroke limits the search stops at one home height and 90 degrees.
+        """
+        if translation is not None and rotation is not None:
+            return cls(translation, rotation)
+        height = float(np.linalg.norm(model.home[:3, 3])) or 1.0
+        out = []
+        for block, upper in ((range(0, 3), height), (range(3, 6), np.pi / 2)):
+            reach = np.inf
+            for k in block:
+                for sign in (1.0, -1.0):
+                    d = np.zeros(6)
+                    d[k] = sign
+                    reach = min(reach, _reach(model, d, upper))
+            out.append(reach)
+        if not (out[0] > 0 and out[1] > 0):
+            raise ModelError("the stroke limits leave no room around home (a leg is at its limit at home)",
+                             key="[legs].min / max")
+        return cls(out[0] if translation is None else translation, out[1] if rotation is None else rotation)
+
+    @classmethod
+    def spanned(cls, model: Hexapod, T_base_platform: np.ndarray) -> Box:
+        """The smallest box holding platform poses ``T_A^B`` ``(N, 4, 4)`` (N >= 1)."""
+        off = cls.coordinates(model, T_base_platform)
+        return cls(float(np.abs(off[:, :3]).max()), float(np.abs(off[:, 3:]).max()))
+
+    @property
+    def half_widths(self) -> np.ndarray:
+        """``(6,)`` half-widths of the box coordinates: three translations (m), three angles (rad)."""
+        return np.repeat([self.translation, self.rotation], 3)
+
+    def describe(self, units=None) -> str:
+        """``"+/-T m, +/-R rad"`` (in ``units`` of :class:`hexcal.io.units.Units` when given)."""
+        if units is None:
+            return f"+/-{self.translation:.4g} m, +/-{self.rotation:.4g} rad"
+        return (f"+/-{self.translation / units.length_scale:.4g} {units.length}, "
+                f"+/-{self.rotation / units.angle_scale:.4g} {units.angle}")
+
+    @staticmethod
+    def poses(model: Hexapod, offsets: np.ndarray) -> np.ndarray:
+        """Platform poses ``T_A^B`` ``(N, 4, 4)`` of box coordinates ``(N, 6)`` (m, rad)."""
+        offsets = np.asarray(offsets, dtype=float).reshape(-1, 6)
+        R = Rotation.from_euler("xyz", offsets[:, 3:]).as_matrix()
+        return make_transform(R @ model.home[:3, :3], offsets[:, :3] + model.home[:3, 3])
+
+    @staticmethod
+    def coordinates(model: Hexapod, T_base_platform: np.ndarray) -> np.ndarray:
+        """Box coordinates ``(N, 6)`` of platform poses ``T_A^B`` ``(N, 4, 4)``, inverse of :meth:`poses`."""
+        T = np.asarray(T_base_platform, dtype=float).reshape(-1, 4, 4)
+        rel = make_transform(T[:, :3, :3] @ model.home[:3, :3].T, T[:, :3, 3] - model.home[:3, 3])
+        return vector_from_transform(rel, "xyz")
+
+    def from_unit(self, unit_samples: np.ndarray) -> np.ndarray:
+        """Box coordinates ``(N, 6)`` of samples ``(N, 6)`` of the unit cube ``[0, 1]^6`` (0.5 = home)."""
+        out = 2.0 * np.asarray(unit_samples, dtype=float)
+        out -= 1.0
+        out *= self.half_widths
+        return out
+
+    def edge_fraction(self, offsets: np.ndarray) -> np.ndarray:
+        """How far each pose is towards the box edge: the largest ``|offset| / half-width``,
+        ``(N,)``; 1 is on the edge, 0 at home (axes of zero width are left out)."""
+        offsets = np.asarray(offsets, dtype=float).reshape(-1, 6)
+        width = self.half_widths
+        used = width > 0
+        return np.max(np.abs(offsets[:, used]) / width[used], axis=1) if used.any() else np.zeros(len(offsets))
+
+    def random(self, model: Hexapod, n: int, rng: np.random.Generator, *, margin: float = 0.0) -> np.ndarray:
+        """``n`` random platform poses ``T_A^B`` ``(n, 4, 4)`` of the box inside the strokes.
+
+        Translations and rotation angles are uniform over the box (drawn from ``rng``: the angles,
+        then the translations); poses whose legs leave the stroke limits (shrunk by ``margin``, m)
+        are redrawn, at most :data:`RANDOM_ROUNDS` times.
+        """
+        out = np.empty((0, 4, 4))
+        for _ in range(RANDOM_ROUNDS):
+            m = max(2 * (n - len(out)), 16)
+            r = rng.uniform(-self.rotation, self.rotation, (m, 3))
+            t = rng.uniform(-self.translation, self.translation, (m, 3))
+            T = self.poses(model, np.column_stack([t, r]))
+            out = np.concatenate([out, T[_in_stroke(model, joint_lengths(model, T), margin)]])[:n]
+            if len(out) == n:
+                return out
+        raise KinematicsError("could not draw enough poses inside the stroke limits: shrink the workspace box")
+
+    def sample(self, model: Hexapod, n: int, *, seed: int = 0) -> BoxSample:
+        """The first ``n`` poses inside the stroke limits of a scrambled Sobol sequence
+        (``scipy.stats.qmc``, seeded) over the box, drawn :data:`SOBOL_BATCH` at a time."""
+        if n < 1:
+            raise HexcalError("workspace: need at least one pose")
+        from scipy.stats import qmc  # here: scipy.stats takes a second to import, and a calibration never gets here
+
+        sobol = qmc.Sobol(6, scramble=True, seed=seed)
+        out, drawn, kept = [], 0, 0
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*balance properties.*")
+            while kept < n:
+                if drawn >= MIN_ACCEPTANCE_DRAWS and kept < MIN_ACCEPTANCE * drawn:
+                    raise HexcalError("workspace: almost no pose of the box is inside the stroke limits; shrink the box")
+                offsets = self.from_unit(sobol.random(SOBOL_BATCH))
+                drawn += SOBOL_BATCH
+                out.append(offsets[self._reachable(model, offsets)])
+                kept += len(out[-1])
+        return BoxSample(self, np.concatenate(out)[:n])
+
+    def grid(self, model: Hexapod, points: int, *, tilts: bool = False) -> BoxSample:
+        """A regular translation grid of ``points`` per axis over the box (orientation at home;
+        with ``tilts``, also at the rotation corners ``+/- rotation`` about each axis), inside the
+        stroke limits."""
+        if points < 1:
+            raise HexcalError("workspace grid: need at least one point per axis")
+        axis = np.linspace(-self.translation, self.translation, points) if points > 1 else np.zeros(1)
+        xyz = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+        angles = [np.zeros(3)]
+        if tilts and self.rotation > 0:
+            angles += [s * self.rotation * e for e in np.eye(3) for s in (-1.0, 1.0)]
+        offsets = np.concatenate([np.column_stack([xyz, np.tile(a, (len(xyz), 1))]) for a in angles])
+        offsets = offsets[self._reachable(model, offsets)]
+        if not len(offsets):
+            raise HexcalError("workspace grid: no grid point is inside the stroke limits; shrink the box")
+        return BoxSample(self if tilts else Box(self.translation, 0.0), offsets)
+
+    @staticmethod
+    def _reachable(model: Hexapod, offsets: np.ndarray) -> np.ndarray:
+        """``(N,)`` True where the pose of box coordinates ``offsets`` keeps every leg in its stroke
+        (one compiled pass: a sample of a box mostly outside the strokes checks millions of poses)."""
+        ok = np.empty(len(offsets), dtype=np.bool_)
+        big = np.full(6, np.inf)
+        c = np.ascontiguousarray
+        _box_stroke_kernel(c(offsets, dtype=float), c(model.home[:3, :3]), c(model.home[:3, 3]), c(model.base_joints),
+                           c(model.platform_joints), -big if model.leg_min is None else c(model.leg_min, dtype=float),
+                           big if model.leg_max is None else c(model.leg_max, dtype=float), ok)
+        return ok
+
+
+@numba.njit(cache=True, parallel=True)
+def _box_stroke_kernel(offsets, Rh, th, base, plat, lmin, lmax, ok):
+    """``ok[p]``: every joint-to-joint length of the box pose ``offsets[p]`` is finite and inside
+    ``[lmin, lmax]``. The rotation ``Rz(az) Ry(ay) Rx(ax)`` of :meth:`Box.poses` (scipy ``"xyz"``)
+    is written out here."""
+    for p in numba.prange(offsets.shape[0]):
+        off = offsets[p]
+        ca, sa, cb, sb = np.cos(off[3]), np.sin(off[3]), np.cos(off[4]), np.sin(off[4])
+        cc, sc = np.cos(off[5]), np.sin(off[5])
+        Rb = np.empty((3, 3))
+        Rb[0, 0], Rb[0, 1], Rb[0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
+        Rb[1, 0], Rb[1, 1], Rb[1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
+        Rb[2, 0], Rb[2, 1], Rb[2, 2] = -sb, cb * sa, cb * ca
+        R = np.empty((3, 3))
+        for r in range(3):
+            for k in range(3):
+                R[r, k] = Rb[r, 0] * Rh[0, k] + Rb[r, 1] * Rh[1, k] + Rb[r, 2] * Rh[2, k]
+        good = True
+        for i in range(6):
+            L2 = 0.0
+            for r in range(3):
+                d = R[r, 0] * plat[i, 0] + R[r, 1] * plat[i, 1] + R[r, 2] * plat[i, 2] + th[r] + off[r] - base[i, r]
+                L2 += d * d
+            L = np.sqrt(L2)
+            if not (L >= lmin[i] and L <= lmax[i]):
+                good = False
+                break
+        ok[p] = good
+
+
+@dataclass(frozen=True, eq=False)
+class BoxSample:
+    """Poses of a workspace box.
+
+    Attributes
+    ----------
+    box : Box
+    offsets : ndarray, shape (N, 6)
+        Box coordinates of each pose (m, rad), see :class:`Box`.
+    """
+
+    box: Box
+    offsets: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.offsets)
+
+    def platform(self, model: Hexapod) -> np.ndarray:
+        """Platform poses ``T_A^B`` ``(N, 4, 4)``."""
+        return self.box.poses(model, self.offsets)
+
+    def edge_fraction(self) -> np.ndarray:
+        """``(N,)`` how far each pose lies towards the box edge (:meth:`Box.edge_fraction`)."""
+        return self.box.edge_fraction(self.offsets)
 
 
 def _reach(model: Hexapod, direction: np.ndarray, upper: float) -> float:
     """Largest s in [0, upper] with every pose along ``s * direction`` (unit-cube offsets of a
     pure axis motion) inside the strokes: a fine scan, then bisection on the first violation."""
+    box = Box(upper, upper)
+
     def inside(s):
-        T = box_poses(model, 0.5 + 0.5 * np.outer(s, direction), upper, upper)
+        T = box.poses(model, box.from_unit(0.5 + 0.5 * np.outer(s, direction)))
         return ~check_poses(model, None, T).violations["stroke"]
 
-    grid = np.linspace(0.0, 1.0, 201)
+    grid = np.linspace(0.0, 1.0, REACH_GRID)
     ok = inside(grid)
     if not ok[0]:
         raise ModelError("the home pose itself is outside the stroke limits", key="[legs].min / max")
     if ok.all():
         return upper
     lo, hi = grid[np.argmin(ok) - 1], grid[np.argmin(ok)]
-    for _ in range(40):
+    for _ in range(REACH_BISECTIONS):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if inside(np.array([mid]))[0] else (lo, mid)
     return lo * upper
-
-
-def stroke_box(model: Hexapod) -> tuple[float, float]:
-    """The default workspace box: half-ranges ``(translation m, rotation rad)`` around home.
-
-    The translation half-range is the shortest reach, over the six pure translations along
-    +/-x, +/-y, +/-z of {B} from home, before a leg leaves its stroke; the rotation half-range is
-    the same over the six pure rotations about +/-x, +/-y, +/-z. So every axis of the box reaches
-    the stroke limit along at least one direction, and every pose on the box's axes is reachable;
-    the box corners that are not are removed by the ``stroke`` constraint. Without stroke limits
-    the search stops at one home height and 90 degrees.
-    """
-    height = float(np.linalg.norm(model.home[:3, 3])) or 1.0
-    out = []
-    for block, upper in ((slice(0, 3), height), (slice(3, 6), np.pi / 2)):
-        reach = np.inf
-        for k in range(block.start, block.stop):
-            for sign in (1.0, -1.0):
-                d = np.zeros(6)
-                d[k] = sign
-                reach = min(reach, _reach(model, d, upper))
-        out.append(reach)
-    if not (out[0] > 0 and out[1] > 0):
-        raise ModelError("the stroke limits leave no room around home (a leg is at its limit at home)",
-                         key="[legs].min / max")
-    return out[0], out[1]

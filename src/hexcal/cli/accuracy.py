@@ -11,6 +11,9 @@ import click
 from ..errors import HexcalError
 from . import display
 from .common import (
+    STROKE_BOX,
+    box_options,
+    workspace_box,
     check_output_file,
     console,
     err_console,
@@ -30,15 +33,14 @@ OUTPUTS = ["accuracy.csv", "sensitivity.csv", "accuracy.json", "accuracy.png", "
            "sensitivity.svg"]
 
 
-def _box_options(f):
-    f = click.option("--rotation", type=float, default=None,
-                     help="Workspace box half-width in rotation about each axis, model angle units "
-                          "[default: from the stroke limits].")(f)
-    f = click.option("--translation", type=float, default=None,
-                     help="Workspace box half-width in translation, model length units [default: from the stroke "
-                          "limits].")(f)
-    f = seed_option("Seed of the Sobol sequences.")(f)
-    return f
+SPANNED_BOX = "the box spanned by the measured poses when measurements.csv is beside result.json, else " + STROKE_BOX
+
+
+def _box_options(default: str = STROKE_BOX):
+    def decorate(f):
+        return seed_option("Seed of the Sobol sequences.")(box_options(default)(f))
+
+    return decorate
 
 
 def _progress():
@@ -79,6 +81,43 @@ def _pose_columns(model, workspace, units):
     return [list(v[:, k]) for k in range(6)]
 
 
+def _write_outputs(out, model, units, tol, ws, results, sens, document) -> None:
+    """Render and write accuracy.csv, sensitivity.csv, accuracy.json and the figures in ``out``
+    (everything is computed: each file is written atomically)."""
+    from ..io.atomic import write_bytes, write_text
+    from ..io.tables import write_table
+    from ..report import figures
+
+    spec = tol.spec
+    ls, a = units.length_scale, units.angle_scale
+    header, cols = ["pose", "x", "y", "z", "rx", "ry", "rz", "edge"], [list(range(1, len(ws) + 1))]
+    cols += _pose_columns(model, ws, units) + [list(ws.edge_fraction())]
+    for r in results:
+        tag = "linear" if r.method == "linear" else "mc"
+        header += [f"{tag}_position_rms", f"{tag}_position_p95", f"{tag}_orientation_rms", f"{tag}_orientation_p95"]
+        cols += [list(r.errors.position_rms / ls), list(r.errors.position_p95 / ls),
+                 list(r.errors.orientation_rms / a), list(r.errors.orientation_p95 / a)]
+    comments = [f"hexcal accuracy: per-pose tool error over the tolerance distribution, {units.length} and "
+                f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); edge = 0 at home, 1 at the box edge"]
+    rows = list(sens.order)
+    sens_cols = [[sens.names[k] for k in rows], [tol.sigma[k] / (a if spec.units[k] == "angle" else ls) for k in rows],
+                 [bool(tol.uniform[k]) for k in rows], [float(sens.position_share[k]) for k in rows],
+                 [float(sens.orientation_share[k]) for k in rows], [float(sens.position_gain[k]) for k in rows],
+                 [float(sens.orientation_gain[k]) for k in rows]]
+    err_png, err_svg = figures.render(figures.error_distribution(results, units))
+    sens_png, sens_svg = figures.render(figures.sensitivity_bars(sens))
+    write_table(out / "accuracy.csv", header, cols, comments)
+    write_table(out / "sensitivity.csv", ["parameter", "sigma", "uniform", "position_share", "orientation_share",
+                                          "position_per_unit_si", "orientation_per_unit_si"], sens_cols,
+                ["hexcal accuracy: parameters by decreasing share of the mean squared position error; sigma in model "
+                 "units; *_per_unit_si = RMS error per unit parameter error (SI)"])
+    write_text(out / "accuracy.json", json.dumps(document, indent=1) + "\n")
+    for name, data in (("accuracy.png", err_png), ("accuracy.svg", err_svg), ("sensitivity.png", sens_png),
+                       ("sensitivity.svg", sens_svg)):
+        write_bytes(out / name, data)
+    console.print(f"wrote {', '.join(OUTPUTS)} in {out}/")
+
+
 @click.command("accuracy")
 @model_argument
 @click.option("--tolerances", "tolerances_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -89,7 +128,7 @@ def _pose_columns(model, workspace, units):
               help="Monte Carlo machines (powers of two balance the Sobol sequence best).")
 @click.option("--poses", type=click.IntRange(1, 10**7), default=None,
               help="Workspace poses [default: 10000 linear, 100 with Monte Carlo].")
-@_box_options
+@_box_options()
 @click.option("--top", type=click.IntRange(1, 1000), default=10, show_default=True, help="Rows of the sensitivity table.")
 @out_option("Folder for accuracy.csv, sensitivity.csv, accuracy.json and figures (written at the end).",
             folder=True, required=False)
@@ -101,16 +140,13 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
     """Pose error of machines built to the tolerances of TOL.toml, over the workspace of MODEL.toml.
 
     Reports RMS, 95th percentile and maximum (worst pose's 95%) position and orientation errors,
-    where the worst pose lies, and which tolerances matter most.
+    where the worst pose lies, and which tolerances matter most. The workspace is a Sobol sample
+    of the box --translation / --rotation around home (default: the stroke box).
     """
-    import numpy as np
-
     from .. import accuracy
-    from ..io.atomic import write_bytes, write_text
-    from ..io.tables import write_table
     from ..io.tolerance_file import read_tolerances
     from ..parameters import ParameterSpec
-    from ..report import figures
+    from ..workspace import Box
 
     mf = load_model(model_path)
     model, units = mf.model, mf.units
@@ -119,13 +155,9 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
     if out is not None:
         prepare_output_dir(out, OUTPUTS, force)
     n = poses if poses is not None else (10000 if method == "linear" else 100)
-    ws = accuracy.sample_workspace(
-        model, n, seed=seed,
-        translation=None if translation is None else translation * units.length_scale,
-        rotation=None if rotation is None else rotation * units.angle_scale,
-    )
-    console.print(f"workspace: {len(ws)} poses in +/-{display.length(ws.translation)}, "
-                  f"+/-{display.angle(ws.rotation)} around home")
+    ws = workspace_box(lambda: Box.default(model), units, translation, rotation).sample(model, n, seed=seed)
+    console.print(f"workspace: {len(ws)} poses in +/-{display.length(ws.box.translation)}, "
+                  f"+/-{display.angle(ws.box.rotation)} around home")
     results = []
     if method in ("linear", "both"):
         with console.status("linearised propagation..."):
@@ -156,23 +188,10 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
     console.print("by group (position / orientation share): " + ", ".join(
         f"{g} {100 * p:.1f}% / {100 * o:.1f}%" for g, (p, o) in groups.items()))
     ls, a = units.length_scale, units.angle_scale
-    header, cols = ["pose", "x", "y", "z", "rx", "ry", "rz", "edge"], [list(range(1, len(ws) + 1))]
-    cols += _pose_columns(model, ws, units) + [list(ws.edge_fraction())]
-    for r in results:
-        tag = "linear" if r.method == "linear" else "mc"
-        header += [f"{tag}_position_rms", f"{tag}_position_p95", f"{tag}_orientation_rms", f"{tag}_orientation_p95"]
-        cols += [list(r.errors.position_rms / ls), list(r.errors.position_p95 / ls),
-                 list(r.errors.orientation_rms / a), list(r.errors.orientation_p95 / a)]
-    comments = [f"hexcal accuracy: per-pose tool error over the tolerance distribution, {units.length} and "
-                f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); edge = 0 at home, 1 at the box edge"]
-    rows = list(sens.order)
-    sens_cols = [[sens.names[k] for k in rows], [tol.sigma[k] / (a if spec.units[k] == "angle" else ls) for k in rows],
-                 [bool(tol.uniform[k]) for k in rows], [float(sens.position_share[k]) for k in rows],
-                 [float(sens.orientation_share[k]) for k in rows], [float(sens.position_gain[k]) for k in rows],
-                 [float(sens.orientation_gain[k]) for k in rows]]
     document = {
         "model": model.name, "tolerances": str(tolerances_path), "units": units.to_dict(),
-        "workspace": {"poses": len(ws), "translation": ws.translation / ls, "rotation": ws.rotation / a, "seed": seed},
+        "workspace": {"poses": len(ws), "translation": ws.box.translation / ls, "rotation": ws.box.rotation / a,
+                      "seed": seed},
         "results": [{
             "method": r.method, "samples": r.n_samples, "failed": r.n_failed,
             **{kind: {"rms": s.rms / sc, "p95": s.p95 / sc, "max": s.max / sc, "worst_pose": s.worst + 1,
@@ -184,21 +203,8 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
     }
     if as_json:
         print_json(document)
-    if out is None:
-        return
-    # everything is computed: render, then write each file atomically
-    err_png, err_svg = figures.render(figures.error_distribution(results, units))
-    sens_png, sens_svg = figures.render(figures.sensitivity_bars(sens))
-    write_table(out / "accuracy.csv", header, cols, comments)
-    write_table(out / "sensitivity.csv", ["parameter", "sigma", "uniform", "position_share", "orientation_share",
-                                          "position_per_unit_si", "orientation_per_unit_si"], sens_cols,
-                ["hexcal accuracy: parameters by decreasing share of the mean squared position error; sigma in model "
-                 "units; *_per_unit_si = RMS error per unit parameter error (SI)"])
-    write_text(out / "accuracy.json", json.dumps(document, indent=1) + "\n")
-    for name, data in (("accuracy.png", err_png), ("accuracy.svg", err_svg), ("sensitivity.png", sens_png),
-                       ("sensitivity.svg", sens_svg)):
-        write_bytes(out / name, data)
-    console.print(f"wrote {', '.join(OUTPUTS)} in {out}/")
+    if out is not None:
+        _write_outputs(out, model, units, tol, ws, results, sens, document)
 
 
 @click.command("accuracy-map")
@@ -211,7 +217,7 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
 @click.option("--grid", type=click.IntRange(1, 200), default=None,
               help="Instead, a regular grid of this many points per translation axis (orientation at home, plus "
                    "+/- --rotation tilts when given).")
-@_box_options
+@_box_options(SPANNED_BOX)
 @force_option
 @quiet_option
 @json_option
@@ -220,12 +226,13 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
 
     CALIBRATED_DIR_OR_RESULT is the output folder of `hexcal calibrate` (or its result.json): the
     calibrated model and the parameter covariance are propagated to the tool pose. The default box
-    is the one spanned by the measured poses when measurements.csv is beside result.json.
+    is the one spanned by the measured poses when measurements.csv is beside result.json, else the
+    stroke box.
     """
     import numpy as np
 
-    from .. import accuracy
     from ..io.atomic import write_bytes
+    from ..prediction import accuracy_map
     from ..io.tables import write_table
     from ..report import CalibrationRun, figures, resolve_result
 
@@ -238,14 +245,9 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
     inputs = [result_json, model_path] + [p for p in [result_json.parent / "measurements.csv"] if p.is_file()]
     for path in [output] + ([plot] if plot is not None else []):
         check_output_file(path, inputs, force)
-    dt, dr = run.workspace_box()
-    dt = dt if translation is None else translation * units.length_scale
-    dr = dr if rotation is None else rotation * units.angle_scale
-    if grid is not None:
-        ws = accuracy.grid_workspace(model, grid, translation=dt, rotation=None if rotation is None else dr)
-    else:
-        ws = accuracy.sample_workspace(model, poses, translation=dt, rotation=dr, seed=seed)
-    amap = accuracy.accuracy_map(model, run.spec, run.covariance, ws.platform(model))
+    box = workspace_box(run.workspace_box, units, translation, rotation)
+    ws = box.grid(model, grid, tilts=rotation is not None) if grid is not None else box.sample(model, poses, seed=seed)
+    amap = accuracy_map(model, run.spec, run.covariance, ws.platform(model))
     if not np.all(np.isfinite(amap.sigma_position)) or not np.all(np.isfinite(amap.sigma_orientation)):
         raise HexcalError(f"{result_json}: the covariance gives non-finite uncertainties")
     ls, a = units.length_scale, units.angle_scale

@@ -110,6 +110,42 @@ def _finite(value):
     return value
 
 
+STROKE_BOX = ("the stroke box: each half-range is the shortest reach of a pure motion from home along (about) "
+              "+/-x, y, z of {B} before a leg leaves its stroke")
+
+
+def box_options(default: str = STROKE_BOX, units: str = "model"):
+    """``--translation`` / ``--rotation``: the workspace box around home (:class:`hexcal.workspace.Box`),
+    ``default`` saying which box is used when they are left out, in ``units`` ("model" or "file")
+    length and angle units."""
+
+    def decorate(f):
+        f = click.option("--rotation", type=float, default=None,
+                         help="Workspace box half-range of the rotation angles about x, y, z of {B} (xyz extrinsic, "
+                              f"before the home orientation), {units} angle units [default: {default}].")(f)
+        f = click.option("--translation", type=float, default=None,
+                         help="Workspace box half-range of the translations along x, y, z of {B} from home, "
+                              f"{units} length units [default: {default}].")(f)
+        return f
+
+    return decorate
+
+
+def workspace_box(default, units: Units, translation: float | None, rotation: float | None):
+    """The box of ``--translation`` / ``--rotation`` (model units), either one left out taken from
+    ``default()`` (a :class:`~hexcal.workspace.Box`, computed only when needed)."""
+    from ..workspace import Box
+    for name, v in (("--translation", translation), ("--rotation", rotation)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise click.BadParameter("must be a non-negative half-range", param_hint=name)
+    t = None if translation is None else translation * units.length_scale
+    r = None if rotation is None else rotation * units.angle_scale
+    if t is not None and r is not None:
+        return Box(t, r)
+    base = default()
+    return Box(base.translation if t is None else t, base.rotation if r is None else r)
+
+
 @contextmanager
 def interrupt_between_chunks():
     """Defer Ctrl-C during chunked work to the next ``checkpoint()`` (yielded), called between chunks.

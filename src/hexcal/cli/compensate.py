@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import HexcalError, InputFileError
+from ..errors import HexcalError
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
 from . import display
 from .common import (
@@ -34,35 +34,6 @@ from .common import (
     quiet_option,
     unit_options,
 )
-
-
-def _parse_targets(table):
-    """Pose columns as floats ``(N, 6)`` (NaN where a cell is bad) and a problem text per row."""
-    import numpy as np
-
-    from ..io.tables import POSE_COLUMNS
-
-    try:
-        return table.numbers(POSE_COLUMNS), [""] * len(table)
-    except InputFileError:  # some cells are bad: find them all, row by row
-        pass
-    values = np.full((len(table), 6), np.nan)
-    problems = [""] * len(table)
-    for c, name in enumerate(POSE_COLUMNS):
-        cells = table.strings(name)
-        try:
-            values[:, c] = np.array(cells, dtype=float)
-        except ValueError:
-            for r, cell in enumerate(cells):
-                try:
-                    values[r, c] = float(cell)
-                except ValueError:
-                    values[r, c] = np.nan
-        for r in np.flatnonzero(~np.isfinite(values[:, c])):
-            cell = cells[r].strip()
-            what = f"column {name} is empty" if not cell else f"column {name}: {cell!r} is not a finite number"
-            problems[r] = problems[r] or f"bad input: {what}"
-    return values, problems
 
 
 def _unit_hints(model, raw, rows, units: Units) -> dict[int, str]:
@@ -143,8 +114,10 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
     import numpy as np
 
     from ..compensation import compensate, round_trip
+    from ..io.tables import POSE_COLUMNS
 
-    raw, problems = _parse_targets(table)
+    raw, problems = table.numbers_or_problems(POSE_COLUMNS)
+    problems = [f"bad input: {p}" if p else "" for p in problems]
     n = len(ids)
     good = np.all(np.isfinite(raw), axis=1)
     T = np.full((n, 4, 4), np.nan)
@@ -189,6 +162,40 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
     if truth is not None:
         cols += [blank(pos / units.length_scale, executed), blank(ori / units.angle_scale, executed)]
     return cols + [[p or "ok" for p in problems]]
+
+
+def _print_warnings(run: _Run, model, model_path, record, units: Units, truth_path) -> None:
+    """Warnings (uncalibrated model, no stroke limits, bad rows), the correction and the check of a run."""
+    n = run.rows
+    if record is None:
+        err_console.print(
+            f"warning: {model_path} has no [calibration] table: the commands are its plain inverse kinematics",
+            markup=False,
+            soft_wrap=True,
+        )
+    if not (model.leg_min is not None or model.leg_max is not None):
+        err_console.print(
+            f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input",
+            markup=False,
+            soft_wrap=True,
+        )
+    if run.bad:
+        err_console.print(
+            f"warning: {run.bad} of {n} rows are bad or out of reach (see the status column); first ones:",
+            markup=False,
+            soft_wrap=True,
+        )
+        for i, p in run.first_bad:
+            err_console.print(f"  {i}: {p}", markup=False, soft_wrap=True)
+    if run.correction.count:
+        rms, top = _fmt_reading(run.correction.rms, model, units), _fmt_reading(run.correction.max, model, units)
+        console.print(
+            f"correction against the nominal commands (largest leg change per pose): RMS {rms}, max {top}",
+            markup=False,
+            soft_wrap=True,
+        )
+    if truth_path is not None:
+        _print_check(run, units, truth_path)
 
 
 @click.command("compensate")
@@ -271,36 +278,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
             f"poses in {units.length}/{units.angle}/{units.euler}, commands in {reading_unit}",
         ])
     n = run.rows
-
-    if record is None:
-        err_console.print(
-            f"warning: {model_path} has no [calibration] table: the commands are its plain inverse kinematics",
-            markup=False,
-            soft_wrap=True,
-        )
-    if not (model.leg_min is not None or model.leg_max is not None):
-        err_console.print(
-            f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input",
-            markup=False,
-            soft_wrap=True,
-        )
-    if run.bad:
-        err_console.print(
-            f"warning: {run.bad} of {n} rows are bad or out of reach (see the status column); first ones:",
-            markup=False,
-            soft_wrap=True,
-        )
-        for i, p in run.first_bad:
-            err_console.print(f"  {i}: {p}", markup=False, soft_wrap=True)
-    if run.correction.count:
-        rms, top = _fmt_reading(run.correction.rms, model, units), _fmt_reading(run.correction.max, model, units)
-        console.print(
-            f"correction against the nominal commands (largest leg change per pose): RMS {rms}, max {top}",
-            markup=False,
-            soft_wrap=True,
-        )
-    if truth is not None:
-        _print_check(run, units, truth_path)
+    _print_warnings(run, model, model_path, record, units, truth_path)
     console.print(f"wrote {n} rows to {out}", markup=False, soft_wrap=True)
     if as_json:
         spread = lambda s: {"count": s.count, "rms": s.rms if s.count else None,  # noqa: E731

@@ -23,9 +23,10 @@ def held_out(nominal, truth, cal_model, rng, n=200):
 
     from ..identification import prediction_errors
     from ..kinematics import inverse_kinematics
-    from ..simulation import measure, workspace_poses
+    from ..simulation import measure
+    from ..workspace import Box
 
-    platform = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8.0))
+    platform = Box(0.3, np.radians(8.0)).random(nominal, n, rng)
     test = measure(truth, inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool), rng)
     return prediction_errors(nominal, test)[0], prediction_errors(cal_model, test)[0], test
 
@@ -54,7 +55,8 @@ def demo_command(out, seed, force, quiet):
     from ..identification import Calibrator
     from ..kinematics import inverse_kinematics
     from ..paper import paper_readings, paper_truth
-    from ..simulation import measure, workspace_poses
+    from ..simulation import measure
+    from ..workspace import Box
     from .calibrate import print_summary
     from .compensate import print_compensation_trial
 
@@ -81,7 +83,7 @@ def demo_command(out, seed, force, quiet):
 
     console.rule()
     console.print("[bold]2. Laser-tracker noise (20 um, 0.005 deg) and 40 random poses")
-    platform = workspace_poses(nominal, 40, rng, translation=0.3, rotation=np.radians(8.0))
+    platform = Box(0.3, np.radians(8.0)).random(nominal, 40, rng)
     readings = inverse_kinematics(nominal, nominal.world_base @ platform @ nominal.platform_tool)
     noisy = measure(truth, readings, rng, sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION)
     cal2 = Calibrator(sigma_position=TRACKER_SIGMA_POSITION, sigma_orientation=TRACKER_SIGMA_ORIENTATION).fit(nominal, noisy)

@@ -11,6 +11,8 @@ import click
 from ..errors import HexcalError, InputFileError, ModelError
 from . import display
 from .common import (
+    box_options,
+    workspace_box,
     DEFAULT_SIGMA_ORIENTATION,
     DEFAULT_SIGMA_POSITION,
     check_output_file,
@@ -97,7 +99,7 @@ def _plot(path: Path, plan: Plan, units, n_existing: int) -> None:
 def _print(plan: Plan, units, n_existing: int) -> None:
     pool = plan.pool
     console.print(
-        f"workspace box: +/-{display.length(pool.translation)}, +/-{display.angle(pool.rotation)} around home; "
+        f"workspace box: +/-{display.length(pool.box.translation)}, +/-{display.angle(pool.box.rotation)} around home; "
         f"{pool.feasibility.summary()}; {len(pool)} used as candidates"
     )
     title = (f"Planned {len(plan.poses)} poses" + (f" + {n_existing} measured" if n_existing else "")
@@ -125,10 +127,7 @@ def _print(plan: Plan, units, n_existing: int) -> None:
 @model_argument
 @click.option("--poses", "n_poses", required=True, type=click.IntRange(1, 100_000), help="Number of poses to plan.")
 @out_option("Plan file (CSV); the plot is written next to it with the suffix .png.")
-@click.option("--translation", type=float, default=None,
-              help="Workspace half-range of translations, model length units [default: the stroke box].")
-@click.option("--rotation", type=float, default=None,
-              help="Workspace half-range of rotations, model angle units [default: the stroke box].")
+@box_options()
 @click.option("--criterion", type=click.Choice(CRITERIA), default="accuracy", show_default=True,
               help="accuracy: predicted workspace accuracy (I-optimal); D, A, E: optimal design criteria.")
 @click.option("--candidates", type=click.IntRange(1, 1_000_000), default=5000, show_default=True,
@@ -155,6 +154,7 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     """
     from ..io.workspace_file import read_limits
     from ..planning import plan_poses
+    from ..workspace import Box
 
     mf = load_model(model_path)
     units = mf.units
@@ -170,19 +170,14 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     for name, v in (("--sigma-position", sp), ("--sigma-orientation", so)):
         if not v > 0:
             raise click.BadParameter("must be positive", param_hint=name)
-    for name, v in (("--translation", translation), ("--rotation", rotation)):
-        if v is not None and not v >= 0:
-            raise click.BadParameter("must be a non-negative half-range", param_hint=name)
     existing = None
     if existing_path is not None:
         existing = _existing_poses(mf.model, existing_path, data_units(mf, length_unit, angle_unit))
     with console.status("planning..."):
         try:
+            box = workspace_box(lambda: Box.default(mf.model), units, translation, rotation)
             plan = plan_poses(
-                mf.model, n_poses, limits=limits,
-                translation=None if translation is None else translation * units.length_scale,
-                rotation=None if rotation is None else rotation * units.angle_scale,
-                criterion=criterion, candidates=candidates, seed=seed, existing=existing,
+                mf.model, n_poses, limits=limits, box=box, criterion=criterion, candidates=candidates, seed=seed, existing=existing,
                 sigma_position=sp, sigma_orientation=so,
             )
         except ModelError as exc:
@@ -214,7 +209,7 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
 
 
 def _box(plan: Plan, units) -> str:
-    return f"{display.length(plan.pool.translation)}, +/-{display.angle(plan.pool.rotation)}"
+    return f"{display.length(plan.pool.box.translation)}, +/-{display.angle(plan.pool.box.rotation)}"
 
 
 COMMANDS = [plan_command]

@@ -74,7 +74,11 @@ def make_report(run: CalibrationRun, folder: Path, position, orientation, plan=N
 def report_command(folder, measurements, plan_path, spec_position, spec_orientation, force, length_unit, angle_unit,
                    quiet):
     """Write DIR/report.html (self-contained, opens offline) and DIR/figures/*.png|svg for the
-    calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`)."""
+    calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`).
+
+    The accuracy map and the accuracy-against-poses figure cover the workspace box spanned by the
+    measured poses (the stroke box of the model when no measurements are at hand).
+    """
     from ..io.measurement_file import read_legs
     from ..report import CalibrationRun
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from ..io.units import ANGLE_UNITS, LENGTH_UNITS, Units
-from .common import console, force_option, load_model, out_option, prepare_output_dir, quiet_option, seed_option
+from .common import (box_options, console, force_option, load_model, out_option, prepare_output_dir, quiet_option,
+                     seed_option, workspace_box)
 
 DESIGNS = {"docking-simulator": "docking_simulator", "precision-hexapod": "precision_hexapod"}  # in hexcal.model
 
@@ -26,8 +27,7 @@ DESIGNS = {"docking-simulator": "docking_simulator", "precision-hexapod": "preci
 @click.option("--sigma-position", type=float, default=0.0, show_default=True, help="Noise, file length units.")
 @click.option("--sigma-orientation", type=float, default=0.0, show_default=True, help="Noise, file angle units.")
 @click.option("--joint-error", type=float, default=None, help="Std. dev. of true joint errors, file length units [default: 3 mm].")
-@click.option("--translation", type=float, default=None, help="Workspace half-range, file length units [default: 5% of home height].")
-@click.option("--rotation", type=float, default=None, help="Workspace half-range, file angle units [default: 5 deg].")
+@box_options(units="file")
 @click.option("--length-unit", type=click.Choice(sorted(LENGTH_UNITS)), default=None, help="Units of the files written.")
 @click.option("--angle-unit", type=click.Choice(sorted(ANGLE_UNITS)), default=None)
 @click.option("--euler", default=None, help="Euler sequence of the files written (scipy notation).")
@@ -39,8 +39,9 @@ def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sig
     """Write OUT/nominal.toml, OUT/truth.toml and OUT/measurements.csv.
 
     The truth is a seeded random perturbation of the nominal model, or --truth; the leg readings
-    are the nominal inverse kinematics of random workspace poses, or --legs. The true machine is
-    moved by forward kinematics and measured with Gaussian noise.
+    are the nominal inverse kinematics of random poses of the workspace box (--translation,
+    --rotation in the units of the files written; default the stroke box), or --legs. The true
+    machine is moved by forward kinematics and measured with Gaussian noise.
     """
     import numpy as np
 
@@ -49,6 +50,7 @@ def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sig
     from ..io.model_file import write_model
     from ..parameters import ParameterSpec
     from ..simulation import simulate_campaign
+    from ..workspace import Box
 
     if model_path is not None:
         mf = load_model(model_path)
@@ -62,7 +64,7 @@ def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sig
     ls, a = units.length_scale, units.angle_scale
     files = ["nominal.toml", "truth.toml", "measurements.csv"]
     prepare_output_dir(out, files, force)
-    height = float(nominal.home[2, 3])
+    box = None if legs_path is not None else workspace_box(lambda: Box.default(nominal), units, translation, rotation)
     correction = None
     if truth_path is not None:
         correction = ParameterSpec.for_model(nominal).difference(nominal, load_model(truth_path).model)
@@ -70,8 +72,7 @@ def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sig
     camp = simulate_campaign(
         nominal, np.random.default_rng(seed), n_poses=poses, readings=readings, correction=correction,
         sigma_position=sigma_position * ls, sigma_orientation=sigma_orientation * a,
-        translation=0.05 * height if translation is None else translation * ls,
-        rotation=np.radians(5.0) if rotation is None else rotation * a,
+        box=box,
         error_scale=None if joint_error is None else {"joint": joint_error * ls, "offset": joint_error * ls},
     )
     write_model(out / "nominal.toml", nominal, units)

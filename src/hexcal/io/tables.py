@@ -96,6 +96,33 @@ class Table:
         k = self.header.index(name)
         return [r[k] for r in self.rows]
 
+    def numbers_or_problems(self, names) -> tuple[np.ndarray, list[str]]:
+        """Columns ``names`` as floats ``(n_rows, len(names))``, NaN where a cell is not a number
+        (``inf`` stays), and per row the first problem of a cell that is not a finite number
+        (``""`` when none), for callers that report bad rows and go on: ``"column x is empty"`` or
+        ``"column x: 'abc' is not a finite number"``."""
+        try:
+            return self.numbers(names), [""] * len(self)
+        except InputFileError:  # some cells are bad: find them all, row by row
+            pass
+        values = np.full((len(self), len(names)), np.nan)
+        problems = [""] * len(self)
+        for c, name in enumerate(names):
+            cells = self.strings(name)
+            try:
+                values[:, c] = np.array(cells, dtype=float)
+            except ValueError:
+                for r, cell in enumerate(cells):
+                    try:
+                        values[r, c] = float(cell)
+                    except ValueError:
+                        values[r, c] = np.nan
+            for r in np.flatnonzero(~np.isfinite(values[:, c])):
+                cell = cells[r].strip()
+                problems[r] = problems[r] or (f"column {name} is empty" if not cell else
+                                              f"column {name}: {cell!r} is not a finite number")
+        return values, problems
+
     def numbers(self, names) -> np.ndarray:
         """Columns ``names`` as a float array ``(n_rows, len(names))``; non-numbers and non-finite
         values are errors naming the line and column."""

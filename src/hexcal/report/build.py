@@ -2,7 +2,8 @@
 
 :func:`build_report` computes everything in memory (nothing is written), so an interrupted run
 leaves no partial output; :func:`write_report` then writes ``figures/*.png|svg`` and
-``report.html`` atomically.
+``report.html`` atomically. Each section of the page is drawn by one function; the pass/fail
+checks against an accuracy spec are computed apart (:func:`verdicts`), from the numbers only.
 """
 
 from __future__ import annotations
@@ -13,20 +14,24 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from .. import accuracy
 from ..io.atomic import write_bytes, write_text
 from ..kinematics import forward_kinematics
+from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
+from ..workspace import Box
 from . import figures, html
 from .run import CalibrationRun
 
-__all__ = ["AccuracySpec", "Report", "build_report", "write_report", "remove_report", "FIGURES", "OUTLIER_LEVEL"]
+__all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "write_report", "remove_report", "FIGURES",
+           "OUTLIER_LEVEL"]
 
 # every figure a report may hold (figures/NAME.png and .svg): a new report removes the others
 FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
 
 OUTLIER_LEVEL = 1e-3  # tail probability of the chi-square(6) test on a pose's normalised residual
-MAP_POSES = 1000
-FIGURE4_MAX = 50
+MAP_POSES = 1000  # Sobol poses of the accuracy map
+FIGURE4_MAX = 50  # poses of the accuracy-against-poses curve: the measured ones, then random ones up to this
+FIGURE4_SIZES = 30  # most points on that curve
+FIGURE4_TEST = 300  # accuracy-map poses over which that curve's error is predicted
 
 
 @dataclass(frozen=True)
@@ -50,7 +55,7 @@ class Report:
     facts: list = field(default_factory=list)
 
 
-def _outliers(run: CalibrationRun) -> set:
+def outliers(run: CalibrationRun) -> set:
     """Poses to mark as outliers.
 
     A robust fit (``loss`` other than ``"linear"`` in the document) lists its own. Otherwise a pose
@@ -95,51 +100,44 @@ def _si(value, scale):
     return None if value is None else value * scale
 
 
-def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=None, seed: int = 0,
-                 map_poses: int = MAP_POSES) -> Report:
-    """Compute and draw the report of ``run`` (nothing is written).
-
-    ``plan`` is an optional measurement plan: leg readings ``(K, 6)`` in planned order (as written
-    by ``hexcal plan``); its curve joins the accuracy-against-poses figure.
-    """
-    doc, u = run.document, run.units
-    L, A = u.length, u.angle
-    figs = {}
-
-    def add(name, fig):
-        figs[name] = figures.render(fig)
-        return figs[name][0]
-
-    # -- predicted accuracy map over the calibrated region ------------------------------------
-    translation, rotation = run.workspace_box()
-    ws = accuracy.sample_workspace(run.model, map_poses, translation=translation, rotation=rotation, seed=seed)
-    amap = accuracy.accuracy_map(run.model, run.spec, run.covariance, ws.platform(run.model))
-    worst_p95_p, worst_p95_o = float(amap.p95_position.max()), float(amap.p95_orientation.max())
-
-    # -- summary and pass/fail ----------------------------------------------------------------
-    b, a = doc["residuals"]["before"], doc["residuals"]["after"]
+def verdicts(run: CalibrationRun, spec: AccuracySpec | None, amap: AccuracyMap) -> list:
+    """The pass/fail checks of ``run`` against ``spec``: ``[(check, value, limit, passed)]`` (value
+    and limit as text in model units). The worst measured residual after calibration and the worst
+    predicted 95% uncertainty of the accuracy map must not exceed the spec; a limit not set or a
+    value not measured gives no check."""
+    if spec is None:
+        return []
+    u, a = run.units, run.document["residuals"]["after"]
     checks = []
-    if spec is not None:
-        for label, value, limit, scale, unit in (
-            ("max position residual after calibration", _si(a["max_position"], u.length_scale), spec.position,
-             u.length_scale, L),
-            ("worst predicted 95% position uncertainty", worst_p95_p, spec.position, u.length_scale, L),
-            ("max orientation residual after calibration", _si(a["max_orientation"], u.angle_scale), spec.orientation,
-             u.angle_scale, A),
-            ("worst predicted 95% orientation uncertainty", worst_p95_o, spec.orientation, u.angle_scale, A),
-        ):
-            if limit is not None and value is not None and np.isfinite(value):
-                checks.append((label, f"{value / scale:.4g} {unit}", f"{limit / scale:.4g} {unit}", bool(value <= limit)))
-    passed = all(c[3] for c in checks) if checks else None
-    facts = [
+    for label, value, limit, scale, unit in (
+        ("max position residual after calibration", _si(a["max_position"], u.length_scale), spec.position,
+         u.length_scale, u.length),
+        ("worst predicted 95% position uncertainty", float(amap.p95_position.max()), spec.position, u.length_scale,
+         u.length),
+        ("max orientation residual after calibration", _si(a["max_orientation"], u.angle_scale), spec.orientation,
+         u.angle_scale, u.angle),
+        ("worst predicted 95% orientation uncertainty", float(amap.p95_orientation.max()), spec.orientation,
+         u.angle_scale, u.angle),
+    ):
+        if limit is not None and value is not None and np.isfinite(value):
+            checks.append((label, f"{value / scale:.4g} {unit}", f"{limit / scale:.4g} {unit}", bool(value <= limit)))
+    return checks
+
+
+def _facts(doc: dict) -> list:
+    return [
         ("poses", doc["n_poses"]), ("parameters", doc["n_parameters"]), ("rank", doc["rank"]),
         ("iterations", doc["iterations"]), ("converged", "yes" if doc["converged"] else "NO"),
         ("method", doc["method"]), ("variance factor", _fmt(doc["variance_factor"])),
     ] + ([("fit quality", doc["quality"]["status"])] if "quality" in doc else [])
-    resid = [
-        ("before", _fmt(b["rms_position"]), _fmt(b["max_position"]), _fmt(b["rms_orientation"]), _fmt(b["max_orientation"])),
-        ("after", _fmt(a["rms_position"]), _fmt(a["max_position"]), _fmt(a["rms_orientation"]), _fmt(a["max_orientation"])),
-    ]
+
+
+def _summary_section(run: CalibrationRun, checks: list, passed: bool | None, facts: list) -> str:
+    doc, u = run.document, run.units
+    L, A = u.length, u.angle
+    b, a = doc["residuals"]["before"], doc["residuals"]["after"]
+    resid = [(name, _fmt(r["rms_position"]), _fmt(r["max_position"]), _fmt(r["rms_orientation"]),
+              _fmt(r["max_orientation"])) for name, r in (("before", b), ("after", a))]
     summary = html.table(["", "value"], facts) + html.table(
         ["model", f"RMS position [{L}]", f"max position [{L}]", f"RMS orientation [{A}]", f"max orientation [{A}]"], resid)
     if checks:
@@ -160,21 +158,25 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
         summary = (f'<div class="banner"><strong>Fit quality: {html.esc(quality["status"].upper())}.</strong> '
                    "Do not load this model into a controller before the cause is found; compensate and export "
                    f"refuse it without --accept-suspect.<ul>{reasons}</ul></div>" + summary)
-    sections = [("summary", "Summary", summary)]
+    return summary
 
-    # -- convergence ----------------------------------------------------------------------------
-    png = add("convergence", figures.convergence(doc["history"], u))
-    sections.append(("convergence", "Convergence", html.figure(
+
+def _convergence_section(run: CalibrationRun, add) -> str:
+    png = add("convergence", figures.convergence(run.document["history"], run.units))
+    return html.figure(
         png, "RMSPE and RMSOE per iteration", "Root mean square position (RMSPE) and orientation (RMSOE) errors on "
-        "the measured poses after each iteration, log scale (iteration 0 is the nominal model).", "convergence")))
+        "the measured poses after each iteration, log scale (iteration 0 is the nominal model).", "convergence")
 
-    # -- residuals ------------------------------------------------------------------------------
-    outliers = _outliers(run)
-    png = add("residuals", figures.residuals(b["per_pose"], a["per_pose"], outliers, u))
+
+def _residuals_section(run: CalibrationRun, add) -> str:
+    doc = run.document
+    b, a = doc["residuals"]["before"], doc["residuals"]["after"]
+    flagged = outliers(run)
+    png = add("residuals", figures.residuals(b["per_pose"], a["per_pose"], flagged, run.units))
     robust = doc.get("loss", "linear") != "linear"
     tested = robust or any(r.get("orientation") is not None for r in a["per_pose"])
-    if outliers:
-        note = f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(outliers)))}</p>"
+    if flagged:
+        note = f"<p class=\"fail\">Outliers: {html.esc(', '.join(sorted(flagged)))}</p>"
     elif not tested:
         note = ('<p class="note">No outlier test: the per-pose chi-square test needs position and orientation '
                 "residuals; use a robust <code>--loss</code> to screen point-target data.</p>")
@@ -182,14 +184,15 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
         why = "the robust fit flagged none" if robust else "every pose passes the chi-square test at the robust " \
             "residual scale"
         note = f"<p class=\"note\">No outlier: {why}.</p>"
-    sections.append(("residuals", "Residuals per pose", html.figure(
+    return html.figure(
         png, "residuals per pose", "Position and orientation error of each measured pose with the nominal and the "
         f"calibrated model; a cross marks an outlier (normalised residual beyond the {100 * (1 - OUTLIER_LEVEL):.1f}% "
-        "chi-square bound, at the robust residual scale).", "residuals") + note))
+        "chi-square bound, at the robust residual scale).", "residuals") + note
 
-    # -- parameters -----------------------------------------------------------------------------
-    params = doc["parameters"]
-    kinds = np.array(["gain" if p["unit"].endswith("/reading") else ("angle" if p["unit"] == A else "length")
+
+def _parameters_section(run: CalibrationRun, add) -> str:
+    params, u = run.document["parameters"], run.units
+    kinds = np.array(["gain" if p["unit"].endswith("/reading") else ("angle" if p["unit"] == u.angle else "length")
                       for p in params])
     nan = lambda v: np.nan if v is None else v  # noqa: E731
     corr = np.array([nan(p["estimate"]) - nan(p["nominal"]) for p in params])
@@ -199,95 +202,140 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     rows = [(p["name"], p["unit"], _fmt(p["nominal"], digits=7), _fmt(p["estimate"], digits=7), _fmt(c),
              _fmt(p["std"], digits=3), "yes" if p["identifiable"] else "no", "yes" if p["fixed"] else "")
             for p, c in zip(params, corr)]
-    sections.append(("parameters", "Parameters", html.figure(
+    return html.figure(
         png, "parameter corrections", "Identified correction of each parameter (estimate minus nominal) with its "
-        "1-sigma error bar from the covariance in the gauge.", "parameters")
+        "1-sigma error bar from the covariance in the gauge.", "parameters") \
         + "<details open><summary>Parameter table</summary>" + html.table(
-            ["parameter", "unit", "nominal", "estimate", "correction", "sigma", "identifiable", "fixed"], rows)
-        + "</details>"))
+            ["parameter", "unit", "nominal", "estimate", "correction", "sigma", "identifiable", "fixed"], rows) \
+        + "</details>"
 
-    # -- point targets ----------------------------------------------------------------------------
-    if doc.get("targets"):
-        frame = doc.get("targets_frame", {})
-        cad = frame.get("residuals") or {}
-        rows = [(k, *(_fmt(v, digits=7) for v in p), *(_fmt(v) for v in cad.get(k, ()))) for k, p in doc["targets"].items()]
-        head = ["target", f"x [{L}]", f"y [{L}]", f"z [{L}]"] + ([f"dx [{L}]", f"dy [{L}]", f"dz [{L}]"] if cad else [])
-        note = frame.get("note", "")
-        if cad:
-            note += " dx, dy, dz: calibrated minus CAD position."
-        sections.append(("targets", "Point targets", html.table(head, rows) + f'<p class="note">{html.esc(note)}</p>'))
+def _targets_section(run: CalibrationRun) -> str | None:
+    """The calibrated point targets (and their offsets from CAD when aligned to it), or None."""
+    doc, L = run.document, run.units.length
+    if not doc.get("targets"):
+        return None
+    frame = doc.get("targets_frame", {})
+    cad = frame.get("residuals") or {}
+    rows = [(k, *(_fmt(v, digits=7) for v in p), *(_fmt(v) for v in cad.get(k, ()))) for k, p in doc["targets"].items()]
+    head = ["target", f"x [{L}]", f"y [{L}]", f"z [{L}]"] + ([f"dx [{L}]", f"dy [{L}]", f"dz [{L}]"] if cad else [])
+    note = frame.get("note", "")
+    if cad:
+        note += " dx, dy, dz: calibrated minus CAD position."
+    return html.table(head, rows) + f'<p class="note">{html.esc(note)}</p>'
 
-    # -- identifiability --------------------------------------------------------------------------
+
+def _identifiability_section(run: CalibrationRun, add) -> str:
+    doc = run.document
     sv = np.asarray(doc["singular_values"], float)
     png = add("singular_values", figures.singular_values(sv, int(doc["rank"])))
     lost = "".join(f"<li>{html.esc(item['description'])}</li>" for item in doc.get("unidentifiable", []))
-    sections.append(("identifiability", "Identifiability", html.figure(
+    return html.figure(
         png, "singular value spectrum", "Singular values of the column-scaled identification Jacobian; the dashed "
-        "line separates the identifiable combinations from the null space.", "singular_values")
-        + f"<p>Rank {doc['rank']} of {len(sv)} free parameters. Unidentifiable combinations:</p>"
-        + (f"<ol>{lost}</ol>" if lost else "<p class=\"note\">none</p>")))
+        "line separates the identifiable combinations from the null space.", "singular_values") \
+        + f"<p>Rank {doc['rank']} of {len(sv)} free parameters. Unidentifiable combinations:</p>" \
+        + (f"<ol>{lost}</ol>" if lost else "<p class=\"note\">none</p>")
 
-    # -- accuracy against number of poses ---------------------------------------------------------
+
+def _poses_section(run: CalibrationRun, add, box: Box, test: np.ndarray, plan, seed: int) -> str:
+    """The paper's Figure 4: predicted accuracy against the number of poses (``test``: platform
+    poses over which the error is predicted)."""
+    doc, u = run.document, run.units
     T = run.measured_platform()
     sp, so = run.sigma
-    rank = int(doc["rank"])
-    first = max(1, -(-rank // 6))
+    first = max(1, -(-int(doc["rank"]) // 6))
     plan_curve = None
     if plan is not None:
         fk = forward_kinematics(run.model, np.asarray(plan, dtype=float))
         Tp = fk.platform[fk.converged]
         if len(Tp) >= first:
-            plan_curve = accuracy.accuracy_vs_poses(run.model, run.spec, Tp, sp, so, ws.platform(run.model)[:300],
-                                                    np.arange(first, len(Tp) + 1), measured=0, free=~run.fixed)
-    if T is not None and len(T) >= 2:
-        n_meas = len(T)
-        extra = accuracy.sample_workspace(run.model, max(0, FIGURE4_MAX - n_meas) or 1, translation=translation,
-                                          rotation=rotation, seed=seed + 1)
-        pool = np.concatenate([T, extra.platform(run.model)]) if n_meas < FIGURE4_MAX else T
-        sizes = np.unique(np.linspace(first, len(pool), min(30, len(pool) - first + 1)).round().astype(int))
-        sizes = np.union1d(sizes, [n_meas])
-        n, rp, ro = accuracy.accuracy_vs_poses(run.model, run.spec, pool, sp, so, ws.platform(run.model)[:300],
-                                               sizes, measured=n_meas, free=~run.fixed, seed=seed)
-        png = add("accuracy_vs_poses", figures.accuracy_vs_poses(n, rp, ro, n_meas, u, plan_curve))
-        body = html.figure(png, "accuracy against number of poses", "Predicted RMS error over the workspace of a "
-                           f"calibration on n poses, for the fit's sigmas ({_fmt(doc['sigma']['position'])} {L}, "
-                           f"{_fmt(doc['sigma']['orientation'])} {A}): mean over random subsets of the measured poses, "
-                           "then the measured poses plus random workspace poses"
-                           + (", and the first n poses of the measurement plan." if plan_curve is not None else "."),
-                           "accuracy_vs_poses")
-    else:
-        body = ('<p class="note">This curve needs the full-pose measurements of the fit, and this one used point '
+            plan_curve = accuracy_vs_poses(run.model, run.spec, Tp, sp, so, test, np.arange(first, len(Tp) + 1),
+                                           measured=0, free=~run.fixed)
+    if T is None or len(T) < 2:
+        return ('<p class="note">This curve needs the full-pose measurements of the fit, and this one used point '
                 'targets.</p>' if doc.get("measurement") == "points" else
                 '<p class="note">Full-pose measurements were not available (pass <code>--measurements</code>), so '
                 'this curve could not be computed.</p>')
-    sections.append(("poses", "Accuracy against number of poses", body))
+    n_meas = len(T)
+    extra = box.sample(run.model, max(0, FIGURE4_MAX - n_meas) or 1, seed=seed + 1)
+    pool = np.concatenate([T, extra.platform(run.model)]) if n_meas < FIGURE4_MAX else T
+    sizes = np.unique(np.linspace(first, len(pool), min(FIGURE4_SIZES, len(pool) - first + 1)).round().astype(int))
+    sizes = np.union1d(sizes, [n_meas])
+    n, rp, ro = accuracy_vs_poses(run.model, run.spec, pool, sp, so, test, sizes, measured=n_meas, free=~run.fixed,
+                                  seed=seed)
+    png = add("accuracy_vs_poses", figures.accuracy_vs_poses(n, rp, ro, n_meas, u, plan_curve))
+    return html.figure(png, "accuracy against number of poses", "Predicted RMS error over the workspace of a "
+                       f"calibration on n poses, for the fit's sigmas ({_fmt(doc['sigma']['position'])} {u.length}, "
+                       f"{_fmt(doc['sigma']['orientation'])} {u.angle}): mean over random subsets of the measured poses, "
+                       "then the measured poses plus random workspace poses"
+                       + (", and the first n poses of the measurement plan." if plan_curve is not None else "."),
+                       "accuracy_vs_poses")
 
-    # -- accuracy map -----------------------------------------------------------------------------
+
+def _map_section(run: CalibrationRun, add, box: Box, amap: AccuracyMap) -> str:
+    u = run.units
+    L, A = u.length, u.angle
     png = add("accuracy_map", figures.accuracy_map(
         amap.tool[:, :3, 3], amap.sigma_position, amap.sigma_orientation, u,
-        f"Predicted uncertainty of the calibrated model ({len(ws)} poses, box +/-{translation / u.length_scale:.3g} "
-        f"{L}, +/-{rotation / u.angle_scale:.3g} {A})"))
+        f"Predicted uncertainty of the calibrated model ({len(amap.tool)} poses, box +/-"
+        f"{box.translation / u.length_scale:.3g} {L}, +/-{box.rotation / u.angle_scale:.3g} {A})"))
     stats_rows = [
         ("position", f"{np.sqrt(np.mean(amap.sigma_position ** 2)) / u.length_scale:.4g} {L}",
-         f"{worst_p95_p / u.length_scale:.4g} {L}"),
+         f"{float(amap.p95_position.max()) / u.length_scale:.4g} {L}"),
         ("orientation", f"{np.sqrt(np.mean(amap.sigma_orientation ** 2)) / u.angle_scale:.4g} {A}",
-         f"{worst_p95_o / u.angle_scale:.4g} {A}"),
+         f"{float(amap.p95_orientation.max()) / u.angle_scale:.4g} {A}"),
     ]
-    sections.append(("map", "Predicted accuracy map", html.figure(
+    return html.figure(
         png, "predicted accuracy map", "1-sigma uncertainty (square root of the trace of the propagated covariance "
-        "J Cov J^T) at random poses of the box spanned by the measured poses.", "accuracy_map")
-        + html.table(["error", "RMS of 1-sigma", "worst 95%"], stats_rows)))
+        "J Cov J^T) at random poses of the box spanned by the measured poses.", "accuracy_map") \
+        + html.table(["error", "RMS of 1-sigma", "worst 95%"], stats_rows)
 
-    # -- 3-D drawing --------------------------------------------------------------------------------
+
+def _drawing_section(run: CalibrationRun, add) -> str:
     k = _exaggeration(run)
     meas = run.measurements.poses[:, :3, 3] if run.measurements is not None else None
-    png = add("hexapod", figures.hexapod_drawing(run.nominal, run.model, meas, k, u))
-    sections.append(("drawing", "Nominal against calibrated hexapod", html.figure(
+    png = add("hexapod", figures.hexapod_drawing(run.nominal, run.model, meas, k, run.units))
+    return html.figure(
         png, "3-D drawing of the hexapod", f"Joints of the calibrated model displaced from the nominal ones {k:g} "
-        "times, both drawn with the nominal frames at home; dots are the measured tool positions.", "hexapod")))
+        "times, both drawn with the nominal frames at home; dots are the measured tool positions.", "hexapod")
 
+
+def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=None, seed: int = 0,
+                 map_poses: int = MAP_POSES) -> Report:
+    """Compute and draw the report of ``run`` (nothing is written).
+
+    The accuracy map and the accuracy-against-poses figure use the box spanned by the measured
+    poses (:meth:`CalibrationRun.workspace_box`). ``plan`` is an optional measurement plan: leg
+    readings ``(K, 6)`` in planned order (as written by ``hexcal plan``); its curve joins the
+    accuracy-against-poses figure.
+    """
+    figs = {}
+
+    def add(name, fig):
+        figs[name] = figures.render(fig)
+        return figs[name][0]
+
+    box = run.workspace_box()
+    ws = box.sample(run.model, map_poses, seed=seed)
+    amap = accuracy_map(run.model, run.spec, run.covariance, ws.platform(run.model))
+    checks = verdicts(run, spec, amap)
+    passed = all(c[3] for c in checks) if checks else None
+    facts = _facts(run.document)
+    sections = [
+        ("summary", "Summary", _summary_section(run, checks, passed, facts)),
+        ("convergence", "Convergence", _convergence_section(run, add)),
+        ("residuals", "Residuals per pose", _residuals_section(run, add)),
+        ("parameters", "Parameters", _parameters_section(run, add)),
+        ("targets", "Point targets", _targets_section(run)),
+        ("identifiability", "Identifiability", _identifiability_section(run, add)),
+        ("poses", "Accuracy against number of poses",
+         _poses_section(run, add, box, ws.platform(run.model)[:FIGURE4_TEST], plan, seed)),
+        ("map", "Predicted accuracy map", _map_section(run, add, box, amap)),
+        ("drawing", "Nominal against calibrated hexapod", _drawing_section(run, add)),
+    ]
+    sections = [sec for sec in sections if sec[2] is not None]
+    doc, u = run.document, run.units
     title = f"Calibration report: {run.model.name}"
-    subtitle = f"{doc['n_poses']} poses, rank {doc['rank']}, units {L} / {A} (Euler {u.euler})"
+    subtitle = f"{doc['n_poses']} poses, rank {doc['rank']}, units {u.length} / {u.angle} (Euler {u.euler})"
     return Report(html.page(title, subtitle, sections), figs, checks, passed, facts)
 
 

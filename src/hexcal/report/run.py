@@ -14,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..accuracy import default_box
 from ..errors import HexcalError, InputFileError
-from ..frames import invert, make_transform, twist_transform, vector_from_transform
+from ..frames import invert, twist_transform
 from ..io.measurement_file import read_measurements
 from ..io.model_file import read_model
 from ..io.results import parameter_unit_scales, result_document
@@ -25,6 +24,7 @@ from ..kinematics import forward_kinematics
 from ..measurements import PoseMeasurements
 from ..model import Hexapod
 from ..parameters import ParameterSpec
+from ..workspace import Box
 
 __all__ = ["CalibrationRun", "resolve_result"]
 
@@ -163,21 +163,13 @@ class CalibrationRun:
         fk = forward_kinematics(self.model, self.measurements.readings)
         return fk.platform[fk.converged]
 
-    def workspace_box(self) -> tuple[float, float]:
-        """Half-widths (m, rad) of the box around home spanned by the measured poses (the region
-        the calibration covers), or the default box without measurements."""
+    def workspace_box(self) -> Box:
+        """The box around home spanned by the measured poses (the region the calibration covers),
+        or the default box (:meth:`hexcal.workspace.Box.default`) without measurements."""
         T = self.measured_platform()
         if T is None or not len(T):
-            return default_box(self.model)
-        off = _box_offsets(self.model, T)
-        return float(np.abs(off[:, :3]).max()), float(np.abs(off[:, 3:]).max())
-
-
-def _box_offsets(model: Hexapod, T: np.ndarray) -> np.ndarray:
-    """Box coordinates ``(N, 6)`` of platform poses ``T_A^B``, inverse of
-    :meth:`hexcal.accuracy.Workspace.platform`."""
-    rel = make_transform(T[:, :3, :3] @ model.home[:3, :3].T, T[:, :3, 3] - model.home[:3, 3])
-    return vector_from_transform(rel, "xyz")
+            return Box.default(self.model)
+        return Box.spanned(self.model, T)
 
 
 def _nominal(model: Hexapod, spec: ParameterSpec, nominal_values: np.ndarray, estimate: np.ndarray) -> Hexapod:
