@@ -21,6 +21,7 @@ from hexcal.identification import Calibrator
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.quality import assess
+from hexcal.workspace import Box
 from hexcal.simulation import simulate_campaign
 
 from benchmarks import best_of
@@ -33,7 +34,7 @@ def main() -> None:
     print(f"{'poses':>6} {'fit [s]':>9} {'verdict [ms]':>13} {'w-first fit [s]':>16} {'detective [s]':>14}  finding")
     for n in (40, 1000):
         camp = simulate_campaign(docking_simulator(), np.random.default_rng(7), n_poses=n, sigma_position=SIGMA_P,
-                                 sigma_orientation=SIGMA_O, translation=0.2, rotation=np.radians(8.0))
+                                 sigma_orientation=SIGMA_O, box=Box(0.2, np.radians(8.0)))
 
         def make():
             return Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)

@@ -14,13 +14,14 @@ from hexcal.identification import Calibrator
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.quality import assess
+from hexcal.workspace import Box
 from hexcal.simulation import simulate_campaign
 
 # per design: campaign box and instrument (a laser tracker on the simulator, an interferometer-class
 # probe on the precision positioner, with errors of its scale)
 DESIGNS = {
-    "docking": (docking_simulator, dict(translation=0.2, rotation=np.radians(5.0)), 20e-6, np.radians(0.005), None),
-    "precision": (precision_hexapod, dict(translation=0.01, rotation=np.radians(3.0)), 1e-6, np.radians(0.002),
+    "docking": (docking_simulator, dict(box=Box(0.2, np.radians(5.0))), 20e-6, np.radians(0.005), None),
+    "precision": (precision_hexapod, dict(box=Box(0.01, np.radians(3.0))), 1e-6, np.radians(0.002),
                   dict(joint=1e-4, offset=1e-4, frame_position=1e-3, frame_angle=1e-3)),
 }
 

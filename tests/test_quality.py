@@ -14,6 +14,7 @@ from hexcal.io.results import read_calibration
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.quality import SIGMA_FACTOR_FAILED, SIGMA_FACTOR_OK, assess, variance_band
+from hexcal.workspace import Box
 from hexcal.simulation import simulate_campaign
 
 SP, SO = 20e-6, np.radians(0.005)
@@ -23,7 +24,7 @@ MM = Units("mm", "deg", "xyz")
 @pytest.fixture(scope="module")
 def camp():
     return simulate_campaign(docking_simulator(), np.random.default_rng(5), n_poses=40, sigma_position=SP,
-                             sigma_orientation=SO, translation=0.2, rotation=np.radians(8.0))
+                             sigma_orientation=SO, box=Box(0.2, np.radians(8.0)))
 
 
 def fit(camp, data=None, **kw):
@@ -65,7 +66,7 @@ def test_iteration_limit_is_suspect(camp):
 def test_unseen_combinations_are_suspect_but_a_fixed_gauge_remnant_is_not(camp):
     # poses without rotation: some joint combinations cannot be told from the frames
     flat = simulate_campaign(docking_simulator(), np.random.default_rng(6), n_poses=40, sigma_position=SP,
-                             sigma_orientation=SO, translation=0.2, rotation=0.0)
+                             sigma_orientation=SO, box=Box(0.2, 0.0))
     cal = fit(flat)
     v = assess(cal, MM)
     assert cal.rank_ < 42 and v.status == "suspect" and v.reasons[-1].startswith(f"rank {cal.rank_}: the data cannot")
