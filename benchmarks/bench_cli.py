@@ -53,10 +53,11 @@ def setup(d: Path, n: int) -> tuple[Path, Path]:
     from hexcal.io.units import Units
     from hexcal.model import docking_simulator
     from hexcal.simulation import simulate_campaign
+    from hexcal.workspace import Box
 
     u = Units("mm", "deg", "xyz")
     camp = simulate_campaign(docking_simulator(), np.random.default_rng(5), n_poses=n, sigma_position=20e-6,
-                             sigma_orientation=np.radians(0.005), translation=0.3, rotation=np.radians(8.0))
+                             sigma_orientation=np.radians(0.005), box=Box(0.3, np.radians(8.0)))
     write_model(d / "nominal.toml", camp.nominal, u)
     write_measurements(d / "measurements.csv", camp.measurements, u)
     return d / "nominal.toml", d / "measurements.csv"

@@ -10,7 +10,7 @@ from hexcal.io.measurement_file import model_file_settings
 from hexcal.kinematics import inverse_kinematics
 from hexcal.measurements import PoseMeasurements
 from hexcal.model import precision_hexapod
-from hexcal.simulation import workspace_poses
+from hexcal.workspace import Box
 from hexcal.targets import measure_sessions
 from hexcal.validation import cross_fit_session, folds, refit_session, score
 from test_measurement_types import SIGMA, SIGMA_O, readings, truth_state
@@ -36,7 +36,7 @@ def new_day(model, seed, n=N):
     day = model.replace(world_base=model.world_base @ twist_transform(rng.normal(0, [1e-3] * 3 + [2e-3] * 3)),
                         leg_offsets=model.leg_offsets + rng.normal(0, 2e-4, 6),
                         leg_gains=model.leg_gains * (1 + rng.normal(0, 2e-3, 6)))
-    T = day.world_base @ workspace_poses(model, n, rng, translation=0.01, rotation=np.radians(3)) @ day.platform_tool
+    T = day.world_base @ Box(0.01, np.radians(3)).random(model, n, rng) @ day.platform_tool
     noise = rng.normal(0, SIGMA_L, (n, 6))
     q = inverse_kinematics(day, T) + noise / day.leg_gains
     return day, PoseMeasurements(q, T), noise
