@@ -15,6 +15,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -152,6 +153,28 @@ def _wait_for_other_linuxcnc(timeout: float = 60.0) -> None:
         time.sleep(0.5)
 
 
+def _run_linuxcnc(ini: Path, env: dict, timeout: float) -> subprocess.CompletedProcess:
+    """Run the ``linuxcnc`` script in its own process group; on a timeout the whole group
+    (linuxcncsvr, milltask, rtapi_app, ...) is ended, so that no LinuxCNC is left holding the lock."""
+    proc = subprocess.Popen(["linuxcnc", str(ini)], cwd=ini.parent, env=env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.communicate(timeout=10)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        raise RuntimeError(f"LinuxCNC did not finish within {timeout:.0f} s (its processes were ended)") from None
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
 def run_stack(ini: Path, poses, timeout: float = 120.0) -> dict:
     """Run LinuxCNC on ``ini`` with the headless display moving to ``poses`` ((N, 6): x y z in mm,
     a b c in degrees). Returns the display's record (errors, homed, home, moves) and the log."""
@@ -171,15 +194,7 @@ def run_stack(ini: Path, poses, timeout: float = 120.0) -> dict:
         with open(Path(tempfile.gettempdir()) / "hexcal-linuxcnc-tests.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             _wait_for_other_linuxcnc()
-            res = subprocess.run(
-                ["linuxcnc", str(ini)],
-                cwd=ini.parent,
-                env=env,
-                stdin=subprocess.DEVNULL,
-                capture_output=True,
-                text=True,
-                timeout=timeout,
-            )
+            res = _run_linuxcnc(ini, env, timeout)
         log = res.stdout[-4000:] + res.stderr[-4000:]
         for name in ("linuxcnc_print.txt", "linuxcnc_debug.txt"):  # written on errors
             p = Path.home() / name

@@ -37,9 +37,25 @@ def wait(condition, timeout, what):
     return False
 
 
-def snapshot():
+def positions():
     stat.poll()
     return {"joints": list(stat.joint_actual_position[:6]), "pose": list(stat.actual_position[:6])}
+
+
+def snapshot(timeout=10.0, settle=0.05, still=1e-12):
+    """Joint and Cartesian positions once they have stopped moving (by less than ``still``, machine
+    units, between two polls): ``inpos`` can be true while a loaded machine's servo thread still
+    finishes the move's last cycles, and forward kinematics may move the last bits every cycle."""
+    end = time.monotonic() + timeout
+    last = positions()
+    while time.monotonic() < end:
+        time.sleep(settle)
+        now = positions()
+        if max(abs(a - b) for k in now for a, b in zip(now[k], last[k])) <= still:
+            return now
+        last = now
+    result["errors"].append("timeout: positions still moving")
+    return last
 
 
 def run():
