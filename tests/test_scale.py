@@ -228,7 +228,7 @@ def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path,
         monkeypatch.setattr(tables, "CHUNK_ROWS", chunk)
         legs, poses = tmp_path / f"legs-{chunk}.csv", tmp_path / f"poses-{chunk}.csv"
         code, out, err = run(["ik", model, tmp_path / "poses.csv", "-o", legs], capsys)
-        assert code == 0 and "warning: 10 poses outside the stroke limits: p0, p500, p1000," in err
+        assert code == 0 and "warning: 10 poses break a limit (stroke 10; see the status column): p0, p500, p1000," in err
         code, out2, err2 = run(["fk", model, legs, "-o", poses], capsys)
         assert code == 0, err2
         assert "wrote 5000 rows" in out and "wrote 5000 rows" in out2

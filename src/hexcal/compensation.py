@@ -7,8 +7,11 @@ inverse kinematics of the full chain ``T_D^W = T_B^W . T_A^B . T_D^A`` is analyt
 * the joint-to-joint lengths ``L_i = ||R a_i + t - b_i||`` of the platform pose
   ``T_A^B = (T_B^W)^-1 . T_D^W . (T_D^A)^-1``;
 * the readings ``q_i = (L_i - offset_i) / gain_i``: leg offsets and encoder gains applied;
-* the stroke limits ``leg_min <= L_i <= leg_max`` checked per pose and leg. Poses out of reach are
-  flagged, never clipped: their readings are returned as computed, with ``reachable`` false.
+* the stroke limits ``leg_min <= L_i <= leg_max`` checked per pose and leg, the assembly mode
+  always, and the joint angles, leg clearance and singularity margin of the model's ``[limits]``
+  when given (:func:`hexcal.workspace.check_poses`, the same checks as planning). Poses out of
+  reach are flagged, never clipped: their readings are returned as computed, with ``reachable``
+  false and the broken constraints named.
 
 The correction of each pose is the change of the commands against the nominal model's commands
 for the same target, so a user sees how much the calibration moves the machine.
@@ -32,7 +35,7 @@ from .frames import invert, pose_error, twist_from_transform, twist_transform
 from .kinematics import forward_kinematics, inverse_kinematics, joint_lengths, platform_pose
 from .model import Hexapod
 from .parameters import ParameterSpec
-from .workspace import Box
+from .workspace import Box, Feasibility, WorkspaceLimits, check_poses
 
 __all__ = [
     "Compensation",
@@ -63,7 +66,10 @@ class Compensation:
         How far each leg is outside its stroke, metres: positive above ``leg_max``, negative below
         ``leg_min``, 0 inside (or when the model has no limits). NaN for invalid targets.
     reachable : ndarray of bool, shape (N,)
-        Valid, and every leg inside its stroke limits.
+        Valid, and every constraint of ``feasibility`` holds.
+    feasibility : Feasibility
+        Which constraints each platform pose breaks (:func:`hexcal.workspace.check_poses`; invalid
+        targets are not marked there).
     correction : ndarray, shape (N, 6), or None
         ``readings`` minus the nominal model's readings for the same targets (reading units);
         None when no nominal model was given.
@@ -78,6 +84,7 @@ class Compensation:
     reachable: np.ndarray
     correction: np.ndarray | None
     has_limits: bool
+    feasibility: Feasibility
 
     def __len__(self) -> int:
         return self.readings.shape[0]
@@ -97,7 +104,8 @@ def _valid_targets(T: np.ndarray) -> np.ndarray:
     return finite & orth & bottom & (np.linalg.det(R) > 0)
 
 
-def compensate(model: Hexapod, targets, nominal: Hexapod | None = None) -> Compensation:
+def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
+               limits: WorkspaceLimits | None = None) -> Compensation:
     """Leg commands of the calibrated ``model`` for target tool poses ``T_D^W`` ``(N, 4, 4)``.
 
     Parameters
@@ -109,13 +117,16 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None) -> Compe
         invalid (NaN readings) rather than raising, so the output keeps row alignment.
     nominal : Hexapod, optional
         The nominal model; when given, the per-pose correction against its commands is reported.
+    limits : WorkspaceLimits, optional
+        Limits beyond the strokes (the model file's ``[limits]``); the assembly mode is always checked.
     """
     T = np.asarray(targets, dtype=float)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
         raise ValueError(f"targets: expected shape (N, 4, 4), got {T.shape}")
     valid = _valid_targets(T)
     T = np.where(valid[:, None, None], T, np.nan)
-    L = joint_lengths(model, platform_pose(model, T))
+    platform = platform_pose(model, T)
+    L = joint_lengths(model, platform)
     readings = model.readings_for(L)
     excess = np.zeros_like(L)
     if model.leg_max is not None:
@@ -123,10 +134,12 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None) -> Compe
     if model.leg_min is not None:
         excess = np.where(L < model.leg_min, L - model.leg_min, excess)
     excess[~valid] = np.nan
-    reachable = valid & np.all(excess == 0.0, axis=1)
+    feas = check_poses(model, limits, platform)
+    feas = Feasibility({k: v & valid for k, v in feas.violations.items()})
+    reachable = valid & np.all(excess == 0.0, axis=1) & feas.ok
     correction = None if nominal is None else readings - inverse_kinematics(nominal, T)
     has_limits = model.leg_min is not None or model.leg_max is not None
-    return Compensation(readings, L, valid, excess, reachable, correction, has_limits)
+    return Compensation(readings, L, valid, excess, reachable, correction, has_limits, feas)
 
 
 @dataclass(frozen=True, eq=False)

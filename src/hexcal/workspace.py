@@ -3,11 +3,17 @@
 A candidate is a platform pose ``T_A^B`` (shape ``(N, 4, 4)``) of the *nominal* model, the pose
 the controller will command. It is feasible when it passes every constraint that is set:
 
-* ``stroke``: every actual joint-to-joint length inside ``[leg_min, leg_max]`` of the model;
+* ``stroke``: every actual joint-to-joint length inside ``[leg_min, leg_max]`` of the model
+  (shrunk by ``stroke_margin`` at both ends when set);
+* ``assembly mode`` (always checked): every leg points to the same side of the base plane (z of
+  {B}) and of the platform plane (z of {A}) as at home, so no leg crosses either plane and the
+  platform stays on the side of the base it is built on. A pose mirrored through the base plane
+  has the same leg lengths as the real one, so the strokes alone cannot see it;
 * ``base joint angle`` / ``platform joint angle``: the angle between leg i (unit vector from
   b_i to a_i) and the joint's axis is at most the limit. Base axes are given in {B}, platform axes
   in {A} (they move with the platform); both point along the leg, from base to platform, and
-  default to the leg direction at home (joints mounted centred at home);
+  default to the leg direction at home (joints mounted centred at home); the limit is lowered by
+  ``joint_angle_margin`` when set;
 * ``leg clearance``: legs are cylinders of diameter ``leg_diameter`` from joint centre to joint
   centre; the gap between any two of them (axis-to-axis distance minus the diameter) is at least
   ``clearance``;
@@ -58,7 +64,7 @@ PARALLEL_RTOL = 1e-12
 #: A sight line meeting the plate within this fraction of its length from the target is not blocked by it.
 SIGHT_START = 1e-9
 
-CONSTRAINTS = ("stroke", "base joint angle", "platform joint angle", "leg clearance", "singularity", "line of sight")
+CONSTRAINTS = ("stroke", "assembly mode", "base joint angle", "platform joint angle", "leg clearance", "singularity", "line of sight")
 
 
 def _unit_rows(v, name: str) -> np.ndarray | None:
@@ -104,6 +110,11 @@ class WorkspaceLimits:
         the platform joints (normal to z of {A}, at their mean height), centred on the z axis of
         {A}. ``None``: the distance of the outermost platform joint from that axis; 0: no plate. A
         target on the plate's plane is not hidden by it (its cone says which side it faces).
+    stroke_margin : float or ndarray (6,)
+        Distance kept from both stroke limits, m (per leg or one for all; default 0). Planning sets
+        it (``plan --stroke-margin``) so that planned poses stay reachable by the calibrated model.
+    joint_angle_margin : float
+        Angle kept below both joint-angle limits, rad (default 0; ``plan --joint-angle-margin``).
     """
 
     base_joint_angle: float | None = None
@@ -118,6 +129,8 @@ class WorkspaceLimits:
     target_axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     tracker_cone: float = np.pi / 2
     platform_radius: float | None = None
+    stroke_margin: float | np.ndarray = 0.0
+    joint_angle_margin: float = 0.0
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
@@ -144,9 +157,21 @@ class WorkspaceLimits:
         set_("target_axis", axis / np.linalg.norm(axis))
         if not (0 < self.tracker_cone <= np.pi):
             raise ValueError(f"tracker_cone: must be in (0, pi] rad, got {self.tracker_cone!r}")
+        margin = np.array(self.stroke_margin, dtype=float)
+        if margin.shape not in ((), (6,)) or not np.all(np.isfinite(margin) & (margin >= 0)):
+            raise ValueError(f"stroke_margin: must be one or six non-negative lengths, got {self.stroke_margin!r}")
+        set_("stroke_margin", margin)
+        if not (np.isfinite(self.joint_angle_margin) and self.joint_angle_margin >= 0):
+            raise ValueError(f"joint_angle_margin: must be a non-negative angle, got {self.joint_angle_margin!r}")
+        for name in ("base_joint_angle", "platform_joint_angle"):
+            v = getattr(self, name)
+            if v is not None and self.joint_angle_margin >= v:
+                raise ValueError(f"joint_angle_margin: {self.joint_angle_margin!r} rad leaves nothing of {name} "
+                                 f"({v!r} rad)")
 
     def active(self) -> tuple[str, ...]:
-        """Names of the constraints these limits switch on (``stroke`` is the model's)."""
+        """Names of the constraints these limits switch on (``stroke`` is the model's,
+        ``assembly mode`` always checked)."""
         out = []
         if self.base_joint_angle is not None:
             out.append("base joint angle")
@@ -257,18 +282,19 @@ def check_poses(model: Hexapod, limits: WorkspaceLimits | None, T_base_platform:
     n = len(T)
     a, u = leg_directions(model, T)
     L = np.linalg.norm(a - model.base_joints, axis=-1)
-    out = {"stroke": ~_in_stroke(model, L)}
-    if limits.base_joint_angle is not None or limits.platform_joint_angle is not None:
-        _, u_home = leg_directions(model, model.home[None])
-        if limits.base_joint_angle is not None:
-            axes = limits.base_axes if limits.base_axes is not None else u_home[0]
-            cos = np.einsum("nij,ij->ni", u, axes)
-            out["base joint angle"] = np.any(cos < np.cos(limits.base_joint_angle), axis=1)
-        if limits.platform_joint_angle is not None:
-            axes_a = limits.platform_axes if limits.platform_axes is not None else u_home[0] @ model.home[:3, :3]
-            axes = np.einsum("njk,ik->nij", T[:, :3, :3], axes_a)
-            cos = np.einsum("nij,nij->ni", u, axes)
-            out["platform joint angle"] = np.any(cos < np.cos(limits.platform_joint_angle), axis=1)
+    out = {"stroke": ~_in_stroke(model, L, limits.stroke_margin)}
+    _, u_home = leg_directions(model, model.home[None])
+    out["assembly mode"] = _mirrored(model, T, u, u_home[0])
+    if limits.base_joint_angle is not None:
+        axes = limits.base_axes if limits.base_axes is not None else u_home[0]
+        cos = np.einsum("nij,ij->ni", u, axes)
+        out["base joint angle"] = np.any(cos < np.cos(limits.base_joint_angle - limits.joint_angle_margin), axis=1)
+    if limits.platform_joint_angle is not None:
+        axes_a = limits.platform_axes if limits.platform_axes is not None else u_home[0] @ model.home[:3, :3]
+        axes = np.einsum("njk,ik->nij", T[:, :3, :3], axes_a)
+        cos = np.einsum("nij,nij->ni", u, axes)
+        out["platform joint angle"] = np.any(cos < np.cos(limits.platform_joint_angle - limits.joint_angle_margin),
+                                             axis=1)
     if limits.leg_diameter is not None:
         b = np.broadcast_to(model.base_joints, a.shape)
         i, j = _PAIRS[:, 0], _PAIRS[:, 1]
@@ -281,6 +307,16 @@ def check_poses(model: Hexapod, limits: WorkspaceLimits | None, T_base_platform:
     if limits.tracker_position is not None:
         out["line of sight"] = _blocked(model, limits, T, a)
     return Feasibility(out)
+
+
+def _mirrored(model: Hexapod, T: np.ndarray, u: np.ndarray, u_home: np.ndarray) -> np.ndarray:
+    """True where a leg (unit vectors ``u`` ``(N, 6, 3)`` in {B}) points to the other side of the
+    base plane (normal z of {B}) or of the platform plane (normal z of {A}) than at home
+    (``u_home`` ``(6, 3)``), or lies in one of them."""
+    base_home = u_home[:, 2]
+    plat_home = u_home @ model.home[:3, 2]
+    plat = np.einsum("nij,nj->ni", u, T[:, :3, 2])
+    return np.any((u[..., 2] * base_home <= 0) | (plat * plat_home <= 0), axis=1)
 
 
 def _blocked(model: Hexapod, limits: WorkspaceLimits, T: np.ndarray, a: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ from .common import (
 )
 
 
-def _unit_hints(model, raw, rows, units: Units) -> dict[int, str]:
+def _unit_hints(model, limits, raw, rows, units: Units) -> dict[int, str]:
     """For unreachable rows, the nearest other reading of the units (one unit changed before two)
     in which the target would be reachable."""
     from ..compensation import compensate
@@ -49,7 +49,7 @@ def _unit_hints(model, raw, rows, units: Units) -> dict[int, str]:
     for lu, au in others:
         if todo.size == 0:
             break
-        alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]))
+        alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]), limits=limits)
         changed = [f"lengths were in {lu}"] * (lu != current[0]) + [f"angles were in {au}"] * (au != current[1])
         options = ["--length-unit"] * (lu != current[0]) + ["--angle-unit"] * (au != current[1])
         for r in todo[alt.reachable]:
@@ -58,12 +58,17 @@ def _unit_hints(model, raw, rows, units: Units) -> dict[int, str]:
     return hints
 
 
-def _limit_text(excess_row, units: Units) -> str:
+def _limit_text(excess_row, reasons) -> str:
+    """The status of an unreachable row: how far each leg is outside its stroke, and the other
+    constraints (:data:`hexcal.workspace.CONSTRAINTS`) the pose breaks."""
     parts = []
     for i, excess in enumerate(excess_row):
         if excess != 0:
             side = "above its maximum" if excess > 0 else "below its minimum"
             parts.append(f"leg {i + 1} {display.length(abs(excess))} {side}")
+    others = [r for r in reasons if r != "stroke"]
+    if others:
+        parts.append("breaks " + ", ".join(others))
     return "unreachable: " + ", ".join(parts)
 
 
@@ -109,7 +114,7 @@ class _Run:
     orientation: _Spread = field(default_factory=_Spread)  # and rad
 
 
-def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run) -> list:
+def _compensate_chunk(table, ids, model, nominal, limits, truth, units: Units, run: _Run) -> list:
     """The output columns for one chunk of targets (rows are independent); adds to the totals."""
     import numpy as np
 
@@ -122,7 +127,7 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
     good = np.all(np.isfinite(raw), axis=1)
     T = np.full((n, 4, 4), np.nan)
     T[good] = units.pose_to_si(raw[good])
-    comp = compensate(model, T, nominal)
+    comp = compensate(model, T, nominal, limits)
     readings, excess, reachable = comp.readings, comp.excess, comp.reachable
     correction = comp.correction if comp.correction is not None else np.full((n, 6), np.nan)
     errors, executed = np.full((n, 6), np.nan), np.zeros(n, dtype=bool)
@@ -131,9 +136,9 @@ def _compensate_chunk(table, ids, model, nominal, truth, units: Units, run: _Run
         errors, executed = rt.errors, rt.executed
 
     out_of_reach = np.flatnonzero(good & ~reachable)
-    hints = _unit_hints(model, raw, out_of_reach, units) if out_of_reach.size else {}
+    hints = _unit_hints(model, limits, raw, out_of_reach, units) if out_of_reach.size else {}
     for r in out_of_reach:
-        problems[r] = _limit_text(excess[r], units) + (f"; {hints[r]}" if r in hints else "")
+        problems[r] = _limit_text(excess[r], comp.feasibility.reasons(r)) + (f"; {hints[r]}" if r in hints else "")
     if truth is not None:
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
@@ -175,7 +180,7 @@ def _print_warnings(run: _Run, model, model_path, record, units: Units, truth_pa
         )
     if not (model.leg_min is not None or model.leg_max is not None):
         err_console.print(
-            f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the input",
+            f"warning: {model_path} has no stroke limits ([legs].min/max): 'reachable' only checks the assembly mode, the [limits] and the input",
             markup=False,
             soft_wrap=True,
         )
@@ -226,8 +231,10 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
 
     TARGETS.csv has columns x y z rx ry rz (pose of {D} in {W}, model units and Euler sequence;
     optional id). The output has one row per target, in order: l1..l6 are the commanded readings
-    (as in the measurement file), `reachable` is false for targets outside the stroke limits or
-    with bad numbers (their commands are left empty, never clipped), `correction` is the largest
+    (as in the measurement file), `reachable` is false for targets outside the stroke limits, in
+    the wrong assembly mode (platform or a leg across the base or platform plane), breaking the
+    joint-angle, clearance or singularity limits of the model's [limits] table, or with bad
+    numbers (their commands are left empty, never clipped), `correction` is the largest
     change of the commands against the nominal model, dl1..dl6 the changes per leg, and `status`
     says what is wrong with a row.
     """
@@ -235,9 +242,11 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
     from ..io.measurement_file import ids_of
     from ..io.results import read_calibration
     from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
+    from ..io.workspace_file import read_limits
 
     mf = load_model(model_path)
     model = mf.model
+    limits = read_limits(mf, model_path)
     record = read_calibration(mf, model_path)
     if record is None and not allow_uncalibrated:
         raise HexcalError(
@@ -268,7 +277,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
         with read.bar("compensating", len(first)) as step:
             for table in itertools.chain([first], chunks):
                 ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
-                writer.write(_compensate_chunk(table, ids, model, nominal, truth, units, run))
+                writer.write(_compensate_chunk(table, ids, model, nominal, limits, truth, units, run))
                 step()
         reading_unit = units.length if model.readings == "length" else "encoder units"
         state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"

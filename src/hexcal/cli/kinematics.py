@@ -45,16 +45,17 @@ def _unit_hint(model, q_failed, units) -> str:
                 return f"; they converge if the readings are in {name}: check --length-unit or the header's unit"
     return ""
 
-def _within_limits(model, readings):
-    import numpy as np
 
-    L = model.actual_lengths(readings)
-    ok = np.ones(len(L), dtype=bool)
-    if model.leg_min is not None:
-        ok &= np.all(L >= model.leg_min, axis=1)
-    if model.leg_max is not None:
-        ok &= np.all(L <= model.leg_max, axis=1)
-    return ok
+def _status(feasibility, rows) -> list[str]:
+    """``ok``, or ``breaks`` and the constraints (:data:`hexcal.workspace.CONSTRAINTS`) each row breaks."""
+    return ["breaks " + ", ".join(r) if (r := feasibility.reasons(i)) else "ok" for i in range(rows)]
+
+
+def _warn_breaks(n_bad: int, what: str, counts: dict, bad: list) -> None:
+    if n_bad:
+        by = ", ".join(f"{name} {k}" for name, k in counts.items() if k)
+        err_console.print(f"warning: {n_bad} {what} break a limit ({by}; see the status column): {', '.join(bad)}",
+                          markup=False, soft_wrap=True)
 
 
 @click.command("ik")
@@ -69,37 +70,43 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, quie
     """Leg readings (l1..l6) that put the tool frame {D} at each pose of POSES.csv (x y z rx ry rz in {W}).
 
     Readings are commanded lengths (joint-to-joint length minus the leg offset), exactly as the
-    measurement file's l1..l6. A `within_limits` column flags stroke-limit violations.
+    measurement file's l1..l6. `within_limits` is false where the pose breaks a stroke limit, the
+    assembly mode (platform or a leg across the base or platform plane) or a limit of the model's
+    [limits] table (joint angles, clearance, singularity); `status` names them.
     """
     import numpy as np
 
     from ..io.measurement_file import iter_poses
     from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, TableWriter
-    from ..kinematics import inverse_kinematics
+    from ..io.workspace_file import read_limits
+    from ..kinematics import inverse_kinematics, platform_pose
+    from ..workspace import check_poses
 
     mf = load_model(model_path)
+    limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
     chunks = iter_poses(poses_path, units, CHUNK_ROWS, progress=read)
     first = next(chunks)
     check_output_file(out, [model_path, poses_path], force)
     scale = units.length_scale if mf.model.readings == "length" else 1.0
-    n, n_bad, bad = 0, 0, []
-    with TableWriter(out, ("id",) + LEG_COLUMNS + ("within_limits",)) as writer:
+    n, n_bad, bad, counts = 0, 0, [], {}
+    with TableWriter(out, ("id",) + LEG_COLUMNS + ("within_limits", "status")) as writer:
         with read.bar("inverse kinematics", len(first[1])) as step:
             for T, ids in itertools.chain([first], chunks):
                 q = inverse_kinematics(mf.model, T)
-                ok = _within_limits(mf.model, q)
-                writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok])
+                feas = check_poses(mf.model, limits, platform_pose(mf.model, T))
+                ok = feas.ok
+                writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok, _status(feas, len(ids))])
                 n, n_bad = n + len(ids), n_bad + int(np.sum(~ok))
+                counts = {k: counts.get(k, 0) + v for k, v in feas.counts().items()}
                 bad += [i for i, k in zip(ids, ok) if not k][: 10 - len(bad)]
                 step()
         writer.close()
-    if n_bad:
-        err_console.print(f"warning: {n_bad} poses outside the stroke limits: {', '.join(bad)}")
+    _warn_breaks(n_bad, "poses", counts, bad)
     console.print(f"wrote {n} rows to {out}")
     if as_json:
-        print_json({"rows": n, "outside_limits": n_bad, "first_outside": bad, "output": str(out)})
+        print_json({"rows": n, "outside_limits": n_bad, "first_outside": bad, "breaks": counts, "output": str(out)})
 
 
 @click.command("fk")
@@ -116,41 +123,55 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     """Tool poses (x y z rx ry rz of {D} in {W}) for the leg readings l1..l6 of LEGS.csv.
 
     Newton's method from the home pose; rows that do not converge are written with empty pose
-    cells and `converged` = false, and listed on stderr.
+    cells and `converged` = false, and listed on stderr. The poses found are checked like `ik`'s:
+    `status` names the stroke, assembly-mode and [limits] constraints a pose breaks.
     """
     import numpy as np
 
     from ..io.measurement_file import iter_legs
     from ..io.tables import CHUNK_ROWS, POSE_COLUMNS, TableWriter
+    from ..io.workspace_file import read_limits
     from ..kinematics import forward_kinematics
+    from ..workspace import Feasibility, check_poses
 
     mf = load_model(model_path)
+    limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
     chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read)
     first = next(chunks)
     check_output_file(out, [model_path, legs_path], force)
     n, n_bad, bad, failed = 0, 0, [], []
-    with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged",)) as writer:
+    n_breaks, breaks, counts = 0, [], {}
+    with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged", "status")) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:
             for q, ids in itertools.chain([first], chunks):
                 fk = forward_kinematics(mf.model, q, tol=tol)
                 poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
                 values = units.pose_from_si(poses)
                 cols = [np.ma.masked_array(values[:, k], mask=~fk.converged) for k in range(6)]  # empty: no solution
-                writer.write([list(ids)] + cols + [fk.converged])
+                platform = np.where(fk.converged[:, None, None], fk.platform, mf.model.home)
+                feas = check_poses(mf.model, limits, platform)
+                feas = Feasibility({k: v & fk.converged for k, v in feas.violations.items()})
+                status = ["not converged" if not c else s for c, s in zip(fk.converged, _status(feas, len(ids)))]
+                writer.write([list(ids)] + cols + [fk.converged, status])
                 n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
                 bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
                 failed += list(q[~fk.converged][: HINT_ROWS - len(failed)])
+                n_breaks += int(np.sum(~feas.ok))
+                counts = {k: counts.get(k, 0) + v for k, v in feas.counts().items()}
+                breaks += [i for i, k in zip(ids, feas.ok) if not k][: 10 - len(breaks)]
                 step()
         writer.close()
+    _warn_breaks(n_breaks, "poses found", counts, breaks)
     if n_bad:
         hint = _unit_hint(mf.model, np.array(failed).reshape(-1, 6), units)
         err_console.print(f"warning: forward kinematics did not converge for {n_bad} rows: {', '.join(bad)}{hint}",
                           soft_wrap=True)
     console.print(f"wrote {n} rows to {out}")
     if as_json:
-        print_json({"rows": n, "not_converged": n_bad, "first_not_converged": bad, "output": str(out)})
+        print_json({"rows": n, "not_converged": n_bad, "first_not_converged": bad, "breaking_limits": n_breaks,
+                    "first_breaking": breaks, "breaks": counts, "output": str(out)})
 
 
 COMMANDS = [ik_command, fk_command]
