@@ -459,6 +459,14 @@ class Box:
         rel = make_transform(T[:, :3, :3] @ model.home[:3, :3].T, T[:, :3, 3] - model.home[:3, 3])
         return vector_from_transform(rel, "xyz")
 
+    def excess(self, model: Hexapod, T_base_platform: np.ndarray) -> np.ndarray:
+        """How far platform poses ``T_A^B`` ``(N, 4, 4)`` lie outside the box, ``(N, 2)``: the
+        translation (m) and rotation (rad) parts, each the norm of the per-axis excess of the box
+        coordinates over the half-range; ``[0, 0]`` inside."""
+        off = np.abs(self.coordinates(model, T_base_platform))
+        over = np.clip(off - self.half_widths, 0.0, None)
+        return np.column_stack([np.linalg.norm(over[:, :3], axis=1), np.linalg.norm(over[:, 3:], axis=1)])
+
     def from_unit(self, unit_samples: np.ndarray) -> np.ndarray:
         """Box coordinates ``(N, 6)`` of samples ``(N, 6)`` of the unit cube ``[0, 1]^6`` (0.5 = home)."""
         out = 2.0 * np.asarray(unit_samples, dtype=float)

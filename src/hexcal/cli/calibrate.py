@@ -257,10 +257,13 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                                        mf.model, data, cv)
         document["cross_validation"] = cross_validation_document(cv_result, units)
     # both files at the end, so that a failed cross-validation leaves no partial output
+    from ..report import CalibrationRun, remove_report
+    from ..report.run import measured_box
+
     targets, comments = targets_table(cal, units)
+    record = calibration_table(cal, units, measurements_path.name, verdict, measured_box(cal.model_, data.readings))
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
-                extra={"calibration": calibration_table(cal, units, measurements_path.name, verdict), **targets},
-                comments=comments)
+                extra={"calibration": record, **targets}, comments=comments)
     write_result(out / "result.json", document)
     print_summary(cal, units, verdict, suggested=suggested)
     if cv:
@@ -268,8 +271,6 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
     if as_json:
         print_json(document)
-    from ..report import CalibrationRun, remove_report
-
     if report:
         from .report import make_report
 

@@ -100,6 +100,16 @@ class _Spread:
         return math.sqrt(self.sumsq / self.count)
 
 
+@dataclass(frozen=True)
+class _Trust:
+    """What says how far a compensation can be trusted: the box spanned by the measured poses
+    (or None) and the parameter covariance of the calibration (``spec``, SI ``(P, P)``, or None)."""
+
+    box: object = None
+    spec: object = None
+    covariance: object = None
+
+
 @dataclass
 class _Run:
     """Totals of a compensation run, for the file's comments and the terminal summary."""
@@ -109,17 +119,27 @@ class _Run:
     reachable: int = 0
     bad: int = 0
     first_bad: list = field(default_factory=list)  # (id, problem) of the first few bad rows
+    extrapolated: int = 0  # reachable rows outside the measured box
+    outside: list = field(default_factory=lambda: [0.0, 0.0])  # largest distance outside it (m, rad)
+    sigma_inside: _Spread = field(default_factory=_Spread)  # predicted position uncertainty (m) of reachable
+    sigma_outside: _Spread = field(default_factory=_Spread)  # rows inside / outside the measured box
     correction: _Spread = field(default_factory=_Spread)  # largest leg change per reachable pose (SI readings)
     position: _Spread = field(default_factory=_Spread)  # round-trip errors of the executed poses, m
     orientation: _Spread = field(default_factory=_Spread)  # and rad
 
 
-def _compensate_chunk(table, ids, model, nominal, limits, truth, units: Units, run: _Run) -> list:
+def _extrapolation_text(excess) -> str:
+    return f"extrapolated: {display.length(excess[0])}, {display.angle(excess[1])} outside the measured box"
+
+
+def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, units: Units, run: _Run) -> list:
     """The output columns for one chunk of targets (rows are independent); adds to the totals."""
     import numpy as np
 
     from ..compensation import compensate, round_trip
     from ..io.tables import POSE_COLUMNS
+    from ..kinematics import platform_pose
+    from ..prediction import accuracy_map
 
     raw, problems = table.numbers_or_problems(POSE_COLUMNS)
     problems = [f"bad input: {p}" if p else "" for p in problems]
@@ -142,6 +162,20 @@ def _compensate_chunk(table, ids, model, nominal, limits, truth, units: Units, r
     if truth is not None:
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
+    platform = platform_pose(model, np.where(reachable[:, None, None], T, model.world_base @ model.home
+                                             @ model.platform_tool))
+    outside = np.zeros((n, 2)) if trust.box is None else trust.box.excess(model, platform)
+    extrapolated = reachable & np.any(outside > 0, axis=1)
+    sigma = np.full((n, 2), np.nan)
+    if trust.covariance is not None and reachable.any():
+        amap = accuracy_map(model, trust.spec, trust.covariance, platform[reachable])
+        sigma[reachable] = np.column_stack([amap.sigma_position, amap.sigma_orientation])
+        run.sigma_inside.add(sigma[reachable & ~extrapolated, 0])
+        run.sigma_outside.add(sigma[extrapolated, 0])
+    run.extrapolated += int(extrapolated.sum())
+    if extrapolated.any():
+        run.outside = list(np.maximum(run.outside, outside[extrapolated].max(axis=0)))
+    status = [p or (_extrapolation_text(outside[k]) if extrapolated[k] else "ok") for k, p in enumerate(problems)]
 
     has_corr = nominal is not None
     run.rows += n
@@ -164,13 +198,32 @@ def _compensate_chunk(table, ids, model, nominal, limits, truth, units: Units, r
     cols = [list(ids)] + [blank(readings[:, i] / rs, reachable) for i in range(6)]
     cols += [reachable, blank(size / rs, reachable & has_corr)]
     cols += [blank(correction[:, i] / rs, reachable & has_corr) for i in range(6)]
+    if trust.covariance is not None:
+        cols += [blank(sigma[:, 0] / units.length_scale, reachable), blank(sigma[:, 1] / units.angle_scale, reachable)]
     if truth is not None:
         cols += [blank(pos / units.length_scale, executed), blank(ori / units.angle_scale, executed)]
-    return cols + [[p or "ok" for p in problems]]
+    return cols + [status]
 
 
-def _print_warnings(run: _Run, model, model_path, record, units: Units, truth_path) -> None:
-    """Warnings (uncalibrated model, no stroke limits, bad rows), the correction and the check of a run."""
+def _extrapolation_summary(run: _Run, trust: _Trust) -> str | None:
+    """The line that counts the extrapolated rows (None without a measured box)."""
+    if trust.box is None:
+        return None
+    box = f"+/-{display.length(trust.box.translation)}, +/-{display.angle(trust.box.rotation)}"
+    text = f"extrapolated: {run.extrapolated} of {run.reachable} reachable rows outside the measured box ({box})"
+    if run.extrapolated:
+        text += f", by up to {display.length(run.outside[0])} and {display.angle(run.outside[1])}"
+    if trust.covariance is not None:
+        parts = [f"{display.length(s.rms)} RMS {where} ({s.count} rows)"
+                 for s, where in ((run.sigma_inside, "inside"), (run.sigma_outside, "outside")) if s.count]
+        if parts:
+            text += "; predicted position uncertainty (1 sigma): " + ", ".join(parts)
+    return text
+
+
+def _print_warnings(run: _Run, model, model_path, record, trust: _Trust, units: Units, truth_path) -> None:
+    """Warnings (uncalibrated model, no stroke limits, bad rows), extrapolation, the correction
+    and the check of a run."""
     n = run.rows
     if record is None:
         err_console.print(
@@ -192,6 +245,14 @@ def _print_warnings(run: _Run, model, model_path, record, units: Units, truth_pa
         )
         for i, p in run.first_bad:
             err_console.print(f"  {i}: {p}", markup=False, soft_wrap=True)
+    if record is not None and trust.box is None:
+        err_console.print(f"warning: {model_path}: the [calibration] record has no measured_box (written by an "
+                          "older hexcal): extrapolation is not checked; recalibrate to record it",
+                          markup=False, soft_wrap=True)
+    line = _extrapolation_summary(run, trust)
+    if line is not None:
+        (err_console if run.extrapolated else console).print(("warning: " if run.extrapolated else "") + line,
+                                                             markup=False, soft_wrap=True)
     if run.correction.count:
         rms, top = _fmt_reading(run.correction.rms, model, units), _fmt_reading(run.correction.max, model, units)
         console.print(
@@ -220,13 +281,22 @@ def _print_warnings(run: _Run, model, model_path, record, units: Units, truth_pa
     is_flag=True,
     help="Accept a model without a [calibration] table (e.g. a nominal model): plain inverse kinematics.",
 )
+@click.option(
+    "--result",
+    "result_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="RESULT.json",
+    help="The calibration's result.json, for the predicted uncertainty of each row [default: result.json beside "
+         "the model, when there].",
+)
 @accept_suspect_option
 @force_option
 @unit_options
 @quiet_option
 @json_option
 def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibrated, force, length_unit,
-                       angle_unit, quiet, as_json, accept_suspect=False):
+                       angle_unit, quiet, as_json, accept_suspect=False, result_path=None):
     """Leg commands that put the tool frame {D} at each target of TARGETS.csv, by the calibrated model.
 
     TARGETS.csv has columns x y z rx ry rz (pose of {D} in {W}, model units and Euler sequence;
@@ -256,6 +326,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
         )
     check_quality(record, model_path, accept_suspect)
     nominal = None if record is None else nominal_from_correction(model, record.spec, record.correction)
+    trust = _trust(model, model_path, record, result_path)
     truth = None
     if truth_path is not None:
         truth = load_model(truth_path).model
@@ -268,16 +339,17 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
     first.require(POSE_COLUMNS, "target pose of {D} in {W}")
     seen = set()  # the ids so far, for duplicates across chunks
     first_ids = ids_of(first, seen)
-    check_output_file(out, [p for p in (model_path, targets_path, truth_path) if p is not None], force)
+    check_output_file(out, [p for p in (model_path, targets_path, truth_path, result_path) if p is not None], force)
 
     header = ("id",) + LEG_COLUMNS + ("reachable", "correction") + tuple(f"dl{i + 1}" for i in range(6))
+    header += ("sigma_position", "sigma_orientation") * (trust.covariance is not None)
     header += ("check_position", "check_orientation") * (truth is not None) + ("status",)
     run = _Run()
     with TableWriter(out, header) as writer:
         with read.bar("compensating", len(first)) as step:
             for table in itertools.chain([first], chunks):
                 ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
-                writer.write(_compensate_chunk(table, ids, model, nominal, limits, truth, units, run))
+                writer.write(_compensate_chunk(table, ids, model, nominal, limits, trust, truth, units, run))
                 step()
         reading_unit = units.length if model.readings == "length" else "encoder units"
         state = f"calibrated by {record.info.get('tool', 'an unknown tool')}" if record else "NOT calibrated"
@@ -285,9 +357,9 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
             f"hexcal compensate: model {model.name!r} ({state})",
             f"targets {targets_path.name}: {run.rows} rows, {run.valid} valid, {run.reachable} reachable; "
             f"poses in {units.length}/{units.angle}/{units.euler}, commands in {reading_unit}",
-        ])
+        ] + [line for line in [_extrapolation_summary(run, trust)] if line])
     n = run.rows
-    _print_warnings(run, model, model_path, record, units, truth_path)
+    _print_warnings(run, model, model_path, record, trust, units, truth_path)
     console.print(f"wrote {n} rows to {out}", markup=False, soft_wrap=True)
     if as_json:
         spread = lambda s: {"count": s.count, "rms": s.rms if s.count else None,  # noqa: E731
@@ -295,8 +367,24 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
         print_json({"rows": n, "valid": run.valid, "reachable": run.reachable, "bad": run.bad,
                     "first_bad": [{"id": i, "status": p} for i, p in run.first_bad], "output": str(out),
                     "units": "SI (m, rad; readings as in the model)", "correction": spread(run.correction),
+                    "extrapolated": run.extrapolated if trust.box is not None else None,
+                    "outside": {"translation": run.outside[0], "rotation": run.outside[1]},
+                    "sigma_position": {"inside": spread(run.sigma_inside), "outside": spread(run.sigma_outside)},
                     **({"check": {"position": spread(run.position), "orientation": spread(run.orientation)}}
                        if truth is not None else {})})
+
+
+def _trust(model, model_path: Path, record, result_path: Path | None) -> _Trust:
+    """The measured box of the record and, from the calibration's result.json (``result_path``, or
+    the one beside the model), its parameter covariance."""
+    from ..io.results import read_result
+
+    if record is None:
+        return _Trust()
+    path = result_path if result_path is not None else model_path.parent / "result.json"
+    if result_path is None and not path.is_file():
+        return _Trust(record.measured_box)
+    return _Trust(record.measured_box, record.spec, read_result(path, model).covariance)
 
 
 def print_compensation_trial(trial, title: str = "Compensation") -> None:

@@ -39,6 +39,7 @@ from ..identification import Calibrator, ResidualSummary
 from ..model import Hexapod
 from ..parameters import ParameterSpec
 from ..quality import STATUSES, Verdict, assess
+from ..workspace import Box
 from .atomic import write_text
 from .model_file import ModelFile, unknown_key
 from .units import Units
@@ -260,6 +261,9 @@ class CalibrationRecord:
         The other keys (tool, measurements, n_poses, rank, ...), as written.
     quality : Verdict or None
         The fit-quality verdict (None in records written before hexcal kept one).
+    measured_box : Box or None
+        The box around home spanned by the measured poses (:meth:`hexcal.workspace.Box.spanned`):
+        outside it a compensation extrapolates (None in records written before hexcal kept one).
     """
 
     names: tuple
@@ -267,16 +271,20 @@ class CalibrationRecord:
     spec: ParameterSpec
     info: dict
     quality: Verdict | None = None
+    measured_box: Box | None = None
 
 
 # the keys of the [calibration] record (calibration_table writes them; read_calibration knows no others)
 CALIBRATION_KEYS = ("tool", "measurements", "n_poses", "rank", "method", "gauge", "converged", "rms_position",
-                    "rms_orientation", "parameters", "correction", "quality")
+                    "rms_orientation", "parameters", "correction", "quality", "measured_box")
 
 
-def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict: Verdict | None = None) -> dict:
+def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict: Verdict | None = None,
+                      measured_box: Box | None = None) -> dict:
     """The ``[calibration]`` TOML table of a fitted calibrator, in model-file ``units``, with its
-    quality verdict (default: :func:`hexcal.quality.assess`) as ``[calibration.quality]``."""
+    quality verdict (default: :func:`hexcal.quality.assess`) as ``[calibration.quality]`` and the
+    box spanned by the measured poses as ``[calibration.measured_box]`` (``translation``,
+    ``rotation`` half-ranges around home, when given)."""
     verdict = verdict or assess(cal, units)
     scale = parameter_unit_scales(cal.spec_.units, units)
     after = cal.residuals_after_
@@ -293,6 +301,8 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict:
         "parameters": list(cal.names_),
         "correction": [float(v) for v in cal.correction_ / scale],
         "quality": verdict.to_dict(),
+        **({"measured_box": {"translation": measured_box.translation / units.length_scale,
+                             "rotation": measured_box.rotation / units.angle_scale}} if measured_box else {}),
     }
 
 
@@ -331,8 +341,25 @@ def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
         raise InputFileError(path, f"expected {len(names)} finite numbers, one per parameter",
                              key="[calibration].correction")
     y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
-    info = {k: v for k, v in table.items() if k not in ("parameters", "correction", "quality")}
-    return CalibrationRecord(spec.names, y, spec, info, _quality(table.get("quality"), path))
+    info = {k: v for k, v in table.items() if k not in ("parameters", "correction", "quality", "measured_box")}
+    return CalibrationRecord(spec.names, y, spec, info, _quality(table.get("quality"), path),
+                             _measured_box(table.get("measured_box"), path, mf.units))
+
+
+def _measured_box(table, path, units: Units) -> Box | None:
+    """The ``[calibration.measured_box]`` box, checked and in SI (None when the record has none)."""
+    if table is None:
+        return None
+    key = "[calibration.measured_box]"
+    if not isinstance(table, dict) or set(table) != {"translation", "rotation"}:
+        raise InputFileError(path, "expected a table with translation and rotation", key=key)
+    values = {}
+    for name, scale in (("translation", units.length_scale), ("rotation", units.angle_scale)):
+        v = table[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise InputFileError(path, f"expected a non-negative number, got {v!r}", key=f"{key}.{name}")
+        values[name] = v * scale
+    return Box(**values)
 
 
 def _quality(table, path) -> Verdict | None:
