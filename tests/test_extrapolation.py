@@ -3,6 +3,8 @@
 predicted uncertainty, and that prediction agrees with the round-trip error against the truth
 (pooled over seeds); `accuracy-map` marks its rows the same way."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -106,3 +108,33 @@ def test_compensate_flags_extrapolation_and_predicts_its_error(tmp_path, capsys)
     ratio = rms(actual) / rms(predicted)
     assert 1 / 1.5 < ratio < 1.5, ratio
     assert rms(predicted) > 2 * rms(inside_pred)  # extrapolation is worse, and the prediction says so
+
+
+def test_accuracy_map_marks_the_poses_outside_the_measured_box(tmp_path, capsys):
+    d, camp = campaign(tmp_path, 7, capsys)
+    cal = read_model(d / "out" / "calibrated.toml")
+    model = cal.model
+    measured_platform = platform_pose(model, camp.measurements.poses)
+    code, out, err = run(["accuracy-map", d / "out", "-o", d / "stroke.csv", "--poses", "200"], capsys)
+    assert code == 0, err  # without the measurements beside result.json, the default is the stroke box
+    assert sum(s.startswith("extrapolated: ") for s in read_table(d / "stroke.csv").strings("status")) > 190
+    shutil.copy(d / "measurements.csv", d / "out" / "measurements.csv")
+    code, out, err = run(["accuracy-map", d / "out", "-o", d / "inside.csv", "--poses", "200"], capsys)
+    assert code == 0, err
+    assert all(s == "ok" for s in read_table(d / "inside.csv").strings("status"))  # now the measured box
+    assert "extrapolated: 0 of 200 poses outside the measured box" in out
+    code, out, err = run(["accuracy-map", d / "out", "-o", d / "map.csv", "--poses", "400", "--translation", "400",
+                          "--rotation", "10"], capsys)
+    assert code == 0, err
+    t = read_table(d / "map.csv")
+    status = t.strings("status")
+    T = MM.pose_to_si(t.numbers(["x", "y", "z", "rx", "ry", "rz"]))
+    tol = (5 * TRACKER_SIGMA_POSITION, 5 * TRACKER_SIGMA_ORIENTATION)
+    out_t, out_a = independent_outside(model, measured_platform, T, tol)
+    in_t, in_a = independent_outside(model, measured_platform, T, (-tol[0], -tol[1]))
+    ext = np.array([s.startswith("extrapolated: ") for s in status])
+    assert np.all(ext[(out_t > 0) | (out_a > 0)]) and not np.any(ext[(in_t == 0) & (in_a == 0)])
+    assert 300 < ext.sum() < 400
+    assert f"extrapolated: {int(ext.sum())} of 400 poses outside the measured box" in out
+    sigma = t.numbers(["sigma_position"])[:, 0]
+    assert np.sqrt(np.mean(sigma[ext] ** 2)) > 2 * np.sqrt(np.mean(sigma[~ext] ** 2))

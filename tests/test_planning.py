@@ -464,3 +464,38 @@ def test_encoder_models_need_more_poses():
         plan_poses(m, 7, candidates=200)
     plan = plan_poses(m, 10, candidates=500)
     assert plan.info.rank == 48 and plan.indices.rank == 48
+
+
+def test_planned_poses_keep_the_stroke_and_joint_angle_margins(tmp_path, capsys):
+    units = Units("mm", "deg", "xyz")
+    m = docking_simulator()
+    model_path = tmp_path / "model.toml"
+    model_path.write_text(model_to_toml(m, units) + "\n[limits]\nbase_joint_angle = 14\nplatform_joint_angle = 14\n")
+    stroke = m.leg_max - m.leg_min
+    limit = np.radians(14)
+    u_home = m.home[:3, 3] + m.platform_joints @ m.home[:3, :3].T - m.base_joints
+    u_home /= np.linalg.norm(u_home, axis=1, keepdims=True)
+
+    def margins(margin_args):
+        out = tmp_path / ("plan" + "-".join(map(str, margin_args)) + ".csv")
+        code, _, err = run(["plan", model_path, "--poses", 12, "-o", out, "--candidates", 600, "--seed", 1,
+                            *margin_args], capsys)
+        assert code == 0, err
+        t = read_table(out)
+        L = m.actual_lengths(t.numbers([f"l{i}" for i in range(1, 7)]) * 1e-3)
+        gap = np.minimum(L - m.leg_min, m.leg_max - L) / stroke  # fraction of the stroke left, per leg
+        # independent: the base joint angle from the leg vector of the commanded tool pose
+        T = units.pose_to_si(t.numbers(["x", "y", "z", "rx", "ry", "rz"]))
+        P = np.linalg.inv(m.world_base) @ T @ np.linalg.inv(m.platform_tool)
+        legs = np.einsum("njk,ik->nij", P[:, :3, :3], m.platform_joints) + P[:, None, :3, 3] - m.base_joints
+        cos = np.einsum("nij,ij->ni", legs / np.linalg.norm(legs, axis=-1, keepdims=True), u_home)
+        return gap.min(), np.arccos(np.clip(cos, -1, 1)).max()
+
+    gap, angle = margins([])  # the defaults: 2% of the stroke, 2% of the joint-angle limit
+    assert gap >= 0.02 - 1e-9 and angle <= 0.98 * limit + 1e-9
+    gap, angle = margins(["--stroke-margin", 10, "--joint-angle-margin", 10])
+    assert gap >= 0.10 - 1e-9 and angle <= 0.90 * limit + 1e-9
+    # without them the edge-seeking plan uses the room: the joint angles (which bind first here) reach
+    # their limit, the legs come nearer their strokes than the 10% margin allowed
+    gap, angle = margins(["--stroke-margin", 0, "--joint-angle-margin", 0])
+    assert gap < 0.10 and angle > 0.99 * limit

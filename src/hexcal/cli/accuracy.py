@@ -248,19 +248,35 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
     box = workspace_box(run.workspace_box, units, translation, rotation)
     ws = box.grid(model, grid, tilts=rotation is not None) if grid is not None else box.sample(model, poses, seed=seed)
     amap = accuracy_map(model, run.spec, run.covariance, ws.platform(model))
+    measured = _measured_box(model_path, run)
+    outside = np.zeros((len(ws), 2)) if measured is None else measured.excess(model, ws.platform(model))
+    extrapolated = np.any(outside > 0, axis=1)
     if not np.all(np.isfinite(amap.sigma_position)) or not np.all(np.isfinite(amap.sigma_orientation)):
         raise HexcalError(f"{result_json}: the covariance gives non-finite uncertainties")
     ls, a = units.length_scale, units.angle_scale
     v = units.pose_from_si(amap.tool)
     header = ["pose", "x", "y", "z", "rx", "ry", "rz", "sigma_x", "sigma_y", "sigma_z", "sigma_position",
-              "p95_position", "sigma_rx", "sigma_ry", "sigma_rz", "sigma_orientation", "p95_orientation"]
+              "p95_position", "sigma_rx", "sigma_ry", "sigma_rz", "sigma_orientation", "p95_orientation", "status"]
     cols = [list(range(1, len(ws) + 1))] + [list(v[:, k]) for k in range(6)]
     cols += [list(amap.sigma_xyz[:, k] / ls) for k in range(3)] + [list(amap.sigma_position / ls), list(amap.p95_position / ls)]
     cols += [list(amap.sigma_rxyz[:, k] / a) for k in range(3)]
     cols += [list(amap.sigma_orientation / a), list(amap.p95_orientation / a)]
+    cols += [[f"extrapolated: {display.length(d)}, {display.angle(r)} outside the measured box" if e else "ok"
+              for (d, r), e in zip(outside, extrapolated)]]
     comments = [f"hexcal accuracy-map of {model.name}: predicted tool pose uncertainty, {units.length} and "
                 f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); sigma_* along the world axes; "
-                "sigma_position = sqrt(trace) (RMS of the error magnitude); p95_* = 95% bound of the magnitude"]
+                "sigma_position = sqrt(trace) (RMS of the error magnitude); p95_* = 95% bound of the magnitude; "
+                "status: extrapolated outside the box spanned by the measured poses"]
+    ext_line = None if measured is None else (
+        f"extrapolated: {int(extrapolated.sum())} of {len(ws)} poses outside the measured box "
+        f"(+/-{display.length(measured.translation)}, +/-{display.angle(measured.rotation)})"
+        + (f", by up to {display.length(outside[:, 0].max())} and {display.angle(outside[:, 1].max())}; predicted "
+           f"position uncertainty (1 sigma) {display.length(np.sqrt(np.mean(amap.sigma_position[extrapolated] ** 2)))} "
+           f"RMS there" + (f", {display.length(np.sqrt(np.mean(amap.sigma_position[~extrapolated] ** 2)))} inside"
+                           if (~extrapolated).any() else "")
+           if extrapolated.any() else ""))
+    if ext_line is not None:
+        comments.append(ext_line)
     fig = None
     if plot is not None:
         png, svg = figures.render(figures.accuracy_map(
@@ -279,10 +295,25 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
         display.show(display.table(f"Predicted {name} uncertainty over {len(ws)} poses",
                                    [("RMS of 1 sigma", kind), ("median 95%", kind), ("worst 95%", kind)],
                                    [[v["rms_sigma"], v["median_p95"], v["worst_p95"]]]))
+    if ext_line is not None:
+        console.print(ext_line, markup=False, soft_wrap=True)
     console.print(f"wrote {output}" + (f" and {plot}" if plot is not None else ""))
     if as_json:
         print_json({"poses": len(ws), "units": "SI (m, rad)", **summary, "output": str(output),
-                    "plot": None if plot is None else str(plot)})
+                    "plot": None if plot is None else str(plot),
+                    "extrapolated": None if measured is None else int(extrapolated.sum())})
+
+
+def _measured_box(model_path: Path, run):
+    """The box spanned by the measured poses: the calibration record's, else the one the
+    measurements beside result.json span, else None (extrapolation is then not marked)."""
+    from ..io.model_file import read_model
+    from ..io.results import read_calibration
+
+    record = read_calibration(read_model(model_path), model_path)
+    if record is not None and record.measured_box is not None:
+        return record.measured_box
+    return run.workspace_box() if run.measurements is not None else None
 
 
 COMMANDS = [accuracy_command, accuracy_map_command]

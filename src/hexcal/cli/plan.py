@@ -33,6 +33,24 @@ if TYPE_CHECKING:
     from ..planning import Plan
 
 CRITERIA = ("accuracy", "D", "A", "E")  # hexcal.planning.CRITERIA, here so that the help loads without it
+STROKE_MARGIN = 2.0  # % of each leg's stroke kept from both stroke limits by default
+JOINT_ANGLE_MARGIN = 2.0  # % of the joint-angle limit kept below it by default
+
+
+def _with_margins(model, limits, stroke_pct: float, angle_pct: float):
+    """``limits`` with the margins of ``--stroke-margin`` (% of each leg's stroke ``leg_max -
+    leg_min``; none when a leg has only one limit) and ``--joint-angle-margin`` (% of the smaller
+    joint-angle limit set)."""
+    import dataclasses
+
+    import numpy as np
+
+    stroke = 0.0
+    if model.leg_min is not None and model.leg_max is not None:
+        stroke = stroke_pct / 100 * (model.leg_max - model.leg_min)
+    angles = [a for a in (limits.base_joint_angle, limits.platform_joint_angle) if a is not None]
+    angle = angle_pct / 100 * min(angles) if angles else 0.0
+    return dataclasses.replace(limits, stroke_margin=np.asarray(stroke), joint_angle_margin=float(angle))
 
 
 def _existing_poses(model, path: Path, units):
@@ -135,6 +153,11 @@ def _print(plan: Plan, units, n_existing: int) -> None:
 @seed_option("Seed of the Sobol sample and the random baseline.")
 @click.option("--existing", "existing_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Poses already measured (a measurement or leg file, columns l1..l6): plan poses to add to them.")
+@click.option("--stroke-margin", type=click.FloatRange(0, 50, max_open=True), default=STROKE_MARGIN,
+              show_default=True, help="Distance kept from both stroke limits, % of each leg's stroke, so that planned "
+                                      "poses stay reachable by the calibrated model.")
+@click.option("--joint-angle-margin", type=click.FloatRange(0, 100, max_open=True), default=JOINT_ANGLE_MARGIN,
+              show_default=True, help="Angle kept below the joint-angle limits of [limits], % of the smaller one.")
 @click.option("--sigma-position", type=float, default=None,
               help="Std. dev. of measured positions, model length units [default: 10 um].")
 @click.option("--sigma-orientation", type=float, default=None,
@@ -144,12 +167,14 @@ def _print(plan: Plan, units, n_existing: int) -> None:
 @quiet_option
 @json_option
 def plan_command(model_path, n_poses, out, translation, rotation, criterion, candidates, seed, existing_path,
-                 sigma_position, sigma_orientation, force, length_unit, angle_unit, quiet, as_json):
+                 sigma_position, sigma_orientation, force, length_unit, angle_unit, quiet, as_json,
+                 stroke_margin=STROKE_MARGIN, joint_angle_margin=JOINT_ANGLE_MARGIN):
     """Plan N measurement poses for MODEL.toml and write them to PLAN.csv.
 
     Columns: id, x y z rx ry rz (commanded pose of {D} in {W}) and l1..l6 (commanded leg readings),
-    in the model's units and Euler sequence. Candidates are cut by the strokes and the optional
-    [limits] table of the model file (see docs/planning.md). Also prints the observability indices
+    in the model's units and Euler sequence. Candidates are cut by the strokes (less
+    --stroke-margin), the assembly mode and the optional [limits] table of the model file (joint
+    angles less --joint-angle-margin; see docs/planning.md). Also prints the observability indices
     and the predicted accuracy, and writes PLAN.png (predicted accuracy against number of poses).
     """
     from ..io.workspace_file import read_limits
@@ -158,7 +183,7 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
 
     mf = load_model(model_path)
     units = mf.units
-    limits = read_limits(mf, model_path)
+    limits = _with_margins(mf.model, read_limits(mf, model_path), stroke_margin, joint_angle_margin)
     plot_path = out.with_suffix(".png")
     inputs = [model_path] + ([existing_path] if existing_path else [])
     for path in (out, plot_path):
@@ -187,7 +212,8 @@ def plan_command(model_path, n_poses, out, translation, rotation, criterion, can
     comments = [
         f"planned by hexcal plan: {n_poses} poses, criterion {criterion}, seed {seed}, {candidates} candidates"
         + (f", added to {n_existing} measured poses in {existing_path.name}" if n_existing else ""),
-        f"workspace box +/-{_box(plan, units)}; sigma {display.length(sp)}, {display.angle(so)}",
+        f"workspace box +/-{_box(plan, units)}; sigma {display.length(sp)}, {display.angle(so)}; margins "
+        f"{stroke_margin:g}% of the stroke, {joint_angle_margin:g}% of the joint-angle limit",
         f"predicted RMS error over the workspace: {display.length(a.rms_position)}, "
         f"{display.angle(a.rms_orientation)}",
         f"units {units.length}/{units.angle}/{units.euler}; x y z rx ry rz: commanded pose of {{D}} in {{W}}; "
