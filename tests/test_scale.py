@@ -178,7 +178,8 @@ def test_compensate_output_does_not_depend_on_the_chunk_size(calibrated, tmp_pat
     assert table.strings("id") == ([f"t{k}" for k in range(n)] if ids else [str(k + 1) for k in range(n)])
     status = table.strings("status")
     bad = {k for k in range(n) if (k - 1) % 97 == 0 or (k - 4) % 211 == 0}  # file lines 2 + 97j, 5 + 211j
-    assert {k for k, s in enumerate(status) if s != "ok"} == bad
+    # the targets reach beyond the calibration's measured box: those rows are extrapolated, not bad
+    assert {k for k, s in enumerate(status) if s != "ok" and not s.startswith("extrapolated: ")} == bad
     assert f"{len(bad)} of {n} rows are bad" in many[2]
     assert f"targets targets.csv: {n} rows, " in (tmp_path / "many.csv").read_text().splitlines()[1]
 
