@@ -8,6 +8,9 @@ For leg readings q and a parameter correction y, the forward kinematics gives a 
 
 * leg geometry (Eq. 7-10): a change of leg length ``dL = J_s de_g`` moves the platform by the
   mixed twist ``[dt; dw] = M^-1 dL`` in {B} (``M`` from :func:`hexcal.kinematics.kinematic_jacobian`);
+* reading nonlinearity (:mod:`hexcal.terms`): the physical length solves
+  ``L - delta(L) = g q + o``, so offsets, gains and the coefficients change it through
+  ``dL = (d(g q + o) + basis(L) dc) / (1 - delta'(L))``;
 * frames (Eq. 23-27): the twist of ``T_B^W`` reaches {D} through ``Ad(U^-1)``, ``U = T_A^B T_D^A``;
   the platform twist through ``Ad(V^-1)``, ``V = T_D^A``; the tool twist directly.
 
@@ -145,7 +148,24 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     run_batched(_jacobian_range, _jacobian_parallel, n, np.ascontiguousarray(model.base_joints),
                 np.ascontiguousarray(model.platform_joints), T, np.ascontiguousarray(model.platform_tool), q, J,
                 sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start, c_gain)
+    if model.nonlinearity is not None:
+        _nonlinearity_columns(model, J, sl, q)
     return J
+
+
+def _nonlinearity_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray) -> None:
+    """Scale the offset and gain columns of ``J`` by ``dL / d(g q + o)`` and fill the
+    coefficient columns (in place): each leg's length change reaches the pose through the offset
+    column ``G_i`` (leg length -> body twist of {D})."""
+    L = model.actual_lengths(q)
+    d = model.length_slope(L)  # (N, 6)
+    offsets = np.arange(sl["legs"].start, sl["legs"].stop, 7)
+    G = J[:, :, offsets] * d[:, None, :]  # (N, 6 rows, 6 legs)
+    J[:, :, offsets] = G
+    if "gains" in sl:
+        J[:, :, sl["gains"]] *= d[:, None, :]
+    basis = model.nonlinearity.basis(L)  # (N, 6, K - 1)
+    J[:, :, sl["nonlinearity"]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(len(q), 6, -1)
 
 
 def finite_difference_jacobian(

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .frames import make_transform
+from .terms import ReadingNonlinearity
 
 __all__ = ["Hexapod", "joint_circle", "docking_simulator", "precision_hexapod"]
 
@@ -65,6 +66,9 @@ class Hexapod:
         Stroke limits on the actual joint-to-joint length, metres.
     readings : {"length", "encoder"}
         What leg readings are; with ``"encoder"`` the gains are calibration parameters.
+    nonlinearity : ReadingNonlinearity or None
+        Optional reading-nonlinearity term (:mod:`hexcal.terms`):
+        ``L_i = gain * reading + offset + delta_i(L_i)``.
     name : str
     """
 
@@ -79,6 +83,7 @@ class Hexapod:
     leg_gains: np.ndarray = None
     readings: str = "length"
     name: str = "hexapod"
+    nonlinearity: ReadingNonlinearity | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
@@ -100,19 +105,32 @@ class Hexapod:
             raise ValueError("leg_min must be below leg_max for every leg")
         if self.readings not in ("length", "encoder"):
             raise ValueError(f"readings: expected 'length' or 'encoder', got {self.readings!r}")
+        if self.nonlinearity is not None and not isinstance(self.nonlinearity, ReadingNonlinearity):
+            raise ValueError("nonlinearity: expected a hexcal.terms.ReadingNonlinearity or None")
 
     def replace(self, **changes) -> "Hexapod":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     def actual_lengths(self, readings: np.ndarray) -> np.ndarray:
-        """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)``."""
-        return self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets
+        """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)`` (with the reading
+        nonlinearity, the root of ``L - delta(L) = gain * reading + offset``)."""
+        linear = self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets
+        return linear if self.nonlinearity is None else self.nonlinearity.solve(linear)
 
     def readings_for(self, lengths: np.ndarray) -> np.ndarray:
         """Leg readings ``(N, 6)`` that give joint-to-joint lengths ``(N, 6)`` (m): inverse of
         :meth:`actual_lengths`."""
-        return (np.asarray(lengths, dtype=float) - self.leg_offsets) / self.leg_gains
+        L = np.asarray(lengths, dtype=float)
+        if self.nonlinearity is not None:
+            L = L - self.nonlinearity.delta(L)
+        return (L - self.leg_offsets) / self.leg_gains
+
+    def length_slope(self, lengths) -> np.ndarray:
+        """``dL / d(gain * reading + offset)`` ``(N, 6)`` at physical lengths ``(N, 6)``: 1 for the
+        linear reading model, ``1 / (1 - delta'(L))`` with the nonlinearity."""
+        L = np.asarray(lengths, dtype=float)
+        return np.ones_like(L) if self.nonlinearity is None else 1.0 / (1.0 - self.nonlinearity.slope(L))
 
     @property
     def home_lengths(self) -> np.ndarray:

@@ -11,6 +11,8 @@ layout follows the paper's order ``y = [d_b delta_b | e_g | d_d delta_d]``:
 Optional blocks are appended after the core, in this order:
 
 * ``leg{i}.gain``: encoder gains, additive;
+* ``leg{i}.nonlinearity.c{k}``: reading-nonlinearity coefficients, k = 2..K, m, additive, when
+  the model carries the term (:mod:`hexcal.terms`);
 * ``target.{k}.x|y|z``: positions of point targets in {D}, additive (point-target calibration;
   ``k`` is the target's name, as in ``target.t1.x``);
 * ``session.{s}.world_shift.x ... .rz``: per-session change of ``T_B^W`` (a moved tracker), a
@@ -165,6 +167,26 @@ class _GainBlock:
         return np.array(reference.leg_gains)
 
 
+class _NonlinearityBlock:
+    """Reading-nonlinearity coefficients ``leg{i}.nonlinearity.c{k}`` (m), additive."""
+
+    key = "nonlinearity"
+
+    def __init__(self, order: int):
+        self.order = order
+        self.names = tuple(f"leg{i}.nonlinearity.c{k}" for i in range(1, 7) for k in range(2, order + 1))
+        self.units = ("length",) * len(self.names)
+
+    def apply(self, model, y):
+        return {"nonlinearity": model.nonlinearity.replace(model.nonlinearity.coefficients + y.reshape(6, -1))}
+
+    def difference(self, reference, model):
+        return (model.nonlinearity.coefficients - reference.nonlinearity.coefficients).ravel()
+
+    def reference_values(self, reference):
+        return reference.nonlinearity.coefficients.ravel().copy()
+
+
 class _TargetBlock:
     """Point-target positions ``target.{k}.x|y|z`` in {D}, additive (acts on the state)."""
 
@@ -248,9 +270,10 @@ class ParameterSpec:
         cls, model: Hexapod, *, gains: bool | None = None, targets=(), sessions=(), per_session=()
     ) -> "ParameterSpec":
         """The paper's 54 parameters, plus the 6 encoder gains when ``gains`` is true (default:
-        when ``model.readings == "encoder"``), the coordinates of the named point ``targets``, and
-        per-session shifts of the kinds in ``per_session`` (``"world_base"``, ``"offsets"``,
-        ``"gains"``) for every session label in ``sessions`` after the first."""
+        when ``model.readings == "encoder"``), the reading-nonlinearity coefficients when the model
+        carries that term, the coordinates of the named point ``targets``, and per-session shifts
+        of the kinds in ``per_session`` (``"world_base"``, ``"offsets"``, ``"gains"``) for every
+        session label in ``sessions`` after the first."""
         if gains is None:
             gains = model.readings == "encoder"
         unknown = [k for k in per_session if k not in SESSION_KINDS]
@@ -258,6 +281,7 @@ class ParameterSpec:
             raise ValueError(f"per_session: expected some of {', '.join(SESSION_KINDS)}, got {unknown[0]!r}")
         blocks = (_FrameBlock("world_base"), _LegBlock(), _FrameBlock("platform_tool"))
         blocks += (_GainBlock(),) if gains else ()
+        blocks += (_NonlinearityBlock(model.nonlinearity.order),) if model.nonlinearity is not None else ()
         blocks += (_TargetBlock(targets),) if len(targets) else ()
         if len(sessions) > 1:
             blocks += (_SessionWorldBlock(sessions),) if "world_base" in per_session else ()

@@ -284,19 +284,25 @@ class LegResiduals(_Base):
             lg[:, :, :, 0] = -eye
             lg[:, :, :, 1:4] = eye[None, :, :, None] * np.einsum("nij,njk->nik", u, R)[:, :, None, :]
             lg[:, :, :, 4:7] = -eye[None, :, :, None] * u[:, :, None, :]
-            Ji[:, :, sl["legs"]] = lg.reshape(len(idx), 6, 42)
             Ji[:, :, sl["platform_tool"]] = -Ki
+            # d(actual length) / d(g q + o): 1, or 1 / (1 - delta') with the reading nonlinearity
+            d = m.length_slope(res[idx] + L)[:, :, None] * eye
+            lg[:, :, :, 0] = -d
+            Ji[:, :, sl["legs"]] = lg.reshape(len(idx), 6, 42)
             if "gains" in sl:
-                Ji[:, :, sl["gains"]] = -eye * readings[idx][:, None, :]
+                Ji[:, :, sl["gains"]] = -d * readings[idx][:, None, :]
+            if "nonlinearity" in sl:
+                basis = m.nonlinearity.basis(res[idx] + L)  # (n, 6, K - 1)
+                Ji[:, :, sl["nonlinearity"]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
             if s > 0 and "session_world" in sl:
                 c = sl["session_world"].start + 6 * (s - 1)
                 Ji[:, :, c:c + 6] = -left_B @ adjoint_inverse(m.world_base)
             if s > 0 and "session_offsets" in sl:
                 c = sl["session_offsets"].start + 6 * (s - 1)
-                Ji[:, :, c:c + 6] = -eye
+                Ji[:, :, c:c + 6] = -d
             if s > 0 and "session_gains" in sl:
                 c = sl["session_gains"].start + 6 * (s - 1)
-                Ji[:, :, c:c + 6] = -eye * readings[idx][:, None, :]
+                Ji[:, :, c:c + 6] = -d * readings[idx][:, None, :]
             J[idx] = Ji
         return res, J, K
 

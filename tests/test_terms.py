@@ -1,0 +1,110 @@
+"""Model terms (hexcal.terms): the reading nonlinearity's length model, its Jacobian columns against
+central differences, and its round trips through the kinematics and compensation."""
+
+import numpy as np
+import pytest
+
+from hexcal.frames import transform_from_vector
+from hexcal.jacobian import finite_difference_jacobian, pose_jacobian
+from hexcal.kinematics import forward_kinematics, inverse_kinematics
+from hexcal.measurements import PoseMeasurements
+from hexcal.model import docking_simulator, precision_hexapod
+from hexcal.parameters import CalibrationState, ParameterSpec
+from hexcal.residuals import LegResiduals
+from hexcal.simulation import random_errors, workspace_poses
+from hexcal.terms import ReadingNonlinearity, parse_terms, reading_nonlinearity
+
+
+def nonlinear_model(design, rng, order=3, gains=True):
+    """A perturbed ``design`` with encoder gains and a nonlinearity of a few tenths of a percent of
+    its stroke, and some poses' readings."""
+    nominal = design()
+    h = float(nominal.home[2, 3])
+    model = nominal.replace(
+        world_base=transform_from_vector([0.1 * h, -0.05 * h, 0.02 * h, 0.1, -0.2, 0.3]),
+        platform_tool=transform_from_vector([0.01 * h, 0.03 * h, 0.1 * h, 0.3, 0.2, -0.1]),
+        readings="encoder" if gains else "length",
+    )
+    nl = reading_nonlinearity(model, order)
+    model = model.replace(nonlinearity=nl.replace(rng.normal(0, 0.01 * nl.scale, nl.coefficients.shape)))
+    spec = ParameterSpec.for_model(model)
+    model = spec.apply(model, random_errors(model, rng, joint=0.01 * h, offset=0.01 * h, spec=spec))
+    P = workspace_poses(design(), 8, rng, translation=0.05 * h, rotation=0.05)
+    q = inverse_kinematics(model, model.world_base @ P @ model.platform_tool)
+    return model, spec, q
+
+
+def test_length_model_inverts_exactly(rng):
+    model, _, q = nonlinear_model(docking_simulator, rng)
+    L = model.actual_lengths(q)
+    nl = model.nonlinearity
+    assert np.max(np.abs(L - nl.delta(L) - (model.leg_gains * q + model.leg_offsets))) < 1e-14
+    assert np.max(np.abs(model.readings_for(L) - q)) < 1e-12
+    # the polynomial is c2 x^2 + c3 x^3 about the centre
+    x = (L - nl.centre) / nl.scale
+    assert np.allclose(nl.delta(L), nl.coefficients[:, 0] * x**2 + nl.coefficients[:, 1] * x**3, rtol=1e-13, atol=0)
+    step = 1e-6
+    assert np.allclose(nl.slope(L), (nl.delta(L + step) - nl.delta(L - step)) / (2 * step), rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("design", [docking_simulator, precision_hexapod])
+@pytest.mark.parametrize("gains", [False, True])
+def test_pose_jacobian_columns_match_central_differences(design, gains, rng):
+    model, spec, q = nonlinear_model(design, rng, gains=gains)
+    h = float(model.home[2, 3])
+    fk = forward_kinematics(model, q)
+    assert fk.all_converged
+    Ja = pose_jacobian(model, spec, fk.platform, q)
+    Jf = finite_difference_jacobian(model, spec, q, step=1e-6 * h)
+    assert spec.size == (60 if gains else 54) + 12
+    scale = np.linalg.norm(Jf.reshape(-1, spec.size), axis=0)
+    assert np.max(np.abs(Ja - Jf) / scale) <= 1e-6
+    # without the factor 1/(1 - delta') the offset columns would be visibly off
+    offsets = [spec.index(f"leg{i}.offset") for i in range(1, 7)]
+    assert np.max(np.abs(Ja[:, :, offsets] - pose_jacobian(model.replace(nonlinearity=None),
+                         ParameterSpec.for_model(model.replace(nonlinearity=None)), fk.platform, q)[:, :, offsets])
+                  / scale[offsets]) > 1e-4
+
+
+@pytest.mark.parametrize("design", [docking_simulator, precision_hexapod])
+def test_implicit_jacobian_columns_match_central_differences(design, rng):
+    model, spec, q = nonlinear_model(design, rng)
+    poses = forward_kinematics(model, q).poses @ transform_from_vector([1e-4, -2e-4, 3e-4, 1e-4, 2e-4, -1e-4])
+    data = PoseMeasurements(q, poses)
+    res = LegResiduals(data, ("1",), 1e-5, 1e-5)
+    state = CalibrationState(model)
+    r0, J, _ = res._linearise(spec, state, slice(None))
+    h = 1e-6 * float(model.home[2, 3])
+    Jf = np.zeros_like(J)
+    for k in range(spec.size):
+        e = np.zeros(spec.size)
+        e[k] = h
+        rp = res._linearise(spec, CalibrationState(spec.apply(model, e)), slice(None))[0]
+        rm = res._linearise(spec, CalibrationState(spec.apply(model, -e)), slice(None))[0]
+        Jf[:, :, k] = -(rp - rm) / (2 * h)  # J is d(IK length - actual length)
+    scale = np.linalg.norm(Jf.reshape(-1, spec.size), axis=0)
+    assert np.max(np.abs(J - Jf) / scale) <= 1e-6
+
+
+def test_parameter_block_names_and_round_trip(rng):
+    model, spec, _ = nonlinear_model(precision_hexapod, rng, order=2)
+    names = [n for n in spec.names if "nonlinearity" in n]
+    assert names == [f"leg{i}.nonlinearity.c2" for i in range(1, 7)]
+    assert {spec.units[spec.index(n)] for n in names} == {"length"}
+    y = rng.normal(size=spec.size) * 1e-4
+    moved = spec.apply(model, y)
+    assert np.allclose(spec.difference(model, moved), y, atol=1e-12)
+    assert np.allclose(moved.nonlinearity.coefficients.ravel(), model.nonlinearity.coefficients.ravel() + y[spec.slices()["nonlinearity"]])
+
+
+def test_bad_terms_are_refused():
+    with pytest.raises(ValueError, match="order must be at least 2"):
+        parse_terms("nonlinearity:1")
+    with pytest.raises(ValueError, match="unknown term 'creep'"):
+        parse_terms("creep")
+    assert parse_terms("none") == {} and parse_terms("nonlinearity") == {"nonlinearity": 2}
+    assert parse_terms("nonlinearity:3") == {"nonlinearity": 3}
+    with pytest.raises(ValueError, match="expected shape"):
+        ReadingNonlinearity(np.zeros((6, 0)), np.zeros(6), 1.0)
+    with pytest.raises(ValueError, match="positive length"):
+        ReadingNonlinearity(np.zeros((6, 1)), np.zeros(6), 0.0)
