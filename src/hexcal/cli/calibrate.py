@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import textwrap
 from pathlib import Path
@@ -130,6 +131,31 @@ def judge(cal, data, make_calibrator, mf, measurements_path, quaternion_order, l
     return verdict
 
 
+def print_selection(sel) -> None:
+    """The candidates' held-out errors and fold scatter, the gain over the choice so far, and the choice."""
+    columns = [("terms", "text"), ("added", "text"), ("held-out", "length"), ("scatter", "length"),
+               ("gain", "length"), ("kept", "text")]
+    rows = [[c.label, str(c.n_parameters), c.pooled, c.std, c.gain if c.compared_with else None,
+             "selected" if c.selected else ("baseline" if not c.compared_with else "yes" if c.kept else "no")]
+            for c in sel.candidates]
+    display.show(display.table(f"Term selection: {sel.metric}, {sel.k}-fold cross-validation", columns, rows))
+    console.print(f"selected terms: {sel.label} (added: parameters the terms add; gain: mean over folds of the "
+                  "held-out error of the choice so far minus the candidate's; a candidate is kept when its gain "
+                  "exceeds the fold-to-fold scatter of its own held-out error)")
+
+
+def selection_document(sel, units) -> dict:
+    """The term selection for result.json (lengths in model units)."""
+    ls = units.length_scale
+    return {"metric": sel.metric, "folds": sel.k, "seed": sel.seed, "selected": sel.label, "unit": units.length,
+            "rule": "a candidate replaces the current choice when the mean over folds of its paired held-out gain "
+                    "exceeds the standard deviation over folds of its own held-out error",
+            "candidates": [{"terms": c.label, "added_parameters": c.n_parameters, "held_out_rms": c.pooled / ls,
+                            "fold_rms": [float(v / ls) for v in c.folds], "fold_scatter": c.std / ls,
+                            "compared_with": c.compared_with or None, "gain": c.gain / ls,
+                            "selected": c.selected} for c in sel.candidates]}
+
+
 def report_verdict(verdict: Verdict, out: Path) -> None:
     """Warn on stderr for a suspect fit; raise :class:`CalibrationFailed` (exit 4) for a failed one."""
     from ..errors import CalibrationFailed
@@ -186,6 +212,11 @@ def print_cross_validation(cv, units) -> None:
 @measurement_options
 @click.option("--cv", "cv", type=click.IntRange(2, None), default=None, metavar="K",
               help="Also run K-fold cross-validation and report each fold's held-out errors and the mean.")
+@click.option("--terms", "terms", default=None, metavar="TERMS",
+              help="Model terms beyond the geometry: 'none', 'nonlinearity[:K]' (per-leg reading nonlinearity, a "
+                   "polynomial of order K >= 2 in the strut length), or 'auto' (choose among none, nonlinearity:2 "
+                   "and nonlinearity:3 by K-fold cross-validation, K from --cv, default 6) [default: the model "
+                   "file's [terms]].")
 @click.option("--fix", "fixed", multiple=True, metavar="PATTERN",
               help="Hold parameters at nominal, by name or pattern (e.g. 'base*'); repeatable.")
 @click.option("--gauge", type=click.Choice(["nominal", "none"]), default="nominal", show_default=True,
@@ -206,7 +237,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                       max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
                       formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
                       loss="linear", cv=None, outlier_level=1e-3, targets_path=None, targets_frame="gauge",
-                      quiet=False, as_json=False):
+                      quiet=False, as_json=False, terms=None):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
     r11..r33; optional id and session), or on point targets with --points.
 
@@ -218,6 +249,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     from ..io.model_file import write_model
     from ..io.results import calibration_table, cross_validation_document, result_document, write_result
     from ..planning import suggest_poses
+    from ..selection import DEFAULT_CANDIDATES, select_terms, with_terms
+    from ..terms import parse_terms
     from ..validation import cross_validate
 
     mf = load_model(model_path)
@@ -238,11 +271,22 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     def make_calibrator():
         return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
 
-    args = (mf, measurements_path, quaternion_order, length_unit, angle_unit, model_path)
+    model, selection = mf.model, None
+    if terms == "auto":
+        with console.status(f"selecting terms by {cv or 6}-fold cross-validation..."):
+            selection = select_terms(make_calibrator(), model, data, DEFAULT_CANDIDATES, cv or 6)
+        model = with_terms(model, selection.terms)
+    elif terms is not None:
+        try:
+            model = with_terms(model, parse_terms(terms))
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--terms") from None
+    args = (dataclasses.replace(mf, model=model), measurements_path, quaternion_order, length_unit, angle_unit,
+            model_path)
     cal = make_calibrator()
     try:
         with console.status("calibrating..."):
-            cal.fit(mf.model, data)
+            cal.fit(model, data)
     except IdentificationError as exc:  # nothing to fit: a convention may explain why
         found = detective(None, data, make_calibrator, *args) if "forward kinematics failed" in str(exc) else []
         if found:
@@ -254,8 +298,10 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     if cv:
         with console.status(f"{cv}-fold cross-validation..."):
             cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
-                                       mf.model, data, cv)
+                                       model, data, cv)
         document["cross_validation"] = cross_validation_document(cv_result, units)
+    if selection is not None:
+        document["term_selection"] = selection_document(selection, units)
     # both files at the end, so that a failed cross-validation leaves no partial output
     from ..report import CalibrationRun, remove_report
     from ..report.run import measured_box
@@ -266,6 +312,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                 extra={"calibration": record, **targets}, comments=comments)
     write_result(out / "result.json", document)
     print_summary(cal, units, verdict, suggested=suggested)
+    if selection is not None:
+        print_selection(selection)
     if cv:
         print_cross_validation(cv_result, units)
     console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")

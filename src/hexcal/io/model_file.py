@@ -10,6 +10,9 @@ Schema (every length in ``[units].length``, every angle in ``[units].angle``, ev
     [legs]      offset = 6 numbers (default 0), min / max = 6 numbers (optional stroke limits),
                 readings = "length" | "encoder", gain = 6 numbers (length per reading unit; default 1)
     [home]      pose = pose (T_A^B at home)
+    [terms.nonlinearity]  optional reading nonlinearity (hexcal.terms): order = K (>= 2),
+                coefficients = 6 x (K - 1) lengths (c_i2 ... c_iK; default 0), centre = 6 lengths
+                (default: the home lengths), scale = a length (default: half the stroke)
     [targets]   name = [x, y, z] per point target (positions in {D}; optional): the start of a
                 point-target fit, and the positions ``validate`` scores point data with
 
@@ -35,6 +38,7 @@ import tomli_w
 
 from ..errors import InputFileError
 from ..model import Hexapod
+from ..terms import ReadingNonlinearity, reading_nonlinearity
 from .atomic import write_text
 from .units import Units
 
@@ -192,11 +196,38 @@ def read_model(path) -> ModelFile:
             readings=readings,
             name=name,
         )
+        terms = table("terms")
+        unknown = sorted(set(terms) - {"nonlinearity"})
+        if unknown:
+            raise InputFileError(path, "unknown term; known: nonlinearity", key=f"[terms].{unknown[0]}")
+        if "nonlinearity" in terms:
+            model = model.replace(nonlinearity=_read_nonlinearity(path, model, terms["nonlinearity"], ls))
     except InputFileError:
         raise
     except ValueError as exc:
         raise InputFileError(path, str(exc)) from None
     return ModelFile(model, units, raw)
+
+
+def _read_nonlinearity(path, model: Hexapod, tbl, ls: float) -> ReadingNonlinearity:
+    """The ``[terms.nonlinearity]`` table (lengths in the file's unit, ``ls`` m each)."""
+    key = "[terms.nonlinearity]"
+    if not isinstance(tbl, dict):
+        raise InputFileError(path, "expected a table (order = K, optional coefficients, centre, scale)", key=key)
+    bad = sorted(set(tbl) - {"order", "coefficients", "centre", "scale"})
+    if bad:
+        raise InputFileError(path, "unknown key; known: order, coefficients, centre, scale", key=f"{key}.{bad[0]}")
+    order = tbl.get("order")
+    if isinstance(order, bool) or not isinstance(order, int) or order < 2:
+        raise InputFileError(path, f"expected an integer >= 2 (orders 0 and 1 are the offset and the gain), got {order!r}",
+                             key=f"{key}.order")
+    start = reading_nonlinearity(model, order)
+    c = _numbers(path, f"{key}.coefficients", tbl["coefficients"], (6, order - 1)) * ls if "coefficients" in tbl else start.coefficients
+    centre = _numbers(path, f"{key}.centre", tbl["centre"], (6,)) * ls if "centre" in tbl else start.centre
+    scale = tbl.get("scale", start.scale / ls)
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+        raise InputFileError(path, f"expected a positive length, got {scale!r}", key=f"{key}.scale")
+    return ReadingNonlinearity(c, centre, scale * ls)
 
 
 def read_targets(mf: ModelFile, path) -> dict | None:
@@ -270,6 +301,10 @@ def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None, comme
         "legs": legs,
         "home": {"pose": _round(units.pose_from_si(model.home))},
     }
+    nl = model.nonlinearity
+    if nl is not None:
+        doc["terms"] = {"nonlinearity": {"order": nl.order, "coefficients": _round(nl.coefficients / ls),
+                                         "centre": _round(nl.centre / ls), "scale": nl.scale / ls}}
     doc.update(extra or {})
     text = _compact(tomli_w.dumps(doc))
     for name, comment in (comments or {}).items():

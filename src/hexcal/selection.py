@@ -1,0 +1,145 @@
+"""Selection of model terms by held-out evidence.
+
+A term earns its place when it predicts poses the fit has not seen better than the model without
+it. :func:`select_terms` fits every candidate term set on the same K folds of the user's data
+(:func:`hexcal.validation.cross_validate`, one shuffle for all candidates, so the folds are paired)
+and walks the candidates from the simplest: a candidate replaces the current choice only when it
+lowers the held-out error, fold by fold, by more than the fold-to-fold scatter of that
+improvement (mean of the paired per-fold differences above their standard deviation).
+
+The error is the held-out RMS leg residual (m) for pose measurements (the same in both
+formulations: actual length from the reading minus the inverse kinematics of the measured pose),
+and the held-out RMS position error for point targets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import IdentificationError
+from .measurements import PointMeasurements
+from .model import Hexapod
+from .terms import reading_nonlinearity
+from .validation import cross_validate
+
+__all__ = ["DEFAULT_CANDIDATES", "with_terms", "terms_label", "Candidate", "Selection", "select_terms"]
+
+DEFAULT_CANDIDATES = ({}, {"nonlinearity": 2}, {"nonlinearity": 3})
+
+
+def terms_label(terms: dict) -> str:
+    """Command-line spelling of a term set (``"none"``, ``"nonlinearity:2"``)."""
+    return ",".join(f"{k}:{v}" for k, v in sorted(terms.items())) or "none"
+
+
+def with_terms(model: Hexapod, terms: dict) -> Hexapod:
+    """``model`` carrying exactly the terms of ``terms`` (``{"nonlinearity": K}`` or ``{}``). A
+    nonlinearity the model already has keeps its centre, scale and the coefficients of the orders
+    both share; a new one starts at zero."""
+    unknown = sorted(set(terms) - {"nonlinearity"})
+    if unknown:
+        raise IdentificationError(f"unknown term {unknown[0]!r}; known: nonlinearity")
+    if "nonlinearity" not in terms:
+        return model.replace(nonlinearity=None)
+    order = int(terms["nonlinearity"])
+    new = reading_nonlinearity(model, order)
+    old = model.nonlinearity
+    if old is None:
+        return model.replace(nonlinearity=new)
+    c = np.zeros((6, order - 1))
+    keep = min(order, old.order) - 1
+    c[:, :keep] = old.coefficients[:, :keep]
+    return model.replace(nonlinearity=type(old)(c, old.centre, old.scale))
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate term set and its held-out errors.
+
+    Attributes
+    ----------
+    terms : dict
+    label : str
+    n_parameters : int
+        Parameters the terms add to the fit.
+    folds : ndarray, shape (K,)
+        Held-out error of each fold (m).
+    pooled : float
+        Held-out error over all held-out poses (m).
+    gain : float
+        Mean over folds of the error of the choice it was compared with minus its own (m; 0 for
+        the first candidate).
+    scatter : float
+        Standard deviation over folds of that difference (m; 0 for the first candidate).
+    selected : bool
+    """
+
+    terms: dict
+    label: str
+    n_parameters: int
+    folds: np.ndarray
+    pooled: float
+    gain: float
+    scatter: float
+    compared_with: str
+    selected: bool
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.folds))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.folds, ddof=1))
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Result of :func:`select_terms`: the candidates in the order compared, and the choice."""
+
+    candidates: list
+    terms: dict
+    metric: str
+    k: int
+    seed: int
+
+    @property
+    def label(self) -> str:
+        return terms_label(self.terms)
+
+
+def _n_terms(terms: dict) -> int:
+    return 6 * (int(terms["nonlinearity"]) - 1) if "nonlinearity" in terms else 0
+
+
+def select_terms(calibrator, model: Hexapod, data, candidates=DEFAULT_CANDIDATES, k: int = 6,
+                 seed: int = 0) -> Selection:
+    """Compare ``candidates`` (term sets, simplest first after sorting by added parameters) by
+    ``k``-fold cross-validation of ``calibrator``'s settings on ``data``; see the module docstring
+    for the rule."""
+    if not candidates:
+        raise IdentificationError("term selection needs at least one candidate term set")
+    order = sorted(candidates, key=_n_terms)
+    attr = "rms_position" if isinstance(data, PointMeasurements) else "rms_legs"
+    rows, best, best_folds = [], None, None
+    for terms in order:
+        cv = cross_validate(calibrator, with_terms(model, terms), data, k, seed)
+        f = np.array([getattr(x.errors, attr) for x in cv.folds])
+        pooled = float(getattr(cv.pooled, attr))
+        if best is None:
+            gain = scatter = 0.0
+            chosen, compared = True, ""
+        else:
+            d = best_folds - f
+            gain, scatter = float(np.mean(d)), float(np.std(d, ddof=1))
+            chosen, compared = gain > scatter, terms_label(best)
+        rows.append(dict(terms=dict(terms), label=terms_label(terms), n_parameters=_n_terms(terms), folds=f,
+                         pooled=pooled, gain=gain, scatter=scatter, compared_with=compared, selected=False))
+        if chosen:
+            best, best_folds = terms, f
+    for r in rows:
+        r["selected"] = r["terms"] == dict(best)
+    return Selection([Candidate(**r) for r in rows], dict(best), "held-out RMS " +
+                     ("position error" if attr == "rms_position" else "leg residual"), k, seed)
