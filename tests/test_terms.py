@@ -108,3 +108,71 @@ def test_bad_terms_are_refused():
         ReadingNonlinearity(np.zeros((6, 0)), np.zeros(6), 1.0)
     with pytest.raises(ValueError, match="positive length"):
         ReadingNonlinearity(np.zeros((6, 1)), np.zeros(6), 0.0)
+
+
+def test_model_file_carries_the_term(tmp_path, rng):
+    from hexcal.io.model_file import read_model, write_model
+    from hexcal.io.units import Units
+
+    model, _, q = nonlinear_model(precision_hexapod, rng)
+    write_model(tmp_path / "m.toml", model, Units("mm", "deg", "xyz"))
+    text = (tmp_path / "m.toml").read_text()
+    assert "[terms.nonlinearity]" in text and "order = 3" in text
+    back = read_model(tmp_path / "m.toml").model
+    assert back.nonlinearity.order == 3 and back.nonlinearity.scale == pytest.approx(model.nonlinearity.scale, rel=1e-15)
+    assert np.allclose(back.nonlinearity.coefficients, model.nonlinearity.coefficients, rtol=1e-14, atol=0)
+    assert np.max(np.abs(back.actual_lengths(q) - model.actual_lengths(q))) < 1e-14
+    # opting in with the order alone: zero coefficients about the home lengths, half the stroke
+    plain = (tmp_path / "m.toml").read_text().split("[terms.nonlinearity]")[0] + "[terms.nonlinearity]\norder = 2\n"
+    (tmp_path / "p.toml").write_text(plain)
+    nl = read_model(tmp_path / "p.toml").model.nonlinearity
+    assert nl.order == 2 and not nl.coefficients.any() and nl.scale == pytest.approx(0.025)
+
+
+@pytest.mark.parametrize("table, message", [
+    ("[terms.creep]\norder = 2\n", "[terms].creep: unknown term; known: nonlinearity"),
+    ("[terms.nonlinearity]\norder = 1\n", "[terms.nonlinearity].order: expected an integer >= 2"),
+    ("[terms.nonlinearity]\norder = 2\ncoefficients = [1, 2]\n", "[terms.nonlinearity].coefficients: expected 6 rows of 1 numbers"),
+    ("[terms.nonlinearity]\norder = 2\nscale = -1\n", "[terms.nonlinearity].scale: expected a positive length"),
+    ("[terms.nonlinearity]\norder = 2\nsize = 1\n", "[terms.nonlinearity].size: unknown key"),
+])
+def test_bad_terms_table_names_the_key(tmp_path, table, message):
+    from hexcal.errors import InputFileError
+    from hexcal.io.model_file import read_model, write_model
+    from hexcal.io.units import Units
+
+    write_model(tmp_path / "m.toml", precision_hexapod(), Units("mm", "deg", "xyz"))
+    (tmp_path / "m.toml").write_text((tmp_path / "m.toml").read_text() + table)
+    with pytest.raises(InputFileError) as info:
+        read_model(tmp_path / "m.toml")
+    assert message in str(info.value)
+
+
+@pytest.mark.parametrize("design", [docking_simulator, precision_hexapod])
+@pytest.mark.parametrize("formulation", ["forward", "implicit"])
+def test_fit_recovers_the_term_and_compensation_inverts_it(design, formulation, rng):
+    from hexcal.compensation import compensate, round_trip
+    from hexcal.identification import Calibrator
+    from hexcal.simulation import measure
+
+    base = design()
+    h = float(base.home[2, 3])
+    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
+    spec = ParameterSpec.for_model(nominal)
+    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3, spec=spec)
+    y[spec.slices()["nonlinearity"]] = rng.normal(0, 2e-4 * h, 12)
+    truth = spec.apply(nominal, y)
+    P = workspace_poses(base, 60, rng, translation=0.075 * h, rotation=np.radians(8))
+    data = measure(truth, inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool), rng)
+    cal = Calibrator(formulation=formulation).fit(nominal, data)
+    assert cal.converged_
+    sl = spec.slices()["nonlinearity"]
+    assert np.max(np.abs(cal.correction_[sl] - y[sl])) < 1e-9 * h
+    # compensation inverts the extended model: the truth reaches the targets
+    targets = truth.world_base @ workspace_poses(base, 50, rng, translation=0.075 * h, rotation=np.radians(8)) @ truth.platform_tool
+    comp = compensate(cal.model_, targets)
+    rt = round_trip(truth, targets, comp.readings)
+    assert rt.executed.all() and rt.max()[0] <= 1e-9 * h and rt.max()[1] <= 1e-9
+    # the same commands with the term dropped miss by the size of the term
+    wrong = compensate(cal.model_.replace(nonlinearity=None), targets)
+    assert round_trip(truth, targets, wrong.readings).rms()[0] > 1e-5 * h
