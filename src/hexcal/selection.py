@@ -4,12 +4,16 @@ A term earns its place when it predicts poses the fit has not seen better than t
 it. :func:`select_terms` fits every candidate term set on the same K folds of the user's data
 (:func:`hexcal.validation.cross_validate`, one shuffle for all candidates, so the folds are paired)
 and walks the candidates from the simplest: a candidate replaces the current choice only when it
-lowers the held-out error, fold by fold, by more than the fold-to-fold scatter of that
-improvement (mean of the paired per-fold differences above their standard deviation).
+lowers the held-out error by more than the fold-to-fold scatter of its own held-out error (the
+mean over folds of the paired per-fold improvement above the standard deviation over folds of
+the candidate's held-out error). Folds differ in difficulty much more than candidates differ on
+one fold, so the rule is conservative: a term that is not in the machine is almost never kept,
+and one that is must clearly pay for itself.
 
-The error is the held-out RMS leg residual (m) for pose measurements (the same in both
-formulations: actual length from the reading minus the inverse kinematics of the measured pose),
-and the held-out RMS position error for point targets.
+The error is the one the fit minimises: the held-out RMS leg residual (m: actual length from the
+reading minus the inverse kinematics of the measured pose) for the implicit formulation, and the
+held-out RMS position error (m, forward kinematics of the readings against the measured pose or
+point) for the forward formulation and point targets.
 """
 
 from __future__ import annotations
@@ -71,8 +75,8 @@ class Candidate:
     gain : float
         Mean over folds of the error of the choice it was compared with minus its own (m; 0 for
         the first candidate).
-    scatter : float
-        Standard deviation over folds of that difference (m; 0 for the first candidate).
+    compared_with : str
+        Label of that choice ("" for the first candidate).
     selected : bool
     """
 
@@ -82,7 +86,6 @@ class Candidate:
     folds: np.ndarray
     pooled: float
     gain: float
-    scatter: float
     compared_with: str
     selected: bool
 
@@ -92,7 +95,13 @@ class Candidate:
 
     @property
     def std(self) -> float:
+        """Fold-to-fold scatter: standard deviation over folds of the held-out error (m)."""
         return float(np.std(self.folds, ddof=1))
+
+    @property
+    def kept(self) -> bool:
+        """Whether it beat the choice it was compared with (the first candidate always is)."""
+        return not self.compared_with or self.gain > self.std
 
 
 @dataclass(frozen=True)
@@ -122,22 +131,20 @@ def select_terms(calibrator, model: Hexapod, data, candidates=DEFAULT_CANDIDATES
     if not candidates:
         raise IdentificationError("term selection needs at least one candidate term set")
     order = sorted(candidates, key=_n_terms)
-    attr = "rms_position" if isinstance(data, PointMeasurements) else "rms_legs"
+    implicit = calibrator.formulation == "implicit" and not isinstance(data, PointMeasurements)
+    attr = "rms_legs" if implicit else "rms_position"
     rows, best, best_folds = [], None, None
     for terms in order:
         cv = cross_validate(calibrator, with_terms(model, terms), data, k, seed)
         f = np.array([getattr(x.errors, attr) for x in cv.folds])
         pooled = float(getattr(cv.pooled, attr))
         if best is None:
-            gain = scatter = 0.0
-            chosen, compared = True, ""
+            gain, compared = 0.0, ""
         else:
-            d = best_folds - f
-            gain, scatter = float(np.mean(d)), float(np.std(d, ddof=1))
-            chosen, compared = gain > scatter, terms_label(best)
+            gain, compared = float(np.mean(best_folds - f)), terms_label(best)
         rows.append(dict(terms=dict(terms), label=terms_label(terms), n_parameters=_n_terms(terms), folds=f,
-                         pooled=pooled, gain=gain, scatter=scatter, compared_with=compared, selected=False))
-        if chosen:
+                         pooled=pooled, gain=gain, compared_with=compared, selected=False))
+        if best is None or gain > np.std(f, ddof=1):
             best, best_folds = terms, f
     for r in rows:
         r["selected"] = r["terms"] == dict(best)

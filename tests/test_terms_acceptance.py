@@ -1,0 +1,84 @@
+"""The reading-nonlinearity term in simulation, on both built-in designs: with the term in the truth a
+geometric fit leaves a clear held-out error, the extended fit's intervals cover the planted
+coefficients and its held-out error is the Cramer-Rao prediction; with the term absent, selection by
+cross-validation rejects it."""
+
+import numpy as np
+import pytest
+
+from hexcal.identification import Calibrator, prediction_errors
+from hexcal.identification.gauge import apply_gauge
+from hexcal.kinematics import inverse_kinematics
+from hexcal.model import docking_simulator, precision_hexapod
+from hexcal.parameters import ParameterSpec
+from hexcal.selection import select_terms
+from hexcal.simulation import measure, random_errors, workspace_poses
+from hexcal.terms import reading_nonlinearity
+
+# (design, position noise m, orientation noise rad): laser tracker on the simulator, interferometric
+# probe on the precision hexapod
+CASES = {"docking": (docking_simulator, 20e-6, np.radians(0.005)),
+         "precision": (precision_hexapod, 1e-6, np.radians(0.001))}
+
+
+def planted(design, sp, term=True):
+    """Nominal model with a zero order-2 nonlinearity, and a truth with geometric errors and (when
+    ``term``) coefficients of about 50 position sigmas (seed fixed)."""
+    base = design()
+    h = float(base.home[2, 3])
+    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 2))
+    spec = ParameterSpec.for_model(nominal)
+    rng = np.random.default_rng(7)
+    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)
+    y[spec.slices()["nonlinearity"]] = rng.normal(0, 50 * sp, 6) if term else 0.0
+    return base, nominal, spec.apply(nominal, y), 0.075 * h
+
+
+def campaign(base, nominal, truth, sp, so, translation, seed, n=40):
+    rng = np.random.default_rng(seed)
+    P = workspace_poses(base, n, rng, translation=translation, rotation=np.radians(8))
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so)
+    test = measure(truth, inverse_kinematics(nominal, workspace_poses(base, 200, rng, translation=translation,
+                                                                       rotation=np.radians(8))), rng)
+    return data, test
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(CASES))
+def test_planted_nonlinearity_is_recovered_at_the_cramer_rao_bound(case):
+    design, sp, so = CASES[case]
+    base, nominal, truth, tr = planted(design, sp)
+    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
+    mse, crb, geometric, z = [], [], [], []
+    for seed in range(30):
+        data, test = campaign(base, nominal, truth, sp, so, tr, seed)
+        cal = Calibrator(sigma_position=sp, sigma_orientation=so).fit(nominal, data)
+        err, _ = prediction_errors(cal.model_, test)
+        cov = cal.predicted_covariance(test.readings)
+        mse.append(np.mean(err.position**2))
+        crb.append(np.mean(np.trace(cov[:, :3, :3], axis1=1, axis2=2)))
+        sl = cal.spec_.slices()["nonlinearity"]
+        z.append(((cal.correction_ - cal.spec_.difference(nominal, truth_in_gauge)) / cal.std_)[sl])
+        geo = Calibrator(sigma_position=sp, sigma_orientation=so).fit(base, data)
+        geometric.append(np.mean(prediction_errors(geo.model_, test)[0].position ** 2))
+    ratio = np.sqrt(np.mean(mse) / np.mean(crb))
+    assert 0.9 <= ratio <= 1.1, ratio
+    coverage = np.mean(np.abs(np.array(z)) <= 1.959964)
+    assert 0.90 <= coverage <= 0.98, coverage
+    # the geometric fit cannot absorb the term: its held-out error is several times the bound
+    assert np.sqrt(np.mean(geometric) / np.mean(crb)) > 3.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(CASES))
+def test_selection_rejects_an_absent_term_and_keeps_a_present_one(case):
+    design, sp, so = CASES[case]
+    base, nominal, truth, tr = planted(design, sp, term=False)
+    settings = Calibrator(sigma_position=sp, sigma_orientation=so)
+    chosen = [select_terms(settings, base, campaign(base, nominal, truth, sp, so, tr, 100 + s)[0], k=6, seed=s).terms
+              for s in range(20)]
+    assert sum(c == {} for c in chosen) >= 19, chosen
+    _, _, with_term, _ = planted(design, sp)
+    for s in range(3):
+        sel = select_terms(settings, base, campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0], k=6, seed=s)
+        assert sel.terms == {"nonlinearity": 2}, [(c.label, c.gain, c.std) for c in sel.candidates]
