@@ -604,3 +604,34 @@ def test_cli_export_linuxcnc_options(fitted, capsys, tmp_path):
     code, _, err = run(["export", model_path, "--format", "linuxcnc", "-o", tmp_path / "m.hal", "--length-unit", "m"],
                        capsys)
     assert code == 1 and "LINEAR_UNITS has no 'm'" in err
+
+
+@needs_cc
+def test_c_leg_model_carries_the_reading_nonlinearity(fitted, tmp_path):
+    """With the reading nonlinearity the C leg model is hexcal's: inverse kinematics to 1e-15 of the
+    strut length, forward kinematics (its Newton length solve, then the pose) to 1e-14."""
+    from hexcal.terms import reading_nonlinearity
+
+    _, cal, _ = fitted
+    base = _encoder_variant(cal.model_)
+    nl = reading_nonlinearity(base, 3)
+    model = base.replace(nonlinearity=nl.replace(np.array([[2e-3, -1e-3]] * 6) * np.linspace(0.5, 1.5, 6)[:, None]))
+    T = random_tool_poses(model, 500, 6)
+    q_c, outside = run_c_ik(c_header(model, "m"), T, tmp_path)
+    q_py = inverse_kinematics(model, T)
+    L = joint_lengths(model, platform_pose(model, T))
+    assert np.max(np.abs(q_c - q_py) * model.leg_gains / L) <= 1e-15
+    # the term matters: the linear leg model's commands are millimetres away
+    assert np.max(np.abs(inverse_kinematics(base, T) - q_py) * model.leg_gains) > 1e-3
+    fk = forward_kinematics(model, q_py)
+    rows = run_c(c_header(model, "m"), [f"p {_numbers(qq, model.home)}" for qq in q_py], tmp_path)
+    assert np.all(rows[:, 0] == 0)
+    assert np.max(np.abs(rows[:, 1:].reshape(-1, 4, 4) - fk.poses)) <= 1e-14 * np.max(np.abs(fk.poses[:, :3, 3]))
+    mm = run_c(c_header(model, "mm"), [f"p {_numbers(qq, _scaled(model.home))}" for qq in q_py[:50]], tmp_path)
+    assert np.max(np.abs(mm[:, 1:].reshape(-1, 4, 4)[:, :3, 3] / 1e3 - fk.poses[:50, :3, 3])) <= 1e-12
+
+
+def _scaled(T):
+    out = np.array(T, dtype=float)
+    out[:3, 3] *= 1e3
+    return out

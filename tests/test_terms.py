@@ -176,3 +176,62 @@ def test_fit_recovers_the_term_and_compensation_inverts_it(design, formulation, 
     # the same commands with the term dropped miss by the size of the term
     wrong = compensate(cal.model_.replace(nonlinearity=None), targets)
     assert round_trip(truth, targets, wrong.readings).rms()[0] > 1e-5 * h
+
+
+def test_exports_carry_the_term_or_say_they_cannot(tmp_path, capsys):
+    import json
+
+    from clirun import run
+
+    from hexcal.io.model_file import write_model
+    from hexcal.io.units import Units
+
+    base = docking_simulator()
+    nl = reading_nonlinearity(base, 2)
+    model = base.replace(nonlinearity=nl.replace(np.full((6, 1), 1e-3)))
+    write_model(tmp_path / "m.toml", model, Units("mm", "deg", "xyz"))
+    code, _, err = run(["export", tmp_path / "m.toml", "--format", "linuxcnc", "-o", tmp_path / "k.hal"], capsys)
+    assert code == 1 and "cannot express the model's reading nonlinearity" in err and "--format linuxcnc-kins" in err
+    assert not (tmp_path / "k.hal").exists()
+    code, _, _ = run(["export", tmp_path / "m.toml", "--format", "linuxcnc-kins", "-o", tmp_path / "hexcalkins.comp"], capsys)
+    assert code == 0 and "hexcal_leg_delta" in (tmp_path / "hexcalkins.comp").read_text()
+    code, _, _ = run(["export", tmp_path / "m.toml", "--format", "json", "-o", tmp_path / "m.json"], capsys)
+    doc = json.loads((tmp_path / "m.json").read_text())["model"]["nonlinearity"]
+    assert code == 0 and doc["order"] == 2 and doc["coefficients"] == [[1e-3]] * 6 and doc["scale"] == nl.scale
+
+
+def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
+    import json
+
+    from clirun import run
+
+    from hexcal.io.measurement_file import write_measurements
+    from hexcal.io.model_file import read_model, write_model
+    from hexcal.io.units import Units
+    from hexcal.simulation import measure
+
+    base = precision_hexapod()
+    rng = np.random.default_rng(3)
+    nl = reading_nonlinearity(base, 2)
+    truth = base.replace(nonlinearity=nl.replace(rng.normal(0, 50e-6, (6, 1))), leg_offsets=rng.normal(0, 1e-4, 6))
+    P = workspace_poses(base, 40, rng, translation=0.015, rotation=np.radians(8))
+    data = measure(truth, inverse_kinematics(base, P), rng, sigma_position=1e-6, sigma_orientation=np.radians(0.001))
+    u = Units("mm", "deg", "xyz")
+    write_model(tmp_path / "m.toml", base, u)
+    write_measurements(tmp_path / "meas.csv", data, u)
+    args = ["calibrate", tmp_path / "m.toml", tmp_path / "meas.csv", "--sigma-position", "0.001",
+            "--sigma-orientation", "0.001", "--force"]
+    code, out, _ = run(args + ["--out", tmp_path / "out", "--terms", "auto"], capsys)
+    assert code == 0 and "selected terms: nonlinearity:2" in out
+    sel = json.loads((tmp_path / "out" / "result.json").read_text())["term_selection"]
+    assert sel["selected"] == "nonlinearity:2" and [c["terms"] for c in sel["candidates"]] == [
+        "none", "nonlinearity:2", "nonlinearity:3"]
+    none, two = sel["candidates"][:2]
+    assert none["held_out_rms"] > 3 * two["held_out_rms"] and two["gain"] > two["fold_scatter"]
+    fitted = read_model(tmp_path / "out" / "calibrated.toml").model
+    assert np.allclose(fitted.nonlinearity.coefficients, truth.nonlinearity.coefficients, atol=3e-6)
+    # an explicit term set, and a bad one
+    code, _, _ = run(args + ["--out", tmp_path / "none", "--terms", "none"], capsys)
+    assert code == 0 and read_model(tmp_path / "none" / "calibrated.toml").model.nonlinearity is None
+    code, _, err = run(args + ["--out", tmp_path / "bad", "--terms", "nonlinearity:1"], capsys)
+    assert code == 2 and "order must be at least 2" in err

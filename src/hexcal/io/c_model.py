@@ -12,9 +12,11 @@ unit, that repeat hexcal's kinematics operation for operation:
   (``R = Rz(c) Ry(b) Rx(a)``, degrees; scipy ``"xyz"``).
 
 **The leg model** (``hexcal_strut_length`` and ``hexcal_leg_reading``) is the only place where a
-leg's non-geometric terms live: encoder gain and offset today. The kinematics call nothing else, so
-a further per-leg term (a reading polynomial, compliance, temperature) is added by extending
-:data:`_LEG_MODEL` (both directions) and its data, without touching the kinematics or their callers.
+leg's non-geometric terms live: encoder gain and offset, and the reading nonlinearity of
+:mod:`hexcal.terms` when the model has it (:data:`_LEG_MODEL_NONLINEAR`: the reading from the
+length is explicit, the length from the reading is the same Newton solve as
+:meth:`hexcal.terms.ReadingNonlinearity.solve`). The kinematics call nothing else, so a further
+per-leg term is added there and in its data, without touching the kinematics or their callers.
 
 The model's own constants (``(T_B^W)^-1`` and ``(T_D^A)^-1`` included) are computed once by numpy
 and written with 17 significant digits, so a header in metres holds hexcal's exact doubles.
@@ -29,6 +31,7 @@ import numpy as np
 from ..frames import invert
 from ..kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL
 from ..model import Hexapod
+from ..terms import NEWTON_STEPS
 
 __all__ = ["c_model_source", "c_double", "FK_MAX_ERROR"]
 
@@ -70,6 +73,43 @@ static inline double hexcal_strut_length(int i, double q)
 static inline double hexcal_leg_reading(int i, double L)
 {
     return (L - hexcal_leg_offsets[i]) / hexcal_leg_gains[i];
+}
+"""
+
+_LEG_MODEL_NONLINEAR = """/* Leg model: joint-to-joint strut length L (machine units) from the leg reading q of leg i, and its
+ * inverse, with the reading nonlinearity L = gain * q + offset + delta_i(L),
+ * delta_i(L) = sum_{k=2..K} c_ik x^k, x = (L - centre_i) / scale. Every non-geometric term of a leg
+ * lives here; the kinematics below call nothing else. */
+static inline double hexcal_leg_delta(int i, double L, double *slope)
+{
+    const double x = (L - hexcal_leg_nl_centre[i]) / HEXCAL_LEG_NL_SCALE;
+    double xk = x, d = 0.0, s = 0.0;
+    for (int k = 2; k <= HEXCAL_LEG_NL_ORDER; k++) {
+        s += k * xk * hexcal_leg_nl[i][k - 2];
+        xk *= x;
+        d += xk * hexcal_leg_nl[i][k - 2];
+    }
+    *slope = s / HEXCAL_LEG_NL_SCALE;
+    return d;
+}
+
+static inline double hexcal_strut_length(int i, double q)
+{
+    const double linear = hexcal_leg_gains[i] * q + hexcal_leg_offsets[i];
+    double L = linear, slope;
+    for (int n = 0; n < HEXCAL_LEG_NL_STEPS; n++) { /* Newton on L - delta(L) = gain * q + offset */
+        const double f = L - hexcal_leg_delta(i, L, &slope) - linear;
+        L -= f / (1.0 - slope);
+        if (fabs(f) <= 1e-15 * fmax(1.0, fabs(L)))
+            break;
+    }
+    return L;
+}
+
+static inline double hexcal_leg_reading(int i, double L)
+{
+    double slope;
+    return (L - hexcal_leg_delta(i, L, &slope) - hexcal_leg_offsets[i]) / hexcal_leg_gains[i];
 }
 """
 
@@ -391,7 +431,15 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
         _array("hexcal_tool_platform", _scaled_transform(invert(model.platform_tool), s), f"(T_D^A)^-1, {unit}"),
         _array("hexcal_home_platform", _scaled_transform(model.home, s), f"home pose T_A^B, {unit}"),
         _array("hexcal_home_world_tool", _scaled_transform(home_tool, s), f"the tool pose T_D^W at home, {unit}"),
-        _LEG_MODEL,
-        _KINEMATICS,
     ]
+    nl = model.nonlinearity
+    if nl is not None:
+        parts += [
+            f"#define HEXCAL_LEG_NL_ORDER {nl.order}",
+            f"#define HEXCAL_LEG_NL_STEPS {NEWTON_STEPS}",
+            f"#define HEXCAL_LEG_NL_SCALE {c_double(nl.scale / s)} /* {unit} */",
+            _array("hexcal_leg_nl", nl.coefficients / s, f"reading nonlinearity c_ik, k = 2..K, {unit}"),
+            _array("hexcal_leg_nl_centre", nl.centre / s, f"length where x = 0, {unit}"),
+        ]
+    parts += [_LEG_MODEL if nl is None else _LEG_MODEL_NONLINEAR, _KINEMATICS]
     return "\n".join(parts)

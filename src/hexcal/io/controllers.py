@@ -171,6 +171,10 @@ def _joint_values(model: Hexapod, kinematics: str, scale: float):
         raise ValueError("the model has no stroke limits (leg_min, leg_max): LinuxCNC needs the joints' limits")
     reading_scale = scale if model.readings == "length" else 1.0
     if kinematics == "genhexkins":
+        if model.nonlinearity is not None:
+            raise ValueError("genhexkins' joints are strut lengths linear in the leg readings (INPUT_SCALE, HOME_OFFSET), "
+                             "which cannot express the model's reading nonlinearity ([terms.nonlinearity]): export the "
+                             "calibrated kinematics component instead (--format linuxcnc-kins), which carries it")
         lo, hi = model.leg_min / scale, model.leg_max / scale
         return (
             "strut length (joint to joint)",
@@ -524,7 +528,11 @@ JSON_CONVENTIONS = {
     "chain": "T_D^W = T_B^W . T_A^B . T_D^A with {W} the world (measuring instrument), {B} the base, {A} the "
     "moving platform and {D} the tool (docking) frame; world_base = T_B^W, platform_tool = T_D^A, home = T_A^B",
     "joints": "base_joints[i] = b_i in {B}, platform_joints[i] = a_i in {A}; leg i+1 joins b_i to a_i",
-    "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i]; leg_min <= L_i <= leg_max",
+    "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i] (+ delta_i(L_i) with a "
+    "nonlinearity); leg_min <= L_i <= leg_max",
+    "nonlinearity": "null, or the reading nonlinearity delta_i(L) = sum_k coefficients[i][k-2] * x^k, k = 2..order, "
+    "x = (L - centre[i]) / scale: the reading is (L_i - leg_offsets[i] - delta_i(L_i)) / leg_gains[i], and the "
+    "length of a reading solves L - delta_i(L) = leg_gains[i] * reading + leg_offsets[i]",
     "inverse_kinematics": "[R, t] = T_A^B = (T_B^W)^-1 T_D^W (T_D^A)^-1; L_i = |R a_i + t - b_i|; "
     "reading_i = (L_i - leg_offsets[i]) / leg_gains[i]",
     "parameters": "the seed paper's error vector y in its order (world_base, per leg offset/platform/base, "
@@ -589,6 +597,12 @@ def json_document(
             "world_base": _matrix(model.world_base),
             "platform_tool": _matrix(model.platform_tool),
             "home": _matrix(model.home),
+            "nonlinearity": None if model.nonlinearity is None else {
+                "order": model.nonlinearity.order,
+                "coefficients": _matrix(model.nonlinearity.coefficients),
+                "centre": [float(v) for v in model.nonlinearity.centre],
+                "scale": model.nonlinearity.scale,
+            },
         },
         "parameters": None,
         "covariance": None,
