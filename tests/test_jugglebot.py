@@ -18,7 +18,9 @@ def results(tmp_path_factory):
     module.main(["--out", str(out), "--no-readme"])
     load = lambda p: json.loads((out / p).read_text())  # noqa: E731
     return (load("calibration/result.json"), load("design/result.json"), load("validation/validation.json")["errors"],
-            load("validation/validation.json"), load("validation_gains/validation.json"))
+            load("validation/validation.json"), load("validation_gains/validation.json"),
+            load("terms/result.json"), load("terms_validation/validation.json")["errors"],
+            load("terms_validation_gains/validation.json"))
 
 
 def test_data_and_licence_travel_with_the_example():
@@ -74,3 +76,26 @@ def test_next_day_cross_fitted_with_and_without_the_encoder_gains(results):
     z = [(refit[f"leg{i}.gain"]["estimate"] - refit[f"leg{i}.gain"]["nominal"]) / refit[f"leg{i}.gain"]["std"]
          for i in range(1, 7)]
     assert max(abs(v) for v in z) > 4  # the new day's gains differ from the 108 set's beyond their sigma
+
+
+def test_selected_reading_nonlinearity_lowers_the_held_out_residual(results):
+    """The quadratic reading term per leg is selected by 6-fold cross-validation and takes the
+    held-out RMS leg residual from 0.444 mm to at most 0.35 mm; the cubic is rejected."""
+    cal, terms, val = results[0], results[5], results[6]
+    sel = terms["term_selection"]
+    assert sel["selected"] == "nonlinearity:2" and sel["folds"] == 6
+    rows = {c["terms"]: c for c in sel["candidates"]}
+    assert rows["none"]["held_out_rms"] == pytest.approx(cal["cross_validation"]["pooled"]["rms_legs"], rel=1e-12)
+    assert rows["nonlinearity:2"]["gain"] > 3 * rows["nonlinearity:2"]["fold_scatter"]
+    assert not rows["nonlinearity:3"]["selected"] and rows["nonlinearity:3"]["gain"] < rows["nonlinearity:3"]["fold_scatter"]
+    cv = terms["cross_validation"]["pooled"]
+    assert cv["rms_legs"] <= 0.35, cv["rms_legs"]
+    assert cv["rms_position"] < 0.75 and cv["rms_orientation"] < 0.16  # held out, mm and degrees
+    # every leg bends the same way, each coefficient several standard deviations from zero
+    c2 = [p for p in terms["parameters"] if p["name"].endswith(".nonlinearity.c2")]
+    assert len(c2) == 6 and all(p["estimate"] > 3 * p["std"] for p in c2)
+    # the next day, with only its session parameters re-fitted, is no worse than the geometric model's
+    assert val["after (calibrated)"]["rms_legs"] <= 0.33
+    # and with the day's encoder gains re-fitted too, cross-fitted over its poses: at most 0.31 mm
+    crossed = results[7]["cross_fitted"]["after (calibrated)"]
+    assert crossed["k"] == 5 and crossed["pooled"]["rms_legs"] <= 0.31, crossed["pooled"]["rms_legs"]

@@ -130,7 +130,7 @@ def test_model_file_carries_the_term(tmp_path, rng):
 
 
 @pytest.mark.parametrize("table, message", [
-    ("[terms.creep]\norder = 2\n", "[terms].creep: unknown term; known: nonlinearity"),
+    ("[terms.creep]\norder = 2\n", "[terms].creep: unknown key; expected one of nonlinearity"),
     ("[terms.nonlinearity]\norder = 1\n", "[terms.nonlinearity].order: expected an integer >= 2"),
     ("[terms.nonlinearity]\norder = 2\ncoefficients = [1, 2]\n", "[terms.nonlinearity].coefficients: expected 6 rows of 1 numbers"),
     ("[terms.nonlinearity]\norder = 2\nscale = -1\n", "[terms.nonlinearity].scale: expected a positive length"),

@@ -12,13 +12,16 @@ Steps (all through the ``hexcal`` command line):
    (joints held at the design, only gains, offsets and frames fitted);
 4. validate on the 60-pose set, another day, with ``--refit-session`` (mocap frame and leg
    offsets re-fitted; then the encoder gains too), in-sample and 5-fold cross-fitted;
-5. write the figures into ``README.md`` between the ``results`` markers.
+5. calibrate again with the model terms chosen by cross-validation (``--terms auto``), and
+   validate that model on the 60-pose set;
+6. write the figures into ``README.md`` between the ``results`` markers.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import tomllib
 import json
 import subprocess
 import sys
@@ -123,6 +126,21 @@ def figures(out: Path) -> str:
                          f"± {c['scatter']['rms_legs']:.3f} mm fold-to-fold)")
     cv, dcv = cal["cross_validation"]["pooled"], design["cross_validation"]["pooled"]
     after, before = val["after (calibrated)"], val["before (nominal)"]
+    terms = json.loads((out / "terms" / "result.json").read_text())
+    tdoc = json.loads((out / "terms_validation" / "validation.json").read_text())
+    tgdoc = json.loads((out / "terms_validation_gains" / "validation.json").read_text())
+    tval, tcrossed = tdoc["errors"]["after (calibrated)"], tdoc["cross_fitted"]["after (calibrated)"]
+    tgcrossed = tgdoc["cross_fitted"]["after (calibrated)"]
+    sel = terms["term_selection"]
+    selection = "\n".join(
+        f"| {c['terms']} | {c['added_parameters']} | {c['held_out_rms']:.3f} | {c['fold_scatter']:.3f} | "
+        + (f"{c['gain']:.3f} (over {c['compared_with']})" if c["compared_with"] else "-")
+        + f" | {'**selected**' if c['selected'] else 'no' if c['compared_with'] else 'baseline'} |"
+        for c in sel["candidates"])
+    tparams = {p["name"]: p for p in terms["parameters"]}
+    scale = tomllib.loads((out / "terms" / "calibrated.toml").read_text())["terms"]["nonlinearity"]["scale"]
+    coefficients = ", ".join(f"{tparams[f'leg{i}.nonlinearity.c2']['estimate']:.3f} ± {tparams[f'leg{i}.nonlinearity.c2']['std']:.3f}"
+                             for i in range(1, 7)) if sel["selected"] == "nonlinearity:2" else "-"
     params = {p["name"]: p for p in cal["parameters"]}
     gains = ", ".join(f"{params[f'leg{i}.gain']['estimate']:.3f}" for i in range(1, 7))
     offsets = ", ".join(f"{params[f'leg{i}.offset']['estimate']:.2f}" for i in range(1, 7))
@@ -139,6 +157,20 @@ def figures(out: Path) -> str:
 | calibrated on 108, 60 set, session refit, {k}-fold cross-fitted | {line(crossed['pooled'])[2:]}
 | calibrated on 108, 60 set, session refit with gains, in-sample | {line(gval)[2:]}
 | calibrated on 108, 60 set, session refit with gains, {k}-fold cross-fitted | {line(gcrossed['pooled'])[2:]}
+| calibrated with the selected terms ({sel['selected']}), 108 set, 6-fold CV held-out | {line(terms['cross_validation']['pooled'])[2:]}
+| calibrated with the selected terms, 108 set, fit residuals | {line(terms['residuals']['after'])[2:]}
+| calibrated with the selected terms on 108, 60 set, session refit, in-sample | {line(tval)[2:]}
+| calibrated with the selected terms on 108, 60 set, session refit, {k}-fold cross-fitted | {line(tcrossed['pooled'])[2:]}
+| calibrated with the selected terms on 108, 60 set, session refit with gains, {k}-fold cross-fitted | {line(tgcrossed['pooled'])[2:]}
+
+Term selection (`--terms auto`, {sel['folds']}-fold cross-validated {sel['metric']}, mm; a candidate is kept
+when its gain over the choice so far exceeds the fold-to-fold scatter of its own held-out error):
+
+| terms | added parameters | held-out RMS | fold scatter | gain | kept |
+|---|---|---|---|---|---|
+{selection}
+
+- Reading nonlinearity of the selected model, δ_i = c2_i·((L − L_home) / {scale:.2f} mm)², c2 per leg (mm, ± one standard deviation): {coefficients}.
 
 - 6-fold cross-validation on the 108 set: held-out RMS leg residual per fold {folds} mm.
 - 60 set, {k}-fold cross-fitted RMS leg residual: frame and offsets re-fitted {scatter(crossed)}; with the gains too {scatter(gcrossed)}.
@@ -168,6 +200,13 @@ def main(argv=None) -> None:
     hexcal("validate", out / "calibration" / "calibrated.toml", out / "measurements_60.csv", "--refit-session",
            "--per-session", "world_base,offsets,gains", "--quaternion-order", "xyzw", "--out",
            out / "validation_gains", "--force", *SETTINGS)
+    hexcal("calibrate", model, out / "measurements_108.csv", "--out", out / "terms", "--cv", 6, "--terms", "auto",
+           "--force", *SETTINGS, *HOLD_HEIGHTS)
+    hexcal("validate", out / "terms" / "calibrated.toml", out / "measurements_60.csv", "--refit-session",
+           "--nominal", model, "--quaternion-order", "xyzw", "--out", out / "terms_validation", "--force", *SETTINGS)
+    hexcal("validate", out / "terms" / "calibrated.toml", out / "measurements_60.csv", "--refit-session",
+           "--per-session", "world_base,offsets,gains", "--quaternion-order", "xyzw", "--out",
+           out / "terms_validation_gains", "--force", *SETTINGS)
     table = figures(out)
     print(table)
     if not args.no_readme:

@@ -55,6 +55,7 @@ MODEL_KEYS = {
     "sessions": ("per_session",),
     "limits": None,  # hexcal.io.workspace_file's keys
     "targets": None,  # target names
+    "terms": ("nonlinearity",),  # model terms, hexcal.terms (keys checked by _read_nonlinearity)
     "calibration": None,  # checked by hexcal.io.results
 }
 
@@ -197,9 +198,6 @@ def read_model(path) -> ModelFile:
             name=name,
         )
         terms = table("terms")
-        unknown = sorted(set(terms) - {"nonlinearity"})
-        if unknown:
-            raise InputFileError(path, "unknown term; known: nonlinearity", key=f"[terms].{unknown[0]}")
         if "nonlinearity" in terms:
             model = model.replace(nonlinearity=_read_nonlinearity(path, model, terms["nonlinearity"], ls))
     except InputFileError:
@@ -214,9 +212,10 @@ def _read_nonlinearity(path, model: Hexapod, tbl, ls: float) -> ReadingNonlinear
     key = "[terms.nonlinearity]"
     if not isinstance(tbl, dict):
         raise InputFileError(path, "expected a table (order = K, optional coefficients, centre, scale)", key=key)
-    bad = sorted(set(tbl) - {"order", "coefficients", "centre", "scale"})
-    if bad:
-        raise InputFileError(path, "unknown key; known: order, coefficients, centre, scale", key=f"{key}.{bad[0]}")
+    known = ("order", "coefficients", "centre", "scale")
+    for k in tbl:
+        if k not in known:
+            raise unknown_key(path, k, known, f"{key}.{k}")
     order = tbl.get("order")
     if isinstance(order, bool) or not isinstance(order, int) or order < 2:
         raise InputFileError(path, f"expected an integer >= 2 (orders 0 and 1 are the offset and the gain), got {order!r}",
