@@ -221,8 +221,12 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     write_measurements(tmp_path / "meas.csv", data, u)
     args = ["calibrate", tmp_path / "m.toml", tmp_path / "meas.csv", "--sigma-position", "0.001",
             "--sigma-orientation", "0.001", "--force"]
-    code, out, _ = run(args + ["--out", tmp_path / "out", "--terms", "auto"], capsys)
+    code, out, _ = run(args + ["--out", tmp_path / "out", "--terms", "auto", "--report"], capsys)
     assert code == 0 and "selected terms: nonlinearity:2" in out
+    # the report draws each leg's fitted curve with its band
+    assert (tmp_path / "out" / "figures" / "terms.png").is_file()
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert "Model terms" in page and "95% band from the covariance of the leg's coefficients" in page
     sel = json.loads((tmp_path / "out" / "result.json").read_text())["term_selection"]
     assert sel["selected"] == "nonlinearity:2" and [c["terms"] for c in sel["candidates"]] == [
         "none", "nonlinearity:2", "nonlinearity:3"]

@@ -325,6 +325,7 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
         ("convergence", "Convergence", _convergence_section(run, add)),
         ("residuals", "Residuals per pose", _residuals_section(run, add)),
         ("parameters", "Parameters", _parameters_section(run, add)),
+        ("terms", "Model terms", _nonlinearity_section(run, add)),
         ("targets", "Point targets", _targets_section(run)),
         ("identifiability", "Identifiability", _identifiability_section(run, add)),
         ("poses", "Accuracy against number of poses",
@@ -337,6 +338,42 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     title = f"Calibration report: {run.model.name}"
     subtitle = f"{doc['n_poses']} poses, rank {doc['rank']}, units {u.length} / {u.angle} (Euler {u.euler})"
     return Report(html.page(title, subtitle, sections), figs, checks, passed, facts)
+
+
+def _nonlinearity_section(run: CalibrationRun, add) -> str | None:
+    """The reading-nonlinearity figure: each leg's fitted curve over its stroke (or the measured
+    range) with the 95% band from the covariance of that leg's coefficients; None without the term."""
+    nl, u = run.model.nonlinearity, run.units
+    if nl is None:
+        return None
+    measured = None
+    if run.measurements is not None:
+        L = run.model.actual_lengths(run.measurements.readings)
+        measured = [L[:, i] for i in range(6)]
+    if run.model.leg_min is not None and run.model.leg_max is not None:
+        lo, hi = run.model.leg_min, run.model.leg_max
+    elif measured is not None:
+        lo, hi = np.min(L, axis=0), np.max(L, axis=0)
+    else:
+        lo, hi = nl.centre - nl.scale, nl.centre + nl.scale
+    grid = np.linspace(lo, hi, 101)  # (101, 6)
+    delta = nl.delta(grid).T
+    basis = nl.basis(grid)  # (101, 6, K - 1)
+    sl = run.spec.slices()["nonlinearity"]
+    cov = run.covariance[sl, sl].reshape(6, nl.order - 1, 6, nl.order - 1)
+    var = np.einsum("mik,ikl,mil->im", basis, _leg_blocks(cov), basis)  # (6, 101)
+    sigma = np.sqrt(np.maximum(var, 0.0))
+    png = add("terms", figures.term_curves(grid.T, delta, sigma, measured, u))
+    k = ", ".join(f"c{j}" for j in range(2, nl.order + 1))
+    return html.figure(
+        png, "reading nonlinearity", f"Fitted length error delta_i(L) = sum of c_k x^k (k = 2..{nl.order}; "
+        f"parameters {k} of each leg), x = (L - centre) / {nl.scale / u.length_scale:.4g} {u.length}, with the 95% "
+        "band from the covariance of the leg's coefficients; ticks mark the measured strut lengths.", "terms")
+
+
+def _leg_blocks(cov: np.ndarray) -> np.ndarray:
+    """The per-leg diagonal blocks ``(6, K-1, K-1)`` of a coefficient covariance ``(6, K-1, 6, K-1)``."""
+    return np.stack([cov[i, :, i, :] for i in range(6)])
 
 
 def write_report(report: Report, folder) -> Path:
