@@ -226,7 +226,7 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     # the report draws each leg's fitted curve with its band
     assert (tmp_path / "out" / "figures" / "terms.png").is_file()
     page = (tmp_path / "out" / "report.html").read_text()
-    assert "Model terms" in page and "95% band from the covariance of the leg's coefficients" in page
+    assert "Model terms" in page and "95% band from the covariance of the leg&#x27;s coefficients" in page
     sel = json.loads((tmp_path / "out" / "result.json").read_text())["term_selection"]
     assert sel["selected"] == "nonlinearity:2" and [c["terms"] for c in sel["candidates"]] == [
         "none", "nonlinearity:2", "nonlinearity:3"]
