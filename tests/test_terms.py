@@ -239,3 +239,17 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     assert code == 0 and read_model(tmp_path / "none" / "calibrated.toml").model.nonlinearity is None
     code, _, err = run(args + ["--out", tmp_path / "bad", "--terms", "nonlinearity:1"], capsys)
     assert code == 2 and "order must be at least 2" in err
+
+
+def test_tolerance_analysis_refuses_a_model_with_terms(tmp_path, capsys):
+    from clirun import run
+
+    from hexcal.io.model_file import write_model
+    from hexcal.io.units import Units
+
+    base = precision_hexapod()
+    write_model(tmp_path / "m.toml", base.replace(nonlinearity=reading_nonlinearity(base, 2)), Units("mm", "deg", "xyz"))
+    (tmp_path / "tol.toml").write_text('[units]\nlength = "mm"\nangle = "deg"\n[defaults]\njoints = 0.01\n')
+    code, _, err = run(["accuracy", tmp_path / "m.toml", "--tolerances", tmp_path / "tol.toml"], capsys)
+    assert code == 1 and "[terms].nonlinearity: the tolerance analysis covers the geometric model" in err
+    assert "Traceback" not in err
