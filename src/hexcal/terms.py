@@ -103,7 +103,8 @@ def reading_nonlinearity(model, order: int) -> ReadingNonlinearity:
     """A zero nonlinearity of ``order`` (>= 2) for ``model``: centred at its home lengths, scaled by
     half its stroke (or a tenth of the mean home length when it has no stroke limits)."""
     if int(order) != order or order < 2:
-        raise ValueError(f"nonlinearity order must be an integer >= 2 (orders 0 and 1 are the offset and the gain), got {order!r}")
+        raise ValueError("nonlinearity order must be an integer >= 2 (orders 0 and 1 are the offset and the gain), "
+                         f"got {order!r}")
     if model.leg_min is not None and model.leg_max is not None:
         scale = float(np.mean(model.leg_max - model.leg_min)) / 2
     else:
@@ -126,6 +127,7 @@ def parse_terms(text: str) -> dict:
         except ValueError:
             raise ValueError(f"{part!r}: the order must be an integer") from None
         if order < 2:
-            raise ValueError(f"{part!r}: the nonlinearity order must be at least 2 (orders 0 and 1 are the offset and the gain)")
+            raise ValueError(f"{part!r}: the nonlinearity order must be at least 2 (orders 0 and 1 are the offset and "
+                             "the gain)")
         out[name] = order
     return out

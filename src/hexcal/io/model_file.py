@@ -218,10 +218,12 @@ def _read_nonlinearity(path, model: Hexapod, tbl, ls: float) -> ReadingNonlinear
             raise unknown_key(path, k, known, f"{key}.{k}")
     order = tbl.get("order")
     if isinstance(order, bool) or not isinstance(order, int) or order < 2:
-        raise InputFileError(path, f"expected an integer >= 2 (orders 0 and 1 are the offset and the gain), got {order!r}",
-                             key=f"{key}.order")
+        raise InputFileError(path, "expected an integer >= 2 (orders 0 and 1 are the offset and the gain), "
+                             f"got {order!r}", key=f"{key}.order")
     start = reading_nonlinearity(model, order)
-    c = _numbers(path, f"{key}.coefficients", tbl["coefficients"], (6, order - 1)) * ls if "coefficients" in tbl else start.coefficients
+    c = start.coefficients
+    if "coefficients" in tbl:
+        c = _numbers(path, f"{key}.coefficients", tbl["coefficients"], (6, order - 1)) * ls
     centre = _numbers(path, f"{key}.centre", tbl["centre"], (6,)) * ls if "centre" in tbl else start.centre
     scale = tbl.get("scale", start.scale / ls)
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
