@@ -253,3 +253,27 @@ def test_tolerance_analysis_refuses_a_model_with_terms(tmp_path, capsys):
     code, _, err = run(["accuracy", tmp_path / "m.toml", "--tolerances", tmp_path / "tol.toml"], capsys)
     assert code == 1 and "[terms].nonlinearity: the tolerance analysis covers the geometric model" in err
     assert "Traceback" not in err
+
+
+def test_identifiability_names_what_three_leg_lengths_cannot_separate():
+    """With every leg at only three lengths, offset, gain and a cubic are four unknowns for three
+    values: one lost combination per leg, named among the leg-model parameters; poses spread over
+    the strokes identify them all."""
+    from hexcal.identification import Calibrator
+    from hexcal.simulation import measure
+
+    base = precision_hexapod().replace(readings="encoder")
+    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
+    rng = np.random.default_rng(0)
+    q0 = nominal.readings_for(nominal.home_lengths)
+    grid = q0 + np.array([-0.01, 0.0, 0.01])[rng.integers(0, 3, (60, 6))]
+    spread = q0 + rng.uniform(-0.01, 0.01, (60, 6))
+    fits = [Calibrator(sigma_position=1e-6, sigma_orientation=1e-5).fit(nominal, measure(nominal, q, rng))
+            for q in (grid, spread)]
+    assert [f.rank_ for f in fits] == [72 - 12 - 6, 72 - 12]
+    lost = fits[0].unidentifiable_[12:]
+    assert len(lost) == 6 and len(fits[1].unidentifiable_) == 12
+    leg_model = ("offset", "gain", "nonlinearity.c2", "nonlinearity.c3")
+    assert all(n.split(".", 1)[1] in leg_model for item in lost for n in item["parameters"])
+    assert {n.split(".")[0] for item in lost for n in item["parameters"] if "nonlinearity" in n} == {
+        f"leg{i}" for i in range(1, 7)}

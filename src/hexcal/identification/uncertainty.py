@@ -109,10 +109,12 @@ def describe_null(spec, null: np.ndarray, applied, state) -> list[dict]:
             out.append({"description": f"{labels[key]}: {axis}", "parameters": [names[i] for i in big]})
     if null.shape[1] == 0:
         return out
-    rest = null
+    # unit columns: the null basis is in parameter units, so a direction among small-unit parameters
+    # (encoder gains, term coefficients) has a small norm without being any less lost
+    rest = null / np.linalg.norm(null, axis=0)
     if applied:
         Qg = np.linalg.qr(np.hstack([gauge[k] for k in applied]))[0]
-        rest = null - Qg @ (Qg.T @ null)
+        rest = rest - Qg @ (Qg.T @ rest)
     U, sv, _ = np.linalg.svd(rest, full_matrices=False)
     for j in np.flatnonzero(sv > NULL_RTOL * max(1.0, sv.max() if sv.size else 1.0)):
         v = U[:, j] / np.abs(U[:, j]).max()
