@@ -44,10 +44,12 @@ def random_errors(
     frame_position: float = 0.01,
     frame_angle: float = 0.02,
     gain: float = 0.0,
+    nonlinearity: float = 0.0,
     spec: ParameterSpec | None = None,
 ) -> np.ndarray:
     """A random correction vector: independent Gaussian errors with the given standard deviations
-    (m, rad, and relative for gains) for joints, leg offsets, frame positions and frame angles."""
+    (m, rad, and relative for gains) for joints, leg offsets, frame positions and frame angles,
+    and (m) for the reading-nonlinearity coefficients when the model has that term."""
     spec = spec or ParameterSpec.for_model(model)
     sigma = np.empty(spec.size)
     for k, name in enumerate(spec.names):
@@ -55,6 +57,8 @@ def random_errors(
             sigma[k] = frame_angle if name.split(".")[1].startswith("r") else frame_position
         elif name.endswith(".offset"):
             sigma[k] = offset
+        elif ".nonlinearity." in name:
+            sigma[k] = nonlinearity
         elif name.endswith(".gain"):
             sigma[k] = gain * abs(model.leg_gains[int(name[3]) - 1])
         else:
