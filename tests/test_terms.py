@@ -235,8 +235,10 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     fitted = read_model(tmp_path / "out" / "calibrated.toml").model
     assert np.allclose(fitted.nonlinearity.coefficients, truth.nonlinearity.coefficients, atol=3e-6)
     # an explicit term set, and a bad one
-    code, _, _ = run(args + ["--out", tmp_path / "none", "--terms", "none"], capsys)
-    assert code == 0 and read_model(tmp_path / "none" / "calibrated.toml").model.nonlinearity is None
+    # without the term the geometric model cannot reach the data: the quality check fails the fit (exit 4)
+    code, _, err = run(args + ["--out", tmp_path / "none", "--terms", "none"], capsys)
+    assert code == 4 and "failed its quality check" in err
+    assert read_model(tmp_path / "none" / "calibrated.toml").model.nonlinearity is None
     code, _, err = run(args + ["--out", tmp_path / "bad", "--terms", "nonlinearity:1"], capsys)
     assert code == 2 and "order must be at least 2" in err
 
