@@ -14,7 +14,8 @@ import numpy as np
 from hexcal.identification import Calibrator
 from hexcal.kinematics import inverse_kinematics
 from hexcal.paper import paper_truth
-from hexcal.simulation import measure, workspace_poses
+from hexcal.simulation import measure
+from hexcal.workspace import Box
 from hexcal.terms import reading_nonlinearity
 
 from benchmarks import best_of
@@ -28,7 +29,7 @@ def campaign(n, seed=0):
     nl = reading_nonlinearity(nominal, 2)
     rng = np.random.default_rng(seed)
     truth = truth.replace(nonlinearity=nl.replace(rng.normal(0, 1e-3, (6, 1))))
-    P = workspace_poses(nominal, n, rng, translation=0.3, rotation=np.radians(8))
+    P = Box(0.3, np.radians(8)).random(nominal, n, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)
     return nominal, nominal.replace(nonlinearity=nl), data
 

@@ -11,7 +11,8 @@ from hexcal.measurements import PoseMeasurements
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import CalibrationState, ParameterSpec
 from hexcal.residuals import LegResiduals
-from hexcal.simulation import random_errors, workspace_poses
+from hexcal.simulation import random_errors
+from hexcal.workspace import Box
 from hexcal.terms import ReadingNonlinearity, parse_terms, reading_nonlinearity
 
 
@@ -29,7 +30,7 @@ def nonlinear_model(design, rng, order=3, gains=True):
     model = model.replace(nonlinearity=nl.replace(rng.normal(0, 0.01 * nl.scale, nl.coefficients.shape)))
     spec = ParameterSpec.for_model(model)
     model = spec.apply(model, random_errors(model, rng, joint=0.01 * h, offset=0.01 * h, spec=spec))
-    P = workspace_poses(design(), 8, rng, translation=0.05 * h, rotation=0.05)
+    P = Box(0.05 * h, 0.05).random(design(), 8, rng)
     q = inverse_kinematics(model, model.world_base @ P @ model.platform_tool)
     return model, spec, q
 
@@ -162,14 +163,14 @@ def test_fit_recovers_the_term_and_compensation_inverts_it(design, formulation, 
     y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3, spec=spec)
     y[spec.slices()["nonlinearity"]] = rng.normal(0, 2e-4 * h, 12)
     truth = spec.apply(nominal, y)
-    P = workspace_poses(base, 60, rng, translation=0.075 * h, rotation=np.radians(8))
+    P = Box(0.075 * h, np.radians(8)).random(base, 60, rng)
     data = measure(truth, inverse_kinematics(nominal, nominal.world_base @ P @ nominal.platform_tool), rng)
     cal = Calibrator(formulation=formulation).fit(nominal, data)
     assert cal.converged_
     sl = spec.slices()["nonlinearity"]
     assert np.max(np.abs(cal.correction_[sl] - y[sl])) < 1e-9 * h
     # compensation inverts the extended model: the truth reaches the targets
-    targets = truth.world_base @ workspace_poses(base, 50, rng, translation=0.075 * h, rotation=np.radians(8)) @ truth.platform_tool
+    targets = truth.world_base @ Box(0.075 * h, np.radians(8)).random(base, 50, rng) @ truth.platform_tool
     comp = compensate(cal.model_, targets)
     rt = round_trip(truth, targets, comp.readings)
     assert rt.executed.all() and rt.max()[0] <= 1e-9 * h and rt.max()[1] <= 1e-9
@@ -214,7 +215,7 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     rng = np.random.default_rng(3)
     nl = reading_nonlinearity(base, 2)
     truth = base.replace(nonlinearity=nl.replace(rng.normal(0, 50e-6, (6, 1))), leg_offsets=rng.normal(0, 1e-4, 6))
-    P = workspace_poses(base, 40, rng, translation=0.015, rotation=np.radians(8))
+    P = Box(0.015, np.radians(8)).random(base, 40, rng)
     data = measure(truth, inverse_kinematics(base, P), rng, sigma_position=1e-6, sigma_orientation=np.radians(0.001))
     u = Units("mm", "deg", "xyz")
     write_model(tmp_path / "m.toml", base, u)

@@ -12,7 +12,8 @@ from hexcal.kinematics import inverse_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
 from hexcal.selection import select_terms
-from hexcal.simulation import measure, random_errors, workspace_poses
+from hexcal.simulation import measure, random_errors
+from hexcal.workspace import Box
 from hexcal.terms import reading_nonlinearity
 
 # (design, position noise m, orientation noise rad): laser tracker on the simulator, interferometric
@@ -36,10 +37,9 @@ def planted(design, sp, term=True):
 
 def campaign(base, nominal, truth, sp, so, translation, seed, n=40):
     rng = np.random.default_rng(seed)
-    P = workspace_poses(base, n, rng, translation=translation, rotation=np.radians(8))
+    P = Box(translation, np.radians(8)).random(base, n, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so)
-    test = measure(truth, inverse_kinematics(nominal, workspace_poses(base, 200, rng, translation=translation,
-                                                                       rotation=np.radians(8))), rng)
+    test = measure(truth, inverse_kinematics(nominal, Box(translation, np.radians(8)).random(base, 200, rng)), rng)
     return data, test
 
 
