@@ -48,7 +48,7 @@ def main() -> None:
     t_sens, _ = best_of(lambda: accuracy.sensitivity(model, tol, ws), repeat=2)
     print(f"linearised, {LINEAR_POSES:,} poses: {t_lin:.2f} s (target <= {LINEAR_TARGET_S:g} s) "
           f"-> {LINEAR_POSES / t_lin / 1e6:.2f} M poses/s; RMS position {lin.position.rms * 1e3:.4f} mm, "
-          f"worst 95% {lin.position.max * 1e3:.4f} mm at edge fraction {lin.position.worst_edge:.2f}")
+          f"worst 95% {lin.position.worst_p95 * 1e3:.4f} mm at edge fraction {lin.position.worst_edge:.2f}")
     print(f"  workspace sampling (Sobol box, stroke check): {t_ws:.2f} s; sensitivity ranking: {t_sens:.2f} s; "
           f"sampling + analysis: {t_ws + t_lin:.2f} s")
 

@@ -154,8 +154,8 @@ def test_linearised_kernel_follows_the_spec_block_order():
     np.testing.assert_allclose(b.sensitivity.position_share, a.sensitivity.position_share[perm], rtol=1e-12,
                                atol=1e-20)
     np.testing.assert_allclose(b.sensitivity.orientation_gain, a.sensitivity.orientation_gain[perm], rtol=1e-12)
-    assert [b.sensitivity.names[k] for k in b.sensitivity.order[:10]] == \
-        [a.sensitivity.names[k] for k in a.sensitivity.order[:10]]
+    assert [b.sensitivity.names[k] for k in b.sensitivity.position_order[:10]] == \
+        [a.sensitivity.names[k] for k in a.sensitivity.position_order[:10]]
 
 
 def test_batched_perturbation_equals_spec_apply(rng):
@@ -183,6 +183,12 @@ def test_monte_carlo_equals_brute_force_forward_kinematics(rng):
     np.testing.assert_allclose(res.errors.orientation_rms, np.sqrt(np.mean(oe**2, axis=0)), rtol=1e-9)
     np.testing.assert_allclose(res.errors.position_p95, np.quantile(pe, 0.95, axis=0), rtol=1e-9)
     assert res.n_failed == 0 and res.n_samples == n
+    # the worst pose's 95% error is not the largest error drawn; both are reported, by name
+    for s, e in ((res.position, pe), (res.orientation, oe)):
+        assert s.worst_p95 == pytest.approx(np.quantile(e, 0.95, axis=0).max(), rel=1e-9)
+        assert s.sampled_max == pytest.approx(e.max(), rel=1e-9) and s.sampled_max > s.worst_p95
+    lin = acc.linearised(model, tol, ws)
+    assert lin.position.sampled_max is None and lin.orientation.sampled_max is None
 
 
 def test_sobol_samples_have_the_stated_distributions():
@@ -225,7 +231,7 @@ def test_linearised_and_monte_carlo_agree_for_small_tolerances():
         a, b = getattr(lin, kind), getattr(mc, kind)
         assert abs(b.rms / a.rms - 1) < 0.01, kind
         assert abs(b.p95 / a.p95 - 1) < 0.05, kind
-        assert abs(b.max / a.max - 1) < 0.05, kind
+        assert abs(b.worst_p95 / a.worst_p95 - 1) < 0.05, kind
     # per pose as well, and the worst pose lies towards the workspace edge, as the paper expects
     np.testing.assert_allclose(mc.errors.position_rms, lin.errors.position_rms, rtol=0.05)
     assert lin.position.worst_edge > 0.8 and mc.position.worst_edge > 0.8
@@ -266,8 +272,10 @@ def test_sensitivity_ranking_matches_one_at_a_time_perturbation():
     mso = (oe**2).mean(axis=1).reshape(2, -1).mean(axis=0)
     np.testing.assert_allclose(sens.position_share, msp / msp.sum(), atol=2e-4)
     np.testing.assert_allclose(sens.orientation_share, mso / mso.sum(), atol=2e-4)
-    brute_order = np.argsort(-msp)
-    np.testing.assert_array_equal(sens.order[:15], brute_order[:15])
+    np.testing.assert_array_equal(sens.position_order[:15], np.argsort(-msp)[:15])
+    np.testing.assert_array_equal(sens.orientation_order[:15], np.argsort(-mso)[:15])
+    assert not np.array_equal(sens.position_order[:15], sens.orientation_order[:15])  # two rankings, not one
+    assert sens.method == "linear"
     assert abs(sum(p for p, _ in sens.group_shares(spec).values()) - 1) < 1e-12
     np.testing.assert_array_equal(acc.linearised(model, tol, ws).sensitivity.position_share, sens.position_share)
 
@@ -283,6 +291,17 @@ def test_tolerance_file_groups_overrides_bounds_and_units(tmp_path):
     assert by["leg2.offset"] == pytest.approx(5e-5 / np.sqrt(3)) and tol.uniform[spec.index("leg2.offset")]
     assert by["world_base.y"] == pytest.approx(1e-4) and by["platform_tool.rz"] == pytest.approx(np.radians(0.01))
     assert not tol.uniform[spec.index("base3.z")]
+    # per-frame defaults take precedence over frame_*, wherever they stand; overrides still win
+    path.write_text("[parameters]\n\"platform_tool.z\" = 0.3\n[defaults]\ntool_angle = 0.002\n"
+                    "frame_position = 0.1\nframe_angle = 0.01\nbase_position = { bounds = 0.6 }\ntool_position = 0.05\n")
+    tol = read_tolerances(path, spec, Units("mm", "deg"))
+    by = dict(zip(spec.names, tol.sigma))
+    assert by["world_base.x"] == pytest.approx(6e-4 / np.sqrt(3)) and tol.uniform[spec.index("world_base.z")]
+    assert by["world_base.rz"] == pytest.approx(np.radians(0.01))
+    assert by["platform_tool.x"] == pytest.approx(5e-5) and not tol.uniform[spec.index("platform_tool.x")]
+    assert by["platform_tool.z"] == pytest.approx(3e-4)
+    assert by["platform_tool.ry"] == pytest.approx(np.radians(0.002))
+    assert by["base1.x"] == 0.0
     # without [units], the model's units apply
     path.write_text("[defaults]\njoints = 0.1\n")
     assert read_tolerances(path, spec, Units("mm", "deg")).sigma[spec.index("base2.y")] == pytest.approx(1e-4)
@@ -290,6 +309,8 @@ def test_tolerance_file_groups_overrides_bounds_and_units(tmp_path):
 
 @pytest.mark.parametrize("text, key", [
     ("[defaults]\njoint = 1\n", "defaults.joint"),
+    ("[defaults]\ntool_angles = 1\n", "defaults.tool_angles"),
+    ("[defaults]\ntool_angle = -1\n", "defaults.tool_angle"),
     ("[parameters]\n\"bse1.x\" = 1\n", "parameters.bse1.x"),
     ("[defaults]\njoints = -1\n", "defaults.joints"),
     ("[defaults]\njoints = \"a\"\n", "defaults.joints"),
@@ -333,7 +354,10 @@ def test_accuracy_command_writes_the_library_figures(model_files, tmp_path, caps
     code, text, err = run(["accuracy", model, "--tolerances", tol, "--method", "both", "--samples", "256",
                            "--poses", "40", "--out", out], capsys)
     assert code == 0, err
-    assert "Sensitivity" in text and "world_base.rx" in text
+    flat = " ".join(text.split())  # titles and headers may wrap
+    assert "Sensitivity by position" in flat and "Sensitivity by orientation" in flat and "world_base.rx" in flat
+    assert "max (" not in flat and "pose's 95%" in flat and "sampled" in flat  # table headers wrap column by column
+    assert "shares from the linearised method, whatever --method" in flat
     doc = json.loads((out / "accuracy.json").read_text())
     m = docking_simulator()
     spec = ParameterSpec.for_model(m)
@@ -343,11 +367,26 @@ def test_accuracy_command_writes_the_library_figures(model_files, tmp_path, caps
     assert doc["results"][0]["method"] == "linear"
     assert doc["results"][0]["position"]["rms"] == pytest.approx(lin.position.rms * 1e3, rel=1e-12)
     assert doc["results"][1]["samples"] == 256
+    assert "max" not in doc["results"][0]["position"]
+    assert doc["results"][0]["position"]["worst_pose_p95"] == pytest.approx(lin.position.worst_p95 * 1e3, rel=1e-12)
+    assert doc["results"][0]["position"]["sampled_max"] is None
+    mc = doc["results"][1]["orientation"]
+    assert mc["sampled_max"] > mc["worst_pose_p95"] > mc["p95"]
+    sens_doc = doc["sensitivity"]
+    assert sens_doc["method"] == "linear" and "whatever --method" in sens_doc["note"]
+    assert sens_doc["by_position"] == [spec.names[k] for k in lin.sensitivity.position_order]
+    assert sens_doc["by_orientation"] == [spec.names[k] for k in lin.sensitivity.orientation_order]
+    assert sens_doc["parameters"]["world_base.rz"]["orientation_share"] == pytest.approx(
+        lin.sensitivity.orientation_share[spec.index("world_base.rz")], rel=1e-12)
     table = read_table(out / "accuracy.csv")
     np.testing.assert_allclose(table.numbers(["linear_position_rms"])[:, 0], lin.errors.position_rms * 1e3, rtol=1e-12)
     assert table.has("mc_position_p95") and len(table) == 40
     sens = read_table(out / "sensitivity.csv")
     assert sens.strings("parameter")[0] in ("world_base.rx", "world_base.ry")
+    ranks = sens.numbers(["position_rank", "orientation_rank"])
+    np.testing.assert_array_equal(ranks[:, 0], np.arange(1, spec.size + 1))
+    assert sorted(ranks[:, 1]) == list(range(1, spec.size + 1))
+    assert sens.strings("parameter")[int(np.argmin(ranks[:, 1]))] == spec.names[lin.sensitivity.orientation_order[0]]
     assert (out / "accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # outputs are not clobbered without --force
     code, _, err = run(["accuracy", model, "--tolerances", tol, "--out", out], capsys)

@@ -18,8 +18,11 @@ pose to the actual one (as :func:`hexcal.frames.pose_error`).
   solver, warm-started at the nominal pose) for every (machine, pose) pair.
 
 Both give per-pose RMS and 95% errors and a :class:`WorkspaceSummary`: RMS and 95th percentile
-over workspace and machines, and the worst pose (largest 95% error) with its place in the box.
-:func:`sensitivity` ranks parameters by their share of the mean squared pose error.
+over workspace and machines, the worst pose (largest per-pose 95% error, ``worst_p95``) with its
+place in the box, and for Monte Carlo the largest single error drawn (``sampled_max``).
+:func:`sensitivity` ranks parameters by their share of the mean squared position error and,
+separately, of the mean squared orientation error; its shares are first order (linearised) also
+when the figures come from Monte Carlo.
 
 The workspace is a sample of a :class:`hexcal.workspace.Box` (:meth:`~hexcal.workspace.Box.sample`
 or :meth:`~hexcal.workspace.Box.grid`, default box :meth:`~hexcal.workspace.Box.default`). The
@@ -224,16 +227,20 @@ class PoseErrors:
 class WorkspaceSummary:
     """Workspace figures of one error kind (position m, or orientation rad).
 
-    ``rms`` and ``p95`` are over workspace poses and machines together; ``max`` is the largest
-    per-pose 95% error, at pose ``worst`` (index into the workspace) which lies at
-    ``worst_edge`` of the way from home to the box edge (1 = on the edge).
+    ``rms`` and ``p95`` are over workspace poses and machines together; ``worst_p95`` is the
+    largest per-pose 95% error (the worst pose, for 95% of the machines), at pose ``worst``
+    (index into the workspace) which lies at ``worst_edge`` of the way from home to the box edge
+    (1 = on the edge). ``sampled_max`` is the largest single error over every (machine, pose)
+    pair drawn by Monte Carlo (None for the linearised method, whose Gaussian has no maximum); it
+    grows with the number of samples.
     """
 
     rms: float
     p95: float
-    max: float
+    worst_p95: float
     worst: int
     worst_edge: float
+    sampled_max: float | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,10 +271,12 @@ class AccuracyResult:
     sensitivity: "Sensitivity | None" = None
 
 
-def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace: BoxSample) -> WorkspaceSummary:
+def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace: BoxSample,
+             sampled_max: float | None = None) -> WorkspaceSummary:
     worst = int(np.nanargmax(per_pose_p95))
     return WorkspaceSummary(float(rms_all), float(p95_all), float(per_pose_p95[worst]), worst,
-                            float(workspace.box.edge_fraction(workspace.offsets[worst])[0]))
+                            float(workspace.box.edge_fraction(workspace.offsets[worst])[0]),
+                            None if sampled_max is None else float(sampled_max))
 
 
 # -- linearised propagation ---------------------------------------------------------------------
@@ -455,6 +464,9 @@ def linearised(model: Hexapod, tolerances: Tolerances, workspace: BoxSample) -> 
 class Sensitivity:
     """Each parameter's contribution to the mean squared pose error over the workspace.
 
+    The shares are first order (:func:`linearised` propagation, :attr:`method` ``"linear"``)
+    whichever method gave the error figures: the Monte Carlo draws vary every parameter at once.
+
     Attributes
     ----------
     names : tuple of str, length P
@@ -464,8 +476,12 @@ class Sensitivity:
     position_gain, orientation_gain : ndarray, shape (P,)
         RMS over the workspace of the error per unit parameter error (m per unit, rad per unit):
         what a tolerance of 1 would cost, independent of the tolerance set.
-    order : ndarray of int
-        Parameters by decreasing position share (then orientation share).
+    position_order, orientation_order : ndarray of int, shape (P,)
+        Parameters by decreasing position share (ties: orientation share), and by decreasing
+        orientation share (ties: position share). The two orders can differ completely: a base
+        rotation about z moves the tool's orientation much more than its position.
+    method : str
+        ``"linear"``: where the shares come from.
     """
 
     names: tuple
@@ -473,7 +489,9 @@ class Sensitivity:
     orientation_share: np.ndarray
     position_gain: np.ndarray
     orientation_gain: np.ndarray
-    order: np.ndarray
+    position_order: np.ndarray
+    orientation_order: np.ndarray
+    method: str = "linear"
 
     def group_shares(self, spec: ParameterSpec) -> dict:
         """Shares summed per group: joints, leg offsets, frames (and gains), ``{group: (position,
@@ -509,8 +527,8 @@ def _ranking(colsq: np.ndarray, tolerances: Tolerances) -> Sensitivity:
     contrib = colsq * tolerances.sigma[:, None] ** 2
     total = contrib.sum(axis=0)
     share = np.divide(contrib, total, out=np.zeros_like(contrib), where=total > 0)
-    order = np.lexsort((-share[:, 1], -share[:, 0]))
-    return Sensitivity(tolerances.spec.names, share[:, 0], share[:, 1], np.sqrt(colsq[:, 0]), np.sqrt(colsq[:, 1]), order)
+    return Sensitivity(tolerances.spec.names, share[:, 0], share[:, 1], np.sqrt(colsq[:, 0]), np.sqrt(colsq[:, 1]),
+                       np.lexsort((-share[:, 1], -share[:, 0])), np.lexsort((-share[:, 0], -share[:, 1])))
 
 
 # -- Monte Carlo --------------------------------------------------------------------------------
@@ -604,7 +622,9 @@ def monte_carlo(
     good = ~failed
     return AccuracyResult(
         "monte-carlo", workspace, errors,
-        _summary(np.sqrt(np.mean(perr[good] ** 2)), np.quantile(perr[good], QUANTILE), errors.position_p95, workspace),
-        _summary(np.sqrt(np.mean(oerr[good] ** 2)), np.quantile(oerr[good], QUANTILE), errors.orientation_p95, workspace),
+        _summary(np.sqrt(np.mean(perr[good] ** 2)), np.quantile(perr[good], QUANTILE), errors.position_p95, workspace,
+                 perr[good].max()),
+        _summary(np.sqrt(np.mean(oerr[good] ** 2)), np.quantile(oerr[good], QUANTILE), errors.orientation_p95, workspace,
+                 oerr[good].max()),
         n_samples=n_samples, n_failed=int(failed.sum()),
     )

@@ -51,27 +51,46 @@ def _progress():
 
 
 def _summary_tables(results) -> list:
-    """Position and orientation error over the workspace, one table each (one unit per column)."""
-    columns = [("method", "text"), ("RMS", None), ("95th percentile", None), ("max (worst pose 95%)", None),
-               ("worst pose: edge [1]", "number")]
+    """Position and orientation error over the workspace, one table each (one unit per column).
+
+    The worst pose's 95% error is not a maximum: Monte Carlo's largest single error stands beside
+    it (none for the linearised method)."""
+    columns = [("method", "text"), ("RMS", None), ("95th percentile", None), ("worst pose's 95%", None),
+               ("largest sampled", None), ("worst pose: edge [1]", "number")]
     tables = []
     for kind, attr in (("length", "position"), ("angle", "orientation")):
-        rows = [[r.method, getattr(r, attr).rms, getattr(r, attr).p95, getattr(r, attr).max,
-                 getattr(r, attr).worst_edge] for r in results]
+        rows = [[r.method, getattr(r, attr).rms, getattr(r, attr).p95, getattr(r, attr).worst_p95,
+                 getattr(r, attr).sampled_max, getattr(r, attr).worst_edge] for r in results]
         tables.append(display.table(f"{attr.capitalize()} error over the workspace",
                                     [(h, kind if k is None else k) for h, k in columns], rows))
     return tables
 
 
-def _sensitivity_table(sens, tol, units, top):
-    rows = [[str(rank), sens.names[k], display.quantity(tol.sigma[k], tol.spec.units[k]) if tol.spec.units[k] != "gain"
-             else f"{display.number(tol.sigma[k] / units.length_scale)} {units.length}/reading",
-             100 * sens.position_share[k], 100 * sens.orientation_share[k]]
-            for rank, k in enumerate(sens.order[:top], 1)]
-    columns = [("rank", "text"), ("parameter", "text"), ("tolerance (1 sigma)", "text"), ("position share [%]", "number"),
-               ("orientation share [%]", "number")]
-    return display.table(f"Sensitivity: the {top} largest contributions to the mean squared position error",
-                         columns, rows)
+def _sensitivity_tables(sens, tol, units, top) -> list:
+    """The ``top`` largest contributions to the mean squared position error, and to the mean
+    squared orientation error: two rankings, each with both shares."""
+    tables = []
+    for kind, order in (("position", sens.position_order), ("orientation", sens.orientation_order)):
+        rows = [[str(rank), sens.names[k],
+                 display.quantity(tol.sigma[k], tol.spec.units[k]) if tol.spec.units[k] != "gain"
+                 else f"{display.number(tol.sigma[k] / units.length_scale)} {units.length}/reading",
+                 100 * sens.position_share[k], 100 * sens.orientation_share[k]] for rank, k in enumerate(order[:top], 1)]
+        columns = [("rank", "text"), ("parameter", "text"), ("tolerance (1 sigma)", "text"),
+                   ("position share [%]", "number"), ("orientation share [%]", "number")]
+        tables.append(display.table(f"Sensitivity by {kind}: the {top} largest shares of the mean squared {kind} "
+                                    f"error ({SHARES_FROM})", columns, rows))
+    return tables
+
+
+SHARES_FROM = "shares from the linearised method, whatever --method"
+
+
+def _ranks(order) -> list:
+    """1-based rank of every parameter from an order (indices by decreasing share)."""
+    rank = [0] * len(order)
+    for r, k in enumerate(order, 1):
+        rank[int(k)] = r
+    return rank
 
 
 def _pose_columns(model, workspace, units):
@@ -99,18 +118,22 @@ def _write_outputs(out, model, units, tol, ws, results, sens, document) -> None:
                  list(r.errors.orientation_rms / a), list(r.errors.orientation_p95 / a)]
     comments = [f"hexcal accuracy: per-pose tool error over the tolerance distribution, {units.length} and "
                 f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); edge = 0 at home, 1 at the box edge"]
-    rows = list(sens.order)
+    rows = list(sens.position_order)
+    pos_rank, ori_rank = _ranks(sens.position_order), _ranks(sens.orientation_order)
     sens_cols = [[sens.names[k] for k in rows], [tol.sigma[k] / (a if spec.units[k] == "angle" else ls) for k in rows],
                  [bool(tol.uniform[k]) for k in rows], [float(sens.position_share[k]) for k in rows],
-                 [float(sens.orientation_share[k]) for k in rows], [float(sens.position_gain[k]) for k in rows],
+                 [float(sens.orientation_share[k]) for k in rows], [pos_rank[k] for k in rows],
+                 [ori_rank[k] for k in rows], [float(sens.position_gain[k]) for k in rows],
                  [float(sens.orientation_gain[k]) for k in rows]]
     err_png, err_svg = figures.render(figures.error_distribution(results, units))
     sens_png, sens_svg = figures.render(figures.sensitivity_bars(sens))
     write_table(out / "accuracy.csv", header, cols, comments)
     write_table(out / "sensitivity.csv", ["parameter", "sigma", "uniform", "position_share", "orientation_share",
-                                          "position_per_unit_si", "orientation_per_unit_si"], sens_cols,
-                ["hexcal accuracy: parameters by decreasing share of the mean squared position error; sigma in model "
-                 "units; *_per_unit_si = RMS error per unit parameter error (SI)"])
+                                          "position_rank", "orientation_rank", "position_per_unit_si",
+                                          "orientation_per_unit_si"], sens_cols,
+                ["hexcal accuracy: parameters by decreasing share of the mean squared position error (orientation_rank: "
+                 "the order by share of the mean squared orientation error); shares from the linearised method, "
+                 "whatever --method; sigma in model units; *_per_unit_si = RMS error per unit parameter error (SI)"])
     write_text(out / "accuracy.json", json.dumps(document, indent=1) + "\n")
     for name, data in (("accuracy.png", err_png), ("accuracy.svg", err_svg), ("sensitivity.png", sens_png),
                        ("sensitivity.svg", sens_svg)):
@@ -139,9 +162,11 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
                      quiet, as_json):
     """Pose error of machines built to the tolerances of TOL.toml, over the workspace of MODEL.toml.
 
-    Reports RMS, 95th percentile and maximum (worst pose's 95%) position and orientation errors,
-    where the worst pose lies, and which tolerances matter most. The workspace is a Sobol sample
-    of the box --translation / --rotation around home (default: the stroke box).
+    Reports RMS, 95th percentile and the worst pose's 95% position and orientation errors (with
+    Monte Carlo also the largest error sampled), where the worst pose lies, and which tolerances
+    matter most for position and for orientation (first-order shares, whatever --method). The
+    workspace is a Sobol sample of the box --translation / --rotation around home (default: the
+    stroke box).
     """
     from .. import accuracy
     from ..io.tolerance_file import read_tolerances
@@ -186,9 +211,10 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
     console.print(f"worst pose ({results[0].method}): translation {', '.join(display.length(v) for v in off[:3])}, "
                   f"rotation {', '.join(display.angle(v) for v in off[3:])} "
                   f"from home ({results[0].position.worst_edge:.2f} of the way to the box edge)")
-    display.show(_sensitivity_table(sens, tol, units, top))
+    for t in _sensitivity_tables(sens, tol, units, top):
+        display.show(t)
     groups = sens.group_shares(spec)
-    console.print("by group (position / orientation share): " + ", ".join(
+    console.print("by group (position / orientation share, linearised): " + ", ".join(
         f"{g} {100 * p:.1f}% / {100 * o:.1f}%" for g, (p, o) in groups.items()))
     ls, a = units.length_scale, units.angle_scale
     document = {
@@ -197,12 +223,22 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
                       "seed": seed},
         "results": [{
             "method": r.method, "samples": r.n_samples, "failed": r.n_failed,
-            **{kind: {"rms": s.rms / sc, "p95": s.p95 / sc, "max": s.max / sc, "worst_pose": s.worst + 1,
+            **{kind: {"rms": s.rms / sc, "p95": s.p95 / sc, "worst_pose_p95": s.worst_p95 / sc,
+                      "sampled_max": None if s.sampled_max is None else s.sampled_max / sc, "worst_pose": s.worst + 1,
                       "worst_offset": list(ws.offsets[s.worst, :3] / ls) + list(ws.offsets[s.worst, 3:] / a),
                       "worst_edge": s.worst_edge}
                for kind, s, sc in (("position", r.position, ls), ("orientation", r.orientation, a))},
         } for r in results],
-        "groups": {g: {"position": p, "orientation": o} for g, (p, o) in groups.items()},
+        "sensitivity": {
+            "method": sens.method,
+            "note": "first-order shares of the mean squared error, from the linearised method whatever --method",
+            "by_position": [sens.names[k] for k in sens.position_order],
+            "by_orientation": [sens.names[k] for k in sens.orientation_order],
+            "parameters": {sens.names[k]: {"position_share": float(sens.position_share[k]),
+                                           "orientation_share": float(sens.orientation_share[k])}
+                           for k in sens.position_order},
+            "groups": {g: {"position": p, "orientation": o} for g, (p, o) in groups.items()},
+        },
     }
     if as_json:
         print_json(document)

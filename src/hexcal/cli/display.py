@@ -116,8 +116,10 @@ def _table(title, headers, is_text, cells):
     from rich.text import Text
 
     t = Table(title=None if title is None else Text(title), box=box.SIMPLE_HEAD, title_justify="left")
-    for header, text in zip(headers, is_text):
-        t.add_column(Text(header), justify="left" if text else "right")
+    for k, (header, text) in enumerate(zip(headers, is_text)):
+        # a text column is at least as wide as its longest word, so that names are never cut
+        widest = max((len(w) for row in cells for w in row[k].split()), default=0) if text else None
+        t.add_column(Text(header), justify="left" if text else "right", min_width=widest)
     for row in cells:
         t.add_row(*(Text(c) if text else Text(c, no_wrap=True) for c, text in zip(row, is_text)))
     return t

@@ -12,6 +12,10 @@ the model file's units apply)::
     offsets = 0.02                  # every leg offset (leg2.offset)
     frame_position = 0.1            # world_base.x/y/z and platform_tool.x/y/z
     frame_angle = 0.01              # world_base.rx/ry/rz and platform_tool.rx/ry/rz
+    tool_position = 0.02            # platform_tool.x/y/z only (instead of frame_position)
+    tool_angle = 0.005              # platform_tool.rx/ry/rz only (instead of frame_angle)
+    base_position = 0.5             # world_base.x/y/z only
+    base_angle = 0.02               # world_base.rx/ry/rz only
     gains = 1e-7                    # encoder gains leg{i}.gain (length per reading unit)
 
     [parameters]                    # overrides, by name or shell pattern, applied in file order
@@ -21,7 +25,8 @@ the model file's units apply)::
 
 Every value is either a number (a standard deviation), ``{ sigma = s }`` or ``{ bounds = b }``
 (uniform in ``+/- b``, standard deviation ``b / sqrt(3)``). Bounds are symmetric: a known mean
-error belongs in the model itself. Every problem is reported with the file and the key.
+error belongs in the model itself. A per-frame default (``tool_*``, ``base_*``) takes precedence
+over ``frame_*`` wherever it stands in the table. Every problem is reported with the file and the key.
 """
 
 from __future__ import annotations
@@ -40,14 +45,19 @@ from .units import ANGLE_UNITS, LENGTH_UNITS, Units
 
 __all__ = ["read_tolerances", "GROUPS"]
 
-GROUPS = ("joints", "offsets", "frame_position", "frame_angle", "gains")
+GROUPS = ("joints", "offsets", "frame_position", "frame_angle", "base_position", "base_angle", "tool_position",
+          "tool_angle", "gains")
+FRAME_DEFAULTS = {"world_base": "base", "platform_tool": "tool"}  # per-frame defaults, over frame_*
 
 
-def _group(name: str) -> str:
+def _groups(name: str) -> tuple[str, ...]:
+    """The [defaults] keys that set parameter ``name``, general first (a later one wins)."""
     g = parameter_group(name)
     if g == "frames":
-        return "frame_angle" if name.split(".")[1].startswith("r") else "frame_position"
-    return g
+        frame, coordinate = name.split(".")
+        kind = "angle" if coordinate.startswith("r") else "position"
+        return f"frame_{kind}", f"{FRAME_DEFAULTS[frame]}_{kind}"
+    return (g,)
 
 
 def _value(path, key, value) -> tuple[float, bool]:
@@ -103,13 +113,15 @@ def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances
     sigma = np.zeros(spec.size)
     uniform = np.zeros(spec.size, dtype=bool)
     defaults = raw.get("defaults", {})
+    values = {}
     for key, value in defaults.items():
         if key not in GROUPS:
             raise unknown_key(path, key, GROUPS, f"defaults.{key}", "group")
-        s, un = _value(path, f"defaults.{key}", value)
-        for k, n in enumerate(names):
-            if _group(n) == key:
-                sigma[k], uniform[k] = s, un
+        values[key] = _value(path, f"defaults.{key}", value)
+    for k, n in enumerate(names):
+        for key in _groups(n):
+            if key in values:
+                sigma[k], uniform[k] = values[key]
     for key, value in raw.get("parameters", {}).items():
         hits = [k for k, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
         if not hits:
