@@ -121,8 +121,12 @@ def _fk_range(start, stop, base, plat, lengths, T0, W, V, tol, max_iter, P_out, 
     t = np.empty(3)
     for p in range(start, stop):
         p0 = p if T0.shape[0] > 1 else 0
-        R[:, :] = T0[p0, :3, :3]
-        t[:] = T0[p0, :3, 3]
+        # element loops, not slice copies: a copy between arrays compiles numba's shape-mismatch
+        # error formatting, most of the first run's compile time
+        for i in range(3):
+            t[i] = T0[p0, i, 3]
+            for j in range(3):
+                R[i, j] = T0[p0, i, j]
         ok, it, worst = fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx, perm)
         conv[p] = ok
         iters[p] = it
@@ -132,9 +136,11 @@ def _fk_range(start, stop, base, plat, lengths, T0, W, V, tol, max_iter, P_out, 
             D_out[p] = np.nan
             continue
         P = P_out[p]
-        P[:3, :3] = R
-        P[:3, 3] = t
-        P[3, :3] = 0.0
+        for i in range(3):
+            P[i, 3] = t[i]
+            P[3, i] = 0.0
+            for j in range(3):
+                P[i, j] = R[i, j]
         P[3, 3] = 1.0
         D = D_out[p]
         for i in range(4):
@@ -211,7 +217,7 @@ def forward_kinematics(
     init = model.home if initial is None else np.asarray(initial, dtype=float)
     if init.shape not in ((4, 4), (n, 4, 4)):
         raise ValueError(f"initial: expected shape (4, 4) or ({n}, 4, 4), got {init.shape}")
-    init = np.ascontiguousarray(init.reshape(-1, 4, 4))
+    init = np.array(init.reshape(-1, 4, 4), order="C")  # writable: one compiled specialisation
     platform = np.empty((n, 4, 4))
     poses = np.empty((n, 4, 4))
     conv = np.zeros(n, dtype=np.bool_)
