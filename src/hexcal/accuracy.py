@@ -316,7 +316,9 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
         for k in range(3):
             uR[i, k] = u[i, 0] * R[0, k] + u[i, 1] * R[1, k] + u[i, 2] * R[2, k]
     # M^-1 column by column (mixed twist of {A} in {B} per unit leg change: the paper's J_p)
-    M[:, :] = Ms
+    for r in range(6):  # element loops, not slice copies (see hexcal.kinematics._fk_range)
+        for s in range(6):
+            M[r, s] = Ms[r, s]
     if not invert6(M, Minv, perm, rhs, x):
         return False
     # B = blockdiag(R^T, R^T) M^-1, then G = Ad(V^-1) B: body twist of {D} per unit leg change
@@ -388,7 +390,9 @@ def _propagate_kernel(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, ga
                                   Rh, th, offs[p], cols, w, v, perm, Cp[p], Co[p], colsq)
             ok[p] = good
             if good:
-                sens[b] += colsq
+                for j in range(colsq.shape[0]):
+                    sens[b, j, 0] += colsq[j, 0]
+                    sens[b, j, 1] += colsq[j, 1]
             else:
                 Cp[p] = np.nan
                 Co[p] = np.nan
@@ -551,8 +555,10 @@ def _mc_kernel(Wr, Wt, Vr, Vt, base, plat, offsets, gains, readings, P0, D0t, D0
         for k in range(N):
             for i in range(6):
                 lengths[i] = gains[s, i] * readings[k, i] + offsets[s, i]
-            R[:, :] = P0[k, :3, :3]
-            t[:] = P0[k, :3, 3]
+            for r in range(3):  # element loops, not slice copies (see hexcal.kinematics._fk_range)
+                t[r] = P0[k, r, 3]
+                for c in range(3):
+                    R[r, c] = P0[k, r, c]
             ok, it, worst = fk_one(base[s], plat[s], lengths, R, t, tol, max_iter, M, f, dx, perm)
             if not ok:
                 perr[s, k] = np.nan
