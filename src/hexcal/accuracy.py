@@ -31,7 +31,9 @@ predicted accuracy of a *calibrated* model is :mod:`hexcal.prediction`. Everythi
 
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -64,7 +66,7 @@ __all__ = [
 
 QUANTILE = 0.95
 POOLED_SUBSAMPLE = 1 << 16  # poses used for the pooled 95th percentile of the linearised method
-PROPAGATE_BLOCK = 1024  # poses per parallel work item of the linearised propagation
+PROPAGATE_BLOCK = 1024  # poses per work item of the linearised propagation (one thread takes a range of them)
 LEG_STRIDE = 7  # columns per leg in the legs block: offset, platform joint x y z, base joint x y z
 MC_CHUNK = 512  # Monte Carlo machines per compiled pass (and per progress call)
 SOBOL_CLIP = 1e-12  # Sobol points are kept this far inside (0, 1), where the Gaussian quantile is finite
@@ -372,15 +374,16 @@ def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains
     return True
 
 
-@numba.njit(cache=True, parallel=True)
-def _propagate_kernel(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh, th,
-                      offs, cols, Cp, Co, ok, sens):
-    """Covariance blocks for every box pose; per-block sums of squared column norms in ``sens``
-    ``(blocks, P, 2)`` (blocks of :data:`PROPAGATE_BLOCK` poses)."""
+@numba.njit(cache=True, nogil=True)
+def _propagate_blocks(b0, b1, base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh,
+                      th, offs, cols, Cp, Co, ok, sens):
+    """Covariance blocks for the box poses of blocks ``b0..b1-1`` (:data:`PROPAGATE_BLOCK` poses
+    each); per-block sums of squared column norms in ``sens`` ``(blocks, P, 2)``. Releases the
+    GIL: :func:`_propagate` runs it on threads (numba's ``parallel=True`` compiles several
+    seconds longer, which a user pays on the first run)."""
     n = offs.shape[0]
     block = PROPAGATE_BLOCK
-    nb = (n + block - 1) // block
-    for b in numba.prange(nb):
+    for b in range(b0, b1):
         w = np.zeros((8, 6, 6))
         v = np.zeros((12, 6))
         perm = np.empty(6, dtype=np.int64)
@@ -432,12 +435,20 @@ def _propagate(model: Hexapod, tol: Tolerances, workspace: BoxSample):
     big = np.full(6, np.inf)
     c = np.ascontiguousarray
     v = _variances(tol)
-    _propagate_kernel(
+    args = (
         c(model.base_joints), c(model.platform_joints), c(model.platform_tool[:3, :3]), c(model.platform_tool[:3, 3]),
         v["var_wb"], v["var_legs"], v["var_pt"], v["var_gain"], c(model.leg_gains), c(model.leg_offsets),
         -big if model.leg_min is None else c(model.leg_min), big if model.leg_max is None else c(model.leg_max),
         c(model.home[:3, :3]), c(model.home[:3, 3]), c(workspace.offsets, dtype=float), cols, Cp, Co, ok, sens,
     )
+    nb = sens.shape[0]
+    workers = min(nb, os.cpu_count() or 1)
+    edges = [nb * w // workers for w in range(workers + 1)]
+    if workers == 1:
+        _propagate_blocks(0, nb, *args)
+    else:  # blocks are independent and each writes only its own rows: the result does not depend on the split
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(lambda w: _propagate_blocks(edges[w], edges[w + 1], *args), range(workers)))
     colsq = sens.sum(axis=0) / max(1, int(ok.sum()))
     return Cp, Co, ok, colsq
 
