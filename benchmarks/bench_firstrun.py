@@ -1,6 +1,7 @@
 """The first run after a fresh install: what a user meets before the compiled kernels are cached.
 
-Run: ``python -m benchmarks.bench_firstrun`` (``--poses N`` for another campaign size). It creates a
+Run: ``python -m benchmarks.bench_firstrun`` (``--poses N`` for another campaign size, ``--source
+DIR`` to install another checkout, e.g. an older version for comparison). It creates a
 new virtual environment in a temporary folder, ``pip install``s this checkout into it (not
 editable, as a user would; pip takes the dependencies from its local wheel cache), and times, as
 whole processes of that environment's ``hexcal``:
@@ -65,6 +66,8 @@ def cache_files(folder: Path) -> list[Path]:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=1000)
+    ap.add_argument("--source", type=Path, default=ROOT, help="hexcal checkout to install (default: this one), to "
+                                                               "compare versions")
     args = ap.parse_args(argv)
     from .bench_cli import setup
 
@@ -72,8 +75,8 @@ def main(argv=None) -> None:
         d = Path(tmp)
         t = time.perf_counter()
         subprocess.run([sys.executable, "-m", "venv", str(d / "venv")], check=True)
-        subprocess.run([str(d / "venv/bin/pip"), "install", "--quiet", str(ROOT)], check=True)
-        print(f"new virtual environment with hexcal installed from {ROOT}: {time.perf_counter() - t:.0f} s")
+        subprocess.run([str(d / "venv/bin/pip"), "install", "--quiet", str(args.source)], check=True)
+        print(f"new virtual environment with hexcal installed from {args.source}: {time.perf_counter() - t:.0f} s")
         package = Path(subprocess.run([str(d / "venv/bin/python"), "-c", "import hexcal, os; "
                                        "print(os.path.dirname(hexcal.__file__))"],
                                       capture_output=True, text=True, check=True).stdout.strip())
