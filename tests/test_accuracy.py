@@ -293,7 +293,8 @@ def test_tolerance_file_groups_overrides_bounds_and_units(tmp_path):
     assert not tol.uniform[spec.index("base3.z")]
     # per-frame defaults take precedence over frame_*, wherever they stand; overrides still win
     path.write_text("[parameters]\n\"platform_tool.z\" = 0.3\n[defaults]\ntool_angle = 0.002\n"
-                    "frame_position = 0.1\nframe_angle = 0.01\nbase_position = { bounds = 0.6 }\ntool_position = 0.05\n")
+                    "frame_position = 0.1\nframe_angle = 0.01\nbase_position = { bounds = 0.6 }\n"
+                    "tool_position = 0.05\n")
     tol = read_tolerances(path, spec, Units("mm", "deg"))
     by = dict(zip(spec.names, tol.sigma))
     assert by["world_base.x"] == pytest.approx(6e-4 / np.sqrt(3)) and tol.uniform[spec.index("world_base.z")]

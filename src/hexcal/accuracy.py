@@ -639,9 +639,9 @@ def monte_carlo(
     good = ~failed
     return AccuracyResult(
         "monte-carlo", workspace, errors,
-        _summary(np.sqrt(np.mean(perr[good] ** 2)), np.quantile(perr[good], QUANTILE), errors.position_p95, workspace,
-                 perr[good].max()),
-        _summary(np.sqrt(np.mean(oerr[good] ** 2)), np.quantile(oerr[good], QUANTILE), errors.orientation_p95, workspace,
-                 oerr[good].max()),
+        _summary(np.sqrt(np.mean(perr[good] ** 2)), np.quantile(perr[good], QUANTILE), errors.position_p95,
+                 workspace, perr[good].max()),
+        _summary(np.sqrt(np.mean(oerr[good] ** 2)), np.quantile(oerr[good], QUANTILE), errors.orientation_p95,
+                 workspace, oerr[good].max()),
         n_samples=n_samples, n_failed=int(failed.sum()),
     )

@@ -74,7 +74,8 @@ def _sensitivity_tables(sens, tol, units, top) -> list:
         rows = [[str(rank), sens.names[k],
                  display.quantity(tol.sigma[k], tol.spec.units[k]) if tol.spec.units[k] != "gain"
                  else f"{display.number(tol.sigma[k] / units.length_scale)} {units.length}/reading",
-                 100 * sens.position_share[k], 100 * sens.orientation_share[k]] for rank, k in enumerate(order[:top], 1)]
+                 100 * sens.position_share[k], 100 * sens.orientation_share[k]]
+                for rank, k in enumerate(order[:top], 1)]
         columns = [("rank", "text"), ("parameter", "text"), ("tolerance (1 sigma)", "text"),
                    ("position share [%]", "number"), ("orientation share [%]", "number")]
         tables.append(display.table(f"Sensitivity by {kind}: the {top} largest shares of the mean squared {kind} "
@@ -131,9 +132,10 @@ def _write_outputs(out, model, units, tol, ws, results, sens, document) -> None:
     write_table(out / "sensitivity.csv", ["parameter", "sigma", "uniform", "position_share", "orientation_share",
                                           "position_rank", "orientation_rank", "position_per_unit_si",
                                           "orientation_per_unit_si"], sens_cols,
-                ["hexcal accuracy: parameters by decreasing share of the mean squared position error (orientation_rank: "
-                 "the order by share of the mean squared orientation error); shares from the linearised method, "
-                 "whatever --method; sigma in model units; *_per_unit_si = RMS error per unit parameter error (SI)"])
+                ["hexcal accuracy: parameters by decreasing share of the mean squared position error "
+                 "(orientation_rank: the order by share of the mean squared orientation error); shares from the "
+                 "linearised method, whatever --method; sigma in model units; *_per_unit_si = RMS error per unit "
+                 "parameter error (SI)"])
     write_text(out / "accuracy.json", json.dumps(document, indent=1) + "\n")
     for name, data in (("accuracy.png", err_png), ("accuracy.svg", err_svg), ("sensitivity.png", sens_png),
                        ("sensitivity.svg", sens_svg)):
