@@ -75,27 +75,35 @@ def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini
     inverse kinematics and Newton forward kinematics (build it with `halcompile --install`), and the
     INI settings for it.
     """
-    from ..io.atomic import write_text
-    from ..io.controllers import (
-        C_HEADER_CONVENTION,
-        COMPONENT_CONVENTION,
-        GENHEXKINS_CONVENTION,
-        c_header,
-        check_component_name,
-        frames_folded,
-        json_document,
-        linuxcnc_component,
-        linuxcnc_hal,
-        linuxcnc_ini,
-        merge_ini,
-    )
-    from ..io.results import read_calibration, read_result
+    from ..io.results import read_calibration
 
-    output = out
     mf = load_model(model_path)
-    model = mf.model
     record = read_calibration(mf, model_path)
     check_quality(record, model_path, accept_suspect)
+    _check_format_options(fmt, length_unit, result_path, ini_path, ini_template, home_switch)
+    beside = model_path.parent / "result.json"  # written beside calibrated.toml by `hexcal calibrate`
+    if fmt == "json" and result_path is None and beside.is_file() and record is not None:
+        result_path = beside
+    switch = None if home_switch is None else _readings_option(home_switch)
+    unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
+    inputs = [p for p in (model_path, result_path) if p is not None]
+    check_output_file(out, inputs, force)
+    if record is None:
+        err_console.print(
+            f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model",
+            markup=False,
+            soft_wrap=True,
+        )
+    if fmt.startswith("linuxcnc"):
+        _export_linuxcnc(mf.model, model_path, fmt, out, unit, ini_path, ini_template, switch, inputs, force)
+    elif fmt == "c-header":
+        _export_c_header(mf.model, out, unit)
+    else:
+        _export_json(mf.model, record, result_path, out)
+
+
+def _check_format_options(fmt, length_unit, result_path, ini_path, ini_template, home_switch) -> None:
+    """A usage error for an option that does not apply to the export format ``fmt``."""
     if fmt == "json" and length_unit is not None:
         raise click.UsageError(
             "--length-unit applies to linuxcnc and c-header; the json export is always in SI (m, rad)"
@@ -104,70 +112,93 @@ def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini
         raise click.UsageError("--result applies to the json export (linuxcnc and c-header carry no covariance)")
     if not fmt.startswith("linuxcnc") and (ini_path, ini_template, home_switch) != (None, None, None):
         raise click.UsageError("--ini, --ini-template and --home-switch apply to the linuxcnc and linuxcnc-kins exports")
-    beside = model_path.parent / "result.json"  # written beside calibrated.toml by `hexcal calibrate`
-    if fmt == "json" and result_path is None and beside.is_file() and record is not None:
-        result_path = beside
-    switch = None if home_switch is None else _readings_option(home_switch)
-    unit = mf.units.length if length_unit == "model" else (length_unit or "mm")
-    inputs = [p for p in (model_path, result_path) if p is not None]
-    check_output_file(output, inputs, force)
-    if record is None:
+
+
+def _kinematics_name(fmt: str, output: Path) -> str:
+    """``[KINS]KINEMATICS``: genhexkins, or the component named after its file ``NAME.comp``."""
+    from ..io.controllers import check_component_name
+
+    if fmt != "linuxcnc-kins":
+        return "genhexkins"
+    if output.suffix != ".comp":
+        raise click.BadParameter("the component file must be NAME.comp (halcompile's rule)", param_hint="--out")
+    try:
+        return check_component_name(output.stem)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--out") from None
+
+
+def _export_linuxcnc(model, model_path, fmt, output, unit, ini_path, ini_template, switch, inputs, force) -> None:
+    """linuxcnc, linuxcnc-kins: the HAL file or component at ``output`` and the INI settings beside it."""
+    from ..io.atomic import write_text
+    from ..io.controllers import (
+        COMPONENT_CONVENTION,
+        GENHEXKINS_CONVENTION,
+        linuxcnc_component,
+        linuxcnc_hal,
+        linuxcnc_ini,
+        merge_ini,
+    )
+
+    ini = ini_path or output.with_suffix(".ini")
+    if ini == output:
+        raise click.BadParameter(
+            "the file must not end in .ini (the INI settings are written beside it)", param_hint="--out"
+        )
+    kinematics = _kinematics_name(fmt, output)
+    check_output_file(ini, inputs + ([ini_template] if ini_template else []), force)
+    try:
+        settings = linuxcnc_ini(model, unit, kinematics=kinematics, home_switch=switch)
+        text = (
+            linuxcnc_component(model, unit, kinematics)
+            if fmt == "linuxcnc-kins"
+            else linuxcnc_hal(model, unit, ini.name)
+        )
+    except ValueError as exc:
+        raise HexcalError(f"{model_path}: {exc}") from None
+    if ini_template is not None:
+        settings = merge_ini(ini_template.read_text(), settings)
+    write_text(output, text)
+    write_text(ini, settings)
+    _print_convention(model, COMPONENT_CONVENTION if fmt == "linuxcnc-kins" else GENHEXKINS_CONVENTION, unit)
+    console.print(f"wrote {output} and {ini}", markup=False, soft_wrap=True)
+
+
+def _export_c_header(model, output, unit) -> None:
+    """c-header: the model's data and C kinematics at ``output``."""
+    from ..io.atomic import write_text
+    from ..io.controllers import C_HEADER_CONVENTION, c_header
+
+    write_text(output, c_header(model, unit))
+    _print_convention(model, C_HEADER_CONVENTION, unit)
+    console.print(f"wrote {output}", markup=False, soft_wrap=True)
+
+
+def _print_convention(model, convention: str, unit: str) -> None:
+    """The exported frames' convention, when the frames are folded into the joints (not identity)."""
+    from ..io.controllers import frames_folded
+
+    if frames_folded(model):
+        console.print(f"convention: {convention.format(unit=unit)}", soft_wrap=True, markup=False)
+
+
+def _export_json(model, record, result_path, output) -> None:
+    """json: the model, its parameters and (with ``result_path``) their covariance at ``output``, SI."""
+    from ..io.atomic import write_text
+    from ..io.controllers import json_document
+    from ..io.results import read_result
+
+    result = None if result_path is None else read_result(result_path, model)
+    if result is not None:
+        console.print(f"standard deviations and covariance from {result_path}", markup=False, soft_wrap=True)
+    if result is None:
         err_console.print(
-            f"warning: {model_path} has no [calibration] table: exporting an uncalibrated model",
+            "warning: no --result result.json: the JSON has no standard deviations or covariance",
             markup=False,
             soft_wrap=True,
         )
-    if fmt.startswith("linuxcnc"):
-        ini = ini_path or output.with_suffix(".ini")
-        if ini == output:
-            raise click.BadParameter(
-                "the file must not end in .ini (the INI settings are written beside it)", param_hint="--out"
-            )
-        if fmt == "linuxcnc-kins":
-            if output.suffix != ".comp":
-                raise click.BadParameter("the component file must be NAME.comp (halcompile's rule)", param_hint="--out")
-            try:
-                kinematics = check_component_name(output.stem)
-            except ValueError as exc:
-                raise click.BadParameter(str(exc), param_hint="--out") from None
-        else:
-            kinematics = "genhexkins"
-        check_output_file(ini, inputs + ([ini_template] if ini_template else []), force)
-        try:
-            settings = linuxcnc_ini(model, unit, kinematics=kinematics, home_switch=switch)
-            text = (
-                linuxcnc_component(model, unit, kinematics)
-                if fmt == "linuxcnc-kins"
-                else linuxcnc_hal(model, unit, ini.name)
-            )
-        except ValueError as exc:
-            raise HexcalError(f"{model_path}: {exc}") from None
-        if ini_template is not None:
-            settings = merge_ini(ini_template.read_text(), settings)
-        write_text(output, text)
-        write_text(ini, settings)
-        if frames_folded(model):
-            convention = COMPONENT_CONVENTION if fmt == "linuxcnc-kins" else GENHEXKINS_CONVENTION
-            console.print(f"convention: {convention.format(unit=unit)}", soft_wrap=True, markup=False)
-        console.print(f"wrote {output} and {ini}", markup=False, soft_wrap=True)
-    elif fmt == "c-header":
-        write_text(output, c_header(model, unit))
-        if frames_folded(model):
-            console.print(f"convention: {C_HEADER_CONVENTION.format(unit=unit)}", soft_wrap=True, markup=False)
-        console.print(f"wrote {output}", markup=False, soft_wrap=True)
-    else:
-        result = None if result_path is None else read_result(result_path, model)
-        if result is not None:
-            console.print(f"standard deviations and covariance from {result_path}", markup=False, soft_wrap=True)
-        if result is None:
-            err_console.print(
-                "warning: no --result result.json: the JSON has no standard deviations or covariance",
-                markup=False,
-                soft_wrap=True,
-            )
-        write_text(output, json.dumps(json_document(model, result, record), indent=1, allow_nan=False) + "\n")
-        console.print(f"wrote {output} (SI units: m, rad)", markup=False, soft_wrap=True)
-
+    write_text(output, json.dumps(json_document(model, result, record), indent=1, allow_nan=False) + "\n")
+    console.print(f"wrote {output} (SI units: m, rad)", markup=False, soft_wrap=True)
 
 def _readings_option(text: str):
     """``--home-switch``: six comma-separated finite numbers."""

@@ -118,12 +118,8 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     was fitted to, that refit is optimistic; the cross-fitted rows refit on K-1 of K folds of the
     poses and score the held-out fold, and print the fold-to-fold scatter.
     """
-    import numpy as np
-
     from ..io.atomic import write_text
-    from ..io.results import cross_validation_document, parameters_document, read_calibration, summary_document
-    from ..measurements import PointMeasurements, session_labels
-    from ..validation import score
+    from ..io.results import read_calibration
 
     mf = load_model(model_path)
     units = mf.units
@@ -137,6 +133,25 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     if "calibration" not in mf.raw:
         err_console.print(f"warning: {model_path} has no [calibration] table: it looks like a nominal model, so "
                           "'after' below is not a calibrated model's error", markup=False, soft_wrap=True)
+    rows, refits, crossed = _score_models(data, model_path, nominal_path, refit_session, settings, cv_folds)
+    _warn_about_data(rows, data, measurements_path, refit_session)
+    _print_errors(rows, crossed, data, measurements_path, refit_session, cv_folds, units, per_pose)
+    cal = refits.get("after (calibrated)")
+    _print_refit_notes(cal)
+    doc = _validation_document(rows, crossed, cal, data, measurements_path, refit_session, cv_folds, units)
+    if out is not None:
+        write_text(out / "validation.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        console.print(f"wrote {out / 'validation.json'}")
+    if as_json:
+        print_json(doc)
+
+
+def _score_models(data, model_path, nominal_path, refit_session: bool, settings: dict, cv_folds: int):
+    """Scores of the nominal (if given and scorable) and calibrated models on ``data``: the rows
+    ``[(name, score)]``, and per name the session refit and its cross-fit (those with one)."""
+    from ..measurements import PointMeasurements
+    from ..validation import score
+
     rows, refits, crossed = [], {}, {}
     with console.status("validating..."):
         for name, path in (("before (nominal)", nominal_path), ("after (calibrated)", model_path)):
@@ -152,6 +167,15 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
             refits[name] = cal
             if cv is not None:
                 crossed[name] = cv
+    return rows, refits, crossed
+
+
+def _warn_about_data(rows, data, measurements_path, refit_session: bool) -> None:
+    """Warnings on poses whose forward kinematics failed, and on several sessions scored by one world frame."""
+    import numpy as np
+
+    from ..measurements import session_labels
+
     for name, s in rows:  # pose errors exist only where the forward kinematics converged
         failed = [pid for pid, p in zip(data.ids, s.position) if not np.isfinite(p)]
         if failed:
@@ -163,6 +187,13 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
         err_console.print(f"warning: {measurements_path} holds session(s) {', '.join(labels)}; the model file carries "
                           "one world frame and one set of leg offsets, which score every pose here: use "
                           "--refit-session for data of another day")
+
+
+def _print_errors(rows, crossed, data, measurements_path, refit_session: bool, cv_folds: int, units,
+                  per_pose: bool) -> None:
+    """The table of held-out errors (with the cross-fitted rows), their fold scatter and the per-pose tables."""
+    import numpy as np
+
     table_rows = [r for name, s in rows
                   for r in [(name, s)] + ([(f"{name.split()[0]}, {cv_folds}-fold cross-fitted", crossed[name].pooled)]
                                           if name in crossed else [])]
@@ -177,7 +208,10 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
                       float(np.sqrt(np.mean(s.legs[k] ** 2))) if s.legs is not None else None]
                      for k, pid in enumerate(data.ids)]
             display.show(display.table(f"Per pose: {name}", columns, cells))
-    cal = refits.get("after (calibrated)")
+
+
+def _print_refit_notes(cal) -> None:
+    """The outliers the session refit ``cal`` (or None) flagged, and what it could not identify."""
     if cal is not None and cal.outliers_:
         console.print(f"outliers flagged in the session refit: {', '.join(o['id'] for o in cal.outliers_)}")
     if cal is not None and cal.unidentifiable_:
@@ -185,6 +219,13 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
                           + "; ".join(u["description"] for u in cal.unidentifiable_)
                           + ": measure a wider spread of poses, or re-fit fewer per-session parameters",
                           markup=False, soft_wrap=True)
+
+
+def _validation_document(rows, crossed, cal, data, measurements_path, refit_session: bool, cv_folds: int,
+                         units) -> dict:
+    """validation.json: the errors of every row and, with cross-fits, the session refit ``cal`` and its folds."""
+    from ..io.results import cross_validation_document, parameters_document, summary_document
+
     doc = {"measurements": str(measurements_path), "refit_session": bool(refit_session),
            "errors": {name: summary_document(s, data.ids, units) for name, s in rows}}
     if crossed:
@@ -193,11 +234,6 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
                                 "parameters": parameters_document(cal, units, free_only=True)}
         doc["cross_fitted"] = {name: {"k": cv_folds, "seed": 0, **cross_validation_document(cv, units)}
                                for name, cv in crossed.items()}
-    if out is not None:
-        write_text(out / "validation.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
-        console.print(f"wrote {out / 'validation.json'}")
-    if as_json:
-        print_json(doc)
-
+    return doc
 
 COMMANDS = [validate_command]

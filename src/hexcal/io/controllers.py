@@ -233,19 +233,30 @@ def linuxcnc_ini(
     offset = home
     if home_switch is not None:
         offset = joint_of_reading(np.asarray(home_switch, dtype=float).reshape(6))
+    _check_homes(home, offset, lo, hi, unit)
+    lines = [
+        *_ini_header(model, unit, kinematics, what, home_switch is not None),
+        *_ini_trajectory(model, unit, kinematics, scale),
+        *_ini_joints(model, unit, kinematics, scale, home, offset, lo, hi),
+        *_ini_axes(model, scale),
+    ]
+    return "\n".join(lines)
+
+
+def _check_homes(home, offset, lo, hi, unit: str) -> None:
+    """``ValueError`` naming the joint whose ``home`` or ``offset`` (machine units) is outside ``lo, hi``."""
     for n in range(6):
         for name, v in (("HOME (the model's home pose)", home[n]), ("HOME_OFFSET (the home switch)", offset[n])):
             if not (lo[n] <= v <= hi[n]):
                 raise ValueError(
                     f"joint {n} (leg {n + 1}): {name} {v:.9g} {unit} is outside the stroke {lo[n]:.9g} to {hi[n]:.9g}"
                 )
-    home_tool = model.world_base @ model.home @ model.platform_tool
-    pose = vector_from_transform(home_tool, "xyz")
-    pose[:3] /= scale
-    pose[3:] = np.degrees(pose[3:])
-    amin, amax = _axis_limits(model, scale)
+
+
+def _ini_header(model: Hexapod, unit: str, kinematics: str, what: str, switched: bool) -> list[str]:
+    """The INI settings' leading comment: who wrote them, what a joint is, homing, and the HAL changes."""
     reading = "reading l" if model.readings == "length" else "reading l (encoder counts)"
-    lines = [
+    return [
         f"# LinuxCNC settings of the hexapod model {model.name!r}, written by hexcal {hexcal_version()}.",
         f"# Tested with {LINUXCNC_TESTED}:",
         "# merge them into its hexapod.ini (hexcal export --ini-template does it), keeping its other keys.",
@@ -256,10 +267,20 @@ def linuxcnc_ini(
         + ("l + offset." if model.readings == "length" else "gain * l + offset."),
         "# Homing: HOME_OFFSET is the joint position at the home switch, HOME the position the joint then",
         "# moves to (the model's home pose), and [TRAJ]HOME that pose, from which LinuxCNC starts its forward",
-        "# kinematics." + ("" if home_switch is not None else " Without a home-switch reading HOME_OFFSET = HOME."),
+        "# kinematics." + ("" if switched else " Without a home-switch reading HOME_OFFSET = HOME."),
         "# The velocity and acceleration limits are the machine's, not the model's: set them in the same units.",
         *(_GENHEXKINS_HAL_NOTE if kinematics == "genhexkins" else _COMPONENT_HAL_NOTE),
         "",
+    ]
+
+
+def _ini_trajectory(model: Hexapod, unit: str, kinematics: str, scale: float) -> list[str]:
+    """The [KINS], [TRAJ] (units, the tool pose at the model's home pose) and [RS274NGC] sections."""
+    home_tool = model.world_base @ model.home @ model.platform_tool
+    pose = vector_from_transform(home_tool, "xyz")
+    pose[:3] /= scale
+    pose[3:] = np.degrees(pose[3:])
+    return [
         "[KINS]",
         f"KINEMATICS = {kinematics}",
         "JOINTS = 6",
@@ -276,6 +297,11 @@ def linuxcnc_ini(
         "RS274NGC_STARTUP_CODE = G21 G10 L2 P0 X0 Y0 Z0 A0 B0 C0",
         "",
     ]
+
+
+def _ini_joints(model: Hexapod, unit: str, kinematics: str, scale: float, home, offset, lo, hi) -> list[str]:
+    """The [JOINT_N] sections: homing, stroke limits and, for genhexkins on encoder readings, the scales."""
+    lines = []
     for n in range(6):
         lines += [
             f"[JOINT_{n}]",
@@ -293,11 +319,17 @@ def linuxcnc_ini(
             lines.append(f"INPUT_SCALE = {_num(1.0 / gain)}")
             lines.append(f"OUTPUT_SCALE = {_num(1.0 / gain)}")
         lines.append("")
-    lines.append("# Cartesian limits: a box that holds every position the strokes allow (it never blocks a reachable pose)")
+    return lines
+
+
+def _ini_axes(model: Hexapod, scale: float) -> list[str]:
+    """The [AXIS_X] ... [AXIS_C] sections: the reachable box of :func:`_axis_limits`, and +-360 degrees."""
+    amin, amax = _axis_limits(model, scale)
+    lines = ["# Cartesian limits: a box that holds every position the strokes allow (it never blocks a reachable pose)"]
     for k, axis in enumerate("XYZABC"):
         low, high = (amin[k], amax[k]) if k < 3 else (-360.0, 360.0)
         lines += [f"[AXIS_{axis}]", f"MIN_LIMIT = {_num(low)}", f"MAX_LIMIT = {_num(high)}", ""]
-    return "\n".join(lines)
+    return lines
 
 
 _SECTION = re.compile(r"^\s*\[([^\]]+)\]\s*$")
@@ -391,20 +423,9 @@ def check_component_name(name: str) -> str:
     return name
 
 
-def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins") -> str:
-    """A LinuxCNC kinematics component (``halcompile`` source, ``NAME.comp``) of the calibrated model.
-
-    Joint N is leg N+1's *reading* (hexcal's compensated inverse kinematics: gains and offsets
-    applied), the pose is genhexkins' ``x y z a b c`` of ``T_D^W``, and the forward kinematics is
-    hexcal's Newton solver seeded with LinuxCNC's previous pose. Pins, as genhexkins' where it has them:
-    ``NAME.convergence-criterion``, ``NAME.limit-iterations``, ``NAME.max-error`` (in), and
-    ``NAME.last-iterations``, ``NAME.max-iterations``, ``NAME.fwd-kins-fail`` (out).
-    """
-    scale = _check_linuxcnc_unit(unit)
-    check_component_name(name)
-    reading = _reading_text(model, unit)
-    title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
-    return f'''component {name} "{title}, written by hexcal {hexcal_version()}";
+#: halcompile source of :func:`linuxcnc_component`, a :meth:`str.format` template (``{name}``, ``{title}``,
+#: ``{version}``, ``{reading}``, ``{unit}``, ``{c_source}``; literal braces doubled).
+_COMPONENT_TEMPLATE = '''component {name} "{title}, written by hexcal {version}";
 
 description """
 Kinematics of a calibrated Gough-Stewart platform, generated by hexcal from its calibrated model.
@@ -425,7 +446,7 @@ license "GPL";
 #include "rtapi_math.h"
 #include "kinematics.h"
 
-{c_model_source(model, scale, unit)}
+{c_source}
 static struct hexcal_haldata {{
     hal_float_t *conv_criterion;
     hal_u32_t *iter_limit;
@@ -520,6 +541,29 @@ int kinematicsInverse(const EmcPose *pos, double *joints, const KINEMATICS_INVER
     return 0;
 }}
 '''
+
+
+def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins") -> str:
+    """A LinuxCNC kinematics component (``halcompile`` source, ``NAME.comp``) of the calibrated model.
+
+    Joint N is leg N+1's *reading* (hexcal's compensated inverse kinematics: gains and offsets
+    applied), the pose is genhexkins' ``x y z a b c`` of ``T_D^W``, and the forward kinematics is
+    hexcal's Newton solver seeded with LinuxCNC's previous pose. Pins, as genhexkins' where it has them:
+    ``NAME.convergence-criterion``, ``NAME.limit-iterations``, ``NAME.max-error`` (in), and
+    ``NAME.last-iterations``, ``NAME.max-iterations``, ``NAME.fwd-kins-fail`` (out).
+    """
+    scale = _check_linuxcnc_unit(unit)
+    check_component_name(name)
+    reading = _reading_text(model, unit)
+    title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
+    return _COMPONENT_TEMPLATE.format(
+        name=name,
+        title=title,
+        version=hexcal_version(),
+        reading=reading,
+        unit=unit,
+        c_source=c_model_source(model, scale, unit),
+    )
 
 
 # -- JSON -----------------------------------------------------------------------------------------
