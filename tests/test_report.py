@@ -50,7 +50,7 @@ def calibrated(campaign, tmp_path_factory):
     write_measurements(d / "measurements.csv", data, UNITS)
     with pytest.raises(SystemExit) as info:
         main(["calibrate", str(d / "nominal.toml"), str(d / "measurements.csv"), "--out", str(d / "cal"),
-              "--sigma-position", "0.02", "--sigma-orientation", "0.005", "--report"])
+              "--sigma-position", "0.02", "--sigma-orientation", "0.005", "--cv", "3", "--report"])
     assert info.value.code == 0
     shutil.copy(d / "measurements.csv", d / "cal" / "measurements.csv")
     return d / "cal"
@@ -74,7 +74,7 @@ def test_report_is_one_self_contained_file_with_every_section(calibrated):
         w, h = png_size(png)
         assert w > 300 and h > 200
         assert (calibrated / "figures" / f"{name}.svg").read_text().lstrip().startswith("<?xml")
-    for title in ("Summary", "Convergence", "Residuals per pose", "Parameters", "Identifiability",
+    for title in ("Summary", "Provenance", "Held-out accuracy", "Convergence", "Residuals per pose", "Parameters", "Identifiability",
                   "Accuracy against number of poses", "Predicted accuracy map", "Nominal against calibrated hexapod"):
         assert f">{title}</h2>" in text, title
 
@@ -91,8 +91,8 @@ def test_report_numbers_come_from_the_calibration(calibrated):
     assert OUTLIER in flagged and len(flagged) <= 3  # the planted blunder (least squares smears it a little)
     worst = max(doc["residuals"]["after"]["per_pose"], key=lambda r: r["position"])
     assert worst["id"] == OUTLIER
-    after = doc["residuals"]["after"]
-    assert f"{after['max_position']:.4g}" in text
+    after = doc["residuals"]["after"]  # mm in the files, shown in µm
+    assert "max position [µm]" in text and f"<td>{after['max_position'] * 1e3:.4g}</td>" in text
 
 
 def test_no_outlier_is_flagged_on_clean_data(campaign):

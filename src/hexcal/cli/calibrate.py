@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import textwrap
 from pathlib import Path
@@ -247,7 +248,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     from ..errors import IdentificationError
     from ..identification import Calibrator
     from ..io.model_file import write_model
-    from ..io.results import calibration_table, cross_validation_document, result_document, write_result
+    from ..io.results import (calibration_table, cross_validation_document, provenance_document, result_document,
+                              write_result)
     from ..planning import suggest_poses
     from ..selection import DEFAULT_CANDIDATES, select_terms, with_terms
     from ..terms import parse_terms
@@ -295,6 +297,9 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     verdict = judge(cal, data, make_calibrator, *args)
     suggested = suggest_poses(cal, data)
     document = result_document(cal, units, cal.ids_, suggested, verdict)
+    inputs = [("model", model_path), ("measurements", measurements_path), ("points", points_path),
+              ("targets", targets_path)]
+    document["provenance"] = provenance_document([(role, p) for role, p in inputs if p is not None])
     if cv:
         with console.status(f"{cv}-fold cross-validation..."):
             cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
@@ -322,7 +327,8 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     if report:
         from .report import make_report
 
-        make_report(CalibrationRun.from_calibrator(cal, units, data, verdict), out, None, None)
+        make_report(CalibrationRun.from_document(json.loads(json.dumps(document)), cal.model_, units, data), out, None,
+                    None)
     else:  # an earlier run's report would contradict this result
         remove_report(out)
     report_verdict(verdict, out)

@@ -74,12 +74,12 @@ def demo_command(out, seed, force, quiet):
                   f"(the paper's Eq. 30 assumes 54); the {len(cal.unidentifiable_)} lost directions:")
     for item in cal.unidentifiable_:
         console.print(f"  - {item['description']}")
-    before, after, _ = held_out(nominal, truth, cal.model_, rng)
+    before, after, test = held_out(nominal, truth, cal.model_, rng)
     _errors_table("Held-out accuracy on 200 poses not used for fitting", [("nominal", before), ("calibrated", after)])
     from ..io.model_file import write_model
 
     write_model(out / "paper-noise-free" / "truth.toml", truth.replace(name="docking-simulator-truth"), units)
-    _write_case(out / "paper-noise-free", nominal, cal, data, units)
+    _write_case(out / "paper-noise-free", nominal, cal, data, units, (before, after, test))
 
     console.rule()
     console.print("[bold]2. Laser-tracker noise (20 um, 0.005 deg) and 40 random poses")
@@ -97,16 +97,19 @@ def demo_command(out, seed, force, quiet):
                   f"(measured {display.length(after2.rms_position)}, {display.angle(after2.rms_orientation)})")
     print_compensation_trial(compensation_trial(nominal, truth, cal2, np.random.default_rng(seed + 1)),
                              title="Compensation with the calibrated model")
-    _write_case(out / "tracker-noise", nominal, cal2, noisy, units)
+    _write_case(out / "tracker-noise", nominal, cal2, noisy, units, (before2, after2, test))
     console.print(f"files written under {out}/")
 
 
-def _write_case(folder: Path, nominal, cal, data, units) -> None:
+def _write_case(folder: Path, nominal, cal, data, units, held) -> None:
     """The files of ``hexcal calibrate --report`` for one demo case (the calibrated model with its
-    [calibration] record, so it feeds straight into ``compensate`` and ``export``)."""
+    [calibration] record, so it feeds straight into ``compensate`` and ``export``); ``held`` is
+    ``(before, after, test)`` of :func:`held_out`, recorded in result.json and the report."""
+    import json
+
     from ..io.measurement_file import write_measurements
     from ..io.model_file import write_model
-    from ..io.results import calibration_table, result_document, write_result
+    from ..io.results import calibration_table, provenance_document, result_document, summary_document, write_result
     from ..report import CalibrationRun
     from .report import make_report
 
@@ -114,8 +117,17 @@ def _write_case(folder: Path, nominal, cal, data, units) -> None:
     write_measurements(folder / "measurements.csv", data, units)
     write_model(folder / "calibrated.toml", cal.model_.replace(name="docking-simulator-calibrated"), units,
                 extra={"calibration": calibration_table(cal, units, "measurements.csv")})
-    write_result(folder / "result.json", result_document(cal, units, cal.ids_))
-    make_report(CalibrationRun.from_calibrator(cal, units, data), folder, None, None)
+    document = result_document(cal, units, cal.ids_)
+    document["provenance"] = provenance_document([("model", folder / "nominal.toml"),
+                                                  ("measurements", folder / "measurements.csv")])
+    before, after, test = held
+    document["held_out"] = {"n_poses": len(test), "source": "random poses of the box +/-0.3 m, +/-8 deg executed "
+                            "by the true machine (noise-free), not used by the fit",
+                            "before": summary_document(before, test.ids, units),
+                            "after": summary_document(after, test.ids, units)}
+    write_result(folder / "result.json", document)
+    make_report(CalibrationRun.from_document(json.loads(json.dumps(document)), cal.model_, units, data), folder,
+                None, None)
 
 
 COMMANDS = [demo_command]

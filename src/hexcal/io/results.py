@@ -22,6 +22,10 @@ residuals exist; values that were not measured are null. ``hexcal calibrate --cv
 mean over folds of their RMS values, and ``scatter``: their fold-to-fold standard deviation).
 ``quality`` is the fit-quality verdict (``{status: ok|suspect|failed, reasons: [...]}``, see
 :mod:`hexcal.quality`).
+
+Provenance: ``provenance`` (``{hexcal, date, command, inputs: [{role, path, sha256, bytes}]}``,
+see :func:`provenance_document`); ``held_out`` (``{n_poses, source, before, after}``: errors on
+poses the fit did not use, when known, e.g. by ``hexcal demo``).
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ __all__ = [
     "read_result",
     "hexcal_version",
     "targets_frame_document",
+    "provenance_document",
     "targets_frame_note",
 ]
 
@@ -69,6 +74,25 @@ def hexcal_version() -> str:
         return version("hexcal")
     except PackageNotFoundError:
         return "unknown"
+
+
+def provenance_document(inputs, argv=None, now=None) -> dict:
+    """Where a result comes from: hexcal's version, the UTC date, the command line (``argv``,
+    default ``sys.argv``) and each input file ``(role, path)`` with its SHA-256 and size, so that
+    a signed-off report names exactly the data it was computed from."""
+    import hashlib
+    import shlex
+    import sys
+    from datetime import datetime, timezone
+    from pathlib import Path
+
+    argv = list(sys.argv if argv is None else argv)
+    files = []
+    for role, path in inputs:
+        data = Path(path).read_bytes()
+        files.append({"role": role, "path": str(path), "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)})
+    when = (now or datetime.now(timezone.utc)).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+    return {"hexcal": hexcal_version(), "date": when, "command": shlex.join(["hexcal", *argv[1:]]), "inputs": files}
 
 
 def parameter_unit_scales(kinds, units: Units) -> np.ndarray:

@@ -14,15 +14,17 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from .. import formatting
 from ..io.atomic import write_bytes, write_text
+from ..io.results import hexcal_version
 from ..kinematics import forward_kinematics
 from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
 from ..workspace import Box
 from . import figures, html
 from .run import CalibrationRun
 
-__all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "write_report", "remove_report", "FIGURES",
-           "OUTLIER_LEVEL"]
+__all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "banner", "write_report", "remove_report",
+           "FIGURES", "OUTLIER_LEVEL"]
 
 # every figure a report may hold (figures/NAME.png and .svg): a new report removes the others
 FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
@@ -32,6 +34,7 @@ MAP_POSES = 1000  # Sobol poses of the accuracy map
 FIGURE4_MAX = 50  # poses of the accuracy-against-poses curve: the measured ones, then random ones up to this
 FIGURE4_SIZES = 30  # most points on that curve
 FIGURE4_TEST = 300  # accuracy-map poses over which that curve's error is predicted
+SLICE_POINTS = 41  # grid points per side of the accuracy slices (plane through home, lines along each axis)
 
 
 @dataclass(frozen=True)
@@ -102,26 +105,47 @@ def _si(value, scale):
 
 def verdicts(run: CalibrationRun, spec: AccuracySpec | None, amap: AccuracyMap) -> list:
     """The pass/fail checks of ``run`` against ``spec``: ``[(check, value, limit, passed)]`` (value
-    and limit as text in model units). The worst measured residual after calibration and the worst
+    and limit as text, in the unit that fits them). The worst measured residual after calibration and the worst
     predicted 95% uncertainty of the accuracy map must not exceed the spec; a limit not set or a
     value not measured gives no check."""
     if spec is None:
         return []
     u, a = run.units, run.document["residuals"]["after"]
     checks = []
-    for label, value, limit, scale, unit in (
-        ("max position residual after calibration", _si(a["max_position"], u.length_scale), spec.position,
-         u.length_scale, u.length),
-        ("worst predicted 95% position uncertainty", float(amap.p95_position.max()), spec.position, u.length_scale,
-         u.length),
+    for label, value, limit, kind in (
+        ("max position residual after calibration", _si(a["max_position"], u.length_scale), spec.position, "length"),
+        ("worst predicted 95% position uncertainty", float(amap.p95_position.max()), spec.position, "length"),
         ("max orientation residual after calibration", _si(a["max_orientation"], u.angle_scale), spec.orientation,
-         u.angle_scale, u.angle),
-        ("worst predicted 95% orientation uncertainty", float(amap.p95_orientation.max()), spec.orientation,
-         u.angle_scale, u.angle),
+         "angle"),
+        ("worst predicted 95% orientation uncertainty", float(amap.p95_orientation.max()), spec.orientation, "angle"),
     ):
         if limit is not None and value is not None and np.isfinite(value):
-            checks.append((label, f"{value / scale:.4g} {unit}", f"{limit / scale:.4g} {unit}", bool(value <= limit)))
+            name, scale = formatting.unit_for([value, limit], kind)
+            checks.append((label, f"{formatting.number(value / scale)} {name}",
+                           f"{formatting.number(limit / scale)} {name}", bool(value <= limit)))
     return checks
+
+
+def banner(run: CalibrationRun, passed: bool | None) -> tuple[str, str, list]:
+    """The verdict at the top of the report, from the numbers only: ``(level, headline, reasons)``
+    with ``level`` ``"ok"``, ``"suspect"`` or ``"failed"``. The fit-quality verdict of
+    :mod:`hexcal.quality` (in ``result.json``) sets it; a fit that did not converge or a failed
+    accuracy spec make it ``"failed"``."""
+    doc = run.document
+    quality = doc.get("quality") or {"status": "ok", "reasons": []}
+    level, reasons = quality["status"], list(quality["reasons"])
+    if not doc["converged"] and level == "ok":
+        level = "suspect"
+        reasons.append(f"the solver did not converge ({doc.get('status', 'not converged')})")
+    if passed is False:
+        level = "failed"
+        reasons.append("the accuracy spec is not met (see the checks below)")
+    if level == "ok":
+        headline = "Fit quality OK" + (" and the accuracy spec is met" if passed else "")
+    else:
+        headline = (f"Fit quality {level.upper()}: do not load this model into a controller before the cause is "
+                    "found; compensate and export refuse it without --accept-suspect")
+    return level, headline, reasons
 
 
 def _facts(doc: dict) -> list:
@@ -132,33 +156,102 @@ def _facts(doc: dict) -> list:
     ] + ([("fit quality", doc["quality"]["status"])] if "quality" in doc else [])
 
 
+def _si_table(columns, rows) -> str:
+    """An HTML table of ``rows`` under ``columns`` ``(header, kind)``: "length" / "angle" cells are
+    SI values shown in the unit that fits the column (in its header), as on the terminal."""
+    headers, cols = [], []
+    for k, (header, kind) in enumerate(columns):
+        values = [r[k] for r in rows]
+        if kind in ("length", "angle"):
+            name, scale = formatting.unit_for([v for v in values if v is not None], kind)
+            header = f"{header} [{name}]"
+            values = [formatting.number(None if v is None else v / scale) for v in values]
+        headers.append(header)
+        cols.append(values)
+    return html.table(headers, list(zip(*cols)))
+
+
+def _errors_table(run: CalibrationRun, rows) -> str:
+    """Before / after error summaries (``result.json`` dicts, model units) in readable units."""
+    u = run.units
+
+    def si(v, scale):
+        return None if v is None else v * scale
+
+    return _si_table(
+        [("model", "text"), ("RMS position", "length"), ("max position", "length"), ("RMS orientation", "angle"),
+         ("max orientation", "angle")],
+        [(name, si(r["rms_position"], u.length_scale), si(r["max_position"], u.length_scale),
+          si(r["rms_orientation"], u.angle_scale), si(r["max_orientation"], u.angle_scale)) for name, r in rows])
+
+
 def _summary_section(run: CalibrationRun, checks: list, passed: bool | None, facts: list) -> str:
-    doc, u = run.document, run.units
-    L, A = u.length, u.angle
-    b, a = doc["residuals"]["before"], doc["residuals"]["after"]
-    resid = [(name, _fmt(r["rms_position"]), _fmt(r["max_position"]), _fmt(r["rms_orientation"]),
-              _fmt(r["max_orientation"])) for name, r in (("before", b), ("after", a))]
-    summary = html.table(["", "value"], facts) + html.table(
-        ["model", f"RMS position [{L}]", f"max position [{L}]", f"RMS orientation [{A}]", f"max orientation [{A}]"], resid)
+    doc = run.document
+    level, headline, reasons = banner(run, passed)
+    items = "".join(f"<li>{html.esc(r)}</li>" for r in reasons)
+    summary = (f'<div class="banner {level}"><strong>{html.esc(headline)}.</strong>'
+               + (f"<ul>{items}</ul>" if items else "") + "</div>")
+    summary += "<p>Errors on the measured poses:</p>" + _errors_table(
+        run, [("before (nominal)", doc["residuals"]["before"]), ("after (calibrated)", doc["residuals"]["after"])])
     if checks:
         rows = [(c[0], c[1], c[2], ("html", f'<span class="{"pass" if c[3] else "fail"}">'
                                             f'{"pass" if c[3] else "FAIL"}</span>')) for c in checks]
         verdict = "pass" if passed else "fail"
-        summary = (f'<p class="verdict {verdict}">{"PASS" if passed else "FAIL"} against the accuracy spec</p>'
-                   + html.table(["check", "value", "limit", "result"], rows) + summary)
+        summary += (f'<p class="verdict {verdict}">{"PASS" if passed else "FAIL"} against the accuracy spec</p>'
+                    + html.table(["check", "value", "limit", "result"], rows))
     else:
         summary += '<p class="note">No accuracy spec given (use <code>--spec-position</code> / ' \
                    '<code>--spec-orientation</code> for a pass/fail verdict).</p>'
+    summary += html.table(["", "value"], facts)
     if doc.get("excluded"):
         summary += f'<p class="fail">{len(doc["excluded"])} poses excluded (forward kinematics did not converge): ' \
                    f'{html.esc(", ".join(doc["excluded"][:20]))}</p>'
-    quality = doc.get("quality")
-    if quality and quality["status"] != "ok":
-        reasons = "".join(f"<li>{html.esc(r)}</li>" for r in quality["reasons"])
-        summary = (f'<div class="banner"><strong>Fit quality: {html.esc(quality["status"].upper())}.</strong> '
-                   "Do not load this model into a controller before the cause is found; compensate and export "
-                   f"refuse it without --accept-suspect.<ul>{reasons}</ul></div>" + summary)
     return summary
+
+
+def _provenance_section(run: CalibrationRun) -> str:
+    """Where the numbers come from: hexcal version, date, command line and every input file with
+    its SHA-256 (as recorded in ``result.json``), the units and the measurement sigmas."""
+    doc, u = run.document, run.units
+    prov = doc.get("provenance")
+    sp, so = run.sigma
+    rows = []
+    if prov:
+        rows += [("hexcal version of the fit", prov["hexcal"]), ("date of the fit (UTC)", prov["date"]),
+                 ("command line", prov["command"])]
+    rows += [("report drawn by hexcal", hexcal_version()),
+             ("units of the files", f"length {u.length}, angle {u.angle}, Euler {u.euler}"),
+             ("sigma position", formatting.length(sp)), ("sigma orientation", formatting.angle(so))]
+    body = html.table(["", "value"], rows)
+    if prov and prov["inputs"]:
+        body += html.table(["input", "file", "SHA-256", "bytes"],
+                           [(f["role"], f["path"], ("html", f'<span class="code">{html.esc(f["sha256"])}</span>'),
+                             f["bytes"]) for f in prov["inputs"]], name_columns=(0, 1))
+    else:
+        body += '<p class="note">The input files were not recorded (a result.json of an older hexcal).</p>'
+    return body
+
+
+def _held_out_section(run: CalibrationRun) -> str | None:
+    """Errors on poses the fit did not use: a held-out set (``held_out``) and K-fold
+    cross-validation (``cross_validation``), or None when neither ran."""
+    doc, u = run.document, run.units
+    parts = []
+    held = doc.get("held_out")
+    if held:
+        parts.append(f"<p>{held['n_poses']} held-out poses: {html.esc(held['source'])}.</p>"
+                     + _errors_table(run, [("nominal", held["before"]), ("calibrated", held["after"])]))
+    cv = doc.get("cross_validation")
+    if cv:
+        rows = [(f"fold {f['fold']} ({len(f['test_ids'])} test, {f['n_train']} fit)", f["errors"]) for f in cv["folds"]]
+        parts.append(f"<p>{len(cv['folds'])}-fold cross-validation: each fold is fitted without its test poses, "
+                     "then predicts them.</p>" + _errors_table(run, rows + [("pooled", cv["pooled"])]))
+        m, sc = cv["mean"], cv["scatter"]
+        if m.get("rms_position") is not None:
+            parts.append(f"<p>Mean over folds of the RMS position error: "
+                         f"{formatting.length(m['rms_position'] * u.length_scale)} "
+                         f"(fold-to-fold scatter {formatting.length((sc['rms_position'] or 0) * u.length_scale)}).</p>")
+    return "".join(parts) or None
 
 
 def _convergence_section(run: CalibrationRun, add) -> str:
@@ -190,6 +283,20 @@ def _residuals_section(run: CalibrationRun, add) -> str:
         "chi-square bound, at the robust residual scale).", "residuals") + note
 
 
+def _parameter_group(name: str) -> str:
+    """The block a parameter belongs to: ``world_base``, ``leg 3`` (offset, joints, gain),
+    ``platform_tool``, ``targets`` or ``session S``."""
+    head = name.split(".")[0]
+    for prefix in ("leg", "platform", "base"):
+        if head.startswith(prefix) and head[len(prefix):].isdigit():
+            return f"leg {head[len(prefix):]}"
+    if head == "target":
+        return "targets"
+    if head == "session":
+        return f"session {name.split('.')[1]}"
+    return head
+
+
 def _parameters_section(run: CalibrationRun, add) -> str:
     params, u = run.document["parameters"], run.units
     kinds = np.array(["gain" if p["unit"].endswith("/reading") else ("angle" if p["unit"] == u.angle else "length")
@@ -199,15 +306,31 @@ def _parameters_section(run: CalibrationRun, add) -> str:
     std = np.array([nan(p["std"]) for p in params])
     png = add("parameters", figures.parameters([p["name"] for p in params], corr, std,
                                                [p["identifiable"] for p in params], kinds, u))
-    rows = [(p["name"], p["unit"], _fmt(p["nominal"], digits=7), _fmt(p["estimate"], digits=7), _fmt(c),
-             _fmt(p["std"], digits=3), "yes" if p["identifiable"] else "no", "yes" if p["fixed"] else "")
-            for p, c in zip(params, corr)]
+    scale = {"length": (u.length_scale, "length"), "angle": (u.angle_scale, "angle"), "gain": (None, None)}
+    any_fixed = any(p["fixed"] for p in params)
+    groups: dict[str, list] = {}
+    for p, c, kind in zip(params, corr, kinds):
+        si, quantity = scale[kind]
+        if quantity is None:
+            shown = [formatting.number(c), formatting.number(p["std"])]
+        else:
+            shown = [formatting.quantity(c * si if np.isfinite(c) else None, quantity),
+                     formatting.quantity(None if p["std"] is None else p["std"] * si, quantity)]
+        ident = "yes" if p["identifiable"] else "no (in the null space)"
+        row = [p["name"], p["unit"], formatting.number(p["nominal"], 7), formatting.number(p["estimate"], 7),
+               *shown, "fixed" if p["fixed"] else ident]
+        groups.setdefault(_parameter_group(p["name"]), []).append(row)
+    header = ["parameter", "unit", "nominal", "estimate", "correction", "1-sigma",
+              "identifiable" + (" / fixed" if any_fixed else "")]
     return html.figure(
         png, "parameter corrections", "Identified correction of each parameter (estimate minus nominal) with its "
         "1-sigma error bar from the covariance in the gauge.", "parameters") \
-        + "<details open><summary>Parameter table</summary>" + html.table(
-            ["parameter", "unit", "nominal", "estimate", "correction", "sigma", "identifiable", "fixed"], rows) \
-        + "</details>"
+        + "<details open><summary>Parameter table</summary>" \
+        + "<p class=\"note\">Nominal and estimate in the model file's units, 7 significant digits; correction and " \
+          "1-sigma in the unit that fits them. A parameter not identifiable lies in the null space of the " \
+          "identification (see Identifiability): its estimate is the gauge's choice.</p>" \
+        + html.grouped_table(header, list(groups.items())) + "</details>"
+
 
 def _targets_section(run: CalibrationRun) -> str | None:
     """The calibrated point targets (and their offsets from CAD when aligned to it), or None."""
@@ -271,22 +394,45 @@ def _poses_section(run: CalibrationRun, add, box: Box, test: np.ndarray, plan, s
                        "accuracy_vs_poses")
 
 
+def accuracy_slices(run: CalibrationRun, box: Box, points: int = SLICE_POINTS):
+    """The numbers of the accuracy slices: the x-y plane through home at the home orientation
+    (``(dx, dy, sigma_position, sigma_orientation)``, sigmas ``(points, points)``) and the line
+    along each box coordinate through home (``(t, sigma_position, sigma_orientation)``, ``t`` in
+    [-1, 1] of the half-width, sigmas ``(6, points)``); SI."""
+    t = np.linspace(-1.0, 1.0, points)
+    d = t * box.translation
+    gx, gy = np.meshgrid(d, d)
+    plane = np.zeros((points * points, 6))
+    plane[:, 0], plane[:, 1] = gx.ravel(), gy.ravel()
+    lines = np.zeros((6, points, 6))
+    for k in range(6):
+        lines[k, :, k] = t * box.half_widths[k]
+    offsets = np.concatenate([plane, lines.reshape(-1, 6)])
+    amap = accuracy_map(run.model, run.spec, run.covariance, Box.poses(run.model, offsets))
+    n = points * points
+    sp, so = amap.sigma_position, amap.sigma_orientation
+    return ((d, d, sp[:n].reshape(points, points), so[:n].reshape(points, points)),
+            (t, sp[n:].reshape(6, points), so[n:].reshape(6, points)))
+
+
 def _map_section(run: CalibrationRun, add, box: Box, amap: AccuracyMap) -> str:
     u = run.units
-    L, A = u.length, u.angle
-    png = add("accuracy_map", figures.accuracy_map(
-        amap.tool[:, :3, 3], amap.sigma_position, amap.sigma_orientation, u,
-        f"Predicted uncertainty of the calibrated model ({len(amap.tool)} poses, box +/-"
-        f"{box.translation / u.length_scale:.3g} {L}, +/-{box.rotation / u.angle_scale:.3g} {A})"))
+    plane, profiles = accuracy_slices(run, box)
+    png = add("accuracy_map", figures.accuracy_slices(
+        plane, profiles, box.half_widths,
+        f"Predicted 1-sigma uncertainty of the calibrated model (box {box.describe(u)})"))
     stats_rows = [
-        ("position", f"{np.sqrt(np.mean(amap.sigma_position ** 2)) / u.length_scale:.4g} {L}",
-         f"{float(amap.p95_position.max()) / u.length_scale:.4g} {L}"),
-        ("orientation", f"{np.sqrt(np.mean(amap.sigma_orientation ** 2)) / u.angle_scale:.4g} {A}",
-         f"{float(amap.p95_orientation.max()) / u.angle_scale:.4g} {A}"),
+        ("position", np.sqrt(np.mean(amap.sigma_position ** 2)), float(amap.p95_position.max())),
+        ("orientation", np.sqrt(np.mean(amap.sigma_orientation ** 2)), float(amap.p95_orientation.max())),
     ]
+    stats_rows = [(name, formatting.quantity(rms, kind), formatting.quantity(worst, kind))
+                  for (name, rms, worst), kind in zip(stats_rows, ("length", "angle"))]
     return html.figure(
-        png, "predicted accuracy map", "1-sigma uncertainty (square root of the trace of the propagated covariance "
-        "J Cov J^T) at random poses of the box spanned by the measured poses.", "accuracy_map") \
+        png, "predicted accuracy slices", "1-sigma uncertainty (square root of the trace of the propagated "
+        "covariance J Cov J^T) on the x-y plane through home at the home orientation (top; + marks home) and "
+        "along each of the six box axes through home (bottom), in the box spanned by the measured poses.",
+        "accuracy_map") \
+        + f"<p>Over {len(amap.tool)} quasi-random poses of the whole box:</p>" \
         + html.table(["error", "RMS of 1-sigma", "worst 95%"], stats_rows)
 
 
@@ -322,6 +468,8 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     facts = _facts(run.document)
     sections = [
         ("summary", "Summary", _summary_section(run, checks, passed, facts)),
+        ("provenance", "Provenance", _provenance_section(run)),
+        ("held-out", "Held-out accuracy", _held_out_section(run)),
         ("convergence", "Convergence", _convergence_section(run, add)),
         ("residuals", "Residuals per pose", _residuals_section(run, add)),
         ("parameters", "Parameters", _parameters_section(run, add)),

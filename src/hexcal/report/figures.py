@@ -24,6 +24,7 @@ __all__ = [
     "singular_values",
     "accuracy_vs_poses",
     "accuracy_map",
+    "accuracy_slices",
     "hexapod_drawing",
     "error_distribution",
     "sensitivity_bars",
@@ -229,6 +230,53 @@ def accuracy_map(xyz, sigma_position, sigma_orientation, units: Units, title: st
             ax.set_ylabel(f"{'xyz'[b]} [{units.length}]")
             ax.set_aspect("equal", adjustable="datalim")
             fig.colorbar(sc, ax=ax, label=label, shrink=0.9)
+    fig.suptitle(title)
+    return fig
+
+
+def accuracy_slices(plane, profiles, half_widths, title: str) -> Figure:
+    """Predicted 1-sigma uncertainty on slices a person can read: the x-y plane through home (at
+    the home orientation) and the line along each of the six box coordinates through home.
+
+    ``plane`` is ``(dx, dy, sigma_position, sigma_orientation)``, ``dx`` ``(nx,)`` and ``dy``
+    ``(ny,)`` offsets (m), the sigmas ``(ny, nx)``; ``profiles`` is ``(t, sigma_position,
+    sigma_orientation)`` with ``t`` ``(K,)`` in [-1, 1] (fraction of the half-width) and the
+    sigmas ``(6, K)``, one row per box coordinate; ``half_widths`` ``(6,)`` (m, rad). SI inputs;
+    each panel is drawn in the unit that fits its values (:mod:`hexcal.formatting`)."""
+    from ..formatting import unit_for
+
+    dx, dy, sp, so = plane
+    t, pp, po = profiles
+    lu, ls = unit_for(np.concatenate([dx, dy]), "length")
+    fig = _figure(9.0, 7.2)
+    gs = fig.add_gridspec(2, 2)
+    for col, (values, kind, name) in enumerate(((sp, "length", "position"), (so, "angle", "orientation"))):
+        unit, scale = unit_for(np.ravel(values), kind)
+        ax = fig.add_subplot(gs[0, col])
+        mesh = ax.pcolormesh(dx / ls, dy / ls, values / scale, shading="auto", cmap="viridis")
+        ax.contour(dx / ls, dy / ls, values / scale, levels=6, colors="white", linewidths=0.6)
+        ax.plot([0], [0], "+", color="white", ms=10, mew=1.5)
+        ax.set_xlabel(f"x offset from home [{lu}]")
+        ax.set_ylabel(f"y offset from home [{lu}]")
+        ax.set_aspect("equal")
+        bar = fig.colorbar(mesh, ax=ax, shrink=0.85)
+        bar.set_label(f"1-sigma {name} [{unit}]")
+        bar.formatter.set_useOffset(False)
+        ax.set_title(f"{name}, x-y plane through home", fontsize=9)
+    axis_labels = ("x", "y", "z", "rx", "ry", "rz")
+    for col, (values, kind, name) in enumerate(((pp, "length", "position"), (po, "angle", "orientation"))):
+        unit, scale = unit_for(np.ravel(values), kind)
+        ax = fig.add_subplot(gs[1, col])
+        for k, label in enumerate(axis_labels):
+            hw = half_widths[k]
+            span = f"+/-{hw / ls:.3g} {lu}" if k < 3 else f"+/-{np.degrees(hw):.3g} deg"
+            ax.plot(t, values[k] / scale, "-" if k < 3 else "--", label=f"along {label} ({span})")
+        ax.set_xlabel("offset from home / half-width of the box")
+        ax.set_ylabel(f"1-sigma {name} [{unit}]")
+        ax.yaxis.get_major_formatter().set_useOffset(False)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=6.5, ncol=2)
+        ax.set_title(f"{name} along each axis through home", fontsize=9)
     fig.suptitle(title)
     return fig
 

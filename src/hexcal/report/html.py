@@ -10,7 +10,7 @@ from __future__ import annotations
 import base64
 import html
 
-__all__ = ["page", "table", "figure", "section", "esc"]
+__all__ = ["page", "table", "grouped_table", "figure", "section", "esc"]
 
 CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
 
@@ -24,10 +24,28 @@ th { background: #f4f4f4; } td.name, th.name { text-align: left; font-family: mo
 .pass { color: #11772d; font-weight: bold; } .fail { color: #b00020; font-weight: bold; }
 .verdict { font-size: 1.3em; padding: 0.4em 0.8em; display: inline-block; border-radius: 4px; }
 .verdict.pass { background: #e3f5e6; } .verdict.fail { background: #fbe4e7; }
-.banner { background: #fbe4e7; border: 2px solid #b00020; color: #5c0010; padding: 0.6em 1em; border-radius: 4px; }
+.banner { border: 2px solid; padding: 0.6em 1em; border-radius: 4px; margin: 0.8em 0; }
+.banner.ok { background: #e3f5e6; border-color: #11772d; color: #0b4d1d; }
+.banner.suspect { background: #fff4d6; border-color: #a86b00; color: #573800; }
+.banner.failed { background: #fbe4e7; border-color: #b00020; color: #5c0010; }
+.banner strong { font-size: 1.2em; }
+tr.group th { text-align: left; background: #e8eef5; font-family: monospace; }
+.code { font-family: monospace; font-size: 0.85em; word-break: break-all; }
 figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #555; } .note { color: #555; font-size: 0.9em; }
 details { margin: 0.6em 0; } code { background: #f4f4f4; padding: 0 0.2em; }
+@page { size: A4; margin: 14mm 12mm; }
+@media print {
+  body { max-width: none; padding: 0; font-size: 10pt; }
+  nav { display: none; }
+  h2 { break-after: avoid; page-break-after: avoid; margin-top: 1.2em; }
+  figure, .banner, tr, thead, .keep { break-inside: avoid; page-break-inside: avoid; }
+  thead { display: table-header-group; }
+  figure img { max-height: 230mm; border: none; }
+  table { width: 100%; font-size: 8.5pt; }
+  .banner, .verdict, th, tr.group th { -webkit-print-color-adjust: exact; print-color-adjust: exact; }
+  details > summary { display: none; }
+}
 """
 
 
@@ -46,6 +64,19 @@ def table(header, rows, name_columns=(0,)) -> str:
     head = "".join(cell("th", k, h) for k, h in enumerate(header))
     body = "".join("<tr>" + "".join(cell("td", k, v) for k, v in enumerate(r)) + "</tr>" for r in rows)
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def grouped_table(header, groups) -> str:
+    """An HTML table whose rows come in titled groups ``[(title, rows)]``, each under a header row;
+    the first column is a name column as in :func:`table`."""
+    name = ' class="name"'
+    head = "".join(f"<th{name if k == 0 else ''}>{esc(h)}</th>" for k, h in enumerate(header))
+    parts = []
+    for title, rows in groups:
+        body = "".join("<tr>" + "".join(f"<td{name if k == 0 else ''}>{esc(v)}</td>" for k, v in enumerate(r))
+                       + "</tr>" for r in rows)
+        parts.append(f'<tbody><tr class="group"><th colspan="{len(header)}">{esc(title)}</th></tr>{body}</tbody>')
+    return f"<table><thead><tr>{head}</tr></thead>{''.join(parts)}</table>"
 
 
 def figure(png: bytes, alt: str, caption: str, file_name: str) -> str:
