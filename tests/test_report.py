@@ -2,6 +2,7 @@
 (headless Chromium) that must load every figure offline with no console error."""
 
 import base64
+from html import escape as html_escape
 import json
 import re
 import shutil
@@ -54,6 +55,21 @@ def calibrated(campaign, tmp_path_factory):
     assert info.value.code == 0
     shutil.copy(d / "measurements.csv", d / "cal" / "measurements.csv")
     return d / "cal"
+
+
+SI = {"µm": 1e-6, "mm": 1e-3, "m": 1.0, "mdeg": np.radians(1e-3), "deg": np.radians(1.0)}
+
+
+def row_si(text: str, label: str) -> list[float]:
+    """The numbers of the first table row of ``text`` labelled ``label``, in SI by the units in
+    its table's headers (``RMS position [µm]``)."""
+    at = text.index(f'<tr><td class="name">{label}</td>')
+    head = text[text.rindex("<thead>", 0, at):text.index("</thead>", text.rindex("<thead>", 0, at))]
+    units = re.findall(r"\[([^\]]+)\]</th>", head)
+    row = text[at:text.index("</tr>", at)]
+    values = [float(v) for v in re.findall(r"<td>([^<]*)</td>", row)]
+    assert len(values) == len(units)
+    return [v * SI[u] for v, u in zip(values, units)]
 
 
 def png_size(data: bytes) -> tuple[int, int]:
@@ -265,3 +281,146 @@ def test_verdicts_compare_the_worst_figures_with_the_spec(calibrated):
     between = verdicts(run_, AccuracySpec(position=0.5 * (residual + predicted)), amap)
     assert [c[3] for c in between] == [residual < predicted, predicted < residual]
     assert len(verdicts(run_, AccuracySpec(position=1.0, orientation=1.0), amap)) == 4
+
+
+def test_provenance_names_every_input_with_its_checksum(calibrated):
+    import hashlib
+
+    from hexcal.io.results import hexcal_version
+
+    text = (calibrated / "report.html").read_text(encoding="utf-8")
+    prov = json.loads((calibrated / "result.json").read_text())["provenance"]
+    assert [f["role"] for f in prov["inputs"]] == ["model", "measurements"]
+    for f, name in zip(prov["inputs"], ("nominal.toml", "measurements.csv")):
+        data = (calibrated.parent / name).read_bytes()
+        assert f["path"].endswith(name) and f["bytes"] == len(data)
+        assert f["sha256"] == hashlib.sha256(data).hexdigest() and f["sha256"] in text
+    assert prov["hexcal"] == hexcal_version() and re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", prov["date"])
+    assert prov["command"].startswith("hexcal ") and prov["date"] in text
+    assert "<td>20.00 µm</td>" in text and "<td>5.000 mdeg</td>" in text  # the sigmas of the fit
+
+
+def test_banner_follows_the_fit_quality_convergence_and_spec(calibrated):
+    from hexcal.report.build import banner
+
+    run_ = CalibrationRun.from_folder(calibrated)  # the planted 2 mm blunder makes the fit suspect
+    level, headline, reasons = banner(run_, None)
+    assert level == "suspect" and "SUSPECT" in headline and reasons == run_.document["quality"]["reasons"] != []
+    text = (calibrated / "report.html").read_text()
+    assert '<div class="banner suspect">' in text and all(html_escape(r) in text for r in reasons)
+    doc = json.loads(json.dumps(run_.document))
+    doc["quality"] = {"status": "ok", "reasons": []}
+    ok = CalibrationRun.from_document(doc, run_.model, run_.units)
+    assert banner(ok, None) == ("ok", "Fit quality OK", [])
+    assert banner(ok, True) == ("ok", "Fit quality OK and the accuracy spec is met", [])
+    assert banner(ok, False)[0] == "failed"
+    doc["converged"], doc["status"] = False, "iteration_limit"
+    level, _, reasons = banner(CalibrationRun.from_document(doc, run_.model, run_.units), None)
+    assert level == "suspect" and "iteration_limit" in reasons[0]
+
+
+def test_held_out_section_shows_every_fold_and_the_pooled_errors(calibrated):
+    text = (calibrated / "report.html").read_text(encoding="utf-8")
+    cv = json.loads((calibrated / "result.json").read_text())["cross_validation"]
+    held = text[text.index('id="held-out"'):text.index('id="convergence"')]
+    assert held.count("<tr><td class=\"name\">fold ") == 3 and "pooled" in held
+    assert "RMS position [µm]" in held
+    mm, deg = 1e-3, np.radians(1.0)  # the files' units
+    np.testing.assert_allclose(row_si(held, "pooled"), [cv["pooled"]["rms_position"] * mm, cv["pooled"]["max_position"] * mm,
+                                                        cv["pooled"]["rms_orientation"] * deg,
+                                                        cv["pooled"]["max_orientation"] * deg], rtol=5e-4)
+
+
+def test_parameter_table_is_grouped_by_block(calibrated):
+    text = (calibrated / "report.html").read_text(encoding="utf-8")
+    params = json.loads((calibrated / "result.json").read_text())["parameters"]
+    groups = re.findall(r'<tr class="group"><th colspan="\d+">([^<]+)</th>', text)
+    assert groups == ["world_base"] + [f"leg {i}" for i in range(1, 7)] + ["platform_tool"]
+    leg3 = text[text.index(">leg 3</th>"):text.index(">leg 4</th>")]
+    assert re.findall(r'<td class="name">([^<]+)</td>', leg3) == ["leg3.offset"] + [
+        f"{j}3.{c}" for j in ("platform", "base") for c in "xyz"]
+    table = text[text.index('<tr class="group">'):]
+    table = table[:table.index("</table>")]
+    assert table.count("no (in the null space)") == sum(not p["identifiable"] for p in params)
+    assert table.count("<td>yes</td>") == sum(p["identifiable"] for p in params)
+    for name in ("world_base.x", "world_base.rz", "base2.y"):  # 4 digits in the unit that fits
+        p = next(p for p in params if p["name"] == name)
+        cells = re.search(rf'<td class="name">{name}</td>((<td>[^<]*</td>){{6}})', table).group(1)
+        cells = re.findall(r"<td>([^<]*)</td>", cells)
+        value, unit = cells[3].split()
+        scale = 1e-3 if p["unit"] == "mm" else np.radians(1.0)
+        assert float(value) * SI[unit] == pytest.approx((p["estimate"] - p["nominal"]) * scale, rel=5e-4)
+        assert len(value.replace(".", "").replace("-", "").lstrip("0")) == 4
+
+
+def test_accuracy_slices_agree_with_the_accuracy_map_through_home(calibrated):
+    from hexcal.prediction import accuracy_map
+    from hexcal.report.build import accuracy_slices
+
+    run_ = CalibrationRun.from_folder(calibrated)
+    box = run_.workspace_box()
+    (dx, dy, sp, so), (t, pp, po) = accuracy_slices(run_, box, points=11)
+    np.testing.assert_allclose(dx, np.linspace(-box.translation, box.translation, 11))
+    # the plane's row through home is the profile along x; its column the profile along y
+    np.testing.assert_allclose(sp[5], pp[0], rtol=1e-12)
+    np.testing.assert_allclose(sp[:, 5], pp[1], rtol=1e-12)
+    np.testing.assert_allclose(pp[:, 5], sp[5, 5], rtol=1e-12)
+    np.testing.assert_allclose(po[:, 5], so[5, 5], rtol=1e-12)
+    # an independent propagation at one off-axis pose (tilt about y at the box edge)
+    T = Box.poses(run_.model, [[0, 0, 0, 0, box.rotation, 0]])
+    amap = accuracy_map(run_.model, run_.spec, run_.covariance, T)
+    np.testing.assert_allclose([pp[4, -1], po[4, -1]], [amap.sigma_position[0], amap.sigma_orientation[0]],
+                               rtol=1e-10)
+    assert sp.min() > 0 and sp.max() < 1e-3 and np.ptp(sp) > 0.05 * sp.max()  # structure, not a flat field
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """The folder `hexcal demo` writes (both cases, with their reports)."""
+    d = tmp_path_factory.mktemp("demo")
+    with pytest.raises(SystemExit) as info:
+        main(["demo", "--out", str(d), "--quiet"])
+    assert info.value.code == 0
+    return d
+
+
+PDFTOTEXT, PDFINFO, PDFIMAGES = shutil.which("pdftotext"), shutil.which("pdfinfo"), shutil.which("pdfimages")
+
+
+@pytest.mark.skipif(CHROMIUM is None or PDFTOTEXT is None,
+                    reason="needs Debian's chromium and poppler-utils (.ci/run installs them)")
+@pytest.mark.parametrize("case", ["tracker-noise", "paper-noise-free"])
+def test_demo_report_prints_to_a_clean_pdf(demo, case, tmp_path):
+    import subprocess
+
+    page = demo / case / "report.html"
+    doc = json.loads((demo / case / "result.json").read_text())
+    pdf = tmp_path / "report.pdf"
+    subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", f"--user-data-dir={tmp_path / 'p'}",
+                    "--no-pdf-header-footer", f"--print-to-pdf={pdf}", page.as_uri()],
+                   check=True, capture_output=True, timeout=120)
+    info = subprocess.run([PDFINFO, pdf], capture_output=True, text=True, check=True).stdout
+    pages = int(re.search(r"Pages:\s+(\d+)", info).group(1))
+    assert re.search(r"Page size:.*\(A4\)", info)  # A4, from the print stylesheet
+    assert 6 <= pages <= 12
+    # every figure drawn once, on one page: a figure cut by a page break would be drawn on two
+    images = subprocess.run([PDFIMAGES, "-list", pdf], capture_output=True, text=True, check=True).stdout
+    rows = [line.split() for line in images.splitlines()[2:] if line.strip()]
+    assert len(rows) == len(FIGURES) and len({r[0] for r in rows}) == len(FIGURES)
+    text = subprocess.run([PDFTOTEXT, "-layout", pdf, "-"], capture_output=True, text=True, check=True).stdout
+    assert text.count("\f") == pages
+    for title in ("Summary", "Provenance", "Held-out accuracy", "Parameters", "Predicted accuracy map"):
+        assert title in text, title
+    assert "Fit quality OK" in text and "held-out poses" in text
+    for f in doc["provenance"]["inputs"]:  # whole, on one line
+        assert re.search(rf"^\s*{f['role']}\s.*\s{f['sha256']}\s+{f['bytes']}$", text, re.M), f["role"]
+    # no table cut at the page's edge: each parameter row reads whole, its last column included
+    for p in doc["parameters"]:
+        line = next(line for line in text.splitlines() if re.search(rf"(^|\s){re.escape(p['name'])}\s", line))
+        assert line.rstrip().endswith("yes" if p["identifiable"] else "no (in the null space)"), line
+    html_text = page.read_text(encoding="utf-8")
+    held = html_text[html_text.index('id="held-out"'):]
+    shown = row_si(held, "calibrated")[0]  # in the page; the PDF's text has the same digits
+    assert shown == pytest.approx(doc["held_out"]["after"]["rms_position"], rel=5e-4)
+    first = re.search(r'<td class="name">calibrated</td><td>([^<]*)</td>', held).group(1)
+    assert re.search(rf"calibrated\s+{re.escape(first)}\s", text)

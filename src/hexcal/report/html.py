@@ -30,7 +30,7 @@ th { background: #f4f4f4; } td.name, th.name { text-align: left; font-family: mo
 .banner.failed { background: #fbe4e7; border-color: #b00020; color: #5c0010; }
 .banner strong { font-size: 1.2em; }
 tr.group th { text-align: left; background: #e8eef5; font-family: monospace; }
-.code { font-family: monospace; font-size: 0.85em; word-break: break-all; }
+.code { font-family: monospace; font-size: 0.8em; white-space: nowrap; }
 figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #555; } .note { color: #555; font-size: 0.9em; }
 details { margin: 0.6em 0; } code { background: #f4f4f4; padding: 0 0.2em; }
