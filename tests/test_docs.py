@@ -5,7 +5,14 @@ what the command prints.
 Every fenced block carries a language: ``sh`` (commands, run), ``console`` (``$ command`` lines
 run, the other lines are the expected output, ``...`` skips lines), or one that is not run
 (``text`` for synopses, output and diagrams; ``toml``, ``python``, ``csv``). A shell block that
-cannot run here is marked by ``<!-- docs-test: skip REASON -->`` on the line before it.
+cannot run here is marked by ``<!-- docs-test: skip REASON -->`` on the line before it; a block
+marked ``<!-- docs-test: file NAME -->`` (a file format example) is written to NAME for the
+blocks after it.
+
+Run time: about 35 s of CPU (80 s wall on a loaded 2-core machine), most of it in two blocks that
+are worth their time because their figures are quoted: ``hexcal demo`` in compensation.md (two
+calibrations and two reports, about 15 s) and the 4096-machine Monte Carlo of accuracy.md (about
+8 s).
 """
 
 import os
@@ -68,7 +75,8 @@ def test_every_block_says_what_it_is():
     untagged = [f"{p.relative_to(ROOT)}:{line}" for p in DOCS for line, lang, *_ in blocks(p) if not lang]
     assert untagged == []
     marks = [(p.name, line, mark, reason) for p in DOCS for line, _, mark, reason, _ in blocks(p) if mark]
-    assert all(mark == "skip" and len(reason) > 10 for *_, mark, reason in marks), marks
+    assert all((mark == "skip" and len(reason) > 10) or (mark == "file" and re.fullmatch(r"[\w.-]+", reason))
+               for *_, mark, reason in marks), marks
 
 
 @pytest.mark.parametrize("doc", [p for p in DOCS if any(b[1] in SHELL for b in blocks(p))],
@@ -78,6 +86,8 @@ def test_shell_blocks_run(doc, tmp_path):
                NO_COLOR="1", TERM="dumb")
     ran, skipped = 0, []
     for line, lang, mark, reason, body in blocks(doc):
+        if mark == "file":
+            (tmp_path / reason).write_text(body, encoding="utf-8")
         if lang not in SHELL:
             continue
         if mark == "skip":
