@@ -117,7 +117,7 @@ def test_failed_calibration_is_written_marked_and_refused(radians_file, capsys):
     record = read_calibration(read_model(d / "cal" / "calibrated.toml"), "calibrated.toml")
     assert record.quality.to_dict() == doc["quality"]
     html = (d / "cal" / "report.html").read_text()
-    assert '<div class="banner"><strong>Fit quality: FAILED.</strong>' in html and "angles are in rad" in html
+    assert '<div class="banner failed"><strong>Fit quality FAILED: do not load' in html and "angles are in rad" in html
     (d / "t.csv").write_text("x,y,z,rx,ry,rz\n0,0,4000,0,0,0\n")
     for command in (["compensate", d / "cal" / "calibrated.toml", d / "t.csv", "-o", d / "c.csv"],
                     ["export", d / "cal" / "calibrated.toml", "--format", "c-header", "-o", d / "m.h"],
@@ -128,11 +128,12 @@ def test_failed_calibration_is_written_marked_and_refused(radians_file, capsys):
     code, _, err = run(["compensate", d / "cal" / "calibrated.toml", d / "t.csv", "-o", d / "c.csv",
                         "--accept-suspect"], capsys)
     assert code == 0 and "warning:" in err and "using a failed calibration" in " ".join(err.split())
-    # the same file read as it was written passes, and its report has no banner
+    # the same file read as it was written passes, and its report's banner says so
     code, out, _ = run(["calibrate", d / "nominal.toml", d / "meas.csv", "--out", d / "ok", "--angle-unit", "rad",
                         "--report"], capsys)
     assert code == 0 and "fit quality: ok" in out
-    assert 'class="banner"' not in (d / "ok" / "report.html").read_text()
+    ok = (d / "ok" / "report.html").read_text()
+    assert '<div class="banner ok"><strong>Fit quality OK.</strong></div>' in ok and ok.count('class="banner') == 1
 
 
 def test_suspect_calibration_warns(radians_file, capsys, camp):
