@@ -326,9 +326,10 @@ def test_held_out_section_shows_every_fold_and_the_pooled_errors(calibrated):
     assert held.count("<tr><td class=\"name\">fold ") == 3 and "pooled" in held
     assert "RMS position [µm]" in held
     mm, deg = 1e-3, np.radians(1.0)  # the files' units
-    np.testing.assert_allclose(row_si(held, "pooled"), [cv["pooled"]["rms_position"] * mm, cv["pooled"]["max_position"] * mm,
-                                                        cv["pooled"]["rms_orientation"] * deg,
-                                                        cv["pooled"]["max_orientation"] * deg], rtol=5e-4)
+    pooled = cv["pooled"]
+    np.testing.assert_allclose(row_si(held, "pooled"), [pooled["rms_position"] * mm, pooled["max_position"] * mm,
+                                                        pooled["rms_orientation"] * deg, pooled["max_orientation"] * deg],
+                               rtol=5e-4)
 
 
 def test_parameter_table_is_grouped_by_block(calibrated):
