@@ -63,6 +63,15 @@ def out_option(help: str, folder: bool = False, required: bool = True, default: 
                         type=kind, metavar="DIR" if folder else "FILE", help=help)
 
 
+def result_option(use: str):
+    """``--result RESULT.json``: the calibration's result.json, for ``use``; by default the one
+    beside the model, when there."""
+    return click.option("--result", "result_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                        metavar="RESULT.json",
+                        help=f"The calibration's result.json: {use} [default: the result.json beside MODEL.toml, "
+                             "when there].")
+
+
 def force_option(f):
     """``--force``: allow overwriting existing output files."""
     return click.option("--force", is_flag=True, help="Overwrite existing output files.")(f)

@@ -32,6 +32,7 @@ from .common import (
     out_option,
     print_json,
     quiet_option,
+    result_option,
     unit_options,
 )
 
@@ -281,15 +282,7 @@ def _print_warnings(run: _Run, model, model_path, record, trust: _Trust, units: 
     is_flag=True,
     help="Accept a model without a [calibration] table (e.g. a nominal model): plain inverse kinematics.",
 )
-@click.option(
-    "--result",
-    "result_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    metavar="RESULT.json",
-    help="The calibration's result.json, for the predicted uncertainty of each row [default: result.json beside "
-         "the model, when there].",
-)
+@result_option("the predicted uncertainty of each row.")
 @accept_suspect_option
 @force_option
 @unit_options

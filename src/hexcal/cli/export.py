@@ -10,7 +10,19 @@ import click
 
 from ..errors import HexcalError
 from ..io.units import LENGTH_UNITS
-from .common import accept_suspect_option, check_output_file, check_quality, console, err_console, force_option, load_model, model_argument, out_option, quiet_option
+from .common import (
+    accept_suspect_option,
+    check_output_file,
+    check_quality,
+    console,
+    err_console,
+    force_option,
+    load_model,
+    model_argument,
+    out_option,
+    quiet_option,
+    result_option,
+)
 
 
 @click.command("export")
@@ -24,15 +36,7 @@ from .common import accept_suspect_option, check_output_file, check_quality, con
     "(NAME.comp for halcompile) + INI settings; json: generic, SI; c-header: data + C inverse and forward kinematics.",
 )
 @out_option("File to write.")
-@click.option(
-    "--result",
-    "result_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    metavar="result.json",
-    help="The calibration's result.json: parameter vector and covariance (json format) [default: the "
-    "result.json beside MODEL.toml, if any].",
-)
+@result_option("parameter vector and covariance (json format).")
 @click.option(
     "--length-unit",
     type=click.Choice(sorted(LENGTH_UNITS) + ["model"]),
