@@ -188,6 +188,22 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
     ws = workspace_box(lambda: Box.default(model), units, translation, rotation).sample(model, n, seed=seed)
     console.print(f"workspace: {len(ws)} poses in +/-{display.length(ws.box.translation)}, "
                   f"+/-{display.angle(ws.box.rotation)} around home")
+    results = _propagate(model, tol, ws, method, samples, seed)
+    sens = results[0].sensitivity or accuracy.sensitivity(model, tol, ws)
+    groups = sens.group_shares(spec)
+    _print_results(results, sens, groups, tol, ws, units, top)
+    document = _accuracy_document(model, tolerances_path, units, ws, seed, results, sens, groups)
+    if as_json:
+        print_json(document)
+    if out is not None:
+        _write_outputs(out, model, units, tol, ws, results, sens, document)
+
+
+def _propagate(model, tol, ws, method: str, samples: int, seed: int) -> list:
+    """The :class:`~hexcal.accuracy.AccuracyResult` of each method asked for (linearised first),
+    Monte Carlo with a progress bar and Ctrl-C between chunks."""
+    from .. import accuracy
+
     results = []
     if method in ("linear", "both"):
         with console.status("linearised propagation..."):
@@ -205,7 +221,11 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
         if results[-1].n_failed:
             err_console.print(f"warning: forward kinematics failed for {results[-1].n_failed} of "
                               f"{samples * len(ws)} (machine, pose) pairs; they are left out of the figures")
-    sens = results[0].sensitivity or accuracy.sensitivity(model, tol, ws)
+    return results
+
+
+def _print_results(results, sens, groups, tol, ws, units, top: int) -> None:
+    """The error tables, where the worst pose lies, the sensitivity rankings and the group shares."""
     for t in _summary_tables(results):
         display.show(t)
     worst = results[0].position.worst
@@ -215,11 +235,14 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
                   f"from home ({results[0].position.worst_edge:.2f} of the way to the box edge)")
     for t in _sensitivity_tables(sens, tol, units, top):
         display.show(t)
-    groups = sens.group_shares(spec)
     console.print("by group (position / orientation share, linearised): " + ", ".join(
         f"{g} {100 * p:.1f}% / {100 * o:.1f}%" for g, (p, o) in groups.items()))
+
+
+def _accuracy_document(model, tolerances_path, units, ws, seed: int, results, sens, groups) -> dict:
+    """accuracy.json (and ``--json``): the workspace, each method's figures and the sensitivity, model units."""
     ls, a = units.length_scale, units.angle_scale
-    document = {
+    return {
         "model": model.name, "tolerances": str(tolerances_path), "units": units.to_dict(),
         "workspace": {"poses": len(ws), "translation": ws.box.translation / ls, "rotation": ws.box.rotation / a,
                       "seed": seed},
@@ -242,10 +265,6 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
             "groups": {g: {"position": p, "orientation": o} for g, (p, o) in groups.items()},
         },
     }
-    if as_json:
-        print_json(document)
-    if out is not None:
-        _write_outputs(out, model, units, tol, ws, results, sens, document)
 
 
 @click.command("accuracy-map")
@@ -294,28 +313,12 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
     extrapolated = np.any(outside > 0, axis=1)
     if not np.all(np.isfinite(amap.sigma_position)) or not np.all(np.isfinite(amap.sigma_orientation)):
         raise HexcalError(f"{result_json}: the covariance gives non-finite uncertainties")
-    ls, a = units.length_scale, units.angle_scale
-    v = units.pose_from_si(amap.tool)
-    header = ["pose", "x", "y", "z", "rx", "ry", "rz", "sigma_x", "sigma_y", "sigma_z", "sigma_position",
-              "p95_position", "sigma_rx", "sigma_ry", "sigma_rz", "sigma_orientation", "p95_orientation", "status"]
-    cols = [list(range(1, len(ws) + 1))] + [list(v[:, k]) for k in range(6)]
-    cols += [list(amap.sigma_xyz[:, k] / ls) for k in range(3)] + [list(amap.sigma_position / ls), list(amap.p95_position / ls)]
-    cols += [list(amap.sigma_rxyz[:, k] / a) for k in range(3)]
-    cols += [list(amap.sigma_orientation / a), list(amap.p95_orientation / a)]
-    cols += [[f"extrapolated: {display.length(d)}, {display.angle(r)} outside the measured box" if e else "ok"
-              for (d, r), e in zip(outside, extrapolated)]]
+    header, cols = _map_columns(amap, outside, extrapolated, units)
     comments = [f"hexcal accuracy-map of {model.name}: predicted tool pose uncertainty, {units.length} and "
                 f"{units.angle}; pose = tool pose in {{W}} ({units.euler}); sigma_* along the world axes; "
                 "sigma_position = sqrt(trace) (RMS of the error magnitude); p95_* = 95% bound of the magnitude; "
                 "status: extrapolated outside the box spanned by the measured poses"]
-    ext_line = None if measured is None else (
-        f"extrapolated: {int(extrapolated.sum())} of {len(ws)} poses outside the measured box "
-        f"(+/-{display.length(measured.translation)}, +/-{display.angle(measured.rotation)})"
-        + (f", by up to {display.length(outside[:, 0].max())} and {display.angle(outside[:, 1].max())}; predicted "
-           f"position uncertainty (1 sigma) {display.length(np.sqrt(np.mean(amap.sigma_position[extrapolated] ** 2)))} "
-           f"RMS there" + (f", {display.length(np.sqrt(np.mean(amap.sigma_position[~extrapolated] ** 2)))} inside"
-                           if (~extrapolated).any() else "")
-           if extrapolated.any() else ""))
+    ext_line = None if measured is None else _extrapolation_line(amap, measured, outside, extrapolated)
     if ext_line is not None:
         comments.append(ext_line)
     fig = None
@@ -327,10 +330,7 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
     write_table(output, header, cols, comments)
     if fig is not None:
         write_bytes(plot, fig)
-    summary = {name: {"rms_sigma": float(np.sqrt(np.mean(s ** 2))), "median_p95": float(np.median(p)),
-                      "worst_p95": float(p.max())}
-               for name, s, p in (("position", amap.sigma_position, amap.p95_position),
-                                  ("orientation", amap.sigma_orientation, amap.p95_orientation))}
+    summary = _map_summary(amap)
     for name, kind in (("position", "length"), ("orientation", "angle")):
         v = summary[name]
         display.show(display.table(f"Predicted {name} uncertainty over {len(ws)} poses",
@@ -343,6 +343,50 @@ def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation,
         print_json({"poses": len(ws), "units": "SI (m, rad)", **summary, "output": str(output),
                     "plot": None if plot is None else str(plot),
                     "extrapolated": None if measured is None else int(extrapolated.sum())})
+
+
+def _map_columns(amap, outside, extrapolated, units) -> tuple[list, list]:
+    """The accuracy map's CSV header and columns: the tool pose, the 1-sigma uncertainties and 95%
+    bounds (model units) and each pose's status (``ok``, or how far outside the measured box)."""
+    ls, a = units.length_scale, units.angle_scale
+    v = units.pose_from_si(amap.tool)
+    header = ["pose", "x", "y", "z", "rx", "ry", "rz", "sigma_x", "sigma_y", "sigma_z", "sigma_position",
+              "p95_position", "sigma_rx", "sigma_ry", "sigma_rz", "sigma_orientation", "p95_orientation", "status"]
+    cols = [list(range(1, len(v) + 1))] + [list(v[:, k]) for k in range(6)]
+    cols += [list(amap.sigma_xyz[:, k] / ls) for k in range(3)] + [list(amap.sigma_position / ls), list(amap.p95_position / ls)]
+    cols += [list(amap.sigma_rxyz[:, k] / a) for k in range(3)]
+    cols += [list(amap.sigma_orientation / a), list(amap.p95_orientation / a)]
+    cols += [[f"extrapolated: {display.length(d)}, {display.angle(r)} outside the measured box" if e else "ok"
+              for (d, r), e in zip(outside, extrapolated)]]
+    return header, cols
+
+
+def _extrapolation_line(amap, measured, outside, extrapolated) -> str:
+    """How many poses lie outside the ``measured`` box, how far, and the predicted position
+    uncertainty there and inside."""
+    import numpy as np
+
+    line = (f"extrapolated: {int(extrapolated.sum())} of {len(outside)} poses outside the measured box "
+            f"(+/-{display.length(measured.translation)}, +/-{display.angle(measured.rotation)})")
+    if not extrapolated.any():
+        return line
+    line += (f", by up to {display.length(outside[:, 0].max())} and {display.angle(outside[:, 1].max())}; predicted "
+             f"position uncertainty (1 sigma) {display.length(np.sqrt(np.mean(amap.sigma_position[extrapolated] ** 2)))} "
+             "RMS there")
+    if (~extrapolated).any():
+        line += f", {display.length(np.sqrt(np.mean(amap.sigma_position[~extrapolated] ** 2)))} inside"
+    return line
+
+
+def _map_summary(amap) -> dict:
+    """Per quantity (position, orientation): the RMS of the 1-sigma uncertainty, the median and the
+    worst 95% bound, SI."""
+    import numpy as np
+
+    return {name: {"rms_sigma": float(np.sqrt(np.mean(s ** 2))), "median_p95": float(np.median(p)),
+                   "worst_p95": float(p.max())}
+            for name, s, p in (("position", amap.sigma_position, amap.p95_position),
+                               ("orientation", amap.sigma_orientation, amap.p95_orientation))}
 
 
 def _measured_box(model_path: Path, run):

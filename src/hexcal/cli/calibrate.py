@@ -245,22 +245,48 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
     OUT/result.json (parameters, standard deviations, rank, history, residuals).
     """
-    from ..errors import IdentificationError
     from ..identification import Calibrator
-    from ..io.model_file import write_model
-    from ..io.results import (calibration_table, cross_validation_document, provenance_document, result_document,
-                              write_result)
     from ..planning import suggest_poses
-    from ..selection import DEFAULT_CANDIDATES, select_terms, with_terms
-    from ..terms import parse_terms
-    from ..validation import cross_validate
 
     mf = load_model(model_path)
     units = mf.units
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
     prepare_output_dir(out, ["calibrated.toml", "result.json", "report.html"], force)
-    settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
-                                   targets_route, per_session, loss, model_path, outlier_level)
+    settings = _settings(mf, model_path, data, points_path, length_unit, targets_path, targets_frame, targets_route,
+                         calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
+                                             targets_route, per_session, loss, model_path, outlier_level))
+
+    def make_calibrator():
+        return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
+
+    model, selection = _model_with_terms(mf.model, terms, make_calibrator, data, cv)
+    args = (dataclasses.replace(mf, model=model), measurements_path, quaternion_order, length_unit, angle_unit,
+            model_path)
+    cal = _fit(make_calibrator, model, data, args)
+    verdict = judge(cal, data, make_calibrator, *args)
+    suggested = suggest_poses(cal, data)
+    inputs = [("model", model_path), ("measurements", measurements_path), ("points", points_path),
+              ("targets", targets_path)]
+    document, cv_result = _result(cal, units, suggested, verdict, inputs, make_calibrator, model, data, cv,
+                                  selection)
+    # both files at the end, so that a failed cross-validation leaves no partial output
+    _write_model_and_result(out, cal, mf, units, measurements_path.name, verdict, data, document)
+    print_summary(cal, units, verdict, suggested=suggested)
+    if selection is not None:
+        print_selection(selection)
+    if cv:
+        print_cross_validation(cv_result, units)
+    console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
+    if as_json:
+        print_json(document)
+    _report(report, document, cal, units, data, out)
+    report_verdict(verdict, out)
+
+
+def _settings(mf, model_path, data, points_path, length_unit, targets_path, targets_frame, targets_route,
+              settings: dict) -> dict:
+    """The calibrator settings of the measurement options, with the given target positions
+    (``--targets`` or the model file's ``[targets]``) and ``--targets-frame``."""
     given, source = given_targets(mf, model_path, targets_path, data, points_path, length_unit)
     if targets_frame == "cad" and given is None:
         raise click.BadParameter("needs point-target data and the CAD positions of the targets: a [targets] table "
@@ -269,22 +295,32 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     if given is not None and targets_route == "registration" and targets_frame == "gauge":
         err_console.print(f"note: the registration route estimates the target layout from the data; the positions in "
                           f"{source} are used only with --targets-frame cad", markup=False, soft_wrap=True)
+    return settings
 
-    def make_calibrator():
-        return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
 
-    model, selection = mf.model, None
+def _model_with_terms(model, terms, make_calibrator, data, cv):
+    """The model to fit with the ``--terms`` asked for, and the term selection (``--terms auto``,
+    K-fold with K from ``--cv``, default 6) or None."""
+    from ..selection import DEFAULT_CANDIDATES, select_terms, with_terms
+    from ..terms import parse_terms
+
     if terms == "auto":
         with console.status(f"selecting terms by {cv or 6}-fold cross-validation..."):
             selection = select_terms(make_calibrator(), model, data, DEFAULT_CANDIDATES, cv or 6)
-        model = with_terms(model, selection.terms)
-    elif terms is not None:
+        return with_terms(model, selection.terms), selection
+    if terms is not None:
         try:
-            model = with_terms(model, parse_terms(terms))
+            return with_terms(model, parse_terms(terms)), None
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--terms") from None
-    args = (dataclasses.replace(mf, model=model), measurements_path, quaternion_order, length_unit, angle_unit,
-            model_path)
+    return model, None
+
+
+def _fit(make_calibrator, model, data, args):
+    """A calibrator fitted to ``data``; when there is nothing to fit, the error carries the
+    convention detective's finding, if any (``args``: the detective's file arguments)."""
+    from ..errors import IdentificationError
+
     cal = make_calibrator()
     try:
         with console.status("calibrating..."):
@@ -294,44 +330,51 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
         if found:
             raise IdentificationError(f"{exc}; {found[0]}") from None
         raise
-    verdict = judge(cal, data, make_calibrator, *args)
-    suggested = suggest_poses(cal, data)
+    return cal
+
+
+def _result(cal, units, suggested, verdict, inputs, make_calibrator, model, data, cv, selection):
+    """The result.json document (with the provenance of the ``inputs`` given, the K-fold
+    cross-validation with ``--cv`` and the term selection), and the cross-validation or None."""
+    from ..io.results import cross_validation_document, provenance_document, result_document
+    from ..validation import cross_validate
+
     document = result_document(cal, units, cal.ids_, suggested, verdict)
-    inputs = [("model", model_path), ("measurements", measurements_path), ("points", points_path),
-              ("targets", targets_path)]
     document["provenance"] = provenance_document([(role, p) for role, p in inputs if p is not None])
+    cv_result = None
     if cv:
         with console.status(f"{cv}-fold cross-validation..."):
-            cv_result = cross_validate(Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings),
-                                       model, data, cv)
+            cv_result = cross_validate(make_calibrator(), model, data, cv)
         document["cross_validation"] = cross_validation_document(cv_result, units)
     if selection is not None:
         document["term_selection"] = selection_document(selection, units)
-    # both files at the end, so that a failed cross-validation leaves no partial output
-    from ..report import CalibrationRun, remove_report
+    return document, cv_result
+
+
+def _write_model_and_result(out: Path, cal, mf, units, measurements_name: str, verdict, data, document) -> None:
+    """OUT/calibrated.toml (with its calibration record and targets) and OUT/result.json."""
+    from ..io.model_file import write_model
+    from ..io.results import calibration_table, write_result
     from ..report.run import measured_box
 
     targets, comments = targets_table(cal, units)
-    record = calibration_table(cal, units, measurements_path.name, verdict, measured_box(cal.model_, data.readings))
+    record = calibration_table(cal, units, measurements_name, verdict, measured_box(cal.model_, data.readings))
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
                 extra={"calibration": record, **targets}, comments=comments)
     write_result(out / "result.json", document)
-    print_summary(cal, units, verdict, suggested=suggested)
-    if selection is not None:
-        print_selection(selection)
-    if cv:
-        print_cross_validation(cv_result, units)
-    console.print(f"wrote {out / 'calibrated.toml'} and {out / 'result.json'}")
-    if as_json:
-        print_json(document)
+
+
+def _report(report: bool, document: dict, cal, units, data, out: Path) -> None:
+    """OUT/report.html with ``--report``; otherwise an earlier run's report is removed (it would
+    contradict this result)."""
+    from ..report import CalibrationRun, remove_report
+
     if report:
         from .report import make_report
 
         make_report(CalibrationRun.from_document(json.loads(json.dumps(document)), cal.model_, units, data), out, None,
                     None)
-    else:  # an earlier run's report would contradict this result
+    else:
         remove_report(out)
-    report_verdict(verdict, out)
-
 
 COMMANDS = [calibrate_command]

@@ -106,6 +106,34 @@ def _express_targets(cal: "Calibrator", problem: Problem) -> None:
     cal.target_frame_ = express_in_cad_frame(cal, cal.targets) if cal.targets_frame == "cad" else None
 
 
+def _record_problem(cal: "Calibrator", problem: Problem) -> None:
+    """The attributes of ``cal`` that the problem fixes before any iteration: parameters, fixed
+    mask, sessions, pose ids, residual kind, excluded poses and the registration."""
+    cal.spec_, cal.names_, cal.fixed_ = problem.spec, problem.spec.names, problem.fixed
+    cal.sessions_ = problem.sessions
+    cal.ids_, cal.kind_, cal.excluded_ = problem.data.ids, problem.residuals.kind, problem.excluded
+    cal.registration_ = problem.registration
+
+
+def _record_solution(cal: "Calibrator", problem: Problem, eqs: NormalEquations, state, ev, weights) -> None:
+    """Gauge, rank, covariance and identifiability at the solution, as attributes of ``cal``."""
+    u = analyse(problem, eqs, state, ev, weights, gauge=cal.gauge, rank_tol=cal.rank_tol)
+    state, ev, dec, spec, nominal = u.state, u.evaluation, u.decomposition, problem.spec, problem.start
+    cal.state_, cal.model_, cal.targets_ = state, state.model, state.targets
+    cal.rank_, cal.singular_values_, cal.column_scale_ = dec.rank, dec.singular_values, eqs.scale
+    cal.unseen_gauge_, cal.null_space_, cal.unidentifiable_ = u.unseen_gauge, dec.null, u.unidentifiable
+    cal.covariance_, cal.identifiable_, cal.std_ = u.covariance, u.identifiable, u.std
+    cal.n_poses_ = problem.residuals.n
+    used = weights[problem.residuals.group] > 0
+    cal.dof_ = max(1, int(used.sum()) - dec.rank)
+    cal.variance_factor_ = float(eqs.cost(ev, weights) / cal.dof_)
+    cal.nominal_values_ = spec.reference_values(nominal)
+    cal.correction_ = spec.difference(nominal, state)
+    cal.estimate_values_ = cal.nominal_values_ + cal.correction_
+    cal.residuals_after_ = problem.residuals.summary(state, ev)
+
+
+
 def _solve(cal: "Calibrator", problem: Problem, eqs: NormalEquations, state, ev, weights):
     """One solve of ``cal``'s method at fixed weights, recording each accepted iteration in
     ``cal.history_`` (and ``cal.n_iter_``) and reporting it to ``cal.progress``."""
@@ -330,10 +358,7 @@ class Calibrator:
         if self.targets_frame == "cad" and not isinstance(data, PointMeasurements):
             raise IdentificationError("targets_frame 'cad' needs point-target data")
         problem = build_problem(model, data, self)
-        self.spec_, self.names_, self.fixed_ = problem.spec, problem.spec.names, problem.fixed
-        self.sessions_ = problem.sessions
-        self.ids_, self.kind_, self.excluded_ = problem.data.ids, problem.residuals.kind, problem.excluded
-        self.registration_ = problem.registration
+        _record_problem(self, problem)
         weights = np.ones(problem.residuals.n)
         self.residuals_before_ = problem.residuals.summary(problem.start, problem.start_eval)
         self.history_ = [_history_entry(0, self.residuals_before_)]
@@ -351,26 +376,9 @@ class Calibrator:
         self.weights_, self.residual_scale_, self.standardized_ = weights, flags.scale, flags.standardized
         self.outliers_ = [{"id": problem.data.ids[i], "session": problem.data.sessions[i],
                            "standardized_residual": float(flags.standardized[i])} for i in np.flatnonzero(flags.mask)]
-        self._finish(problem, eqs, result.state, result.evaluation, weights)
+        _record_solution(self, problem, eqs, result.state, result.evaluation, weights)
         _express_targets(self, problem)
         return self
-
-    def _finish(self, problem: Problem, eqs: NormalEquations, state, ev, weights):
-        """Gauge, rank, covariance and identifiability at the solution."""
-        u = analyse(problem, eqs, state, ev, weights, gauge=self.gauge, rank_tol=self.rank_tol)
-        state, ev, dec, spec, nominal = u.state, u.evaluation, u.decomposition, problem.spec, problem.start
-        self.state_, self.model_, self.targets_ = state, state.model, state.targets
-        self.rank_, self.singular_values_, self.column_scale_ = dec.rank, dec.singular_values, eqs.scale
-        self.unseen_gauge_, self.null_space_, self.unidentifiable_ = u.unseen_gauge, dec.null, u.unidentifiable
-        self.covariance_, self.identifiable_, self.std_ = u.covariance, u.identifiable, u.std
-        self.n_poses_ = problem.residuals.n
-        used = weights[problem.residuals.group] > 0
-        self.dof_ = max(1, int(used.sum()) - dec.rank)
-        self.variance_factor_ = float(eqs.cost(ev, weights) / self.dof_)
-        self.nominal_values_ = spec.reference_values(nominal)
-        self.correction_ = spec.difference(nominal, state)
-        self.estimate_values_ = self.nominal_values_ + self.correction_
-        self.residuals_after_ = problem.residuals.summary(state, ev)
 
     def predicted_covariance(self, readings: np.ndarray, sessions=None) -> np.ndarray:
         """Predicted covariance ``J Cov J^T`` (``(N, 6, 6)``, body frame of {D}, SI) of the

@@ -630,68 +630,87 @@ def json_document(
             "readings": "m (commanded length)" if model.readings == "length" else "encoder units",
         },
         "conventions": JSON_CONVENTIONS,
-        "model": {
-            "readings": model.readings,
-            "base_joints": _matrix(model.base_joints),
-            "platform_joints": _matrix(model.platform_joints),
-            "leg_offsets": [float(v) for v in model.leg_offsets],
-            "leg_gains": [float(v) for v in model.leg_gains],
-            "leg_min": None if model.leg_min is None else [float(v) for v in model.leg_min],
-            "leg_max": None if model.leg_max is None else [float(v) for v in model.leg_max],
-            "world_base": _matrix(model.world_base),
-            "platform_tool": _matrix(model.platform_tool),
-            "home": _matrix(model.home),
-            "nonlinearity": None if model.nonlinearity is None else {
-                "order": model.nonlinearity.order,
-                "coefficients": _matrix(model.nonlinearity.coefficients),
-                "centre": [float(v) for v in model.nonlinearity.centre],
-                "scale": model.nonlinearity.scale,
-            },
-        },
+        "model": _json_model(model),
         "parameters": None,
         "covariance": None,
         "calibration": None if record is None else _plain(record.info),
     }
     if result is not None:
-        doc["parameters"] = [
-            {
-                "name": n,
-                "kind": k,
-                "nominal": float(nv),
-                "estimate": float(ev),
-                "correction": float(ev - nv),
-                "std": _finite_or_none(sd),
-                "identifiable": bool(ok),
-                "fixed": bool(fx),
-            }
-            for n, k, nv, ev, sd, ok, fx in zip(
-                result.names,
-                result.kinds,
-                result.nominal,
-                result.estimate,
-                result.std,
-                result.identifiable,
-                result.fixed,
-            )
-        ]
-        keep = np.flatnonzero(result.identifiable)
-        doc["covariance"] = {
-            "names": [result.names[k] for k in keep],
-            "matrix": _matrix(result.covariance[np.ix_(keep, keep)]),
-        }
+        doc["parameters"], doc["covariance"] = _json_result_parameters(result)
     elif record is not None:
-        nominal = record.spec.reference_values(nominal_from_correction(model, record.spec, record.correction))
-        doc["parameters"] = [
-            {
-                "name": n,
-                "kind": k,
-                "nominal": float(nv),
-                "estimate": float(nv + y),
-                "correction": float(y),
-                "std": None,
-                "identifiable": None,
-                "fixed": None,
-            }
-            for n, k, nv, y in zip(record.names, record.spec.units, nominal, record.correction)
-        ]
+        doc["parameters"] = _json_record_parameters(model, record)
     return doc
+
+
+def _json_model(model: Hexapod) -> dict:
+    """The model's geometry, leg model and frames (SI; transforms as nested row lists)."""
+    nl = model.nonlinearity
+    return {
+        "readings": model.readings,
+        "base_joints": _matrix(model.base_joints),
+        "platform_joints": _matrix(model.platform_joints),
+        "leg_offsets": [float(v) for v in model.leg_offsets],
+        "leg_gains": [float(v) for v in model.leg_gains],
+        "leg_min": None if model.leg_min is None else [float(v) for v in model.leg_min],
+        "leg_max": None if model.leg_max is None else [float(v) for v in model.leg_max],
+        "world_base": _matrix(model.world_base),
+        "platform_tool": _matrix(model.platform_tool),
+        "home": _matrix(model.home),
+        "nonlinearity": None if nl is None else {
+            "order": nl.order,
+            "coefficients": _matrix(nl.coefficients),
+            "centre": [float(v) for v in nl.centre],
+            "scale": nl.scale,
+        },
+    }
+
+
+def _json_result_parameters(result: ResultParameters) -> tuple[list, dict]:
+    """The parameter entries of ``result.json`` (values, standard deviations, flags) and the
+    covariance of the identifiable ones."""
+    parameters = [
+        {
+            "name": n,
+            "kind": k,
+            "nominal": float(nv),
+            "estimate": float(ev),
+            "correction": float(ev - nv),
+            "std": _finite_or_none(sd),
+            "identifiable": bool(ok),
+            "fixed": bool(fx),
+        }
+        for n, k, nv, ev, sd, ok, fx in zip(
+            result.names,
+            result.kinds,
+            result.nominal,
+            result.estimate,
+            result.std,
+            result.identifiable,
+            result.fixed,
+        )
+    ]
+    keep = np.flatnonzero(result.identifiable)
+    covariance = {
+        "names": [result.names[k] for k in keep],
+        "matrix": _matrix(result.covariance[np.ix_(keep, keep)]),
+    }
+    return parameters, covariance
+
+
+def _json_record_parameters(model: Hexapod, record: CalibrationRecord) -> list:
+    """The parameter entries of a calibration record: values only (its correction, with the
+    nominal recovered from the calibrated ``model``)."""
+    nominal = record.spec.reference_values(nominal_from_correction(model, record.spec, record.correction))
+    return [
+        {
+            "name": n,
+            "kind": k,
+            "nominal": float(nv),
+            "estimate": float(nv + y),
+            "correction": float(y),
+            "std": None,
+            "identifiable": None,
+            "fixed": None,
+        }
+        for n, k, nv, y in zip(record.names, record.spec.units, nominal, record.correction)
+    ]
