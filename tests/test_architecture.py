@@ -1,0 +1,222 @@
+"""The layout that docs/architecture.md states, checked on the source: size limits of functions and
+classes, the pure numerical core (no I/O, terminal or plotting modules), and the import order.
+
+The scans read src/hexcal as text (``ast``), so they see imports inside functions too, and they
+take the package folder as an argument: the last tests plant each kind of violation in a copy of
+the package and check that the scans report it.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "src" / "hexcal"
+DOC = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
+
+MAX_FUNCTION_LINES = 80
+MAX_CLASS_LINES = 250
+#: Functions allowed over the limit, with the reason (docs/architecture.md lists them too).
+LONG_FUNCTIONS = {
+    "accuracy._propagate_one": "numba kernel: its explicit loops assemble one pose's covariance and column norms; "
+                               "splitting it adds calls in the innermost loop of a 10^6-pose pass and compile time",
+}
+#: The edges: files, terminal, report. Everything else in the package is the numerical core.
+EDGE_PACKAGES = ("io", "cli", "report", "__main__")
+EDGE_LIBRARIES = ("click", "rich", "matplotlib")
+
+
+def modules(root: Path):
+    """``(dotted name below the package, source path)`` of every module under ``root``."""
+    for path in sorted(root.rglob("*.py")):
+        parts = list(path.relative_to(root).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        yield ".".join(parts), path
+
+
+def _definitions(tree: ast.AST, prefix: str = ""):
+    """``(qualified name, node)`` of every function and class, nested ones too."""
+    for node in ast.iter_child_nodes(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            name = f"{prefix}{node.name}"
+            yield name, node
+            yield from _definitions(node, name + ".")
+        else:
+            yield from _definitions(node, prefix)
+
+
+def oversized(root: Path) -> dict[str, int]:
+    """``{module.qualname: lines}`` of the functions over :data:`MAX_FUNCTION_LINES` and classes
+    over :data:`MAX_CLASS_LINES`, counted from the ``def``/``class`` line to the last line of the
+    body (docstring included, decorators not: a command's click options are declarations)."""
+    found = {}
+    for module, path in modules(root):
+        for name, node in _definitions(ast.parse(path.read_text(encoding="utf-8"))):
+            lines = node.end_lineno - node.lineno + 1
+            limit = MAX_CLASS_LINES if isinstance(node, ast.ClassDef) else MAX_FUNCTION_LINES
+            if lines > limit:
+                found[f"{module}.{name}" if module else name] = lines
+    return found
+
+
+def imports(root: Path) -> dict[str, set[str]]:
+    """Per module, the absolute names it imports anywhere in it (``hexcal.x.y`` for relative
+    imports, with each imported name appended as well: ``from . import io`` gives ``hexcal.io``)."""
+    package = root.name
+    found = {}
+    for module, path in modules(root):
+        here = [package] + (module.split(".") if module else [])
+        if path.name != "__init__.py":
+            here = here[:-1]
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = ".".join(here[:len(here) - node.level + 1] + [node.module or ""]).strip(".") if node.level \
+                    else node.module
+                names |= {base} | {f"{base}.{a.name}" for a in node.names}
+        found[module] = names
+    return found
+
+
+def concept(name: str, package: str = "hexcal") -> str | None:
+    """The top-level module or subpackage of the package that ``name`` lies in (None outside it)."""
+    parts = name.split(".")
+    return parts[1] if parts[0] == package and len(parts) > 1 else None
+
+
+def core_violations(root: Path) -> list[str]:
+    """``module imports name`` for every core module that imports an edge package or library."""
+    bad = []
+    for module, names in imports(root).items():
+        if not module or module.split(".")[0] in EDGE_PACKAGES:
+            continue
+        for name in sorted(names):
+            if concept(name, root.name) in EDGE_PACKAGES or name.split(".")[0] in EDGE_LIBRARIES:
+                bad.append(f"{module} imports {name}")
+    return bad
+
+
+def stated_order(doc: Path = DOC) -> list[str]:
+    """The modules in the import order that docs/architecture.md states ("Import order (no
+    cycles): `a`, `b` → `c` ...", parenthetical remarks left out): each may import only the ones
+    before it."""
+    text = " ".join(doc.read_text(encoding="utf-8").split())
+    line = re.search(r"Import order \(no cycles\):(.*?)\.\s", text).group(1)
+    return [n for n in re.findall(r"`(\w+)`", re.sub(r"\([^)]*\)", "", line))]
+
+
+def order_violations(root: Path, order: list[str]) -> list[str]:
+    """``a imports b`` for every import of a module placed later in ``order`` (the edges, last, may
+    import one another); and every cycle between the package's modules (as ``cycle: a -> b -> a``)."""
+    rank = {name: k for k, name in enumerate(order)}
+    edges = {n for n in rank if n in EDGE_PACKAGES}
+    graph: dict[str, set[str]] = {}
+    for module, names in imports(root).items():
+        a = module.split(".")[0] if module else None
+        if a is None:
+            continue
+        graph.setdefault(a, set()).update(c for c in (concept(n, root.name) for n in names) if c and c != a)
+    bad = [f"{a} imports {b}" for a in sorted(graph) for b in sorted(graph[a])
+           if a in rank and b in rank and rank[b] > rank[a] and not {a, b} <= edges]
+    return bad + [f"cycle: {' -> '.join(c)}" for c in _cycles(graph)]
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle through each module that lies on one, found by depth-first search."""
+    cycles, state = [], {}
+
+    def visit(node, path):
+        state[node] = "open"
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == "open":
+                cycles.append(path[path.index(nxt):] + [nxt])
+            elif nxt not in state:
+                visit(nxt, path + [nxt])
+        state[node] = "done"
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [node])
+    return cycles
+
+
+# -- the package as it is ------------------------------------------------------------------------
+
+
+def test_no_function_or_class_over_the_limits():
+    found = oversized(PACKAGE)
+    over = {k: v for k, v in found.items() if k not in LONG_FUNCTIONS}
+    assert not over, f"over {MAX_FUNCTION_LINES} lines (functions) or {MAX_CLASS_LINES} (classes): {over}"
+    # every exemption is still needed, and named where the reader of the layout looks
+    assert set(LONG_FUNCTIONS) == set(found), f"exemptions no longer over the limit: {set(LONG_FUNCTIONS) - set(found)}"
+    for name in LONG_FUNCTIONS:
+        assert f"`{name}`" in DOC.read_text(encoding="utf-8"), name
+
+
+def test_the_core_imports_no_io_terminal_or_plotting_module():
+    assert core_violations(PACKAGE) == []
+
+
+def test_imports_follow_the_stated_order_without_cycles():
+    order = stated_order()
+    assert order[:3] == ["terms", "frames", "model"] and {"identification", "planning", "io", "cli"} <= set(order)
+    on_disk = {m.split(".")[0] for m, _ in modules(PACKAGE) if m}
+    assert set(order) <= on_disk, f"docs/architecture.md names modules that do not exist: {set(order) - on_disk}"
+    assert order_violations(PACKAGE, order) == []
+
+
+def test_identification_never_imports_planning():
+    names = {n for m, ns in imports(PACKAGE).items() if m.startswith("identification") for n in ns}
+    assert "planning" not in {concept(n) for n in names}
+
+
+# -- the scans can fail ------------------------------------------------------------------------
+
+
+@pytest.fixture
+def planted(tmp_path):
+    """A copy of the package to plant violations in."""
+    root = tmp_path / "hexcal"
+    shutil.copytree(PACKAGE, root, ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+def test_the_scan_sees_the_exempt_kernel_and_a_planted_long_function(planted):
+    assert oversized(PACKAGE).keys() == LONG_FUNCTIONS.keys()  # the kernel is seen, at its real length
+    body = "".join(f"    x{k} = {k}\n" for k in range(MAX_FUNCTION_LINES))
+    with open(planted / "frames.py", "a", encoding="utf-8") as f:
+        f.write(f"\n\ndef planted():\n    '''81 lines with this one.'''\n{body}")
+    found = oversized(planted)
+    assert found.pop("frames.planted") == MAX_FUNCTION_LINES + 2 and found.keys() == LONG_FUNCTIONS.keys()
+    methods = "".join(f"    def m{k}(self):\n        return {k}\n" for k in range(MAX_CLASS_LINES // 2))
+    (planted / "identification" / "big.py").write_text(f"class Big:\n{methods}", encoding="utf-8")
+    assert oversized(planted)["identification.big.Big"] == MAX_CLASS_LINES + 1
+
+
+@pytest.mark.parametrize("module, line, expected", [
+    ("model.py", "import click", "model imports click"),
+    ("kinematics.py", "from matplotlib import pyplot", "kinematics imports matplotlib"),
+    ("identification/solvers.py", "from ..io.atomic import write_text", "identification.solvers imports hexcal.io"),
+    ("planning.py", "    from .cli import common", "planning imports hexcal.cli"),
+])
+def test_the_scan_sees_a_planted_edge_import_in_the_core(planted, module, line, expected):
+    path = planted / module
+    indent = "\n\ndef planted():\n" if line.startswith(" ") else "\n"
+    path.write_text(path.read_text(encoding="utf-8") + indent + line + "\n", encoding="utf-8")
+    assert [v for v in core_violations(planted) if v.startswith(expected)], core_violations(planted)
+
+
+def test_the_scan_sees_a_planted_import_against_the_order(planted):
+    order = stated_order()
+    path = planted / "identification" / "calibrator.py"
+    path.write_text(path.read_text(encoding="utf-8") + "\nfrom ..planning import suggest_poses\n", encoding="utf-8")
+    found = order_violations(planted, order)
+    assert "identification imports planning" in found
+    assert any(v.startswith("cycle:") and "identification" in v and "planning" in v for v in found), found
