@@ -295,3 +295,20 @@ def test_cad_frame_needs_three_targets_off_a_line():
     poses = measure(truth.model, readings(nominal, 10, rng), rng, sigma_position=SIGMA)
     with pytest.raises(IdentificationError, match="needs point-target data"):
         Calibrator(targets={"1": TARGETS[0]}, targets_frame="cad").fit(nominal, poses)
+
+
+def test_tool_poses_use_each_sessions_model_and_name_an_unknown_session():
+    """Each pose through the forward kinematics of its own session's machine (shifted world frame
+    and leg offsets), checked pose by pose; an unknown label is a one-line error naming it."""
+    from hexcal.errors import KinematicsError
+
+    nominal, truth, rng = truth_state(1601, sessions=("mon", "tue"))
+    q = readings(nominal, 6, rng)
+    sessions = ("mon", "tue", "tue", "mon", "tue", "mon")
+    T = tool_poses(truth, q, sessions)
+    for k, s in enumerate(sessions):
+        want = forward_kinematics(truth.session_model(truth.sessions.index(s)), q[k:k + 1]).poses[0]
+        np.testing.assert_allclose(T[k], want, atol=1e-12)
+    assert np.abs(T[1][:3, 3] - tool_poses(truth, q[1:2])[0][:3, 3]).max() > 1e-4  # the sessions do differ
+    with pytest.raises(KinematicsError, match="session 'wed' is not one of the calibrated sessions"):
+        tool_poses(truth, q[:1], ["wed"])

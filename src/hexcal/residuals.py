@@ -116,8 +116,10 @@ def _groups(sess: np.ndarray):
     return [(s, np.flatnonzero(sess == s)) for s in np.unique(sess)]
 
 
-def _fk(state: CalibrationState, readings, sess, initial=None):
-    """Per-session forward kinematics: platform poses, tool poses and convergence flags."""
+def session_forward_kinematics(state: CalibrationState, readings, sess, initial=None):
+    """Forward kinematics of each pose with its session's model (``sess`` ``(n,)``: session
+    indices): platform poses ``T_A^B`` and tool poses ``T_D^W`` ``(n, 4, 4)``, and convergence
+    flags ``(n,)``; ``initial`` ``(n, 4, 4)``: optional starting platform poses."""
     n = len(readings)
     platform, poses, ok = np.zeros((n, 4, 4)), np.zeros((n, 4, 4)), np.zeros(n, dtype=bool)
     for s, idx in _groups(sess):
@@ -223,7 +225,7 @@ class PoseResiduals(_Base):
 
     def evaluate(self, state, previous: Evaluation | None = None) -> Evaluation:
         init = None if previous is None else previous.cache["platform"]
-        platform, poses, ok = _fk(state, self.data.readings, self.sess, init)
+        platform, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess, init)
         r = self._whiten(pose_error(poses, self.data.poses)).ravel()
         return Evaluation(r, ok, {"platform": platform, "poses": poses})
 
@@ -325,7 +327,7 @@ class LegResiduals(_Base):
         if brief:  # during the iterations: no forward kinematics
             nan = np.full(self.n, np.nan)
             return ResidualSummary(nan, nan, legs)
-        _, poses, ok = _fk(state, self.data.readings, self.sess)
+        _, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess)
         p, o = position_orientation_errors(poses, self.data.poses)
         return ResidualSummary(np.where(ok, p, np.nan), np.where(ok, o, np.nan), legs)
 
@@ -352,7 +354,7 @@ class PointResiduals(_Base):
 
     def evaluate(self, state, previous=None) -> Evaluation:
         init = None if previous is None else previous.cache["platform"]
-        platform, poses, ok = _fk(state, self.data.readings, self.sess, init)
+        platform, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess, init)
         e = self.data.points - self._predict(state, poses, slice(None))
         return Evaluation((e * self.w).ravel(), ok, {"platform": platform, "poses": poses})
 

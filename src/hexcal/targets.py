@@ -11,32 +11,28 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import KinematicsError
-from .kinematics import forward_kinematics
 from .measurements import PointMeasurements, PoseMeasurements
 from .parameters import CalibrationState
+from .residuals import session_forward_kinematics, session_index
 from .simulation import measure
 
 __all__ = ["measure_targets", "measure_sessions", "tool_poses"]
 
 
 def _session_index(state: CalibrationState, sessions, n):
+    """The session labels of ``n`` poses (default: all in the reference session) and their indices."""
     sessions = (state.sessions[0],) * n if sessions is None else tuple(sessions)
-    lookup = {s: k for k, s in enumerate(state.sessions)}
-    return sessions, np.array([lookup[s] for s in sessions])
+    return sessions, session_index(sessions, state.sessions)
 
 
 def tool_poses(state: CalibrationState, readings: np.ndarray, sessions=None) -> np.ndarray:
     """True tool poses ``T_D^W`` ``(N, 4, 4)`` of ``state`` at leg readings ``(N, 6)``, per session."""
     readings = np.asarray(readings, dtype=float)
     _, sess = _session_index(state, sessions, len(readings))
-    out = np.zeros((len(readings), 4, 4))
-    for s in np.unique(sess):
-        idx = np.flatnonzero(sess == s)
-        fk = forward_kinematics(state.session_model(s), readings[idx])
-        if not fk.all_converged:
-            raise KinematicsError("the true machine cannot reach some of the commanded leg readings")
-        out[idx] = fk.poses
-    return out
+    _, poses, ok = session_forward_kinematics(state, readings, sess)
+    if not ok.all():
+        raise KinematicsError("the true machine cannot reach some of the commanded leg readings")
+    return poses
 
 
 def measure_targets(state: CalibrationState, readings: np.ndarray, rng: np.random.Generator, *, sigma: float = 0.0,

@@ -17,8 +17,7 @@ import numpy as np
 
 from ..errors import KinematicsError
 from ..information import RANK_RTOL, rank_split
-from ..kinematics import forward_kinematics
-from ..residuals import session_index, tool_jacobian
+from ..residuals import session_forward_kinematics, session_index, tool_jacobian
 from .gauge import apply_gauge, gauge_directions, gauge_projector, unseen_gauges
 
 __all__ = ["IDENTIFIABLE_RTOL", "NULL_RTOL", "COMPONENT_RTOL", "TERM_SHARE", "TERMS", "Decomposition", "decompose",
@@ -183,12 +182,8 @@ def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions
     session, or per pose in the given session labels."""
     readings = np.asarray(readings, dtype=float)
     sess = np.zeros(len(readings), dtype=int) if sessions is None else session_index(sessions, state.sessions)
-    platform = np.zeros((len(readings), 4, 4))
-    for s in np.unique(sess):
-        idx = np.flatnonzero(sess == s)
-        fk = forward_kinematics(state.session_model(s), readings[idx])
-        if not fk.all_converged:
-            raise KinematicsError("forward kinematics did not converge for some readings")
-        platform[idx] = fk.platform
+    platform, _, ok = session_forward_kinematics(state, readings, sess)
+    if not ok.all():
+        raise KinematicsError("forward kinematics did not converge for some readings")
     J = tool_jacobian(spec, state, platform, readings, sess)
     return J @ cov @ np.swapaxes(J, 1, 2)
