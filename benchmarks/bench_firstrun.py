@@ -33,18 +33,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from tests.tolerance_files import MACHINING
+
 CALIBRATE_TARGET = 3.0  # s, first run
 ACCURACY_TARGET = 5.0  # s, first run
 ROOT = Path(__file__).resolve().parents[1]
-TOLERANCES = """[units]
-length = "mm"
-angle = "deg"
-[defaults]
-joints = 0.05
-offsets = 0.02
-frame_position = 0.1
-frame_angle = 0.01
-"""
 
 
 def timed(cmd: list[str], cwd: Path, env: dict) -> tuple[float, float]:
@@ -82,7 +75,7 @@ def main(argv=None) -> None:
                                       capture_output=True, text=True, check=True).stdout.strip())
         model, meas = setup(d, args.poses)
         tol = d / "tol.toml"
-        tol.write_text(TOLERANCES)
+        tol.write_text(MACHINING)
         env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
         env["HOME"] = str(d)  # a user-wide fallback cache, if any, lands here and not in the real home
         hexcal = str(d / "venv/bin/hexcal")

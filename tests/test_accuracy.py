@@ -30,20 +30,9 @@ from hexcal.prediction import accuracy_map
 from hexcal.workspace import Box, BoxSample
 from hexcal.simulation import simulate_campaign
 from clirun import run
+from tolerance_files import MACHINING, OVERRIDES
 
-TOL_TOML = """
-[units]
-length = "mm"
-angle = "deg"
-[defaults]
-joints = 0.05
-offsets = 0.02
-frame_position = 0.1
-frame_angle = 0.01
-[parameters]
-"base3.z" = 0.2
-"leg*.offset" = { bounds = 0.05 }
-"""
+TOL_TOML = MACHINING + OVERRIDES
 
 
 

@@ -20,17 +20,7 @@ import click
 import pytest
 
 from hexcal.cli import cli, common, display, main
-
-TOLERANCES = """
-[units]
-length = "mm"
-angle = "deg"
-[defaults]
-joints = 0.05
-offsets = 0.02
-frame_position = 0.1
-frame_angle = 0.01
-"""
+from tolerance_files import MACHINING
 
 # every command, in an order where each finds the files of the ones before
 RUNS = [
@@ -58,7 +48,7 @@ def outputs(tmp_path_factory):
     results = {}
     for columns in (80, 200):
         work = tmp_path_factory.mktemp(f"cols{columns}")
-        (work / "tol.toml").write_text(TOLERANCES)
+        (work / "tol.toml").write_text(MACHINING)
         runs = []
         with pytest.MonkeyPatch.context() as mp:
             mp.chdir(work)
