@@ -198,3 +198,43 @@ def test_choices_kept_light_for_the_help_match_the_library():
     assert plan.CRITERIA == planning.CRITERIA
     assert validate.CV_FOLDS == validation.SESSION_FOLDS
     assert all(callable(getattr(model, name)) for name in simulate.DESIGNS.values())
+
+
+def test_quiet_silences_export_and_validate_but_not_their_warnings(calibrated, tmp_path, capsys):
+    """-q: nothing on stdout and no notes; the warnings still reach stderr, the files are written."""
+    from clirun import run
+
+    d, _ = calibrated
+    cal, data, nominal = d / "out" / "calibrated.toml", d / "measurements.csv", d / "nominal.toml"
+    for quiet in ([], ["-q"]):
+        code, out, err = run(["export", nominal, "--format", "json", "-o", tmp_path / f"n{len(quiet)}.json", *quiet],
+                             capsys)
+        assert code == 0 and (tmp_path / f"n{len(quiet)}.json").is_file()
+        assert (out == "") == bool(quiet) and "no [calibration] table: exporting an uncalibrated model" in err
+        code, out, err = run(["validate", cal, data, "--nominal", nominal, "-o", tmp_path / f"v{len(quiet)}", *quiet],
+                             capsys)
+        assert code == 0 and (tmp_path / f"v{len(quiet)}" / "validation.json").is_file()
+        assert (out == "") == bool(quiet) and ("Held-out errors" in out) != bool(quiet)
+
+
+def test_quiet_silences_notes(calibrated, tmp_path, capsys):
+    """A note (an aside on stderr, not a warning) goes with -q; without it, it is printed."""
+    d, _ = calibrated
+    for quiet in (False, True):
+        with pytest.MonkeyPatch.context() as mp:
+            seen = []
+            mp.setattr(common.err_console, "print", lambda text, **kw: seen.append(text))
+            ctx = click.Context(cli.commands["validate"])
+            with ctx:
+                common._set_quiet(ctx, None, quiet)
+                common.note("the registration route estimates the target layout")
+        assert seen == ([] if quiet else ["note: the registration route estimates the target layout"])
+
+
+def test_no_command_takes_an_unused_quiet_argument():
+    """-q/--quiet acts through the consoles: no command function has a ``quiet`` parameter to ignore."""
+    import inspect
+
+    for name, command in cli.commands.items():
+        assert "quiet" not in inspect.signature(command.callback).parameters, name
+        assert not next(p for p in command.params if p.name == "quiet").expose_value, name

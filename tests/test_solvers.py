@@ -2,6 +2,7 @@
 fitted calibrator and the `calibrate` command report of them."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -137,8 +138,9 @@ def test_result_json_and_summary_carry_the_status(noisy, tmp_path, capsys):
         assert doc["status"] in STATUSES and doc["message"]
         assert doc["converged"] == (doc["status"] == "converged")
         if out == "ok":
-            assert doc["status"] == "converged" and "converged (converged)" in stdout
+            assert doc["status"] == "converged" and re.search(r"iterations \d+, converged, variance factor", stdout)
+            assert "(converged)" not in stdout  # the status is said once
         else:
             assert doc["status"] == "iteration_limit" and doc["iterations"] == 1
-            assert "NOT converged (iteration_limit)" in stdout
+            assert re.search(r"iterations 1, NOT converged \(iteration_limit\), variance factor", stdout)
             assert "stopped before converging (iteration_limit)" in stderr

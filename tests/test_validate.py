@@ -262,3 +262,14 @@ def test_rotation_matrix_that_is_not_a_rotation(days, tmp_path, capsys):
     (tmp_path / "m.csv").write_text(header + "\n1,1,1,1,1,1,1,0,0,200,1,0,0,0,1,0,0,0,1.2\n")
     err = _bad(tmp_path, capsys, days / "nominal.toml", [tmp_path / "m.csv"])
     assert "m.csv:2:" in err and "not a rotation matrix" in err
+
+
+def test_cv_folds_without_refit_session_is_a_usage_error(calibrated, capsys):
+    """--cv-folds sets the folds of the cross-fitted session refit: without --refit-session nothing
+    is fitted to the data, so the option is refused rather than silently ignored."""
+    d, _ = calibrated
+    code, out, err = run(["validate", d / "out" / "calibrated.toml", d / "measurements.csv", "--cv-folds", "3"], capsys)
+    assert code == 2 and out == "" and "Traceback" not in err
+    assert "Error: --cv-folds applies with --refit-session" in err
+    code, out, err = run(["validate", d / "out" / "calibrated.toml", d / "measurements.csv"], capsys)
+    assert code == 0 and "cross-fitted" not in out  # the default needs no --refit-session

@@ -161,7 +161,7 @@ def _write_outputs(out, model, units, tol, ws, results, sens, document) -> None:
 @quiet_option
 @json_option
 def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, translation, rotation, top, out, force,
-                     quiet, as_json):
+                     as_json):
     """Pose error of machines built to the tolerances of TOL.toml, over the workspace of MODEL.toml.
 
     Reports RMS, 95th percentile and the worst pose's 95% position and orientation errors (with
@@ -281,7 +281,7 @@ def _accuracy_document(model, tolerances_path, units, ws, seed: int, results, se
 @force_option
 @quiet_option
 @json_option
-def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation, rotation, force, quiet, as_json):
+def accuracy_map_command(calibration, out, plot, poses, grid, seed, translation, rotation, force, as_json):
     """Predicted pose uncertainty (1 sigma per axis and 95%) of a calibrated model over the workspace.
 
     CALIBRATED_DIR_OR_RESULT is the output folder of `hexcal calibrate` (or its result.json): the

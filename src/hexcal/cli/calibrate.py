@@ -20,6 +20,7 @@ from .common import (
     json_option,
     load_model,
     model_argument,
+    note,
     out_option,
     prepare_output_dir,
     print_json,
@@ -59,7 +60,7 @@ def print_summary(cal: Calibrator, units, verdict: Verdict | None = None, title:
         f"poses {cal.n_poses_}, parameters {len(cal.names_)}, rank {cal.rank_} "
         f"({len(cal.names_) - cal.rank_ - int(cal.fixed_.sum())} unidentifiable combinations fixed by the "
         f"'{cal.gauge}' gauge or held at nominal), iterations {cal.n_iter_}, "
-        f"{'converged' if cal.converged_ else 'NOT converged'} ({cal.status_}), "
+        f"{'converged' if cal.converged_ else f'NOT converged ({cal.status_})'}, "
         f"variance factor {cal.variance_factor_:.3g}"
     )
     if not cal.converged_:
@@ -238,7 +239,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                       max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
                       formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
                       loss="linear", cv=None, outlier_level=1e-3, targets_path=None, targets_frame="gauge",
-                      quiet=False, as_json=False, terms=None):
+                      as_json=False, terms=None):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
     r11..r33; optional id and session), or on point targets with --points.
 
@@ -293,8 +294,8 @@ def _settings(mf, model_path, data, points_path, length_unit, targets_path, targ
                                  "in MODEL.toml or --targets FILE", param_hint="--targets-frame")
     settings.update(targets=given, targets_frame=targets_frame)
     if given is not None and targets_route == "registration" and targets_frame == "gauge":
-        err_console.print(f"note: the registration route estimates the target layout from the data; the positions in "
-                          f"{source} are used only with --targets-frame cad", markup=False, soft_wrap=True)
+        note(f"the registration route estimates the target layout from the data; the positions in {source} are "
+             "used only with --targets-frame cad")
     return settings
 
 

@@ -82,20 +82,31 @@ def seed_option(help: str = "Seed of every random draw.", default: int = 0):
     return click.option("--seed", type=int, default=default, show_default=True, help=help)
 
 
+_QUIET = "hexcal.quiet"  # key of ctx.meta: -q/--quiet was given
+
+
 def _set_quiet(ctx, param, value):
+    ctx.meta[_QUIET] = bool(value)
     console.quiet = bool(value) or bool(ctx.params.get("as_json"))
-    return value
 
 
 def _set_json(ctx, param, value):
-    console.quiet = bool(value) or bool(ctx.params.get("quiet"))
+    console.quiet = bool(value) or ctx.meta.get(_QUIET, False)
     return value
 
 
 def quiet_option(f):
-    """``-q/--quiet``: no progress or summary on stdout (warnings and errors still go to stderr)."""
-    return click.option("-q", "--quiet", is_flag=True, callback=_set_quiet, is_eager=True,
+    """``-q/--quiet``: no progress, summary or notes (warnings and errors still go to stderr).
+    The option acts through the consoles, so the command takes no ``quiet`` argument."""
+    return click.option("-q", "--quiet", is_flag=True, callback=_set_quiet, is_eager=True, expose_value=False,
                         help="Print nothing but warnings and errors.")(f)
+
+
+def note(text: str) -> None:
+    """An aside on stderr, neither a result nor a warning (``note: text``): -q/--quiet silences it."""
+    ctx = click.get_current_context(silent=True)
+    if ctx is None or not ctx.meta.get(_QUIET, False):
+        err_console.print(f"note: {text}", markup=False, soft_wrap=True)
 
 
 def json_option(f):

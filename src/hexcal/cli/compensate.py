@@ -289,7 +289,7 @@ def _print_warnings(run: _Run, model, model_path, record, trust: _Trust, units: 
 @quiet_option
 @json_option
 def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibrated, force, length_unit,
-                       angle_unit, quiet, as_json, accept_suspect=False, result_path=None):
+                       angle_unit, as_json, accept_suspect=False, result_path=None):
     """Leg commands that put the tool frame {D} at each target of TARGETS.csv, by the calibrated model.
 
     TARGETS.csv has columns x y z rx ry rz (pose of {D} in {W}, model units and Euler sequence;

@@ -47,7 +47,7 @@ OUTPUTS = ["paper-noise-free", "tracker-noise"]
 @seed_option("Seed of the true machine's errors, the poses and the noise.", default=2018)
 @force_option
 @quiet_option
-def demo_command(out, seed, force, quiet):
+def demo_command(out, seed, force):
     """Calibrate the paper's docking simulator: noise-free Table 2 poses, then laser-tracker noise."""
     import numpy as np
 

@@ -68,7 +68,7 @@ from .common import (
 @accept_suspect_option
 @force_option
 @quiet_option
-def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini_template, home_switch, force, quiet,
+def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini_template, home_switch, force,
                    accept_suspect=False):
     """Export MODEL.toml (usually OUT/calibrated.toml) in a controller or exchange format.
 

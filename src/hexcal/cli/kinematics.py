@@ -66,7 +66,7 @@ def _warn_breaks(n_bad: int, what: str, counts: dict, bad: list) -> None:
 @unit_options
 @quiet_option
 @json_option
-def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, quiet, as_json):
+def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_json):
     """Leg readings (l1..l6) that put the tool frame {D} at each pose of POSES.csv (x y z rx ry rz in {W}).
 
     Readings are commanded lengths (joint-to-joint length minus the leg offset), exactly as the
@@ -119,7 +119,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, quie
 @unit_options
 @quiet_option
 @json_option
-def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, quiet, as_json):
+def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, as_json):
     """Tool poses (x y z rx ry rz of {D} in {W}) for the leg readings l1..l6 of LEGS.csv.
 
     Newton's method from the home pose; rows that do not converge are written with empty pose

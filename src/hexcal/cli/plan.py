@@ -167,7 +167,7 @@ def _print(plan: Plan, units, n_existing: int) -> None:
 @quiet_option
 @json_option
 def plan_command(model_path, n_poses, out, translation, rotation, criterion, candidates, seed, existing_path,
-                 sigma_position, sigma_orientation, force, length_unit, angle_unit, quiet, as_json,
+                 sigma_position, sigma_orientation, force, length_unit, angle_unit, as_json,
                  stroke_margin=STROKE_MARGIN, joint_angle_margin=JOINT_ANGLE_MARGIN):
     """Plan N measurement poses for MODEL.toml and write them to PLAN.csv.
 

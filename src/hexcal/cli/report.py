@@ -71,8 +71,7 @@ def make_report(run: CalibrationRun, folder: Path, position, orientation, plan=N
 @force_option
 @unit_options
 @quiet_option
-def report_command(folder, measurements, plan_path, spec_position, spec_orientation, force, length_unit, angle_unit,
-                   quiet):
+def report_command(folder, measurements, plan_path, spec_position, spec_orientation, force, length_unit, angle_unit):
     """Write DIR/report.html (self-contained, opens offline) and DIR/figures/*.png|svg for the
     calibration in DIR (result.json and calibrated.toml written by `hexcal calibrate`).
 

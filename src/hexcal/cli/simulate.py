@@ -35,7 +35,7 @@ DESIGNS = {"docking-simulator": "docking_simulator", "precision-hexapod": "preci
 @force_option
 @quiet_option
 def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sigma_position, sigma_orientation, joint_error, translation, rotation,
-                     length_unit, angle_unit, euler, out, force, quiet):
+                     length_unit, angle_unit, euler, out, force):
     """Write OUT/nominal.toml, OUT/truth.toml and OUT/measurements.csv.
 
     The truth is a seeded random perturbation of the nominal model, or --truth; the leg readings

@@ -19,6 +19,7 @@ from .common import (
     json_option,
     load_model,
     model_argument,
+    note,
     out_option,
     prepare_output_dir,
     print_json,
@@ -107,7 +108,7 @@ def _print_scatter(name, cv) -> None:
 def validate_command(model_path, measurements_path, nominal_path, refit_session, cv_folds, points_path,
                      quaternion_order, formulation, sigma_position, sigma_orientation, sigma_point, sigma_leg,
                      targets_route, per_session, loss, per_pose, out, force, length_unit, angle_unit,
-                     outlier_level=1e-3, quiet=False, as_json=False, accept_suspect=False):
+                     outlier_level=1e-3, as_json=False, accept_suspect=False):
     """Held-out errors of CALIBRATED.toml on MEASUREMENTS.csv (data it was not fitted to).
 
     Pose errors come from forward kinematics of the leg readings (position and orientation);
@@ -121,6 +122,7 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
     from ..io.atomic import write_text
     from ..io.results import read_calibration
 
+    _check_cv_folds(refit_session)
     mf = load_model(model_path)
     units = mf.units
     if refit_session:  # the refit starts from this calibration: it must be one to trust
@@ -146,6 +148,17 @@ def validate_command(model_path, measurements_path, nominal_path, refit_session,
         print_json(doc)
 
 
+def _check_cv_folds(refit_session: bool) -> None:
+    """A usage error for --cv-folds without --refit-session: the folds cross-fit the session
+    refit, and without it nothing is fitted to the data, so there is nothing to cross-fit."""
+    from click.core import ParameterSource
+
+    given = click.get_current_context().get_parameter_source("cv_folds") is not ParameterSource.DEFAULT
+    if given and not refit_session:
+        raise click.UsageError("--cv-folds applies with --refit-session (its folds cross-fit the session refit); "
+                               "without it nothing is fitted to this data")
+
+
 def _score_models(data, model_path, nominal_path, refit_session: bool, settings: dict, cv_folds: int):
     """Scores of the nominal (if given and scorable) and calibrated models on ``data``: the rows
     ``[(name, score)]``, and per name the session refit and its cross-fit (those with one)."""
@@ -158,9 +171,9 @@ def _score_models(data, model_path, nominal_path, refit_session: bool, settings:
             if path is None:
                 continue
             if isinstance(data, PointMeasurements) and path == nominal_path and "targets" not in load_model(path).raw:
-                err_console.print(f"note: no 'before (nominal)' row: point data are scored with target positions, and "
-                                  f"{path} has no [targets] table; add the targets' CAD positions in {{D}} to it "
-                                  "(name = [x, y, z]) to score the nominal model", markup=False, soft_wrap=True)
+                note(f"no 'before (nominal)' row: point data are scored with target positions, and {path} has no "
+                     "[targets] table; add the targets' CAD positions in {D} to it (name = [x, y, z]) to score the "
+                     "nominal model")
                 continue
             state, cal, cv = _state(path, data, refit_session, dict(settings), cv_folds)
             rows.append((name, score(state, data)))
