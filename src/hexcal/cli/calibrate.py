@@ -185,6 +185,8 @@ def targets_table(cal: Calibrator, units) -> tuple[dict, dict]:
 RESIDUAL_COLUMNS = (("RMS position", "rms_position", "length"), ("max position", "max_position", "length"),
                     ("RMS orientation", "rms_orientation", "angle"), ("max orientation", "max_orientation", "angle"),
                     ("RMS leg residual", "rms_legs", "length"), ("max leg residual", "max_legs", "length"))
+#: The RMS rows of :data:`RESIDUAL_COLUMNS`: the figures averaged over folds.
+RMS_COLUMNS = tuple(c for c in RESIDUAL_COLUMNS if c[1].startswith("rms_"))
 
 
 def residual_table(title: str, rows, units=None):
@@ -199,9 +201,7 @@ def print_cross_validation(cv, units) -> None:
     """Held-out errors of each fold and their mean."""
     rows = [(f"fold {f.fold} ({len(f.test_ids)} poses)", f.errors) for f in cv.folds] + [("all held-out poses", cv.pooled)]
     display.show(residual_table(f"{len(cv.folds)}-fold cross-validation: held-out errors", rows, units))
-    means = [(label, cv.mean(attr), kind) for label, attr, kind in (
-        ("RMS position", "rms_position", "length"), ("RMS orientation", "rms_orientation", "angle"),
-        ("RMS leg residual", "rms_legs", "length")) if math.isfinite(cv.mean(attr))]
+    means = [(label, cv.mean(attr), kind) for label, attr, kind in RMS_COLUMNS if math.isfinite(cv.mean(attr))]
     console.print("mean over folds: " + ", ".join(f"{label} {display.quantity(v, kind)}" for label, v, kind in means))
 
 

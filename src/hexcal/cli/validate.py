@@ -9,7 +9,7 @@ import click
 
 from ..errors import HexcalError
 from . import display
-from .calibrate import residual_table
+from .calibrate import RMS_COLUMNS, residual_table
 from .common import (
     accept_suspect_option,
     check_quality,
@@ -75,9 +75,7 @@ def _print_scatter(name, cv) -> None:
     import math
 
     parts = []
-    for label, attr, kind in (("RMS position", "rms_position", "length"),
-                              ("RMS orientation", "rms_orientation", "angle"),
-                              ("RMS leg residual", "rms_legs", "length")):
+    for label, attr, kind in RMS_COLUMNS:
         mean, scatter = cv.mean(attr), cv.scatter(attr)
         if math.isfinite(mean):
             unit, scale = display.unit_for([mean, scatter], kind)
