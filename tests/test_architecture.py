@@ -28,6 +28,12 @@ LONG_FUNCTIONS = {
 #: The edges: files, terminal, report. Everything else in the package is the numerical core.
 EDGE_PACKAGES = ("io", "cli", "report", "__main__")
 EDGE_LIBRARIES = ("click", "rich", "matplotlib")
+#: File formats and file systems, which the core leaves to io/: modules it does not import, and
+#: calls it does not make (builtins, and methods of paths and arrays).
+FILE_MODULES = ("json", "tomllib", "tomli_w", "csv", "pickle", "pathlib", "shutil", "tempfile")
+IO_BUILTINS = ("open", "print", "input")
+IO_METHODS = ("read_text", "write_text", "read_bytes", "write_bytes", "tofile", "fromfile", "savetxt", "loadtxt",
+              "save", "savez", "load")
 
 
 def modules(root: Path):
@@ -91,15 +97,32 @@ def concept(name: str, package: str = "hexcal") -> str | None:
     return parts[1] if parts[0] == package and len(parts) > 1 else None
 
 
+def _is_core(module: str) -> bool:
+    return bool(module) and module.split(".")[0] not in EDGE_PACKAGES
+
+
 def core_violations(root: Path) -> list[str]:
-    """``module imports name`` for every core module that imports an edge package or library."""
+    """``module imports name`` for every core module that imports an edge package, an edge
+    library or a file-format module, and ``module:line calls name`` for every file or terminal
+    I/O call in the core."""
     bad = []
     for module, names in imports(root).items():
-        if not module or module.split(".")[0] in EDGE_PACKAGES:
+        if not _is_core(module):
             continue
         for name in sorted(names):
-            if concept(name, root.name) in EDGE_PACKAGES or name.split(".")[0] in EDGE_LIBRARIES:
+            top = name.split(".")[0]
+            if concept(name, root.name) in EDGE_PACKAGES or top in EDGE_LIBRARIES or top in FILE_MODULES:
                 bad.append(f"{module} imports {name}")
+    for module, path in modules(root):
+        if not _is_core(module):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.Call):
+                continue
+            f = node.func
+            if (isinstance(f, ast.Name) and f.id in IO_BUILTINS) or (isinstance(f, ast.Attribute)
+                                                                    and f.attr in IO_METHODS):
+                bad.append(f"{module}:{node.lineno} calls {f.id if isinstance(f, ast.Name) else f.attr}")
     return bad
 
 
@@ -160,7 +183,7 @@ def test_no_function_or_class_over_the_limits():
         assert f"`{name}`" in DOC.read_text(encoding="utf-8"), name
 
 
-def test_the_core_imports_no_io_terminal_or_plotting_module():
+def test_the_core_does_no_io_and_imports_no_io_terminal_or_plotting_module():
     assert core_violations(PACKAGE) == []
 
 
@@ -205,8 +228,13 @@ def test_the_scan_sees_the_exempt_kernel_and_a_planted_long_function(planted):
     ("kinematics.py", "from matplotlib import pyplot", "kinematics imports matplotlib"),
     ("identification/solvers.py", "from ..io.atomic import write_text", "identification.solvers imports hexcal.io"),
     ("planning.py", "    from .cli import common", "planning imports hexcal.cli"),
+    ("prediction.py", "    from .report import figures", "prediction imports hexcal.report"),
+    ("selection.py", "    import json", "selection imports json"),
+    ("frames.py", "    print('x')", "frames:"),
+    ("identification/robust.py", "    return path.read_text()", "identification.robust:"),
+    ("workspace.py", "    np.save('box.npy', x)", "workspace:"),
 ])
-def test_the_scan_sees_a_planted_edge_import_in_the_core(planted, module, line, expected):
+def test_the_scan_sees_a_planted_edge_import_or_io_call_in_the_core(planted, module, line, expected):
     path = planted / module
     indent = "\n\ndef planted():\n" if line.startswith(" ") else "\n"
     path.write_text(path.read_text(encoding="utf-8") + indent + line + "\n", encoding="utf-8")
