@@ -259,8 +259,12 @@ def test_outputs_are_byte_identical_across_runs(campaigns, capsys, tmp_path):
     for k in ("a", "b"):
         code, _, err = run(["calibrate", d / "nominal.toml", d / "measurements.csv", "--out", tmp_path / k], capsys)
         assert code == 0, err
-    for name in ("calibrated.toml", "result.json"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    assert (tmp_path / "a" / "calibrated.toml").read_bytes() == (tmp_path / "b" / "calibrated.toml").read_bytes()
+    # result.json: the same bytes but for its provenance date, the time of the run to the second
+    a, b = ((tmp_path / k / "result.json").read_bytes().split(b"\n") for k in ("a", "b"))
+    differ = [(x, y) for x, y in zip(a, b) if x != y]
+    assert len(a) == len(b) and all(x.lstrip().startswith(b'"date": "') and y.lstrip().startswith(b'"date": "')
+                                    for x, y in differ), differ
 
 
 def test_internal_error_gives_exit_3_a_hint_and_a_log(campaigns, capsys, tmp_path, monkeypatch):
