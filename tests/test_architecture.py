@@ -9,6 +9,7 @@ the package and check that the scans report it.
 from __future__ import annotations
 
 import ast
+import functools
 import re
 import shutil
 from pathlib import Path
@@ -45,9 +46,19 @@ def modules(root: Path):
         yield ".".join(parts), path
 
 
-def _definitions(tree: ast.AST, prefix: str = ""):
-    """``(qualified name, node)`` of every function and class, nested ones too."""
-    for node in ast.iter_child_nodes(tree):
+def tree(path: Path) -> ast.Module:
+    """The syntax tree of a source file (parsed once per distinct text: the planted copies share most files)."""
+    return _parse(path.read_text(encoding="utf-8"))
+
+
+@functools.lru_cache(maxsize=None)
+def _parse(text: str) -> ast.Module:
+    return ast.parse(text)
+
+
+def _definitions(parent: ast.AST, prefix: str = ""):
+    """``(qualified name, node)`` of every function and class below ``parent``, nested ones too."""
+    for node in ast.iter_child_nodes(parent):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
             name = f"{prefix}{node.name}"
             yield name, node
@@ -62,7 +73,7 @@ def oversized(root: Path) -> dict[str, int]:
     body (docstring included, decorators not: a command's click options are declarations)."""
     found = {}
     for module, path in modules(root):
-        for name, node in _definitions(ast.parse(path.read_text(encoding="utf-8"))):
+        for name, node in _definitions(tree(path)):
             lines = node.end_lineno - node.lineno + 1
             limit = MAX_CLASS_LINES if isinstance(node, ast.ClassDef) else MAX_FUNCTION_LINES
             if lines > limit:
@@ -80,7 +91,7 @@ def imports(root: Path) -> dict[str, set[str]]:
         if path.name != "__init__.py":
             here = here[:-1]
         names = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        for node in ast.walk(tree(path)):
             if isinstance(node, ast.Import):
                 names |= {a.name for a in node.names}
             elif isinstance(node, ast.ImportFrom):
@@ -116,7 +127,7 @@ def core_violations(root: Path) -> list[str]:
     for module, path in modules(root):
         if not _is_core(module):
             continue
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        for node in ast.walk(tree(path)):
             if not isinstance(node, ast.Call):
                 continue
             f = node.func
