@@ -74,10 +74,10 @@ def test_damping_limit_once_rounding_is_all_that_is_left(paper_case):
     eqs, state, ev, w = _start(Calibrator(), nominal, data)
     result = levenberg_marquardt(eqs, state, ev, w, step_tol=0.0)
     assert result.status == "damping_limit" and not result.success
-    assert result.cost < 1e-20 * eqs.cost(ev, w)  # at the minimum to rounding level
+    assert result.cost < 1e-20 * eqs.cost(state, ev, w)  # at the minimum to rounding level
     normal = levenberg_marquardt(eqs, state, ev, w)
     assert normal.status == "converged" and normal.n_iter < result.n_iter
-    assert normal.cost < 1e-20 * eqs.cost(ev, w) and LM_STEP_TOL == 1e-6
+    assert normal.cost < 1e-20 * eqs.cost(state, ev, w) and LM_STEP_TOL == 1e-6
 
 
 def test_implicit_formulation_converges_on_the_cost_test(paper_case):

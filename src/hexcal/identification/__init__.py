@@ -48,6 +48,7 @@ The package, one concept per module (``docs/architecture.md``):
 * :mod:`.normal`: the chunked normal equations and their cache;
 * :mod:`.solvers`: :func:`levenberg_marquardt`, :func:`gauss_newton` -> :class:`SolveResult`;
 * :mod:`.robust`: reweighting and outlier flags;
+* :mod:`.prior`: Gaussian priors on named parameters (MAP fit) and their residual rows;
 * :mod:`.gauge`: gauge directions and constraints, :func:`apply_gauge`, :func:`align_frames`;
 * :mod:`.uncertainty`: rank, covariance, identifiable flags, named null directions.
 """
@@ -56,12 +57,13 @@ from ..residuals import ResidualSummary
 from .calibrator import Calibrator, check_settings, prediction_errors
 from .gauge import align_frames, apply_gauge, gauge_constraints, gauge_directions
 from .normal import CHUNK, NormalCache, NormalEquations
+from .prior import GaussianPrior, PriorRows
 from .problem import Problem, build_problem, check_points
 from .robust import Flags, flag_outliers, robust_fit, robust_weights
 from .solvers import STATUSES, SolveResult, gauss_newton, levenberg_marquardt
 from .uncertainty import Decomposition, decompose, describe_null
 
-__all__ = ["Calibrator", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "check_points",
+__all__ = ["Calibrator", "GaussianPrior", "PriorRows", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "check_points",
            "CHUNK", "check_settings", "apply_gauge", "gauge_constraints", "NormalCache", "NormalEquations", "Problem",
            "build_problem", "Flags", "flag_outliers", "robust_fit", "robust_weights", "STATUSES", "SolveResult",
            "gauss_newton", "levenberg_marquardt", "Decomposition", "decompose", "describe_null"]

@@ -23,6 +23,7 @@ from ..residuals import ResidualSummary
 from ..target_frame import express_in_cad_frame
 from .gauge import align_frames
 from .normal import NormalEquations, weighted_cost
+from .prior import GaussianPrior
 from .problem import Problem, build_problem
 from .robust import LOSSES, robust_fit
 from .solvers import EQ31_TOL, MAX_ITER, gauss_newton, levenberg_marquardt
@@ -70,6 +71,8 @@ def check_settings(cal: "Calibrator") -> None:
         raise IdentificationError(f"outlier_level must be in (0, 0.5), got {cal.outlier_level!r}")
     if cal.targets_frame == "cad" and cal.targets is None:
         raise IdentificationError("targets_frame 'cad' needs the CAD positions of the targets (targets=)")
+    if cal.prior is not None and not isinstance(cal.prior, GaussianPrior):
+        raise IdentificationError(f"prior: expected a GaussianPrior or None, got {type(cal.prior).__name__}")
 
 
 def _history_entry(iteration: int, summary: ResidualSummary) -> dict:
@@ -123,10 +126,12 @@ def _record_solution(cal: "Calibrator", problem: Problem, eqs: NormalEquations, 
     cal.rank_, cal.singular_values_, cal.column_scale_ = dec.rank, dec.singular_values, eqs.scale
     cal.unseen_gauge_, cal.null_space_, cal.unidentifiable_ = u.unseen_gauge, dec.null, u.unidentifiable
     cal.covariance_, cal.identifiable_, cal.std_ = u.covariance, u.identifiable, u.std
+    cal.prior_, cal.prior_rank_, cal.prior_determined_ = problem.prior, u.posterior_rank, u.prior_determined
+    cal.prior_directions_, cal.prior_gauge_ = u.prior_directions, u.prior_gauge
     cal.n_poses_ = problem.residuals.n
     used = weights[problem.residuals.group] > 0
     cal.dof_ = max(1, int(used.sum()) - dec.rank)
-    cal.variance_factor_ = float(eqs.cost(ev, weights) / cal.dof_)
+    cal.variance_factor_ = float(weighted_cost(problem.residuals, ev, weights) / cal.dof_)
     cal.nominal_values_ = spec.reference_values(nominal)
     cal.correction_ = spec.difference(nominal, state)
     cal.estimate_values_ = cal.nominal_values_ + cal.correction_
@@ -211,6 +216,9 @@ class Calibrator:
         Least squares (default) or a robust loss on each pose's standardized residual.
     outlier_level : float
         Tail probability of the chi-square test that flags a pose as an outlier (default 1e-3).
+    prior : GaussianPrior or None
+        Gaussian priors on named parameters (a MAP fit, :mod:`hexcal.identification.prior`):
+        one whitened residual row ``(theta0 - theta) / sigma`` each. Default: none.
     progress : callable, optional
         Called as ``progress(iteration, rmspe, rmsoe)`` after each accepted iteration.
 
@@ -234,11 +242,25 @@ class Calibrator:
     covariance_ : ndarray, shape (P, P)
         Covariance of ``correction_`` in the gauge, SI units.
     std_ : ndarray, shape (P,)
-        Standard deviations; NaN for unidentifiable parameters, 0 for fixed ones.
+        Standard deviations; NaN for unidentifiable parameters, 0 for fixed ones (with a prior:
+        the posterior's, finite where the prior determines the parameter).
     identifiable_ : ndarray of bool, shape (P,)
+        Parameters the data identify.
     fixed_ : ndarray of bool, shape (P,)
     rank_ : int
-        Rank of the scaled identification Jacobian.
+        Rank of the scaled identification Jacobian: what the data determine, whatever the prior.
+    prior_rank_ : int
+        Rank of the data's and the prior's information together (``rank_`` without a prior).
+    prior_ : PriorRows
+        The prior rows used (on free parameters of this fit; empty without a prior).
+    prior_determined_ : ndarray of bool, shape (P,)
+        Parameters the data cannot identify and the prior determines: their ``std_`` is the
+        posterior's, essentially the prior's (all False without a prior).
+    prior_directions_ : list of dict
+        The directions the data cannot see and the prior fixes, each ``{"description",
+        "parameters"}``; ``unidentifiable_`` lists those neither fixes.
+    prior_gauge_ : tuple of str
+        The gauge motions among them (``"base"``, ``"platform"``).
     singular_values_ : ndarray
         Singular values of the scaled Jacobian of the free parameters, descending.
     unidentifiable_ : list of dict
@@ -279,7 +301,8 @@ class Calibrator:
     target_frame_ : TargetFrame or None
         The alignment to the CAD positions, with ``targets_frame="cad"``.
     variance_factor_ : float
-        ``chi^2 / (m - rank)`` at the solution: near 1 when the sigmas are right.
+        ``chi^2 / (m - rank)`` of the data's rows at the solution: near 1 when the sigmas are right
+        (a prior in conflict with the data raises it).
     dof_ : int
         ``m - rank``, the degrees of freedom of ``variance_factor_`` (m residual rows of the poses used).
     null_space_ : ndarray, shape (P, k)
@@ -317,6 +340,7 @@ class Calibrator:
         per_session=_PER_SESSION,
         loss: str = "linear",
         outlier_level: float = 1e-3,
+        prior: GaussianPrior | None = None,
         progress=None,
     ):
         self.method = method
@@ -338,6 +362,7 @@ class Calibrator:
         self.per_session = tuple(per_session)
         self.loss = loss
         self.outlier_level = outlier_level
+        self.prior = prior
         self.progress = progress
 
     def get_params(self) -> dict:
@@ -367,7 +392,8 @@ class Calibrator:
         state, ev, self.alignment_ = _aligned_start(problem, weights) if self.align else (
             problem.start, problem.start_eval, None)
         # column scaling, fixed for the whole fit: unit-norm columns where the iterations start
-        eqs = NormalEquations.rescaled(problem.residuals, problem.spec, problem.free, state, ev, weights)
+        eqs = NormalEquations.rescaled(problem.residuals, problem.spec, problem.free, state, ev, weights,
+                                       problem.prior, problem.start)
         self.n_iter_ = 0
         first = _solve(self, problem, eqs, state, ev, weights)
         result, weights, flags = robust_fit(lambda r, w: _solve(self, problem, eqs, r.state, r.evaluation, w),

@@ -24,6 +24,7 @@ from ..parameters import CalibrationState, ParameterSpec
 from ..registration import register_points
 from ..residuals import Evaluation, LegResiduals, PointResiduals, PoseResiduals
 from .gauge import gauge_directions
+from .prior import PriorRows
 
 __all__ = ["MIN_TARGET_POSES", "SPREAD_RTOL", "Problem", "build_problem", "check_gain_spread", "check_points"]
 
@@ -56,6 +57,8 @@ class Problem:
     excluded : tuple of str
         Ids of poses left out: forward kinematics did not converge on the nominal model.
     registration : Registration or None
+    prior : PriorRows
+        The prior's rows on the free parameters (empty without a prior).
     """
 
     residuals: object
@@ -67,6 +70,7 @@ class Problem:
     start_eval: Evaluation
     excluded: tuple
     registration: object = None
+    prior: PriorRows = None
 
     @property
     def free(self) -> np.ndarray:
@@ -188,7 +192,7 @@ def build_problem(model: Hexapod, data, settings) -> Problem:
     (:class:`~hexcal.measurements.PoseMeasurements` or :class:`~hexcal.measurements.PointMeasurements`).
 
     ``settings`` is a :class:`~hexcal.identification.Calibrator` (its sigmas, ``formulation``,
-    ``targets_route``, ``targets``, ``per_session``, ``gains`` and ``fixed`` are used)."""
+    ``targets_route``, ``targets``, ``per_session``, ``gains``, ``fixed`` and ``prior`` are used)."""
     registration = None
     if isinstance(data, PointMeasurements):
         check_points(data)
@@ -210,6 +214,7 @@ def build_problem(model: Hexapod, data, settings) -> Problem:
         labels, spec, fixed, state = _layout(model, data, settings)  # a session may have lost every pose
         residuals = _residuals(data, labels, settings)
         ev = residuals.evaluate(state)
-    problem = Problem(residuals, data, spec, fixed, labels, state, ev, excluded, registration)
+    prior = PriorRows.resolve(getattr(settings, "prior", None), spec, state, ~fixed)
+    problem = Problem(residuals, data, spec, fixed, labels, state, ev, excluded, registration, prior)
     _check_size(problem, model)
     return problem

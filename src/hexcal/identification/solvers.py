@@ -102,7 +102,7 @@ def levenberg_marquardt(eqs: NormalEquations, state, ev, weights, *, max_iter: i
     """Levenberg-Marquardt iterations from ``state`` (residuals ``ev``) at per-pose ``weights``.
 
     ``callback(state, evaluation)`` is called after each accepted step."""
-    cost = eqs.cost(ev, weights)
+    cost = eqs.cost(state, ev, weights)
     damping = None
     for it in range(max_iter):
         s, Vr, lam, gr = _subspace_step(eqs, state, ev, weights, rank_tol)
@@ -117,7 +117,7 @@ def levenberg_marquardt(eqs: NormalEquations, state, ev, weights, *, max_iter: i
             ev_trial = eqs.residuals.evaluate(trial, ev)
             ok = bool(ev_trial.ok.all())
             any_ok |= ok
-            trial_cost = eqs.cost(ev_trial, weights) if ok else np.inf
+            trial_cost = eqs.cost(trial, ev_trial, weights) if ok else np.inf
             if trial_cost <= cost:
                 damping = damping / LM_DAMPING_FACTOR
                 break
@@ -149,7 +149,7 @@ def gauss_newton(eqs: NormalEquations, state, ev, weights, *, max_iter: int = MA
                  rank_tol: float = RANK_RTOL, callback=None) -> SolveResult:
     """The paper's iterative least squares (Eq. 30) from ``state``, stopped by Eq. 31: no parameter
     changed by more than ``tol`` (SI) in the last step. ``callback`` as in :func:`levenberg_marquardt`."""
-    cost = eqs.cost(ev, weights)
+    cost = eqs.cost(state, ev, weights)
     for it in range(max_iter):
         _, Vr, lam, gr = _subspace_step(eqs, state, ev, weights, rank_tol)
         dy = eqs.correction(Vr @ (gr / lam))
@@ -158,7 +158,7 @@ def gauss_newton(eqs: NormalEquations, state, ev, weights, *, max_iter: int = MA
         if not ev_trial.ok.all():
             raise IdentificationError(
                 "the paper's Gauss-Newton iteration left the workspace (forward kinematics failed); use method 'lm'")
-        state, ev, cost = trial, ev_trial, eqs.cost(ev_trial, weights)
+        state, ev, cost = trial, ev_trial, eqs.cost(trial, ev_trial, weights)
         if callback:
             callback(state, ev)
         if np.max(np.abs(dy)) <= tol:  # Eq. 31

@@ -7,6 +7,12 @@ are not. The covariance of the correction is the scaled pseudo-inverse ``D V_r S
 (``D`` from scaled to parameter units), projected into the gauge. A parameter is identifiable
 when its gauge-fixed value, as a function of the free scaled parameters, is orthogonal to every
 null direction.
+
+With a prior (:mod:`.prior`), ``A`` holds the data's information plus the prior's diagonal. The
+rank, null directions and identifiable flags are those of the data alone; the directions the data
+cannot see but the prior fixes are named apart (``prior_directions``) and their parameters flagged
+(``prior_determined``); the covariance is the posterior's (the pseudo-inverse of the whole ``A``),
+and the gauge is fixed only along the rigid motions that neither the data nor the prior see.
 """
 
 from __future__ import annotations
@@ -92,10 +98,10 @@ def standard_deviations(cov: np.ndarray, ident: np.ndarray, free: np.ndarray) ->
     return std
 
 
-def describe_null(spec, null: np.ndarray, applied, state) -> list[dict]:
+def describe_null(spec, null: np.ndarray, applied, state, label: str = "unobservable combination") -> list[dict]:
     """Name the unidentifiable directions ``{"description", "parameters"}`` of parameters ``spec``:
     the gauge motions ``applied`` (at ``state``), then any other lost direction of ``null``
-    ``(P, k)`` by its largest components."""
+    ``(P, k)`` by its largest components, after ``label``."""
     names, out = spec.names, []
     tool = "the targets" if len(state.targets) else "platform_tool"
     labels = {"base": "rigid motion of {B} against the base joints (absorbed by world_base)",
@@ -119,8 +125,19 @@ def describe_null(spec, null: np.ndarray, applied, state) -> list[dict]:
         v = U[:, j] / np.abs(U[:, j]).max()
         big = np.flatnonzero(np.abs(v) > TERM_SHARE)
         terms = " ".join(f"{v[i]:+.3g}*{names[i]}" for i in big[np.argsort(-np.abs(v[big]))][:TERMS])
-        out.append({"description": f"unobservable combination: {terms}", "parameters": [names[i] for i in big]})
+        out.append({"description": f"{label}: {terms}", "parameters": [names[i] for i in big]})
     return out
+
+
+def prior_only(data: Decomposition, posterior: Decomposition) -> np.ndarray:
+    """The directions ``(P, k)`` (parameter units) the data cannot see and the posterior (data and
+    prior) determines: the data's null space less the posterior's."""
+    Vd, Vp = data.directions[:, data.rank:], posterior.directions[:, posterior.rank:]
+    rest = Vd - Vp @ (Vp.T @ Vd)
+    if rest.shape[1] == 0:
+        return np.zeros((data.to_parameters.shape[0], 0))
+    U, sv, _ = np.linalg.svd(rest, full_matrices=False)
+    return data.to_parameters @ U[:, sv > 0.5]  # orthonormal bases: their difference has singular values 0 or 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,7 +158,15 @@ class Uncertainty:
     identifiable : ndarray of bool, shape (P,)
     std : ndarray, shape (P,)
     unidentifiable : list of dict
-        The named lost directions (:func:`describe_null`).
+        The named directions the data cannot see and no prior fixes (:func:`describe_null`).
+    posterior_rank : int
+        Rank of the data's and the prior's information together (the data's rank without a prior).
+    prior_determined : ndarray of bool, shape (P,)
+        Parameters the data cannot identify and the prior determines.
+    prior_directions : list of dict
+        The named directions the data cannot see and the prior fixes.
+    prior_gauge : tuple of str
+        The gauge motions among them (fixed by the prior, not by the gauge).
     """
 
     state: object
@@ -152,6 +177,10 @@ class Uncertainty:
     identifiable: np.ndarray
     std: np.ndarray
     unidentifiable: list
+    posterior_rank: int
+    prior_determined: np.ndarray
+    prior_directions: list
+    prior_gauge: tuple
 
 
 def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_tol: float = RANK_RTOL) -> Uncertainty:
@@ -160,20 +189,33 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
 
     With ``gauge="nominal"`` the gauge motions the data cannot see are fixed
     (:func:`~hexcal.identification.apply_gauge`) and the covariance is projected onto the gauge
-    conditions; with ``"none"`` the minimum-norm solution and its pseudo-inverse are kept."""
+    conditions; with ``"none"`` the minimum-norm solution and its pseudo-inverse are kept. With
+    a prior in ``eqs``, the gauge motions it fixes are left where the fit put them."""
     spec, free, nominal = problem.spec, problem.free, problem.start
-    dec = decompose(eqs(state, ev, weights)[0], eqs.to_parameters(), rank_tol)
+    info = eqs.prior_information()
+
+    def split(state, ev):  # the data's decomposition, and the posterior's (the same without a prior)
+        A = eqs(state, ev, weights)[0]
+        data = decompose(A - np.diag(info), eqs.to_parameters(), rank_tol)
+        return data, (decompose(A, eqs.to_parameters(), rank_tol) if info.any() else data)
+
+    dec, post = split(state, ev)
     unseen = tuple(unseen_gauges(state, spec, free, eqs.scale, dec.null))
-    applied = list(unseen) if gauge == "nominal" else []
+    unfixed = unseen if post is dec else tuple(unseen_gauges(state, spec, free, eqs.scale, post.null))
+    applied = list(unfixed) if gauge == "nominal" else []
     if applied:
         state = apply_gauge(nominal.model, state, applied)
         ev = problem.residuals.evaluate(state)
-        dec = decompose(eqs(state, ev, weights)[0], eqs.to_parameters(), rank_tol)
+        dec, post = split(state, ev)
     projector = gauge_projector(nominal.model, state, spec, applied)
-    cov = covariance(dec, projector)
+    cov = covariance(post, projector)
     ident = identifiable(dec, projector, free)
-    return Uncertainty(state, ev, dec, unseen, cov, ident, standard_deviations(cov, ident, free),
-                       describe_null(spec, dec.null, applied, state))
+    determined = identifiable(post, projector, free) if post is not dec else ident
+    pinned = tuple(k for k in unseen if k not in unfixed)
+    by_prior = (describe_null(spec, prior_only(dec, post), pinned, state, "determined by the prior, not seen by the data")
+                if post is not dec else [])
+    return Uncertainty(state, ev, dec, unseen, cov, ident, standard_deviations(cov, determined, free),
+                       describe_null(spec, post.null, applied, state), post.rank, determined & ~ident, by_prior, pinned)
 
 
 def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None) -> np.ndarray:

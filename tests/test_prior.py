@@ -1,0 +1,168 @@
+"""Gaussian priors (MAP fit): the estimate and covariance are the Gaussian posterior's, computed in
+closed form from the unregularised fit; an infinitely wide prior changes nothing; a prior that fixes
+what the data cannot see is reported as such, never as identified by the data."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from hexcal.identification import Calibrator, GaussianPrior
+from hexcal.kinematics import forward_kinematics, inverse_kinematics
+from hexcal.model import docking_simulator, precision_hexapod
+from hexcal.parameters import ParameterSpec
+from hexcal.simulation import measure, random_errors
+from hexcal.terms import reading_nonlinearity
+from hexcal.workspace import Box
+
+SP, SO = 1e-6, np.radians(0.001)
+GEOMETRY = ("world_base.*", "platform_tool.*", "base*", "platform*")  # held: the rest is linear in the data
+
+
+def posterior(ml, prior_mean, prior_sigma, index):
+    """Closed-form Gaussian posterior from the unregularised fit ``ml`` (estimate and covariance of
+    the free parameters) and independent priors on ``index``: ``C = (C_ml^-1 + P)^-1``,
+    ``mu = C (C_ml^-1 mu_ml + P mu_0)``."""
+    free = ~ml.fixed_
+    Ci = np.linalg.inv(ml.covariance_[np.ix_(free, free)])
+    P = np.zeros(len(Ci))
+    pos = np.cumsum(free) - 1
+    P[pos[index]] = prior_sigma**-2
+    mu0 = np.zeros(len(Ci))
+    mu0[pos[index]] = prior_mean
+    C = np.linalg.inv(Ci + np.diag(P))
+    return C @ (Ci @ ml.estimate_values_[free] + P * mu0), C
+
+
+@pytest.fixture(scope="module")
+def short_strokes():
+    """The precision hexapod measured over a small workspace (leg gains barely seen), encoder
+    readings, geometry known: only offsets and gains are fitted, and the leg residuals of the
+    implicit formulation are linear in them."""
+    base = precision_hexapod().replace(readings="encoder")
+    rng = np.random.default_rng(11)
+    truth = base.replace(leg_offsets=base.leg_offsets + rng.normal(0, 50e-6, 6),
+                         leg_gains=base.leg_gains * (1 + rng.normal(0, 2e-4, 6)))
+    P = Box(0.002, np.radians(0.5)).random(base, 40, rng)
+    data = measure(truth, inverse_kinematics(base, P), rng, sigma_position=SP, sigma_orientation=SO)
+    return base, truth, data
+
+
+def test_map_is_the_closed_form_gaussian_posterior(short_strokes):
+    base, truth, data = short_strokes
+    # linear: Gauss-Newton lands on the solution in one step, to rounding
+    settings = dict(formulation="implicit", sigma_position=SP, sigma_orientation=SO, fixed=GEOMETRY, method="paper")
+    ml = Calibrator(**settings).fit(base, data)
+    gains = [ml.names_.index(f"leg{i}.gain") for i in range(1, 7)]
+    assert np.all(ml.std_[gains] > 0.2 * base.leg_gains[0] * 2e-4)  # weakly observable: std near the error size
+    sigma = base.leg_gains * 1e-4
+    mean = base.leg_gains * (1 + np.array([1, -1, 2, 0, -2, 1]) * 1e-4)
+    prior = GaussianPrior([f"leg{i}.gain" for i in range(1, 7)], sigma, mean)
+    cal = Calibrator(prior=prior, **settings).fit(base, data)
+    mu, C = posterior(ml, mean, sigma, gains)
+    free = ~cal.fixed_
+    assert cal.converged_ and np.max(np.abs(mu - ml.estimate_values_[free]) / np.sqrt(np.diag(C))) > 0.3  # it moved
+    # to a millionth of the posterior standard deviation (offsets and gains are correlated ~1 - 1e-4 on
+    # strokes of +/- 2 mm: the closed form's inverses lose about 8 digits)
+    assert np.max(np.abs(cal.estimate_values_[free] - mu) / np.sqrt(np.diag(C))) < 1e-6
+    assert np.allclose(cal.covariance_[np.ix_(free, free)], C, rtol=1e-9, atol=1e-12 * np.abs(C).max())
+    assert cal.rank_ == ml.rank_ == int(free.sum()) and cal.prior_rank_ == cal.rank_  # data identify them all
+    assert cal.identifiable_[free].all() and not cal.prior_determined_.any() and not cal.prior_directions_
+    assert list(cal.prior_.index) == gains
+
+
+def test_map_of_a_weak_term_is_the_linearised_posterior():
+    """A reading nonlinearity of order 3 on short strokes, fitted with the whole geometry: the MAP
+    estimate is the Gaussian posterior of the fit's linearisation, within a small fraction of its
+    standard deviation."""
+    base = docking_simulator()
+    h = float(base.home[2, 3])
+    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
+    spec = ParameterSpec.for_model(nominal)
+    rng = np.random.default_rng(5)
+    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3, spec=spec)
+    y[spec.slices()["nonlinearity"]] = rng.normal(0, 2e-5 * h, 12)
+    truth = spec.apply(nominal, y)
+    P = Box(0.075 * h, np.radians(8)).random(base, 60, rng)
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=20e-6, sigma_orientation=np.radians(0.005))
+    settings = dict(sigma_position=20e-6, sigma_orientation=np.radians(0.005), gauge="none",
+                    fixed=("world_base.*", "platform_tool.*"))
+    ml = Calibrator(**settings).fit(nominal, data)
+    c3 = [ml.names_.index(f"leg{i}.nonlinearity.c3") for i in range(1, 7)]
+    sigma = np.full(6, 0.5) * ml.std_[c3]
+    prior = GaussianPrior([ml.names_[k] for k in c3], sigma, np.zeros(6))
+    cal = Calibrator(prior=prior, **settings).fit(nominal, data)
+    mu, C = posterior(ml, np.zeros(6), sigma, c3)
+    free = ~cal.fixed_
+    std = np.sqrt(np.diag(C))
+    assert np.max(np.abs(cal.estimate_values_[free] - mu) / std) < 0.01
+    assert np.max(np.abs(cal.std_[free] / std - 1)) < 0.01
+    assert np.max(np.abs(cal.estimate_values_[c3] - ml.estimate_values_[c3]) / ml.std_[c3]) > 0.3  # the prior pulled
+
+
+@pytest.mark.parametrize("formulation", ["forward", "implicit"])
+def test_an_infinitely_wide_prior_changes_nothing(formulation):
+    base = docking_simulator()
+    h = float(base.home[2, 3])
+    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 2))
+    spec = ParameterSpec.for_model(nominal)
+    rng = np.random.default_rng(2)
+    truth = spec.apply(nominal, random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h,
+                                              frame_angle=5e-3, spec=spec))
+    data = measure(truth, inverse_kinematics(nominal, Box(0.075 * h, np.radians(8)).random(base, 40, rng)), rng,
+                   sigma_position=20e-6, sigma_orientation=np.radians(0.005))
+    settings = dict(sigma_position=20e-6, sigma_orientation=np.radians(0.005), formulation=formulation)
+    plain = Calibrator(**settings).fit(nominal, data)
+    names = [n for n in plain.names_ if n.startswith(("base", "leg"))]
+    wide = Calibrator(prior=GaussianPrior(names, np.full(len(names), 1e9)), **settings).fit(nominal, data)
+    ok = plain.identifiable_
+    assert wide.rank_ == plain.rank_ == wide.prior_rank_
+    assert np.max(np.abs(wide.correction_ - plain.correction_)[ok] / plain.std_[ok]) < 1e-6
+    assert np.allclose(wide.std_[ok], plain.std_[ok], rtol=1e-6)
+    assert np.isclose(wide.variance_factor_, plain.variance_factor_, rtol=1e-6)
+    assert [u["description"] for u in wide.unidentifiable_] == [u["description"] for u in plain.unidentifiable_]
+
+
+def test_a_prior_fixes_what_the_data_cannot_see_and_says_so():
+    """Each leg read at two strut lengths only: its offset, gain and quadratic coefficient cannot be
+    told apart (one lost direction per leg). A prior on the coefficients fixes the six directions;
+    the data's rank and identifiability stay what they were, and the coefficients are reported as
+    determined by the prior with the prior's standard deviation."""
+    base = precision_hexapod().replace(readings="encoder")
+    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 2))
+    rng = np.random.default_rng(4)
+    lengths = inverse_kinematics(base, base.home)[0]
+    q = np.array(list(itertools.product(*[(-1, 1)] * 6))) * 0.004 + lengths  # 64 poses, two lengths per leg
+    readings = (q - base.leg_offsets) / base.leg_gains
+    truth = nominal.replace(leg_offsets=nominal.leg_offsets + rng.normal(0, 20e-6, 6))
+    fk = forward_kinematics(truth, readings)
+    assert fk.all_converged
+    from hexcal.measurements import PoseMeasurements
+
+    poses = fk.poses.copy()
+    poses[:, :3, 3] += rng.normal(0, SP, (64, 3))
+    data = PoseMeasurements(readings, poses)
+    settings = dict(sigma_position=SP, sigma_orientation=SO, formulation="implicit")
+    plain = Calibrator(**settings).fit(nominal, data)
+    names = [f"leg{i}.nonlinearity.c2" for i in range(1, 7)]
+    cal = Calibrator(prior=GaussianPrior(names, np.full(6, 5e-6)), **settings).fit(nominal, data)
+    c2 = [cal.names_.index(n) for n in names]
+    assert cal.rank_ == plain.rank_ and cal.prior_rank_ == cal.rank_ + 6
+    assert not plain.identifiable_[c2].any() and not cal.identifiable_[c2].any()
+    assert cal.prior_determined_[c2].all() and np.all(np.isfinite(cal.std_[c2])) and np.all(np.isnan(plain.std_[c2]))
+    assert np.allclose(cal.std_[c2], 5e-6, rtol=1e-6)  # the data say nothing of a coefficient alone
+    assert len(cal.prior_directions_) == 6 and len(cal.unidentifiable_) == len(plain.unidentifiable_) - 6
+    assert all(d["description"].startswith("determined by the prior, not seen by the data") for d in cal.prior_directions_)
+    assert {n for d in cal.prior_directions_ for n in d["parameters"]} >= set(names)
+    assert not cal.prior_gauge_
+
+
+def test_prior_settings_are_checked():
+    with pytest.raises(ValueError, match="sigma of 'leg1.gain' must be a finite positive number"):
+        GaussianPrior(["leg1.gain"], [-1.0])
+    with pytest.raises(ValueError, match="given twice"):
+        GaussianPrior(["leg1.gain", "leg1.gain"], [1.0, 1.0])
+    from hexcal.errors import IdentificationError
+
+    with pytest.raises(IdentificationError, match="expected a GaussianPrior"):
+        Calibrator(prior={"leg1.gain": 1.0}).fit(docking_simulator(), None)
