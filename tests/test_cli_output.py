@@ -27,6 +27,8 @@ RUNS = [
     ("simulate", ["--out", "sim", "--poses", "150", "--seed", "3", "--sigma-position", "0.02",
                   "--sigma-orientation", "0.005", "--length-unit", "mm", "--angle-unit", "deg"]),
     ("calibrate", ["sim/nominal.toml", "sim/measurements.csv", "-o", "cal", "--cv", "3"]),
+    ("select", ["sim/nominal.toml", "sim/measurements.csv", "-o", "selection.json", "--cv-folds", "3",
+                "--candidates", "none; nonlinearity:2"]),
     ("validate", ["cal/calibrated.toml", "sim/measurements.csv", "--nominal", "sim/nominal.toml", "--per-pose"]),
     ("plan", ["sim/nominal.toml", "--poses", "10", "-o", "plan.csv", "--candidates", "400"]),
     ("ik", ["cal/calibrated.toml", "plan.csv", "-o", "legs.csv"]),
@@ -146,8 +148,8 @@ def test_one_option_vocabulary():
     """-o/--out for every output (--output still accepted, not shown), --force wherever something
     is written, -q/--quiet everywhere, --seed wherever something is drawn at random, --json on the
     commands that print results."""
-    random = {"simulate", "plan", "accuracy", "accuracy-map", "demo"}
-    results = {"calibrate", "validate", "plan", "ik", "fk", "compensate", "accuracy", "accuracy-map"}
+    random = {"simulate", "plan", "accuracy", "accuracy-map", "demo", "select"}
+    results = {"calibrate", "validate", "plan", "ik", "fk", "compensate", "accuracy", "accuracy-map", "select"}
     in_place = {"report"}  # writes DIR/report.html into the calibration folder it reads
     for name, command in cli.commands.items():
         params = {p.name: p for p in command.params}

@@ -136,6 +136,8 @@ def assess(cal, units) -> Verdict:
             suspect.append(f"variance factor {vf:.3g} is above what the noise model allows ({band}): the sigmas "
                            f"are about {np.sqrt(vf):.2g} times too small, or the model misses an error source")
     lost = int(np.sum(~cal.fixed_)) - _gauge_rank(cal) - int(cal.rank_)
+    # directions a prior fixes beyond the gauge are not lost, but they are the prior's, not the data's
+    lost -= len(getattr(cal, "prior_directions_", ())) - 6 * len(getattr(cal, "prior_gauge_", ()))
     if lost > 0:
         suspect.append(f"rank {cal.rank_}: the data cannot see {lost} parameter combinations beyond the gauge "
                        "(see 'unidentifiable' in result.json)")

@@ -124,18 +124,20 @@ def _n_terms(terms: dict) -> int:
 
 
 def select_terms(calibrator, model: Hexapod, data, candidates=DEFAULT_CANDIDATES, k: int = 6,
-                 seed: int = 0) -> Selection:
+                 seed: int = 0, progress=None) -> Selection:
     """Compare ``candidates`` (term sets, simplest first after sorting by added parameters) by
     ``k``-fold cross-validation of ``calibrator``'s settings on ``data``; see the module docstring
-    for the rule."""
+    for the rule. ``progress(done, total)`` is called after each of the ``len(candidates) * k``
+    fits."""
     if not candidates:
         raise IdentificationError("term selection needs at least one candidate term set")
     order = sorted(candidates, key=_n_terms)
     implicit = calibrator.formulation == "implicit" and not isinstance(data, PointMeasurements)
     attr = "rms_legs" if implicit else "rms_position"
     rows, best, best_folds = [], None, None
-    for terms in order:
-        cv = cross_validate(calibrator, with_terms(model, terms), data, k, seed)
+    for j, terms in enumerate(order):
+        tick = (lambda f, j=j: progress(j * k + f, len(order) * k)) if progress else None
+        cv = cross_validate(calibrator, with_terms(model, terms), data, k, seed, tick)
         f = np.array([getattr(x.errors, attr) for x in cv.folds])
         pooled = float(getattr(cv.pooled, attr))
         if best is None:

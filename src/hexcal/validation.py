@@ -132,9 +132,11 @@ class CrossValidation:
         return float("nan") if any(np.isnan(values)) else float(np.std(values, ddof=1))
 
 
-def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0) -> CrossValidation:
+def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0,
+                   on_fold=None) -> CrossValidation:
     """K-fold cross-validation: fit a calibrator with the settings of ``calibrator`` (which is left
-    unfitted or as it was) on K-1 folds, score the held-out one."""
+    unfitted or as it was) on K-1 folds, score the held-out one; ``on_fold(f)`` is called after
+    each fold ``f`` (1..K)."""
     fold_of = folds(len(data), k, seed)
     out, parts = [], []
     for f in range(k):
@@ -147,5 +149,7 @@ def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: i
         err = score(cal.state_, held)
         out.append(Fold(f + 1, held.ids, int((~test).sum()), err))
         parts.append(err)
+        if on_fold:
+            on_fold(f + 1)
     cat = lambda a: None if getattr(parts[0], a) is None else np.concatenate([getattr(p, a) for p in parts])  # noqa: E731
     return CrossValidation(out, ResidualSummary(cat("position"), cat("orientation"), cat("legs")))

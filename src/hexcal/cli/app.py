@@ -30,9 +30,10 @@ def cli():
 
 
 def _register():
-    from . import accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate, validate
+    from . import accuracy, calibrate, compensate, demo, export, kinematics, plan, report, select, simulate, validate
 
-    for module in (accuracy, calibrate, compensate, demo, export, kinematics, plan, report, simulate, validate):
+    for module in (accuracy, calibrate, compensate, demo, export, kinematics, plan, report, select, simulate,
+                   validate):
         for command in module.COMMANDS:
             cli.add_command(command)
 

@@ -27,7 +27,15 @@ from .common import (
     quiet_option,
     unit_options,
 )
-from .measurement_options import calibrator_settings, given_targets, load_data, measurement_options
+from .measurement_options import (
+    calibrator_settings,
+    given_targets,
+    load_data,
+    load_prior,
+    measurement_options,
+    prior_option,
+)
+from .select import DEFAULT_FOLDS, print_selection, run_selection, selection_document
 
 if TYPE_CHECKING:
     from ..identification import Calibrator
@@ -63,6 +71,7 @@ def print_summary(cal: Calibrator, units, verdict: Verdict | None = None, title:
         f"{'converged' if cal.converged_ else f'NOT converged ({cal.status_})'}, "
         f"variance factor {cal.variance_factor_:.3g}"
     )
+    print_prior(cal)
     if not cal.converged_:
         err_console.print(f"warning: the iterations stopped before converging ({cal.status_}): {cal.message_}")
     verdict = verdict or assess(cal, units)
@@ -99,6 +108,19 @@ def print_summary(cal: Calibrator, units, verdict: Verdict | None = None, title:
         display.show(display.table(None, columns, units.pose_from_si(sp["poses"]).tolist()), err_console)
 
 
+def print_prior(cal: Calibrator) -> None:
+    """With a prior: on how many parameters, the rank with it and from the data, and what it set
+    that the data cannot see."""
+    if not len(cal.prior_):
+        return
+    shown = sorted(cal.names_[k] for k in cal.prior_determined_.nonzero()[0])
+    console.print(f"prior ({cal.prior.source or 'given'}): on {len(cal.prior_)} parameters; rank "
+                  f"{cal.prior_rank_} with the prior, {cal.rank_} from the data: {len(cal.prior_directions_)} "
+                  "directions are set by the prior, not seen by the data"
+                  + (f" (parameters {', '.join(shown[:8])}{', ...' if len(shown) > 8 else ''})" if shown else ""),
+                  markup=False)
+
+
 def detective(cal, data, make_calibrator, mf, measurements_path, quaternion_order, length_unit, angle_unit,
               model_path) -> list[str]:
     """The convention detective's findings for a fit (or for data that could not be fitted, ``cal``
@@ -131,31 +153,6 @@ def judge(cal, data, make_calibrator, mf, measurements_path, quaternion_order, l
                           angle_unit, model_path)
         verdict = verdict.with_causes(found)
     return verdict
-
-
-def print_selection(sel) -> None:
-    """The candidates' held-out errors and fold scatter, the gain over the choice so far, and the choice."""
-    columns = [("terms", "text"), ("added", "text"), ("held-out", "length"), ("scatter", "length"),
-               ("gain", "length"), ("kept", "text")]
-    rows = [[c.label, str(c.n_parameters), c.pooled, c.std, c.gain if c.compared_with else None,
-             "selected" if c.selected else ("baseline" if not c.compared_with else "yes" if c.kept else "no")]
-            for c in sel.candidates]
-    display.show(display.table(f"Term selection: {sel.metric}, {sel.k}-fold cross-validation", columns, rows))
-    console.print(f"selected terms: {sel.label} (added: parameters the terms add; gain: mean over folds of the "
-                  "held-out error of the choice so far minus the candidate's; a candidate is kept when its gain "
-                  "exceeds the fold-to-fold scatter of its own held-out error)")
-
-
-def selection_document(sel, units) -> dict:
-    """The term selection for result.json (lengths in model units)."""
-    ls = units.length_scale
-    return {"metric": sel.metric, "folds": sel.k, "seed": sel.seed, "selected": sel.label, "unit": units.length,
-            "rule": "a candidate replaces the current choice when the mean over folds of its paired held-out gain "
-                    "exceeds the standard deviation over folds of its own held-out error",
-            "candidates": [{"terms": c.label, "added_parameters": c.n_parameters, "held_out_rms": c.pooled / ls,
-                            "fold_rms": [float(v / ls) for v in c.folds], "fold_scatter": c.std / ls,
-                            "compared_with": c.compared_with or None, "gain": c.gain / ls,
-                            "selected": c.selected} for c in sel.candidates]}
 
 
 def report_verdict(verdict: Verdict, out: Path) -> None:
@@ -212,6 +209,7 @@ def print_cross_validation(cv, units) -> None:
 @click.option("--method", type=click.Choice(["lm", "paper"]), default="lm", show_default=True,
               help="Levenberg-Marquardt, or the paper's iterative least squares (Gauss-Newton, Eq. 31 stop).")
 @measurement_options
+@prior_option
 @click.option("--cv", "cv", type=click.IntRange(2, None), default=None, metavar="K",
               help="Also run K-fold cross-validation and report each fold's held-out errors and the mean.")
 @click.option("--terms", "terms", default=None, metavar="TERMS",
@@ -239,7 +237,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
                       max_iter, force, length_unit, angle_unit, report=False, points_path=None, quaternion_order=None,
                       formulation="forward", sigma_point=None, sigma_leg=None, targets_route="direct", per_session=None,
                       loss="linear", cv=None, outlier_level=1e-3, targets_path=None, targets_frame="gauge",
-                      as_json=False, terms=None):
+                      as_json=False, terms=None, prior_path=None):
     """Calibrate MODEL.toml on MEASUREMENTS.csv (columns l1..l6, x y z and rx ry rz, qx qy qz qw or
     r11..r33; optional id and session), or on point targets with --points.
 
@@ -260,14 +258,14 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     def make_calibrator():
         return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
 
-    model, selection = _model_with_terms(mf.model, terms, make_calibrator, data, cv)
+    model, selection = _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings)
     args = (dataclasses.replace(mf, model=model), measurements_path, quaternion_order, length_unit, angle_unit,
             model_path)
     cal = _fit(make_calibrator, model, data, args)
     verdict = judge(cal, data, make_calibrator, *args)
     suggested = suggest_poses(cal, data)
     inputs = [("model", model_path), ("measurements", measurements_path), ("points", points_path),
-              ("targets", targets_path)]
+              ("targets", targets_path), ("prior", prior_path)]
     document, cv_result = _result(cal, units, suggested, verdict, inputs, make_calibrator, model, data, cv,
                                   selection)
     # both files at the end, so that a failed cross-validation leaves no partial output
@@ -299,22 +297,25 @@ def _settings(mf, model_path, data, points_path, length_unit, targets_path, targ
     return settings
 
 
-def _model_with_terms(model, terms, make_calibrator, data, cv):
+def _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings: dict):
     """The model to fit with the ``--terms`` asked for, and the term selection (``--terms auto``,
-    K-fold with K from ``--cv``, default 6) or None."""
-    from ..selection import DEFAULT_CANDIDATES, select_terms, with_terms
+    K-fold with K from ``--cv``, default 6) or None; ``settings["prior"]`` set from ``--prior``
+    (its keys checked against the parameters of every model fitted)."""
+    from ..selection import DEFAULT_CANDIDATES, with_terms
     from ..terms import parse_terms
 
-    if terms == "auto":
-        with console.status(f"selecting terms by {cv or 6}-fold cross-validation..."):
-            selection = select_terms(make_calibrator(), model, data, DEFAULT_CANDIDATES, cv or 6)
-        return with_terms(model, selection.terms), selection
-    if terms is not None:
+    model = mf.model
+    if terms is not None and terms != "auto":
         try:
-            return with_terms(model, parse_terms(terms)), None
+            model = with_terms(model, parse_terms(terms))
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--terms") from None
-    return model, None
+    fits = [with_terms(model, t) for t in DEFAULT_CANDIDATES] if terms == "auto" else [model]
+    settings["prior"] = load_prior(prior_path, mf, fits, data, make_calibrator())
+    if terms != "auto":
+        return model, None
+    selection = run_selection(make_calibrator(), model, data, DEFAULT_CANDIDATES, cv or DEFAULT_FOLDS, 0)
+    return with_terms(model, selection.terms), selection
 
 
 def _fit(make_calibrator, model, data, args):
@@ -348,7 +349,7 @@ def _result(cal, units, suggested, verdict, inputs, make_calibrator, model, data
             cv_result = cross_validate(make_calibrator(), model, data, cv)
         document["cross_validation"] = cross_validation_document(cv_result, units)
     if selection is not None:
-        document["term_selection"] = selection_document(selection, units)
+        document["term_selection"] = selection_document(selection, units, make_calibrator().prior)
     return document, cv_result
 
 

@@ -131,3 +131,21 @@ def given_targets(mf, model_path, targets_path, data, points_path, length_unit=N
         raise HexcalError(f"{source}: {table}no position for target {missing[0]!r} of {points_path}: give every "
                           "target's position, or none")
     return given, source
+
+
+def prior_option(f):
+    """``--prior FILE``: Gaussian priors on named parameters (a MAP fit)."""
+    return click.option("--prior", "prior_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                        help="Prior file (TOML, the tolerance file's schema): Gaussian priors on named parameters, "
+                             "for terms the data barely see (a MAP fit; see docs/model.md).")(f)
+
+
+def load_prior(prior_path, mf, models, data, calibrator):
+    """The :class:`~hexcal.identification.GaussianPrior` of ``--prior`` for fits of each of
+    ``models`` (every key of the file must match a parameter of one of them), or None."""
+    if prior_path is None:
+        return None
+    from ..identification.problem import parameter_spec
+    from ..io.prior_file import read_prior
+
+    return read_prior(prior_path, [parameter_spec(m, data, calibrator) for m in models], mf.units)

@@ -26,7 +26,7 @@ from ..residuals import Evaluation, LegResiduals, PointResiduals, PoseResiduals
 from .gauge import gauge_directions
 from .prior import PriorRows
 
-__all__ = ["MIN_TARGET_POSES", "SPREAD_RTOL", "Problem", "build_problem", "check_gain_spread", "check_points"]
+__all__ = ["MIN_TARGET_POSES", "SPREAD_RTOL", "Problem", "build_problem", "parameter_spec", "check_gain_spread", "check_points"]
 
 #: A target must be seen in at least this many poses to be calibrated.
 MIN_TARGET_POSES = 3
@@ -143,6 +143,16 @@ def check_gain_spread(data, labels) -> None:
                 "or leave 'gains' out of per_session")
 
 
+def parameter_spec(model: Hexapod, data, settings) -> ParameterSpec:
+    """The parameters a fit of ``model`` on ``data`` with ``settings`` (a
+    :class:`~hexcal.identification.Calibrator`) estimates, as :func:`build_problem` lays them out."""
+    labels = session_labels(data.sessions)
+    gains = model.readings == "encoder" if settings.gains is None else settings.gains
+    direct = isinstance(data, PointMeasurements) and settings.targets_route == "direct"
+    return ParameterSpec.for_model(model, gains=gains, targets=data.targets if direct else (), sessions=labels,
+                                   per_session=settings.per_session if len(labels) > 1 else ())
+
+
 def _layout(model: Hexapod, data, settings):
     """Sessions, parameters, fixed mask and nominal state of the poses in ``data``."""
     points = isinstance(data, PointMeasurements)
@@ -154,8 +164,7 @@ def _layout(model: Hexapod, data, settings):
     if "gains" in per_session and not gains:
         raise IdentificationError("per_session 'gains': the encoder gains are not calibration parameters here "
                                   "(the model's leg readings are lengths, or gains are turned off)")
-    spec = ParameterSpec.for_model(model, gains=gains, targets=data.targets if points else (),
-                                   sessions=labels, per_session=per_session)
+    spec = parameter_spec(model, data, settings)
     fixed = np.array([any(fnmatch.fnmatchcase(n, p) for p in settings.fixed) for n in spec.names], dtype=bool)
     unknown = [p for p in settings.fixed if not any(fnmatch.fnmatchcase(n, p) for n in spec.names)]
     if unknown:

@@ -213,7 +213,29 @@ def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None =
         "covariance": (cal.covariance_ / np.outer(scale, scale)).tolist(),
         "units": units.to_dict(),
         **_measurement_entries(cal, units, suggested),
+        **({"prior": prior_document(cal, units)} if len(cal.prior_) else {}),
     }
+
+
+def prior_document(cal: Calibrator, units: Units) -> dict:
+    """The Gaussian prior of a MAP fit (model units): each parameter's prior value and sigma beside
+    its estimate, posterior standard deviation and the share of its information from the data
+    (``1 - posterior variance / prior variance``: near 0 when the prior decides it), the rank of
+    the data with and without the prior, and what the prior determines that the data cannot see."""
+    pr = cal.prior_
+    scale = parameter_unit_scales(cal.spec_.units, units)[pr.index]
+    mean = pr.reference + pr.mean
+    rows = []
+    for j, k in enumerate(pr.index):
+        std = cal.std_[k]
+        rows.append({"name": cal.names_[k], "value": float(mean[j] / scale[j]), "sigma": float(pr.sigma[j] / scale[j]),
+                     "estimate": float(cal.estimate_values_[k] / scale[j]), "std": _num(std / scale[j]),
+                     "data_share": _num(1.0 - (std / pr.sigma[j]) ** 2),
+                     "determined_by_prior": bool(cal.prior_determined_[k])})
+    return {"source": cal.prior.source, "rank_data": int(cal.rank_), "rank_with_prior": int(cal.prior_rank_),
+            "note": "rank, 'identifiable' and 'unidentifiable' are the data's; the directions below are set by the "
+                    "prior and not seen by the data",
+            "parameters": rows, "determined_by_prior": cal.prior_directions_}
 
 
 def _measurement_entries(cal: Calibrator, units: Units, suggested: dict | None) -> dict:

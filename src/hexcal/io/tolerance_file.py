@@ -51,7 +51,10 @@ FRAME_DEFAULTS = {"world_base": "base", "platform_tool": "tool"}  # per-frame de
 
 
 def _groups(name: str) -> tuple[str, ...]:
-    """The [defaults] keys that set parameter ``name``, general first (a later one wins)."""
+    """The [defaults] keys that set parameter ``name``, general first (a later one wins); none for
+    the parameters of model terms, point targets and sessions (set by name in [parameters])."""
+    if name.startswith(("target.", "session.")) or ".nonlinearity." in name:
+        return ()
     g = parameter_group(name)
     if g == "frames":
         frame, coordinate = name.split(".")
@@ -60,31 +63,39 @@ def _groups(name: str) -> tuple[str, ...]:
     return (g,)
 
 
-def _value(path, key, value) -> tuple[float, bool]:
-    """``(sigma in file units, uniform)`` of one entry."""
+def _value(path, key, value, with_value: bool = False) -> tuple[float, bool, float]:
+    """``(sigma in file units, uniform, value in file units or NaN)`` of one entry; ``{ value = v,
+    sigma = s }`` only ``with_value``."""
     if isinstance(value, dict):
         keys = set(value)
+        if with_value and keys == {"value", "sigma"}:
+            return _number(path, f"{key}.sigma", value["sigma"]), False, _number(path, f"{key}.value", value["value"],
+                                                                                  signed=True)
         if len(keys) != 1 or not keys <= {"sigma", "bounds"}:
-            raise InputFileError(path, "expected a number, { sigma = s } or { bounds = b }", key=key)
+            forms = ("a number, { sigma = s }, { bounds = b } or { value = v, sigma = s }" if with_value
+                     else "a number, { sigma = s } or { bounds = b }")
+            raise InputFileError(path, f"expected {forms}", key=key)
         (kind, v), = value.items()
         if isinstance(v, list):
             raise InputFileError(path, "bounds must be one number b meaning +/- b (a known mean error belongs in "
                                        "the model)", key=f"{key}.{kind}")
         sigma, uniform = _number(path, f"{key}.{kind}", v), kind == "bounds"
-        return (sigma / math.sqrt(3.0) if uniform else sigma), uniform
-    return _number(path, key, value), False
+        return (sigma / math.sqrt(3.0) if uniform else sigma), uniform, math.nan
+    return _number(path, key, value), False, math.nan
 
 
-def _number(path, key, v) -> float:
+def _number(path, key, v, signed: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise InputFileError(path, f"expected a number, got {v!r}", key=key)
-    if not math.isfinite(v) or v < 0:
-        raise InputFileError(path, f"expected a finite number >= 0, got {v!r}", key=key)
+    if not math.isfinite(v) or (v < 0 and not signed):
+        raise InputFileError(path, f"expected a finite number{'' if signed else ' >= 0'}, got {v!r}", key=key)
     return float(v)
 
 
-def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances:
-    """Read a tolerance file for the parameters of ``spec``; returns SI :class:`Tolerances`."""
+def read_entries(path, names, kinds, model_units: Units, with_value: bool = False) -> tuple:
+    """The per-parameter entries of a tolerance-format file for parameters ``names`` of unit
+    ``kinds`` (``"length"``, ``"angle"``, ``"gain"``): ``(sigma, uniform, value, key)``, sigma and
+    value SI (0 and NaN where the file says nothing), and the file key that set each (None)."""
     path = Path(path)
     raw = read_toml(path)
     for key in raw:
@@ -109,27 +120,34 @@ def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances
                              key="units.angle")
     to_si = {"length": LENGTH_UNITS[length], "angle": ANGLE_UNITS[angle], "gain": LENGTH_UNITS[length]}
 
-    names = spec.names
-    sigma = np.zeros(spec.size)
-    uniform = np.zeros(spec.size, dtype=bool)
+    n = len(names)
+    sigma, uniform, value, keys = np.zeros(n), np.zeros(n, dtype=bool), np.full(n, np.nan), [None] * n
     defaults = raw.get("defaults", {})
     values = {}
-    for key, value in defaults.items():
+    for key, entry in defaults.items():
         if key not in GROUPS:
             raise unknown_key(path, key, GROUPS, f"defaults.{key}", "group")
-        values[key] = _value(path, f"defaults.{key}", value)
-    for k, n in enumerate(names):
-        for key in _groups(n):
+        values[key] = _value(path, f"defaults.{key}", entry)
+    for k, name in enumerate(names):
+        for key in _groups(name):
             if key in values:
-                sigma[k], uniform[k] = values[key]
-    for key, value in raw.get("parameters", {}).items():
-        hits = [k for k, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
+                (sigma[k], uniform[k], value[k]), keys[k] = values[key], f"defaults.{key}"
+    for key, entry in raw.get("parameters", {}).items():
+        hits = [k for k, name in enumerate(names) if fnmatch.fnmatchcase(name, key)]
         if not hits:
             raise InputFileError(path, "no parameter matches; names look like 'world_base.rx', 'base3.z', "
-                                       "'leg2.offset', 'platform1.x'", key=f"parameters.{key}")
-        s, un = _value(path, f"parameters.{key}", value)
-        sigma[hits], uniform[hits] = s, un
-    sigma *= np.array([to_si[k] for k in spec.units])
+                                       "'leg2.offset', 'platform1.x', 'leg1.nonlinearity.c2'", key=f"parameters.{key}")
+        s_, un, v = _value(path, f"parameters.{key}", entry, with_value)
+        sigma[hits], uniform[hits], value[hits] = s_, un, v
+        for k in hits:
+            keys[k] = f"parameters.{key}"
+    scale = np.array([to_si[k] for k in kinds])
+    return sigma * scale, uniform, value * scale, keys
+
+
+def read_tolerances(path, spec: ParameterSpec, model_units: Units) -> Tolerances:
+    """Read a tolerance file for the parameters of ``spec``; returns SI :class:`Tolerances`."""
+    sigma, uniform, _, _ = read_entries(path, spec.names, spec.units, model_units)
     if not np.any(sigma > 0):
-        raise InputFileError(path, "every tolerance is zero; set [defaults] or [parameters]")
+        raise InputFileError(Path(path), "every tolerance is zero; set [defaults] or [parameters]")
     return Tolerances(spec, sigma, uniform)

@@ -222,6 +222,12 @@ def _provenance_section(run: CalibrationRun) -> str:
     rows += [("report drawn by hexcal", hexcal_version()),
              ("units of the files", f"length {u.length}, angle {u.angle}, Euler {u.euler}"),
              ("sigma position", formatting.length(sp)), ("sigma orientation", formatting.angle(so))]
+    prior = doc.get("prior")
+    if prior:
+        rows.append(("prior (MAP fit)", f"{prior['source']}: Gaussian priors on {len(prior['parameters'])} parameters; "
+                                        f"rank {prior['rank_data']} from the data, {prior['rank_with_prior']} with the "
+                                        f"prior ({len(prior['determined_by_prior'])} directions set by the prior, not "
+                                        "seen by the data)"))
     body = html.table(["", "value"], rows)
     if prov and prov["inputs"]:
         body += html.table(["input", "file", "SHA-256", "bytes"],
