@@ -166,3 +166,39 @@ def test_prior_settings_are_checked():
 
     with pytest.raises(IdentificationError, match="expected a GaussianPrior"):
         Calibrator(prior={"leg1.gain": 1.0}).fit(docking_simulator(), None)
+
+
+def test_a_tolerance_prior_on_the_joints_pins_the_gauge_and_says_so():
+    """Priors on every joint (a tolerance file as prior) fix the 12 rigid motions no data can see:
+    the data's rank stays, the gauge motions are listed as set by the prior (not applied), every
+    parameter is still identified by the data up to them, and the verdict is not made suspect."""
+    from hexcal.io.units import Units
+    from hexcal.quality import assess
+
+    base = docking_simulator()
+    h = float(base.home[2, 3])
+    spec = ParameterSpec.for_model(base)
+    rng = np.random.default_rng(8)
+    truth = spec.apply(base, random_errors(base, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h,
+                                           frame_angle=5e-3, spec=spec))
+    data = measure(truth, inverse_kinematics(base, Box(0.075 * h, np.radians(8)).random(base, 60, rng)), rng,
+                   sigma_position=20e-6, sigma_orientation=np.radians(0.005))
+    settings = dict(sigma_position=20e-6, sigma_orientation=np.radians(0.005))
+    plain = Calibrator(**settings).fit(base, data)
+    joints = [n for n in plain.names_ if n.startswith(("base", "platform")) and not n.startswith("platform_tool")]
+    cal = Calibrator(prior=GaussianPrior(joints, np.full(len(joints), 1e-3 * h)), **settings).fit(base, data)
+    assert cal.rank_ == plain.rank_ == 42 and cal.prior_rank_ == 54
+    assert set(cal.prior_gauge_) == {"base", "platform"} and len(cal.prior_directions_) == 12
+    assert not cal.unidentifiable_ and len(plain.unidentifiable_) == 12
+    assert np.array_equal(cal.identifiable_, plain.identifiable_) and np.all(np.isfinite(cal.std_))
+    assert not cal.prior_determined_.any()
+    units = Units("mm", "deg", "xyz")
+    assert assess(plain, units).status == "ok" and assess(cal, units).status == "ok"
+    # the data's part is hardly changed (the prior shrinks weakly seen combinations a little): the same
+    # predictions to a fraction of the noise
+    from hexcal.identification import prediction_errors
+
+    test = measure(truth, inverse_kinematics(base, Box(0.075 * h, np.radians(8)).random(base, 50, rng)), rng)
+    a, _ = prediction_errors(plain.model_, test)
+    b, _ = prediction_errors(cal.model_, test)
+    assert np.max(np.abs(a.position - b.position)) < 0.25 * 20e-6

@@ -133,3 +133,17 @@ def test_a_prior_on_a_term_only_one_candidate_has(planted, capsys):
     code, _, err = run(["calibrate", tmp / "m.toml", tmp / "meas.csv", *sig, "-o", tmp / "c3", "--prior",
                         tmp / "prior.toml"], capsys)
     assert code == 1 and "parameters.leg*.nonlinearity.c3: no parameter matches" in err
+
+
+def test_selection_reports_progress_over_folds_and_candidates():
+    from hexcal.identification import Calibrator
+    from hexcal.selection import select_terms
+
+    base = precision_hexapod()
+    rng = np.random.default_rng(1)
+    data = measure(base, inverse_kinematics(base, Box(0.015, np.radians(8)).random(base, 24, rng)), rng,
+                   sigma_position=1e-6, sigma_orientation=np.radians(0.001))
+    seen = []
+    sel = select_terms(Calibrator(sigma_position=1e-6, sigma_orientation=np.radians(0.001)), base, data,
+                       [{}, {"nonlinearity": 2}], k=3, seed=2, progress=lambda done, total: seen.append((done, total)))
+    assert seen == [(i, 6) for i in range(1, 7)] and sel.terms == {} and sel.seed == 2

@@ -209,7 +209,10 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
         dec, post = split(state, ev)
     projector = gauge_projector(nominal.model, state, spec, applied)
     cov = covariance(post, projector)
-    ident = identifiable(dec, projector, free)
+    # what the data identify up to the rigid motions no data can see, in the gauge they would take
+    data_gauge = list(unseen) if gauge == "nominal" else []
+    ident = identifiable(dec, projector if data_gauge == applied else
+                         gauge_projector(nominal.model, state, spec, data_gauge), free)
     determined = identifiable(post, projector, free) if post is not dec else ident
     pinned = tuple(k for k in unseen if k not in unfixed)
     by_prior = (describe_null(spec, prior_only(dec, post), pinned, state, "determined by the prior, not seen by the data")
