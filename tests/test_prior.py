@@ -80,11 +80,13 @@ def test_map_of_a_weak_term_is_the_linearised_posterior():
     nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
     spec = ParameterSpec.for_model(nominal)
     rng = np.random.default_rng(5)
-    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3, spec=spec)
+    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3,
+                      spec=spec)
     y[spec.slices()["nonlinearity"]] = rng.normal(0, 2e-5 * h, 12)
     truth = spec.apply(nominal, y)
     P = Box(0.075 * h, np.radians(8)).random(base, 60, rng)
-    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=20e-6, sigma_orientation=np.radians(0.005))
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=20e-6,
+                   sigma_orientation=np.radians(0.005))
     settings = dict(sigma_position=20e-6, sigma_orientation=np.radians(0.005), gauge="none",
                     fixed=("world_base.*", "platform_tool.*"))
     ml = Calibrator(**settings).fit(nominal, data)
@@ -152,7 +154,8 @@ def test_a_prior_fixes_what_the_data_cannot_see_and_says_so():
     assert cal.prior_determined_[c2].all() and np.all(np.isfinite(cal.std_[c2])) and np.all(np.isnan(plain.std_[c2]))
     assert np.allclose(cal.std_[c2], 5e-6, rtol=1e-6)  # the data say nothing of a coefficient alone
     assert len(cal.prior_directions_) == 6 and len(cal.unidentifiable_) == len(plain.unidentifiable_) - 6
-    assert all(d["description"].startswith("determined by the prior, not seen by the data") for d in cal.prior_directions_)
+    assert all(d["description"].startswith("determined by the prior, not seen by the data")
+               for d in cal.prior_directions_)
     assert {n for d in cal.prior_directions_ for n in d["parameters"]} >= set(names)
     assert not cal.prior_gauge_
 

@@ -55,6 +55,10 @@ def test_select_prints_records_and_shares_the_selection_with_calibrate(planted, 
                        capsys)
     assert code == 0, err
     assert json.loads((tmp / "cal" / "result.json").read_text())["term_selection"] == sel
+    code, _, err = run(["report", tmp / "cal"], capsys)
+    page = (tmp / "cal" / "report.html").read_text()
+    assert code == 0 and "Term selection (held-out RMS position error, 6-fold cross-validation, seed 0)" in page
+    assert "nonlinearity:3 against nonlinearity:2: gain" in page
     # the file is not overwritten without --force; --json prints the document alone
     code, _, err = run(["select", tmp / "m.toml", tmp / "meas.csv", *sig, "-o", tmp / "sel.json"], capsys)
     assert code == 1 and "already exists; use --force" in err
@@ -99,8 +103,10 @@ def test_calibrate_with_a_prior_records_it(planted, capsys):
 
 
 @pytest.mark.parametrize("text, message", [
-    ('[parameters]\n"leg1.nonlinarity.c2" = 0.01\n', "prior.toml: parameters.leg1.nonlinarity.c2: no parameter matches"),
-    ('[parameters]\n"leg*.offset" = -0.01\n', "prior.toml: parameters.leg*.offset: expected a finite number >= 0, got -0.01"),
+    ('[parameters]\n"leg1.nonlinarity.c2" = 0.01\n',
+     "prior.toml: parameters.leg1.nonlinarity.c2: no parameter matches"),
+    ('[parameters]\n"leg*.offset" = -0.01\n',
+     "prior.toml: parameters.leg*.offset: expected a finite number >= 0, got -0.01"),
     ('[parameters]\n"leg2.offset" = { value = 1, sigma = -1 }\n',
      "prior.toml: parameters.leg2.offset.sigma: expected a finite number >= 0"),
     ('[units]\nlength = "inch"\n[defaults]\noffsets = 0.1\n', "prior.toml: units.length: unknown length unit 'inch'"),
@@ -133,6 +139,13 @@ def test_a_prior_on_a_term_only_one_candidate_has(planted, capsys):
     code, _, err = run(["calibrate", tmp / "m.toml", tmp / "meas.csv", *sig, "-o", tmp / "c3", "--prior",
                         tmp / "prior.toml"], capsys)
     assert code == 1 and "parameters.leg*.nonlinearity.c3: no parameter matches" in err
+
+
+def test_the_help_shows_the_library_default_candidates():
+    from hexcal.cli.select import DEFAULT_CANDIDATES_TEXT
+    from hexcal.selection import DEFAULT_CANDIDATES, terms_label
+
+    assert DEFAULT_CANDIDATES_TEXT == "; ".join(terms_label(c) for c in DEFAULT_CANDIDATES)
 
 
 def test_selection_reports_progress_over_folds_and_candidates():

@@ -35,6 +35,8 @@ from .measurement_options import (
 )
 
 DEFAULT_FOLDS = 6
+#: :data:`hexcal.selection.DEFAULT_CANDIDATES` as the help shows it (without importing the numerical modules)
+DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
 
 
 def run_selection(calibrator, model, data, candidates, k: int, seed: int):
@@ -127,7 +129,7 @@ def parse_candidates(values) -> list[dict]:
             "provenance).", required=False)
 @click.option("--candidates", "candidates", multiple=True, metavar="SETS",
               help="Candidate term sets, separated by ';' or given one per option: 'none', 'nonlinearity:K' "
-                   "(see calibrate --terms) [default: none; nonlinearity:2; nonlinearity:3].")
+                   f"(see calibrate --terms) [default: {DEFAULT_CANDIDATES_TEXT}].")
 @click.option("--cv-folds", "k", type=click.IntRange(2, None), default=DEFAULT_FOLDS, show_default=True,
               metavar="K", help="Number of cross-validation folds.")
 @seed_option("Seed of the shuffle that deals the poses into folds (the same folds for every candidate).")
@@ -172,10 +174,15 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     document = {"term_selection": selection_document(sel, mf.units, calibrator.prior),
                 "provenance": provenance_document([(role, p) for role, p in inputs if p is not None])}
     print_selection(sel)
+    if calibrator.prior is not None:
+        console.print(f"prior ({prior_path}): Gaussian priors on {', '.join(calibrator.prior.names[:6])}"
+                      f"{', ...' if len(calibrator.prior) > 6 else ''}; each candidate's fits take those on its own "
+                      "parameters", markup=False)
     if out is not None:
         write_result(out, document)
         console.print(f"wrote {out}")
-    console.print(f"next: hexcal calibrate {model_path} {measurements_path} --terms {sel.label} --out DIR", markup=False)
+    console.print(f"next: hexcal calibrate {model_path} {measurements_path} --terms {sel.label} --out DIR",
+                  markup=False)
     if as_json:
         print_json(document)
 

@@ -63,7 +63,8 @@ from .robust import Flags, flag_outliers, robust_fit, robust_weights
 from .solvers import STATUSES, SolveResult, gauss_newton, levenberg_marquardt
 from .uncertainty import Decomposition, decompose, describe_null
 
-__all__ = ["Calibrator", "GaussianPrior", "PriorRows", "ResidualSummary", "prediction_errors", "gauge_directions", "align_frames", "check_points",
+__all__ = ["Calibrator", "GaussianPrior", "PriorRows", "ResidualSummary", "prediction_errors",
+           "gauge_directions", "align_frames", "check_points",
            "CHUNK", "check_settings", "apply_gauge", "gauge_constraints", "NormalCache", "NormalEquations", "Problem",
            "build_problem", "Flags", "flag_outliers", "robust_fit", "robust_weights", "STATUSES", "SolveResult",
            "gauss_newton", "levenberg_marquardt", "Decomposition", "decompose", "describe_null"]

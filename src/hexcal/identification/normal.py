@@ -4,9 +4,10 @@ The solvers and the uncertainty analysis work with the whitened Jacobian ``J`` o
 parameters, columns divided by ``scale`` (unit norm where the iterations start, so units do not
 matter) and rows weighted by their pose's robust weight ``w``: ``A = Js^T Js`` and ``g = Js^T r``.
 They are summed over blocks of :data:`CHUNK` poses, so memory stays bounded for any number of
-poses. A Gaussian prior (:mod:`.prior`) adds its rows ``(theta0 - theta) / sigma``: ``sigma^-2`` on
-the diagonal of ``A``, its residuals to ``g`` and to the cost. :class:`NormalEquations` keeps the last assembly (an explicit :class:`NormalCache`): the
-solver's final iteration and the covariance share it.
+poses. :class:`NormalEquations` keeps the last assembly (an explicit :class:`NormalCache`): the
+solver's final iteration and the covariance share it. A Gaussian prior (:mod:`.prior`) adds its
+rows ``(theta0 - theta) / sigma``: ``sigma^-2`` on the diagonal of ``A``, its residuals to ``g``
+and to the cost.
 """
 
 from __future__ import annotations

@@ -68,7 +68,8 @@ class GaussianPrior:
             raise ValueError(f"prior: parameter {dup!r} is given twice")
         bad = np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))
         if bad.size:
-            raise ValueError(f"prior: sigma of {names[bad[0]]!r} must be a finite positive number, got {sigma[bad[0]]!r}")
+            raise ValueError(f"prior: sigma of {names[bad[0]]!r} must be a finite positive number, "
+                             f"got {sigma[bad[0]]!r}")
         if np.any(np.isinf(values)):
             raise ValueError("prior: values must be finite (NaN: the nominal value)")
         for name, v in (("sigma", sigma), ("values", values)):

@@ -26,7 +26,8 @@ from ..residuals import Evaluation, LegResiduals, PointResiduals, PoseResiduals
 from .gauge import gauge_directions
 from .prior import PriorRows
 
-__all__ = ["MIN_TARGET_POSES", "SPREAD_RTOL", "Problem", "build_problem", "parameter_spec", "check_gain_spread", "check_points"]
+__all__ = ["MIN_TARGET_POSES", "SPREAD_RTOL", "Problem", "build_problem", "parameter_spec", "check_gain_spread",
+           "check_points"]
 
 #: A target must be seen in at least this many poses to be calibrated.
 MIN_TARGET_POSES = 3

@@ -215,8 +215,8 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
                          gauge_projector(nominal.model, state, spec, data_gauge), free)
     determined = identifiable(post, projector, free) if post is not dec else ident
     pinned = tuple(k for k in unseen if k not in unfixed)
-    by_prior = (describe_null(spec, prior_only(dec, post), pinned, state, "determined by the prior, not seen by the data")
-                if post is not dec else [])
+    by_prior = [] if post is dec else describe_null(spec, prior_only(dec, post), pinned, state,
+                                                    "determined by the prior, not seen by the data")
     return Uncertainty(state, ev, dec, unseen, cov, ident, standard_deviations(cov, determined, free),
                        describe_null(spec, post.null, applied, state), post.rank, determined & ~ident, by_prior, pinned)
 

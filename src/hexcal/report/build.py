@@ -257,6 +257,19 @@ def _held_out_section(run: CalibrationRun) -> str | None:
             parts.append(f"<p>Mean over folds of the RMS position error: "
                          f"{formatting.length(m['rms_position'] * u.length_scale)} "
                          f"(fold-to-fold scatter {formatting.length((sc['rms_position'] or 0) * u.length_scale)}).</p>")
+    sel = doc.get("term_selection")
+    if sel:
+        ls = u.length_scale
+        parts.append(f"<p>Term selection ({html.esc(sel['metric'])}, {sel['folds']}-fold cross-validation, seed "
+                     f"{sel['seed']}): a candidate is kept when its mean paired gain over the choice so far exceeds "
+                     f"the fold-to-fold scatter of its own held-out error. Selected: "
+                     f"<b>{html.esc(sel['selected'])}</b>.</p>"
+                     + html.table(["terms", "added parameters", "held-out RMS", "fold scatter", "gain", "verdict"],
+                                  [(c["terms"], c["added_parameters"], formatting.length(c["held_out_rms"] * ls),
+                                    formatting.length(c["fold_scatter"] * ls),
+                                    formatting.length(c["gain"] * ls) if c["compared_with"] else "-",
+                                    c.get("reason", c.get("verdict", ""))) for c in sel["candidates"]],
+                                  name_columns=(0, 5)))
     return "".join(parts) or None
 
 
