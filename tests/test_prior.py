@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from hexcal.identification import Calibrator, GaussianPrior
+from hexcal.identification import Calibrator, GaussianPrior, build_problem
 from hexcal.kinematics import forward_kinematics, inverse_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
@@ -100,6 +100,29 @@ def test_map_of_a_weak_term_is_the_linearised_posterior():
     assert np.max(np.abs(cal.estimate_values_[free] - mu) / std) < 0.01
     assert np.max(np.abs(cal.std_[free] / std - 1)) < 0.01
     assert np.max(np.abs(cal.estimate_values_[c3] - ml.estimate_values_[c3]) / ml.std_[c3]) > 0.3  # the prior pulled
+    # linearised at the estimate, by central differences of the residuals (not the fit's Jacobian), the
+    # closed-form posterior step (J^T J + P)^-1 (J^T r + P (theta0 - theta)) is zero, and (J^T J + P)^-1 is
+    # the reported covariance
+    problem = build_problem(nominal, data, cal)
+    r = problem.residuals.evaluate(cal.state_).r
+    J = []
+    for k in np.flatnonzero(free):
+        dy = np.zeros(cal.spec_.size)
+        dy[k] = 1e-7
+        plus = problem.residuals.evaluate(cal.spec_.apply(cal.state_, dy)).r
+        minus = problem.residuals.evaluate(cal.spec_.apply(cal.state_, -dy)).r
+        J.append(-(plus - minus) / 2e-7)  # r is measured minus predicted
+    J = np.array(J).T
+    pos = np.cumsum(free)[c3] - 1
+    P = np.zeros(J.shape[1])
+    P[pos] = sigma**-2
+    H = J.T @ J + np.diag(P)
+    rhs = J.T @ r
+    rhs[pos] += (0.0 - cal.estimate_values_[c3]) / sigma**2
+    step = np.linalg.solve(H, rhs)
+    Hi = np.linalg.inv(H)
+    assert np.max(np.abs(step) / np.sqrt(np.diag(Hi))) < 1e-4
+    assert np.allclose(cal.covariance_[np.ix_(free, free)], Hi, rtol=1e-4, atol=1e-4 * np.abs(Hi).max())
 
 
 @pytest.mark.parametrize("formulation", ["forward", "implicit"])
