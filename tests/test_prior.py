@@ -183,6 +183,22 @@ def test_a_prior_fixes_what_the_data_cannot_see_and_says_so():
     assert not cal.prior_gauge_
 
 
+def test_a_prior_stands_in_for_equations_the_poses_do_not_give():
+    """Three poses (18 equations) cannot calibrate the 42 identifiable combinations; with a prior on
+    the 42 leg parameters they can, and the data's rank says how little they see."""
+    from hexcal.errors import IdentificationError
+
+    base = docking_simulator()
+    rng = np.random.default_rng(6)
+    data = measure(base, inverse_kinematics(base, Box(0.2, np.radians(5)).random(base, 3, rng)), rng,
+                   sigma_position=20e-6, sigma_orientation=np.radians(0.005))
+    with pytest.raises(IdentificationError, match="3 usable poses give 18 equations, fewer than the 42"):
+        Calibrator().fit(base, data)
+    names = [n for n in ParameterSpec.for_model(base).names if not n.startswith(("world_base", "platform_tool"))]
+    cal = Calibrator(prior=GaussianPrior(names, np.full(len(names), 1e-3))).fit(base, data)
+    assert cal.converged_ and cal.rank_ == 18 and cal.prior_rank_ == 54 and np.all(np.isfinite(cal.std_))
+
+
 def test_prior_settings_are_checked():
     with pytest.raises(ValueError, match="sigma of 'leg1.gain' must be a finite positive number"):
         GaussianPrior(["leg1.gain"], [-1.0])

@@ -180,11 +180,11 @@ def _layout(model: Hexapod, data, settings):
 
 def _check_size(problem: Problem, model: Hexapod) -> None:
     """Enough equations for the identifiable combinations (the free parameters less the gauge
-    motions that touch no fixed parameter)."""
+    motions that touch no fixed parameter, less one per prior row)."""
     free, fixed = problem.free, problem.fixed
     n_gauge = sum(6 for N in gauge_directions(model, problem.spec, problem.start.targets).values()
                   if not N[fixed].any())
-    needed = int(free.sum()) - n_gauge
+    needed = int(free.sum()) - n_gauge - len(problem.prior)
     m = len(problem.start_eval.r)
     if m < needed:
         n, excluded = len(problem.data), problem.excluded
@@ -193,7 +193,8 @@ def _check_size(problem: Problem, model: Hexapod) -> None:
                    f"{', '.join(excluded[:5])}{', ...' if len(excluded) > 5 else ''})" if excluded else "")
         raise IdentificationError(
             f"{n} usable poses give {m} equations, fewer than the {needed} identifiable "
-            f"parameter combinations need: measure at least {int(np.ceil(needed / per))} poses{dropped}"
+            f"parameter combinations{' the prior leaves' if len(problem.prior) else ''} need: measure at least "
+            f"{int(np.ceil(needed / per))} poses{dropped}"
         )
 
 
