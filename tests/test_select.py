@@ -68,6 +68,8 @@ def test_select_prints_records_and_shares_the_selection_with_calibrate(planted, 
     got = json.loads(out)["term_selection"]
     assert got["seed"] == 5 and got["folds"] == 4 and got["selected"] == "nonlinearity:2"
     assert [c["terms"] for c in got["candidates"]] == ["none", "nonlinearity:2"]
+    code, out, err = run(["select", tmp / "m.toml", tmp / "meas.csv", *sig, "-q", "--cv-folds", "3"], capsys)
+    assert code == 0 and out == "" and err == ""
 
 
 @pytest.mark.parametrize("candidates, message", [

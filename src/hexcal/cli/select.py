@@ -41,14 +41,14 @@ DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
 
 def run_selection(calibrator, model, data, candidates, k: int, seed: int):
     """:func:`~hexcal.selection.select_terms` with a progress bar over the candidates' fold fits
-    (on stderr, gone when done)."""
+    (on stderr, gone when done; none with ``--quiet`` or ``--json``)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ..selection import select_terms
 
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("fits"),
                TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=True) as progress:
+    with Progress(*columns, console=err_console, transient=True, disable=console.quiet) as progress:
         task = progress.add_task(f"term selection, {k}-fold cross-validation", total=len(candidates) * k)
         return select_terms(calibrator, model, data, candidates, k, seed,
                             progress=lambda done, total: progress.update(task, completed=done, total=total))
