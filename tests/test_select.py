@@ -102,6 +102,7 @@ def test_calibrate_with_a_prior_records_it(planted, capsys):
     assert "prior" in {f["role"] for f in doc["provenance"]["inputs"]}
     page = (tmp / "map" / "report.html").read_text()
     assert "prior (MAP fit)" in page and "Gaussian priors on 7 parameters" in page
+    assert f"rank {doc['rank']}; set by the prior, not seen by the data:</p><p class=\"note\">none" in page
 
 
 @pytest.mark.parametrize("text, message", [

@@ -375,7 +375,17 @@ def _identifiability_section(run: CalibrationRun, add) -> str:
         png, "singular value spectrum", "Singular values of the column-scaled identification Jacobian; the dashed "
         "line separates the identifiable combinations from the null space.", "singular_values") \
         + f"<p>Rank {doc['rank']} of {len(sv)} free parameters. Unidentifiable combinations:</p>" \
-        + (f"<ol>{lost}</ol>" if lost else "<p class=\"note\">none</p>")
+        + (f"<ol>{lost}</ol>" if lost else "<p class=\"note\">none</p>") + _prior_directions(doc)
+
+
+def _prior_directions(doc) -> str:
+    """What a prior fixed that the data cannot see (a MAP fit), apart from what the data identify."""
+    prior = doc.get("prior")
+    if not prior:
+        return ""
+    items = "".join(f"<li>{html.esc(item['description'])}</li>" for item in prior["determined_by_prior"])
+    return (f"<p>With the prior ({html.esc(prior['source'])}), rank {prior['rank_with_prior']}; set by the prior, "
+            "not seen by the data:</p>" + (f"<ol>{items}</ol>" if items else '<p class="note">none</p>'))
 
 
 def _poses_section(run: CalibrationRun, add, box: Box, test: np.ndarray, plan, seed: int) -> str:
