@@ -215,8 +215,8 @@ def print_cross_validation(cv, units) -> None:
 @click.option("--terms", "terms", default=None, metavar="TERMS",
               help="Model terms beyond the geometry: 'none', 'nonlinearity[:K]' (per-leg reading nonlinearity, a "
                    "polynomial of order K >= 2 in the strut length), or 'auto' (choose among none, nonlinearity:2 "
-                   "and nonlinearity:3 by K-fold cross-validation, K from --cv, default 6) [default: the model "
-                   "file's [terms]].")
+                   "and nonlinearity:3 by K-fold cross-validation, K from --cv, default 6; `hexcal select` compares "
+                   "without fitting) [default: the model file's [terms]].")
 @click.option("--fix", "fixed", multiple=True, metavar="PATTERN",
               help="Hold parameters at nominal, by name or pattern (e.g. 'base*'); repeatable.")
 @click.option("--gauge", type=click.Choice(["nominal", "none"]), default="nominal", show_default=True,
