@@ -217,8 +217,7 @@ class Calibrator:
     outlier_level : float
         Tail probability of the chi-square test that flags a pose as an outlier (default 1e-3).
     prior : GaussianPrior or None
-        Gaussian priors on named parameters (a MAP fit, :mod:`hexcal.identification.prior`):
-        one whitened residual row ``(theta0 - theta) / sigma`` each. Default: none.
+        Gaussian priors on named parameters, a MAP fit (:mod:`hexcal.identification.prior`).
     progress : callable, optional
         Called as ``progress(iteration, rmspe, rmsoe)`` after each accepted iteration.
 
@@ -242,25 +241,21 @@ class Calibrator:
     covariance_ : ndarray, shape (P, P)
         Covariance of ``correction_`` in the gauge, SI units.
     std_ : ndarray, shape (P,)
-        Standard deviations; NaN for unidentifiable parameters, 0 for fixed ones (with a prior:
-        the posterior's, finite where the prior determines the parameter).
+        Standard deviations (posterior ones with a prior); NaN for unidentifiable, 0 for fixed.
     identifiable_ : ndarray of bool, shape (P,)
         Parameters the data identify.
     fixed_ : ndarray of bool, shape (P,)
     rank_ : int
         Rank of the scaled identification Jacobian: what the data determine, whatever the prior.
     prior_rank_ : int
-        Rank of the data's and the prior's information together (``rank_`` without a prior).
+        Rank with the prior's information added (``rank_`` without a prior).
     prior_ : PriorRows
-        The prior rows used (on free parameters of this fit; empty without a prior).
+        The prior rows used (free parameters of this fit; empty without a prior).
     prior_determined_ : ndarray of bool, shape (P,)
-        Parameters the data cannot identify and the prior determines: their ``std_`` is the
-        posterior's, essentially the prior's (all False without a prior).
-    prior_directions_ : list of dict
-        The directions the data cannot see and the prior fixes, each ``{"description",
-        "parameters"}``; ``unidentifiable_`` lists those neither fixes.
-    prior_gauge_ : tuple of str
-        The gauge motions among them (``"base"``, ``"platform"``).
+        Parameters the data cannot identify and the prior determines (``std_`` about the prior's).
+    prior_directions_, prior_gauge_ : list of dict, tuple of str
+        The directions the data cannot see and the prior fixes (``{"description", "parameters"}``;
+        ``unidentifiable_`` lists those neither fixes), and the gauge motions among them.
     singular_values_ : ndarray
         Singular values of the scaled Jacobian of the free parameters, descending.
     unidentifiable_ : list of dict
@@ -301,8 +296,7 @@ class Calibrator:
     target_frame_ : TargetFrame or None
         The alignment to the CAD positions, with ``targets_frame="cad"``.
     variance_factor_ : float
-        ``chi^2 / (m - rank)`` of the data's rows at the solution: near 1 when the sigmas are right
-        (a prior in conflict with the data raises it).
+        ``chi^2 / (m - rank)`` of the data's rows at the solution: near 1 when the sigmas are right.
     dof_ : int
         ``m - rank``, the degrees of freedom of ``variance_factor_`` (m residual rows of the poses used).
     null_space_ : ndarray, shape (P, k)
