@@ -96,18 +96,13 @@ HEADLESS_DROP = ("PYVCP", "POSTGUI_HALFILE", "HALCMD=loadusr-Whexagui")
 FAST = 1e4  # mm/s and deg/s, and 10x that per second for accelerations
 
 
-# Dropped for a kinematics component that is not switchable: the genhexkins HAL file and the
-# kinematics-switching net (motion.switchkins-type exists only with switchable kinematics).
-COMPONENT_DROP = ("HALFILE=kinematics.hal", "HALCMD=net:kinstype-select")
-
-
-def make_headless(ini: Path, component: bool = False) -> None:
-    """Edit a configuration's INI for running with :file:`linuxcnc/display.py` as its display (and,
-    with ``component``, for a calibrated-kinematics component instead of genhexkins)."""
+def make_headless(ini: Path) -> None:
+    """Edit a configuration's INI for running with :file:`linuxcnc/display.py` as its display: only
+    the screen-bound entries and the speeds change (the kinematics and HAL files stay as written)."""
     lines = []
     for line in ini.read_text().splitlines():
         s = line.replace(" ", "")
-        if any(s.startswith(d) for d in HEADLESS_DROP + (COMPONENT_DROP if component else ())):
+        if any(s.startswith(d) for d in HEADLESS_DROP):
             continue
         if s == "HALFILE=LIB:basic_sim.tcl":
             line = "HALFILE = LIB:basic_sim.tcl -no_use_hal_manualtoolchange"

@@ -169,6 +169,20 @@ def _targets_csv(path, vec):
     path.write_text("\n".join(rows) + "\n")
 
 
+def assert_sample_untouched(cfg):
+    """The copied sample configuration (the export's template) is as LinuxCNC ships it."""
+    for p in real_linuxcnc.SAMPLE.rglob("*"):
+        if p.is_file():
+            assert (cfg / p.relative_to(real_linuxcnc.SAMPLE)).read_bytes() == p.read_bytes(), p.name
+
+
+def ini_hal_entries(ini):
+    """The uncommented HALFILE, POSTGUI_HALFILE and HALCMD lines of an INI, spaces normalised."""
+    keys = ("HALFILE", "POSTGUI_HALFILE", "HALCMD")
+    entries = [line.split("=", 1) for line in ini.read_text().splitlines() if line.split("=")[0].strip() in keys]
+    return [f"{k.strip()} = {' '.join(v.split())}" for k, v in entries]
+
+
 def _check_run(record, model, vec, expected_joints, joint_scale):
     """No error, homed at [home], and each move's joints and pose as expected (1e-9 mm, 1e-9 deg)."""
     assert record["errors"] == [], record["log"]
@@ -182,11 +196,15 @@ def _check_run(record, model, vec, expected_joints, joint_scale):
 
 @pytest.mark.parametrize("name", list(DESIGNS))
 def test_full_linuxcnc_with_genhexkins(name, designs, tmp_path, capsys):
-    """The documented path: copy the stock hexapod sample, export into it, run LinuxCNC headless."""
+    """The documented path: copy the stock hexapod sample, export into it, run the written INI
+    headless; the template's files are left as they were."""
     path, model, reach = designs(name, "length")
     cfg = real_linuxcnc.copy_sample(tmp_path / "hexapod")
-    export(capsys, path, "--format", "linuxcnc", "-o", cfg / "kinematics.hal", "--force",
+    export(capsys, path, "--format", "linuxcnc", "-o", cfg / "calibrated.hal",
            "--ini", cfg / "calibrated.ini", "--ini-template", cfg / "hexapod.ini")
+    assert_sample_untouched(cfg)
+    hal = ini_hal_entries(cfg / "calibrated.ini")
+    assert "HALFILE = calibrated.hal" in hal and "HALFILE = kinematics.hal" not in hal
     real_linuxcnc.make_headless(cfg / "calibrated.ini")
     T, vec = tool_poses(model, 20, reach, 13)
     record = real_linuxcnc.run_stack(cfg / "calibrated.ini", vec)
@@ -211,7 +229,11 @@ def test_full_linuxcnc_with_the_calibrated_component(name, designs, tmp_path, ca
         _build_component(path, build, comp_name, capsys, install=True)
         export(capsys, path, "--format", "linuxcnc-kins", "-o", build / f"{comp_name}.comp", "--force",
                "--ini", cfg / "calibrated.ini", "--ini-template", cfg / "hexapod.ini")
-        real_linuxcnc.make_headless(cfg / "calibrated.ini", component=True)
+        assert_sample_untouched(cfg)
+        hal = ini_hal_entries(cfg / "calibrated.ini")
+        assert not any("kinematics.hal" in e or "switchkins" in e for e in hal), hal
+        assert "POSTGUI_HALFILE = calibrated.hexapod_postgui.hal" in hal
+        real_linuxcnc.make_headless(cfg / "calibrated.ini")
         T, vec = tool_poses(model, 20, reach, 14)
         _targets_csv(tmp_path / "targets.csv", vec)
         code, _, err = run(["compensate", str(path), str(tmp_path / "targets.csv"), "-o", str(tmp_path / "cmd.csv")],

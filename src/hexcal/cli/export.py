@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import click
@@ -141,7 +142,6 @@ def _export_linuxcnc(model, model_path, fmt, output, unit, ini_path, ini_templat
         linuxcnc_component,
         linuxcnc_hal,
         linuxcnc_ini,
-        merge_ini,
     )
 
     ini = ini_path or output.with_suffix(".ini")
@@ -160,12 +160,46 @@ def _export_linuxcnc(model, model_path, fmt, output, unit, ini_path, ini_templat
         )
     except ValueError as exc:
         raise HexcalError(f"{model_path}: {exc}") from None
+    copies = {}
     if ini_template is not None:
-        settings = merge_ini(ini_template.read_text(), settings)
+        settings, copies = _configure_from_template(ini_template, ini, settings, kinematics,
+                                                    output if fmt == "linuxcnc" else None, text, inputs, force)
     write_text(output, text)
+    for path, copy in copies.items():
+        write_text(path, copy)
     write_text(ini, settings)
     _print_convention(model, COMPONENT_CONVENTION if fmt == "linuxcnc-kins" else GENHEXKINS_CONVENTION, unit)
-    console.print(f"wrote {output} and {ini}", markup=False, soft_wrap=True)
+    written = ", ".join(str(p) for p in [output, *copies])
+    console.print(f"wrote {written} and {ini}", markup=False, soft_wrap=True)
+
+
+def _configure_from_template(template: Path, ini: Path, settings: str, kinematics: str, hal_output: Path | None,
+                             hal_text: str, inputs: list[Path], force: bool) -> tuple[str, dict[Path, str]]:
+    """The INI written from ``template`` (settings merged, HAL entries fitted to ``kinematics``) and
+    the fixed copies of the template's HAL files, ``{path beside the INI: text}``. The INI must sit in
+    the template's folder: LinuxCNC resolves the template's relative paths from the INI's folder.
+    The copies are checked like every output (no input overwritten, an existing file only with ``force``)."""
+    from ..io.linuxcnc_config import configure_from_template, hal_set_pins, template_hal_files
+
+    if ini.resolve().parent != template.resolve().parent:
+        raise click.BadParameter(
+            f"{ini} is not in the folder of {template}, whose relative paths (HAL files, panels, subroutines) "
+            "LinuxCNC resolves from the INI's folder", param_hint="--ini")
+    text = template.read_text()
+    folder = template.parent
+    hal_files = {name: (str(folder / name), (folder / name).read_text())
+                 for name in template_hal_files(text) if (folder / name).is_file()}
+    output_name = None if hal_output is None else os.path.relpath(hal_output, ini.parent)
+    try:
+        config = configure_from_template(text, settings, kinematics, hal_files, output_name, ini.stem + ".",
+                                         hal_set_pins(hal_text) if hal_output is not None else frozenset())
+    except ValueError as exc:
+        raise HexcalError(str(exc)) from None
+    copies = {ini.parent / name: copy for name, copy in config.hal_copies.items()}
+    read = [template, *(Path(path) for path, _ in hal_files.values())] + ([hal_output] if hal_output else [])
+    for path in copies:
+        check_output_file(path, inputs + read, force)
+    return config.ini, copies
 
 
 def _export_c_header(model, output, unit) -> None:

@@ -205,11 +205,13 @@ def _axis_limits(model: Hexapod, scale: float) -> tuple[np.ndarray, np.ndarray]:
 _GENHEXKINS_HAL_NOTE = (
     "# HAL: the sample's kinematics.hal is replaced by hexcal's genhexkins HAL file, which has no",
     f"# '{TOOL_OFFSET_NET}': remove that net (the calibrated tool frame is in the joints).",
+    "# (hexcal export --ini-template does both, with a '# hexcal:' comment at each change.)",
 )
 _COMPONENT_HAL_NOTE = (
     "# HAL: remove the sample's HALFILE = kinematics.hal (genhexkins' pins), its",
-    "# HALCMD = net :kinstype-select ... motion.switchkins-type (this kinematics is not switchable) and its",
-    "# POSTGUI_HALFILE (it shows genhexkins' pins); the sample's tool-offset net goes with kinematics.hal.",
+    "# HALCMD = net :kinstype-select ... motion.switchkins-type (this kinematics is not switchable), and",
+    "# name this component's status pins in its POSTGUI_HALFILE (it shows genhexkins' and kinstype pins).",
+    "# (hexcal export --ini-template does all three, with a '# hexcal:' comment at each change.)",
 )
 
 
