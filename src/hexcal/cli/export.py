@@ -56,8 +56,9 @@ from .common import (
     type=click.Path(dir_okay=False, exists=True, path_type=Path),
     default=None,
     metavar="hexapod.ini",
-    help="linuxcnc, linuxcnc-kins: write the template INI file with hexcal's settings merged in (a complete "
-    "configuration) instead of the settings alone.",
+    help="linuxcnc, linuxcnc-kins: write the template INI file with hexcal's settings merged in and its HAL "
+    "entries fitted to the kinematics (a complete configuration; fixed copies of its HAL files beside the INI, "
+    "each change commented) instead of the settings alone. The template is only read; --ini must be beside it.",
 )
 @click.option(
     "--home-switch",
