@@ -28,10 +28,10 @@ def campaign(n, seed=0):
     nominal, truth, _ = paper_truth()
     nl = reading_nonlinearity(nominal, 2)
     rng = np.random.default_rng(seed)
-    truth = truth.replace(nonlinearity=nl.replace(rng.normal(0, 1e-3, (6, 1))))
+    truth = truth.with_term(nl.replace(rng.normal(0, 1e-3, (6, 1))))
     P = Box(0.3, np.radians(8)).random(nominal, n, rng)
     data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=SIGMA_P, sigma_orientation=SIGMA_O)
-    return nominal, nominal.replace(nonlinearity=nl), data
+    return nominal, nominal.with_term(nl), data
 
 
 def main():

@@ -615,7 +615,7 @@ def test_c_leg_model_carries_the_reading_nonlinearity(fitted, tmp_path):
     _, cal, _ = fitted
     base = _encoder_variant(cal.model_)
     nl = reading_nonlinearity(base, 3)
-    model = base.replace(nonlinearity=nl.replace(np.array([[2e-3, -1e-3]] * 6) * np.linspace(0.5, 1.5, 6)[:, None]))
+    model = base.with_term(nl.replace(np.array([[2e-3, -1e-3]] * 6) * np.linspace(0.5, 1.5, 6)[:, None]))
     T = random_tool_poses(model, 500, 6)
     q_c, outside = run_c_ik(c_header(model, "m"), T, tmp_path)
     q_py = inverse_kinematics(model, T)

@@ -27,7 +27,7 @@ def nonlinear_model(design, rng, order=3, gains=True):
         readings="encoder" if gains else "length",
     )
     nl = reading_nonlinearity(model, order)
-    model = model.replace(nonlinearity=nl.replace(rng.normal(0, 0.01 * nl.scale, nl.coefficients.shape)))
+    model = model.with_term(nl.replace(rng.normal(0, 0.01 * nl.scale, nl.coefficients.shape)))
     spec = ParameterSpec.for_model(model)
     model = spec.apply(model, random_errors(model, rng, joint=0.01 * h, offset=0.01 * h, spec=spec))
     P = Box(0.05 * h, 0.05).random(design(), 8, rng)
@@ -38,7 +38,7 @@ def nonlinear_model(design, rng, order=3, gains=True):
 def test_length_model_inverts_exactly(rng):
     model, _, q = nonlinear_model(docking_simulator, rng)
     L = model.actual_lengths(q)
-    nl = model.nonlinearity
+    nl = model.term("nonlinearity")
     assert np.max(np.abs(L - nl.delta(L) - (model.leg_gains * q + model.leg_offsets))) < 1e-14
     assert np.max(np.abs(model.readings_for(L) - q)) < 1e-12
     # the polynomial is c2 x^2 + c3 x^3 about the centre
@@ -62,8 +62,8 @@ def test_pose_jacobian_columns_match_central_differences(design, gains, rng):
     assert np.max(np.abs(Ja - Jf) / scale) <= 1e-6
     # without the factor 1/(1 - delta') the offset columns would be visibly off
     offsets = [spec.index(f"leg{i}.offset") for i in range(1, 7)]
-    assert np.max(np.abs(Ja[:, :, offsets] - pose_jacobian(model.replace(nonlinearity=None),
-                         ParameterSpec.for_model(model.replace(nonlinearity=None)), fk.platform, q)[:, :, offsets])
+    assert np.max(np.abs(Ja[:, :, offsets] - pose_jacobian(model.without_term("nonlinearity"),
+                         ParameterSpec.for_model(model.without_term("nonlinearity")), fk.platform, q)[:, :, offsets])
                   / scale[offsets]) > 1e-4
 
 
@@ -95,7 +95,7 @@ def test_parameter_block_names_and_round_trip(rng):
     y = rng.normal(size=spec.size) * 1e-4
     moved = spec.apply(model, y)
     assert np.allclose(spec.difference(model, moved), y, atol=1e-12)
-    assert np.allclose(moved.nonlinearity.coefficients.ravel(), model.nonlinearity.coefficients.ravel() + y[spec.slices()["nonlinearity"]])
+    assert np.allclose(moved.term("nonlinearity").coefficients.ravel(), model.term("nonlinearity").coefficients.ravel() + y[spec.slices()["nonlinearity"]])
 
 
 def test_bad_terms_are_refused():
@@ -120,13 +120,13 @@ def test_model_file_carries_the_term(tmp_path, rng):
     text = (tmp_path / "m.toml").read_text()
     assert "[terms.nonlinearity]" in text and "order = 3" in text
     back = read_model(tmp_path / "m.toml").model
-    assert back.nonlinearity.order == 3 and back.nonlinearity.scale == pytest.approx(model.nonlinearity.scale, rel=1e-15)
-    assert np.allclose(back.nonlinearity.coefficients, model.nonlinearity.coefficients, rtol=1e-14, atol=0)
+    assert back.term("nonlinearity").order == 3 and back.term("nonlinearity").scale == pytest.approx(model.term("nonlinearity").scale, rel=1e-15)
+    assert np.allclose(back.term("nonlinearity").coefficients, model.term("nonlinearity").coefficients, rtol=1e-14, atol=0)
     assert np.max(np.abs(back.actual_lengths(q) - model.actual_lengths(q))) < 1e-14
     # opting in with the order alone: zero coefficients about the home lengths, half the stroke
     plain = (tmp_path / "m.toml").read_text().split("[terms.nonlinearity]")[0] + "[terms.nonlinearity]\norder = 2\n"
     (tmp_path / "p.toml").write_text(plain)
-    nl = read_model(tmp_path / "p.toml").model.nonlinearity
+    nl = read_model(tmp_path / "p.toml").model.term("nonlinearity")
     assert nl.order == 2 and not nl.coefficients.any() and nl.scale == pytest.approx(0.025)
 
 
@@ -158,7 +158,7 @@ def test_fit_recovers_the_term_and_compensation_inverts_it(design, formulation, 
 
     base = design()
     h = float(base.home[2, 3])
-    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
+    nominal = base.with_term(reading_nonlinearity(base, 3))
     spec = ParameterSpec.for_model(nominal)
     y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3, spec=spec)
     y[spec.slices()["nonlinearity"]] = rng.normal(0, 2e-4 * h, 12)
@@ -175,7 +175,7 @@ def test_fit_recovers_the_term_and_compensation_inverts_it(design, formulation, 
     rt = round_trip(truth, targets, comp.readings)
     assert rt.executed.all() and rt.max()[0] <= 1e-9 * h and rt.max()[1] <= 1e-9
     # the same commands with the term dropped miss by the size of the term
-    wrong = compensate(cal.model_.replace(nonlinearity=None), targets)
+    wrong = compensate(cal.model_.without_term("nonlinearity"), targets)
     assert round_trip(truth, targets, wrong.readings).rms()[0] > 1e-5 * h
 
 
@@ -189,7 +189,7 @@ def test_exports_carry_the_term_or_say_they_cannot(tmp_path, capsys):
 
     base = docking_simulator()
     nl = reading_nonlinearity(base, 2)
-    model = base.replace(nonlinearity=nl.replace(np.full((6, 1), 1e-3)))
+    model = base.with_term(nl.replace(np.full((6, 1), 1e-3)))
     write_model(tmp_path / "m.toml", model, Units("mm", "deg", "xyz"))
     code, _, err = run(["export", tmp_path / "m.toml", "--format", "linuxcnc", "-o", tmp_path / "k.hal"], capsys)
     assert code == 1 and "cannot express the model's reading nonlinearity" in err and "--format linuxcnc-kins" in err
@@ -214,7 +214,7 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     base = precision_hexapod()
     rng = np.random.default_rng(3)
     nl = reading_nonlinearity(base, 2)
-    truth = base.replace(nonlinearity=nl.replace(rng.normal(0, 50e-6, (6, 1))), leg_offsets=rng.normal(0, 1e-4, 6))
+    truth = base.with_term(nl.replace(rng.normal(0, 50e-6, (6, 1)))).replace(leg_offsets=rng.normal(0, 1e-4, 6))
     P = Box(0.015, np.radians(8)).random(base, 40, rng)
     data = measure(truth, inverse_kinematics(base, P), rng, sigma_position=1e-6, sigma_orientation=np.radians(0.001))
     u = Units("mm", "deg", "xyz")
@@ -234,12 +234,12 @@ def test_calibrate_terms_auto_records_the_selection(tmp_path, capsys):
     none, two = sel["candidates"][:2]
     assert none["held_out_rms"] > 3 * two["held_out_rms"] and two["gain"] > two["fold_scatter"]
     fitted = read_model(tmp_path / "out" / "calibrated.toml").model
-    assert np.allclose(fitted.nonlinearity.coefficients, truth.nonlinearity.coefficients, atol=3e-6)
+    assert np.allclose(fitted.term("nonlinearity").coefficients, truth.term("nonlinearity").coefficients, atol=3e-6)
     # an explicit term set, and a bad one
     # without the term the geometric model cannot reach the data: the quality check fails the fit (exit 4)
     code, _, err = run(args + ["--out", tmp_path / "none", "--terms", "none"], capsys)
     assert code == 4 and "failed its quality check" in err
-    assert read_model(tmp_path / "none" / "calibrated.toml").model.nonlinearity is None
+    assert read_model(tmp_path / "none" / "calibrated.toml").model.term("nonlinearity") is None
     code, _, err = run(args + ["--out", tmp_path / "bad", "--terms", "nonlinearity:1"], capsys)
     assert code == 2 and "order must be at least 2" in err
 
@@ -251,7 +251,7 @@ def test_tolerance_analysis_refuses_a_model_with_terms(tmp_path, capsys):
     from hexcal.io.units import Units
 
     base = precision_hexapod()
-    write_model(tmp_path / "m.toml", base.replace(nonlinearity=reading_nonlinearity(base, 2)), Units("mm", "deg", "xyz"))
+    write_model(tmp_path / "m.toml", base.with_term(reading_nonlinearity(base, 2)), Units("mm", "deg", "xyz"))
     (tmp_path / "tol.toml").write_text('[units]\nlength = "mm"\nangle = "deg"\n[defaults]\njoints = 0.01\n')
     code, _, err = run(["accuracy", tmp_path / "m.toml", "--tolerances", tmp_path / "tol.toml"], capsys)
     assert code == 1 and "[terms].nonlinearity: the tolerance analysis covers the geometric model" in err
@@ -266,7 +266,7 @@ def test_identifiability_names_what_three_leg_lengths_cannot_separate():
     from hexcal.simulation import measure
 
     base = precision_hexapod().replace(readings="encoder")
-    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
+    nominal = base.with_term(reading_nonlinearity(base, 3))
     rng = np.random.default_rng(0)
     q0 = nominal.readings_for(nominal.home_lengths)
     grid = q0 + np.array([-0.01, 0.0, 0.01])[rng.integers(0, 3, (60, 6))]

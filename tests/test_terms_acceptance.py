@@ -27,7 +27,7 @@ def planted(design, sp, term=True):
     ``term``) coefficients of about 50 position sigmas (seed fixed)."""
     base = design()
     h = float(base.home[2, 3])
-    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 2))
+    nominal = base.with_term(reading_nonlinearity(base, 2))
     spec = ParameterSpec.for_model(nominal)
     rng = np.random.default_rng(7)
     y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)

@@ -6,7 +6,9 @@ inverse kinematics of the full chain ``T_D^W = T_B^W . T_A^B . T_D^A`` is analyt
 
 * the joint-to-joint lengths ``L_i = ||R a_i + t - b_i||`` of the platform pose
   ``T_A^B = (T_B^W)^-1 . T_D^W . (T_D^A)^-1``;
-* the readings ``q_i = (L_i - offset_i) / gain_i``: leg offsets and encoder gains applied;
+* the readings ``q_i = (L_i - offset_i - sum of delta_i) / gain_i``: leg offsets, encoder gains
+  and the model's terms (:mod:`hexcal.terms`) applied, the terms at the target pose and its
+  operating conditions (a payload's leg forces, a temperature);
 * the stroke limits ``leg_min <= L_i <= leg_max`` checked per pose and leg, the assembly mode
   always, and the joint angles, leg clearance and singularity margin of the model's ``[limits]``
   when given (:func:`hexcal.workspace.check_poses`, the same checks as planning). Poses out of
@@ -35,6 +37,7 @@ from .frames import invert, pose_error, twist_from_transform, twist_transform
 from .kinematics import forward_kinematics, inverse_kinematics, joint_lengths, platform_pose
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .terms import take_conditions
 from .workspace import Box, Feasibility, WorkspaceLimits, check_poses
 
 __all__ = [
@@ -105,7 +108,7 @@ def _valid_targets(T: np.ndarray) -> np.ndarray:
 
 
 def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
-               limits: WorkspaceLimits | None = None) -> Compensation:
+               limits: WorkspaceLimits | None = None, conditions=None) -> Compensation:
     """Leg commands of the calibrated ``model`` for target tool poses ``T_D^W`` ``(N, 4, 4)``.
 
     Parameters
@@ -119,6 +122,8 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
         The nominal model; when given, the per-pose correction against its commands is reported.
     limits : WorkspaceLimits, optional
         Limits beyond the strokes (the model file's ``[limits]``); the assembly mode is always checked.
+    conditions : dict, optional
+        Operating conditions ``{column: (N,)}`` of the targets, for the model's terms.
     """
     T = np.asarray(targets, dtype=float)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
@@ -127,7 +132,7 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
     T = np.where(valid[:, None, None], T, np.nan)
     platform = platform_pose(model, T)
     L = joint_lengths(model, platform)
-    readings = model.readings_for(L)
+    readings = model.readings_for(L, conditions, platform if model.pose_dependent else None)
     excess = np.zeros_like(L)
     if model.leg_max is not None:
         excess = np.where(L > model.leg_max, L - model.leg_max, excess)
@@ -137,7 +142,7 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
     feas = check_poses(model, limits, platform)
     feas = Feasibility({k: v & valid for k, v in feas.violations.items()})
     reachable = valid & np.all(excess == 0.0, axis=1) & feas.ok
-    correction = None if nominal is None else readings - inverse_kinematics(nominal, T)
+    correction = None if nominal is None else readings - inverse_kinematics(nominal, T, conditions)
     has_limits = model.leg_min is not None or model.leg_max is not None
     return Compensation(readings, L, valid, excess, reachable, correction, has_limits, feas)
 
@@ -182,12 +187,13 @@ class RoundTrip:
         return float(np.max(self.position[ok])), float(np.max(self.orientation[ok]))
 
 
-def round_trip(truth: Hexapod, targets, readings, execute=None) -> RoundTrip:
+def round_trip(truth: Hexapod, targets, readings, execute=None, conditions=None) -> RoundTrip:
     """Execute leg ``readings`` ``(N, 6)`` on the ``truth`` model and compare with ``targets``.
 
     The forward kinematics starts from the platform pose the truth would need for each target, so
     it converges to the working assembly mode. ``execute`` (bool ``(N,)``) selects the rows to run,
-    e.g. the reachable ones; rows with non-finite commands are never run.
+    e.g. the reachable ones; rows with non-finite commands are never run. ``conditions`` are the
+    operating conditions ``{column: (N,)}`` under which the truth executes them.
     """
     T = np.asarray(targets, dtype=float)
     q = np.asarray(readings, dtype=float)
@@ -199,7 +205,7 @@ def round_trip(truth: Hexapod, targets, readings, execute=None) -> RoundTrip:
     executed = np.zeros(len(q), dtype=bool)
     idx = np.flatnonzero(run)
     if idx.size:
-        fk = forward_kinematics(truth, q[idx], platform_pose(truth, T[idx]))
+        fk = forward_kinematics(truth, q[idx], platform_pose(truth, T[idx]), conditions=take_conditions(conditions, idx))
         ok = idx[fk.converged]
         poses[ok] = fk.poses[fk.converged]
         errors[ok] = pose_error(T[ok], poses[ok])

@@ -8,9 +8,12 @@ For leg readings q and a parameter correction y, the forward kinematics gives a 
 
 * leg geometry (Eq. 7-10): a change of leg length ``dL = J_s de_g`` moves the platform by the
   mixed twist ``[dt; dw] = M^-1 dL`` in {B} (``M`` from :func:`hexcal.kinematics.kinematic_jacobian`);
-* reading nonlinearity (:mod:`hexcal.terms`): the physical length solves
-  ``L - delta(L) = g q + o``, so offsets, gains and the coefficients change it through
-  ``dL = (d(g q + o) + basis(L) dc) / (1 - delta'(L))``;
+* model terms (:mod:`hexcal.terms`): the physical length solves ``L - sum delta = g q + o``, so
+  offsets, gains and the term coefficients change it through
+  ``dL = (d(g q + o) + basis dc) / (1 - delta'(L))`` for terms of the length alone; a term that
+  depends on the pose (``d delta / dx = D``) couples the legs through the motion it causes:
+  ``dL = A (d(g q + o) + basis dc)`` with ``A = (I - diag(delta') - D M^-1)^-1``, and a joint
+  change ``dp`` moves the platform by ``M^-1 A (I - diag(delta')) (-dlambda/dp) dp``;
 * frames (Eq. 23-27): the twist of ``T_B^W`` reaches {D} through ``Ad(U^-1)``, ``U = T_A^B T_D^A``;
   the platform twist through ``Ad(V^-1)``, ``V = T_D^A``; the tool twist directly.
 
@@ -24,9 +27,10 @@ import numpy as np
 
 from .frames import pose_error
 from .kernels import invert6, leg_row
-from .kinematics import BLOCK, forward_kinematics, run_batched
+from .kinematics import BLOCK, forward_kinematics, kinematic_jacobian, leg_vectors, run_batched
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .terms import TermContext
 
 __all__ = ["pose_jacobian", "finite_difference_jacobian"]
 
@@ -124,7 +128,8 @@ def _jacobian_parallel(base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain):
         _jacobian_range(b * BLOCK, min(n, (b + 1) * BLOCK), base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain)
 
 
-def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarray, readings: np.ndarray) -> np.ndarray:
+def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarray, readings: np.ndarray,
+                  conditions=None) -> np.ndarray:
     """Identification Jacobian ``(N, 6, P)`` of the tool pose's body twist for parameters ``spec``.
 
     Parameters
@@ -138,6 +143,8 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
         Platform poses ``T_A^B`` solved by forward kinematics for ``readings``.
     readings : ndarray, shape (N, 6)
         Leg readings (needed for the encoder-gain columns).
+    conditions : dict, optional
+        The poses' operating conditions ``{column: (N,)}`` (:mod:`hexcal.terms`).
     """
     T = np.ascontiguousarray(T_base_platform, dtype=float)
     q = np.ascontiguousarray(np.broadcast_to(np.asarray(readings, dtype=float), (T.shape[0], 6)))
@@ -148,38 +155,75 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     run_batched(_jacobian_range, _jacobian_parallel, n, np.ascontiguousarray(model.base_joints),
                 np.ascontiguousarray(model.platform_joints), T, np.ascontiguousarray(model.platform_tool), q, J,
                 sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start, c_gain)
-    if model.nonlinearity is not None:
-        _nonlinearity_columns(model, J, sl, q)
+    if model.pose_dependent:
+        _coupled_term_columns(model, J, sl, q, T, conditions)
+    elif model.terms:
+        _term_columns(model, J, sl, q, conditions)
     return J
 
 
-def _nonlinearity_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray) -> None:
-    """Scale the offset and gain columns of ``J`` by ``dL / d(g q + o)`` and fill the
-    coefficient columns (in place): each leg's length change reaches the pose through the offset
-    column ``G_i`` (leg length -> body twist of {D})."""
-    L = model.actual_lengths(q)
-    d = model.length_slope(L)  # (N, 6)
+def _term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, conditions) -> None:
+    """Terms of the length alone: scale the offset and gain columns of ``J`` by
+    ``dL / d(g q + o)`` and fill the coefficient columns (in place): each leg's length change
+    reaches the pose through the offset column ``G_i`` (leg length -> body twist of {D})."""
+    L = model.actual_lengths(q, conditions)
+    d = model.length_slope(L, conditions)  # (N, 6)
     offsets = np.arange(sl["legs"].start, sl["legs"].stop, 7)
     G = J[:, :, offsets] * d[:, None, :]  # (N, 6 rows, 6 legs)
     J[:, :, offsets] = G
     if "gains" in sl:
         J[:, :, sl["gains"]] *= d[:, None, :]
-    basis = model.nonlinearity.basis(L)  # (N, 6, K - 1)
-    J[:, :, sl["nonlinearity"]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(len(q), 6, -1)
+    ctx = TermContext(model, dict(conditions or {}))
+    for term in model.terms:
+        basis = term.basis(L, ctx)  # (N, 6, k)
+        J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(len(q), 6, -1)
+
+
+def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, T: np.ndarray, conditions) -> None:
+    """With a pose-dependent term: every leg-length change reaches the pose through
+    ``G A`` (``G`` the kernel's offset columns, ``A`` of the module docstring), the joint columns
+    through ``G A (I - diag(delta'))`` (in place)."""
+    n = len(q)
+    ctx = TermContext(model, dict(conditions or {}), T)
+    L = model.actual_lengths(q, conditions, T)
+    slope = np.zeros((n, 6))
+    D = np.zeros((n, 6, 6))
+    for term in model.terms:
+        s = term.slope(L, ctx)
+        slope = slope if s is None else slope + s
+        D = D + term.pose_derivative(L, ctx) if term.pose_dependent else D
+    M = kinematic_jacobian(model, T)
+    A = np.linalg.inv(np.eye(6) - slope[:, :, None] * np.eye(6) - D @ np.linalg.inv(M))
+    offsets = np.arange(sl["legs"].start, sl["legs"].stop, 7)
+    G = J[:, :, offsets] @ A  # (N, 6 rows, 6 legs)
+    J[:, :, offsets] = G
+    if "gains" in sl:
+        J[:, :, sl["gains"]] = G * q[:, None, :]
+    Gj = G * (1.0 - slope)[:, None, :]
+    legs = leg_vectors(model, T)
+    u = legs / np.linalg.norm(legs, axis=-1, keepdims=True)  # (N, 6, 3) in {B}
+    uR = np.einsum("nij,njk->nik", u, T[:, :3, :3])  # u_i^T R, (N, 6, 3)
+    for i in range(6):
+        c = offsets[i]
+        J[:, :, c + 1:c + 4] = -Gj[:, :, i, None] * uR[:, None, i, :]
+        J[:, :, c + 4:c + 7] = Gj[:, :, i, None] * u[:, None, i, :]
+    for term in model.terms:
+        basis = term.basis(L, ctx)
+        J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(n, 6, -1)
 
 
 def finite_difference_jacobian(
-    model: Hexapod, spec: ParameterSpec, readings: np.ndarray, step: float = 1e-6
+    model: Hexapod, spec: ParameterSpec, readings: np.ndarray, step: float = 1e-6, conditions=None
 ) -> np.ndarray:
     """Central-difference Jacobian ``(N, 6, P)`` of the tool pose body twist, through the full
     nonlinear forward kinematics. For tests and checks; the analytic one is :func:`pose_jacobian`."""
     readings = np.asarray(readings, dtype=float)
-    base = forward_kinematics(model, readings)
+    base = forward_kinematics(model, readings, conditions=conditions)
     J = np.zeros((readings.shape[0], 6, spec.size))
     for k in range(spec.size):
         e = np.zeros(spec.size)
         e[k] = step
-        plus = forward_kinematics(spec.apply(model, e), readings, base.platform).poses
-        minus = forward_kinematics(spec.apply(model, -e), readings, base.platform).poses
+        plus = forward_kinematics(spec.apply(model, e), readings, base.platform, conditions=conditions).poses
+        minus = forward_kinematics(spec.apply(model, -e), readings, base.platform, conditions=conditions).poses
         J[:, :, k] = (pose_error(base.poses, plus) - pose_error(base.poses, minus)) / (2 * step)
     return J

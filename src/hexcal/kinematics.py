@@ -24,11 +24,13 @@ from threadpoolctl import threadpool_limits
 from .frames import invert
 from .kernels import fk_one
 from .model import Hexapod
+from .terms import take_conditions
 
 __all__ = [
     "FKResult",
     "platform_pose",
     "joint_lengths",
+    "leg_vectors",
     "inverse_kinematics",
     "forward_kinematics",
     "kinematic_jacobian",
@@ -61,21 +63,27 @@ def platform_pose(model: Hexapod, T_world_tool) -> np.ndarray:
     return invert(model.world_base) @ np.asarray(T_world_tool, dtype=float) @ invert(model.platform_tool)
 
 
-def joint_lengths(model: Hexapod, T_base_platform) -> np.ndarray:
-    """Actual joint-to-joint lengths ``(N, 6)`` (m) for platform poses ``T_A^B`` ``(N, 4, 4)``."""
+def leg_vectors(model: Hexapod, T_base_platform) -> np.ndarray:
+    """Leg vectors ``l_i = R a_i + t - b_i`` ``(N, 6, 3)`` in {B} (m) for platform poses ``T_A^B``."""
     T = np.asarray(T_base_platform, dtype=float)
     ra = np.swapaxes(T[..., :3, :3] @ model.platform_joints.T, -1, -2)  # R a_i, (..., 6, 3)
-    legs = ra + T[..., None, :3, 3] - model.base_joints
-    return np.linalg.norm(legs, axis=-1)
+    return ra + T[..., None, :3, 3] - model.base_joints
 
 
-def inverse_kinematics(model: Hexapod, T_world_tool) -> np.ndarray:
+def joint_lengths(model: Hexapod, T_base_platform) -> np.ndarray:
+    """Actual joint-to-joint lengths ``(N, 6)`` (m) for platform poses ``T_A^B`` ``(N, 4, 4)``."""
+    return np.linalg.norm(leg_vectors(model, T_base_platform), axis=-1)
+
+
+def inverse_kinematics(model: Hexapod, T_world_tool, conditions=None) -> np.ndarray:
     """Leg readings ``(N, 6)`` (or ``(6,)``) that put the tool frame {D} at ``T_world_tool``.
 
     Readings are commanded lengths (``actual - offset``) for length readings, or encoder units.
+    ``conditions`` are the poses' operating conditions ``{column: (N,)}`` for the model's terms.
     """
     T, single = _as_poses(T_world_tool)
-    q = model.readings_for(joint_lengths(model, platform_pose(model, T)))
+    P = platform_pose(model, T)
+    q = model.readings_for(joint_lengths(model, P), conditions, P if model.pose_dependent else None)
     return q[0] if single else q
 
 
@@ -193,6 +201,7 @@ def forward_kinematics(
     readings,
     initial=None,
     *,
+    conditions=None,
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
 ) -> FKResult:
@@ -210,14 +219,63 @@ def forward_kinematics(
         Convergence threshold on the largest leg-length residual, metres (default 1e-12).
     max_iter : int
         Newton iterations before a pose is declared non-converged.
+    conditions : dict, optional
+        Operating conditions ``{column: (N,)}`` of the poses, for the model's terms.
+
+    With a pose-dependent term (leg compliance) the strut lengths depend on the pose they
+    produce: the pose is solved for the lengths, the lengths again at that pose, until they change
+    by no more than ``tol`` (a contraction: the terms change a length by a small fraction of a
+    pose change); ``residual`` is then the larger of the two.
     """
     q, single = _as_legs(readings)
     n = q.shape[0]
-    lengths = np.ascontiguousarray(model.actual_lengths(q))
+    if single and conditions:
+        conditions = {k: np.atleast_1d(v) for k, v in conditions.items()}
     init = model.home if initial is None else np.asarray(initial, dtype=float)
     if init.shape not in ((4, 4), (n, 4, 4)):
         raise ValueError(f"initial: expected shape (4, 4) or ({n}, 4, 4), got {init.shape}")
-    init = np.array(init.reshape(-1, 4, 4), order="C")  # writable: one compiled specialisation
+    if not model.pose_dependent:
+        out = _solve_fk(model, model.actual_lengths(q, conditions), init, tol, max_iter)
+    else:
+        out = _solve_coupled_fk(model, q, conditions, init, tol, max_iter)
+    if single:
+        return FKResult(*(x[0] for x in out))
+    return FKResult(*out)
+
+
+COUPLED_MAX_ITER = 50  # outer iterations of a pose-dependent term's length-pose fixed point
+
+
+def _solve_coupled_fk(model: Hexapod, q, conditions, init, tol, max_iter):
+    """Fixed point of ``lengths = actual_lengths(q, pose)`` and ``pose = FK(lengths)``."""
+    n = q.shape[0]
+    P = np.broadcast_to(init, (n, 4, 4)).copy()
+    done = np.zeros(n, dtype=bool)
+    change = np.full(n, np.inf)
+    poses, platform, conv, iters, resid = _solve_fk(model, model.actual_lengths(q, conditions, P), init, tol, max_iter)
+    for _ in range(COUPLED_MAX_ITER):
+        todo = conv & ~done
+        if not todo.any():
+            break
+        idx = np.flatnonzero(todo)
+        lengths = model.actual_lengths(q[idx], take_conditions(conditions, idx), platform[idx])
+        P_old = platform[idx]
+        d, p, c, it, r = _solve_fk(model, lengths, P_old, tol, max_iter)
+        change[idx] = np.max(np.abs(lengths - joint_lengths(model, P_old)), axis=1)
+        platform[idx], poses[idx], conv[idx], resid[idx] = p, d, c, np.maximum(r, np.where(c, change[idx], np.inf))
+        iters[idx] += it
+        done[idx] = c & (change[idx] <= tol)
+    fail = ~done
+    platform[fail], poses[fail], conv[fail] = np.nan, np.nan, False
+    return poses, platform, conv, iters, resid
+
+
+def _solve_fk(model: Hexapod, lengths, init, tol, max_iter):
+    """The compiled Newton solve for strut ``lengths`` ``(n, 6)``: tool poses, platform poses,
+    convergence flags, iterations and residuals (the fields of :class:`FKResult`)."""
+    n = lengths.shape[0]
+    lengths = np.ascontiguousarray(lengths)
+    init = np.array(np.asarray(init, dtype=float).reshape(-1, 4, 4), order="C")  # writable: one compiled specialisation
     platform = np.empty((n, 4, 4))
     poses = np.empty((n, 4, 4))
     conv = np.zeros(n, dtype=np.bool_)
@@ -231,9 +289,7 @@ def forward_kinematics(
             lengths, init, np.ascontiguousarray(model.world_base), np.ascontiguousarray(model.platform_tool),
             float(tol), int(max_iter), platform, poses, conv, iters, resid,
         )
-    if single:
-        return FKResult(poses[0], platform[0], conv[0], iters[0], resid[0])
-    return FKResult(poses, platform, conv, iters, resid)
+    return poses, platform, conv, iters, resid
 
 
 def kinematic_jacobian(model: Hexapod, T_base_platform) -> np.ndarray:

@@ -4,7 +4,9 @@ A :class:`PoseMeasurements` holds N full-pose measurements: leg readings ``(N, 6
 measured tool pose ``T_D^W`` ``(N, 4, 4)``, SI units, with a string id per pose. A
 :class:`PointMeasurements` holds N leg-reading sets and the measured world positions of point
 targets (laser-tracker reflectors) on the platform, any number per pose. Both carry an optional
-session label per pose (a day, a tracker placement, a homing). File formats live in
+session label per pose (a day, a tracker placement, a homing), and optional per-pose *operating
+conditions* (named columns such as a payload force or a temperature, SI, that model terms read;
+:mod:`hexcal.terms`). File formats live in
 :mod:`hexcal.io`; this module is format-free.
 """
 
@@ -14,6 +16,8 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+
+from .terms import take_conditions
 
 __all__ = ["PoseMeasurements", "PointMeasurements", "session_labels"]
 
@@ -30,6 +34,12 @@ class PoseMeasurements:
         Measured ``T_D^W``.
     ids : tuple of str, length N
         Pose names (default ``"1"``, ``"2"``, ... in file order).
+    sessions : tuple of str, length N
+        Session label of each pose (default all ``"1"``).
+    covariance : ndarray, shape (N, 6, 6), or None
+        Per-pose covariance of the measured body twist.
+    conditions : dict
+        Operating conditions ``{column: (N,) array}`` (SI; temperatures in degC).
     """
 
     readings: np.ndarray
@@ -37,6 +47,7 @@ class PoseMeasurements:
     ids: tuple = None
     sessions: tuple = None
     covariance: np.ndarray | None = None
+    conditions: dict = None
 
     def __post_init__(self):
         readings = np.array(self.readings, dtype=float)
@@ -64,6 +75,7 @@ class PoseMeasurements:
                 raise ValueError(f"covariance: expected finite shape ({len(readings)}, 6, 6), got {cov.shape}")
             cov.flags.writeable = False
             object.__setattr__(self, "covariance", cov)
+        object.__setattr__(self, "conditions", _conditions(self.conditions, len(readings)))
 
     def __len__(self) -> int:
         return self.readings.shape[0]
@@ -74,6 +86,7 @@ class PoseMeasurements:
         return PoseMeasurements(
             self.readings[index], self.poses[index], tuple(self.ids[i] for i in index),
             tuple(self.sessions[i] for i in index), None if self.covariance is None else self.covariance[index],
+            take_conditions(self.conditions, index),
         )
 
 
@@ -81,6 +94,17 @@ def _sessions(sessions, n: int) -> tuple:
     out = ("1",) * n if sessions is None else tuple(map(str, sessions))
     if len(out) != n:
         raise ValueError(f"sessions: expected {n} labels, got {len(out)}")
+    return out
+
+
+def _conditions(conditions, n: int) -> dict:
+    out = {}
+    for name, values in (conditions or {}).items():
+        v = np.array(values, dtype=float)
+        if v.shape != (n,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"operating condition {name!r}: expected {n} finite values, got shape {v.shape}")
+        v.flags.writeable = False
+        out[str(name)] = v
     return out
 
 
@@ -109,6 +133,8 @@ class PointMeasurements:
         Target names; their positions in {D} become the parameters ``target.{name}.x|y|z``.
     sessions : tuple of str, length N
         Session label of each pose (default all ``"1"``).
+    conditions : dict
+        Operating conditions of each pose ``{column: (N,) array}``, as in :class:`PoseMeasurements`.
 
     Observations are kept sorted by pose, so each pose's rows are contiguous.
     """
@@ -120,6 +146,7 @@ class PointMeasurements:
     points: np.ndarray
     targets: tuple
     sessions: tuple = None
+    conditions: dict = None
 
     def __post_init__(self):
         readings = np.array(self.readings, dtype=float)
@@ -147,6 +174,7 @@ class PointMeasurements:
         object.__setattr__(self, "ids", ids)
         object.__setattr__(self, "targets", tuple(map(str, self.targets)))
         object.__setattr__(self, "sessions", _sessions(self.sessions, n))
+        object.__setattr__(self, "conditions", _conditions(self.conditions, n))
 
     def __len__(self) -> int:
         return self.readings.shape[0]
@@ -160,6 +188,7 @@ class PointMeasurements:
         return PointMeasurements(
             self.readings[index], tuple(self.ids[i] for i in index), new[self.pose_index[keep]],
             self.target_index[keep], self.points[keep], self.targets, tuple(self.sessions[i] for i in index),
+            take_conditions(self.conditions, index),
         )
 
     def counts(self) -> np.ndarray:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .frames import make_transform
-from .terms import ReadingNonlinearity
+from .terms import NEWTON_STEPS, TERM_CLASSES, Term, TermContext
 
 __all__ = ["Hexapod", "joint_circle", "docking_simulator", "precision_hexapod"]
 
@@ -66,9 +66,9 @@ class Hexapod:
         Stroke limits on the actual joint-to-joint length, metres.
     readings : {"length", "encoder"}
         What leg readings are; with ``"encoder"`` the gains are calibration parameters.
-    nonlinearity : ReadingNonlinearity or None
-        Optional reading-nonlinearity term (:mod:`hexcal.terms`):
-        ``L_i = gain * reading + offset + delta_i(L_i)``.
+    terms : tuple of Term
+        Optional model terms (:mod:`hexcal.terms`), at most one of each name, in the order of
+        :data:`hexcal.terms.TERM_CLASSES`: ``L_i = gain * reading + offset + sum of delta_i``.
     name : str
     """
 
@@ -83,7 +83,7 @@ class Hexapod:
     leg_gains: np.ndarray = None
     readings: str = "length"
     name: str = "hexapod"
-    nonlinearity: ReadingNonlinearity | None = None
+    terms: tuple = ()
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
@@ -105,32 +105,93 @@ class Hexapod:
             raise ValueError("leg_min must be below leg_max for every leg")
         if self.readings not in ("length", "encoder"):
             raise ValueError(f"readings: expected 'length' or 'encoder', got {self.readings!r}")
-        if self.nonlinearity is not None and not isinstance(self.nonlinearity, ReadingNonlinearity):
-            raise ValueError("nonlinearity: expected a hexcal.terms.ReadingNonlinearity or None")
+        terms = tuple(self.terms)
+        if not all(isinstance(t, Term) for t in terms):
+            raise ValueError("terms: expected hexcal.terms.Term objects")
+        names = [t.name for t in terms]
+        if len(set(names)) != len(names):
+            raise ValueError(f"terms: each term at most once, got {', '.join(names)}")
+        order = list(TERM_CLASSES)
+        set_("terms", tuple(sorted(terms, key=lambda t: order.index(t.name))))
 
     def replace(self, **changes) -> "Hexapod":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
-    def actual_lengths(self, readings: np.ndarray) -> np.ndarray:
-        """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)`` (with the reading
-        nonlinearity, the root of ``L - delta(L) = gain * reading + offset``)."""
-        linear = self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets
-        return linear if self.nonlinearity is None else self.nonlinearity.solve(linear)
+    def term(self, name: str) -> Term | None:
+        """The model's term ``name`` (``"nonlinearity"``, ...), or None when it has none."""
+        return next((t for t in self.terms if t.name == name), None)
 
-    def readings_for(self, lengths: np.ndarray) -> np.ndarray:
+    def with_term(self, term: Term) -> "Hexapod":
+        """A copy carrying ``term`` (replacing the model's term of that name)."""
+        return self.replace(terms=[t for t in self.terms if t.name != term.name] + [term])
+
+    def without_term(self, name: str) -> "Hexapod":
+        """A copy without the term ``name``."""
+        return self.replace(terms=[t for t in self.terms if t.name != name])
+
+    @property
+    def pose_dependent(self) -> bool:
+        """Whether some term's leg-length correction depends on the platform pose."""
+        return any(t.pose_dependent for t in self.terms)
+
+    def missing_conditions(self, columns) -> list[tuple[str, str]]:
+        """``(term name, column)`` of every operating-condition column the terms need and the
+        set of names ``columns`` lacks."""
+        return [(t.name, c) for t in self.terms for c in t.required_columns(set(columns))]
+
+    def _context(self, conditions, platform) -> TermContext:
+        missing = self.missing_conditions(conditions or {})
+        if missing:
+            name, column = missing[0]
+            raise ValueError(f"operating condition {column!r} is missing: the model's [terms.{name}] needs it")
+        return TermContext(self, dict(conditions or {}), None if platform is None else np.asarray(platform, dtype=float))
+
+    def actual_lengths(self, readings: np.ndarray, conditions=None, platform=None) -> np.ndarray:
+        """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)``: the root of
+        ``L - sum of delta(L) = gain * reading + offset``.
+
+        ``conditions`` are the poses' operating conditions (:class:`hexcal.terms.TermContext`);
+        pose-dependent terms need the platform poses ``T_A^B`` ``(N, 4, 4)`` (the forward
+        kinematics iterates them, :func:`hexcal.kinematics.forward_kinematics`)."""
+        linear = self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets
+        if not self.terms:
+            return linear
+        ctx = self._context(conditions, platform)
+        if self.pose_dependent and platform is None:
+            raise ValueError("the model's pose-dependent terms need the platform poses")
+        fixed = [t for t in self.terms if not t.length_dependent]
+        if fixed:  # corrections that do not depend on the length itself
+            linear = linear + sum(t.delta(linear, ctx) for t in fixed)
+        moving = [t for t in self.terms if t not in fixed]
+        if len(moving) == 1 and hasattr(moving[0], "solve"):
+            return moving[0].solve(linear)
+        L = linear.copy()
+        for _ in range(NEWTON_STEPS):
+            f = L - sum(t.delta(L, ctx) for t in moving) - linear
+            L = L - f / (1.0 - sum(t.slope(L, ctx) for t in moving))
+            if np.all(np.abs(f) <= 1e-15 * np.maximum(1.0, np.abs(L))):
+                break
+        return L
+
+    def readings_for(self, lengths: np.ndarray, conditions=None, platform=None) -> np.ndarray:
         """Leg readings ``(N, 6)`` that give joint-to-joint lengths ``(N, 6)`` (m): inverse of
-        :meth:`actual_lengths`."""
+        :meth:`actual_lengths` (same ``conditions`` and ``platform``)."""
         L = np.asarray(lengths, dtype=float)
-        if self.nonlinearity is not None:
-            L = L - self.nonlinearity.delta(L)
+        if self.terms:
+            ctx = self._context(conditions, platform)
+            L = L - sum(t.delta(L, ctx) for t in self.terms)
         return (L - self.leg_offsets) / self.leg_gains
 
-    def length_slope(self, lengths) -> np.ndarray:
-        """``dL / d(gain * reading + offset)`` ``(N, 6)`` at physical lengths ``(N, 6)``: 1 for the
-        linear reading model, ``1 / (1 - delta'(L))`` with the nonlinearity."""
+    def length_slope(self, lengths, conditions=None, platform=None) -> np.ndarray:
+        """``dL / d(gain * reading + offset)`` ``(N, 6)`` at physical lengths ``(N, 6)`` and a fixed
+        pose: 1 for the linear reading model, ``1 / (1 - sum of d delta / dL)`` with terms."""
         L = np.asarray(lengths, dtype=float)
-        return np.ones_like(L) if self.nonlinearity is None else 1.0 / (1.0 - self.nonlinearity.slope(L))
+        if not self.terms:
+            return np.ones_like(L)
+        ctx = self._context(conditions, platform)
+        slopes = [s for s in (t.slope(L, ctx) for t in self.terms) if s is not None]
+        return np.ones_like(L) if not slopes else 1.0 / (1.0 - sum(slopes))
 
     @property
     def home_lengths(self) -> np.ndarray:

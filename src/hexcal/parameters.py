@@ -11,8 +11,9 @@ layout follows the paper's order ``y = [d_b delta_b | e_g | d_d delta_d]``:
 Optional blocks are appended after the core, in this order:
 
 * ``leg{i}.gain``: encoder gains, additive;
-* ``leg{i}.nonlinearity.c{k}``: reading-nonlinearity coefficients, k = 2..K, m, additive, when
-  the model carries the term (:mod:`hexcal.terms`);
+* one block per model term the model carries (:mod:`hexcal.terms`), in the order of
+  :attr:`Hexapod.terms`: ``leg{i}.{term}.{suffix}``, leg-major, additive (e.g. the
+  reading-nonlinearity coefficients ``leg{i}.nonlinearity.c{k}``, k = 2..K, m);
 * ``target.{k}.x|y|z``: positions of point targets in {D}, additive (point-target calibration;
   ``k`` is the target's name, as in ``target.t1.x``);
 * ``session.{s}.world_shift.x ... .rz``: per-session change of ``T_B^W`` (a moved tracker), a
@@ -167,24 +168,25 @@ class _GainBlock:
         return np.array(reference.leg_gains)
 
 
-class _NonlinearityBlock:
-    """Reading-nonlinearity coefficients ``leg{i}.nonlinearity.c{k}`` (m), additive."""
+class _TermBlock:
+    """The coefficients of one model term, ``leg{i}.{term}.{suffix}`` (:mod:`hexcal.terms`), additive;
+    the block's key is the term's name."""
 
-    key = "nonlinearity"
+    def __init__(self, term):
+        self.key = term.name
+        self.names = term.parameter_names
+        self.units = (term.unit,) * len(self.names)
 
-    def __init__(self, order: int):
-        self.order = order
-        self.names = tuple(f"leg{i}.nonlinearity.c{k}" for i in range(1, 7) for k in range(2, order + 1))
-        self.units = ("length",) * len(self.names)
-
-    def apply(self, model, y):
-        return {"nonlinearity": model.nonlinearity.replace(model.nonlinearity.coefficients + y.reshape(6, -1))}
+    def apply(self, model, y, terms=None):
+        """``{"terms": ...}``: ``terms`` (default the model's) with this term moved by ``y``."""
+        terms = model.terms if terms is None else terms
+        return {"terms": tuple(t.replace(t.coefficients + y.reshape(6, -1)) if t.name == self.key else t for t in terms)}
 
     def difference(self, reference, model):
-        return (model.nonlinearity.coefficients - reference.nonlinearity.coefficients).ravel()
+        return (model.term(self.key).coefficients - reference.term(self.key).coefficients).ravel()
 
     def reference_values(self, reference):
-        return reference.nonlinearity.coefficients.ravel().copy()
+        return reference.term(self.key).coefficients.ravel().copy()
 
 
 class _TargetBlock:
@@ -270,8 +272,7 @@ class ParameterSpec:
         cls, model: Hexapod, *, gains: bool | None = None, targets=(), sessions=(), per_session=()
     ) -> "ParameterSpec":
         """The paper's 54 parameters, plus the 6 encoder gains when ``gains`` is true (default:
-        when ``model.readings == "encoder"``), the reading-nonlinearity coefficients when the model
-        carries that term, the coordinates of the named point ``targets``, and per-session shifts
+        when ``model.readings == "encoder"``), the coefficients of each term the model carries, the coordinates of the named point ``targets``, and per-session shifts
         of the kinds in ``per_session`` (``"world_base"``, ``"offsets"``, ``"gains"``) for every
         session label in ``sessions`` after the first."""
         if gains is None:
@@ -281,7 +282,7 @@ class ParameterSpec:
             raise ValueError(f"per_session: expected some of {', '.join(SESSION_KINDS)}, got {unknown[0]!r}")
         blocks = (_FrameBlock("world_base"), _LegBlock(), _FrameBlock("platform_tool"))
         blocks += (_GainBlock(),) if gains else ()
-        blocks += (_NonlinearityBlock(model.nonlinearity.order),) if model.nonlinearity is not None else ()
+        blocks += tuple(_TermBlock(t) for t in model.terms)
         blocks += (_TargetBlock(targets),) if len(targets) else ()
         if len(sessions) > 1:
             blocks += (_SessionWorldBlock(sessions),) if "world_base" in per_session else ()
@@ -346,6 +347,8 @@ class ParameterSpec:
         for block, part in zip(self.blocks, self._split(y)):
             if getattr(block, "state", False):
                 state_changes.update(block.apply(state.replace(**state_changes) if state_changes else state, part))
+            elif isinstance(block, _TermBlock):  # several term blocks each move their own term
+                changes.update(block.apply(hexapod, part, changes.get("terms")))
             else:
                 changes.update(block.apply(hexapod, part))
         hexapod = hexapod.replace(**changes)

@@ -36,6 +36,7 @@ from .jacobian import pose_jacobian
 from .kinematics import inverse_kinematics, joint_lengths
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .terms import take_conditions
 
 __all__ = [
     "GAUGE_RTOL",
@@ -239,22 +240,24 @@ class AccuracyMap:
 
 
 def accuracy_map(model: Hexapod, spec: ParameterSpec, covariance: np.ndarray, platform: np.ndarray,
-                 chunk: int = MAP_CHUNK) -> AccuracyMap:
+                 chunk: int = MAP_CHUNK, conditions=None) -> AccuracyMap:
     """Propagate a parameter covariance ``(P, P)`` (SI, order of ``spec``) to the tool pose at
-    platform poses ``T_A^B`` ``(N, 4, 4)``: ``C_k = J_k Cov J_k^T`` with
-    :func:`hexcal.jacobian.pose_jacobian` (gauge directions carry no pose change, so a
-    covariance in any gauge gives the same map)."""
+    platform poses ``T_A^B`` ``(N, 4, 4)`` (under operating ``conditions`` ``{column: (N,)}``):
+    ``C_k = J_k Cov J_k^T`` with :func:`hexcal.jacobian.pose_jacobian` (gauge directions carry no
+    pose change, so a covariance in any gauge gives the same map)."""
     from .accuracy import norm_quantile  # here: it imports scipy.stats, which a plan does not need
 
     platform = np.asarray(platform, dtype=float)
     cov = np.asarray(covariance, dtype=float)
     if cov.shape != (spec.size, spec.size):
         raise HexcalError(f"accuracy map: covariance is {cov.shape}, expected ({spec.size}, {spec.size})")
-    readings = model.readings_for(joint_lengths(model, platform))
+    readings = model.readings_for(joint_lengths(model, platform), conditions,
+                                  platform if model.pose_dependent else None)
     tool = model.world_base @ platform @ model.platform_tool
     C = np.empty((len(platform), 6, 6))
     for s in range(0, len(platform), chunk):
-        J = pose_jacobian(model, spec, platform[s : s + chunk], readings[s : s + chunk])
+        J = pose_jacobian(model, spec, platform[s : s + chunk], readings[s : s + chunk],
+                          take_conditions(conditions, slice(s, s + chunk)))
         C[s : s + chunk] = J @ cov @ np.swapaxes(J, 1, 2)
     R = tool[:, :3, :3]
     Cp = R @ C[:, :3, :3] @ np.swapaxes(R, 1, 2)  # world axes (body-frame twist rotated by R_D)

@@ -120,5 +120,5 @@ def register_points(data: PointMeasurements, sigma: float, nominal_tool_poses: n
     A = np.concatenate([np.broadcast_to(np.eye(3), (K, 3, 3)), -skew(shape)], axis=2)  # (K, 3, 6)
     info = np.einsum("nk,kai,kaj->nij", seen, A, A)
     cov = sigma**2 * np.linalg.inv(info)
-    pm = PoseMeasurements(data.readings, poses, data.ids, data.sessions, cov)
+    pm = PoseMeasurements(data.readings, poses, data.ids, data.sessions, cov, data.conditions)
     return Registration(pm, shape, rms, sq / sigma**2, data.targets, 3 * seen.sum(axis=1).astype(int) - 6)

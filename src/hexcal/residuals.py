@@ -17,7 +17,8 @@ Every measurement type turns a :class:`~hexcal.parameters.CalibrationState` into
   on the target's own columns.
 
 Sessions: each pose is evaluated with its session's model (:meth:`CalibrationState.session_model`);
-session-shift columns are filled for the poses of their session only. SI units throughout.
+session-shift columns are filled for the poses of their session only. Each pose's operating
+conditions (``data.conditions``) reach the model terms that read them. SI units throughout.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from .jacobian import pose_jacobian
 from .kinematics import forward_kinematics, joint_lengths, platform_pose
 from .measurements import PointMeasurements, PoseMeasurements
 from .parameters import CalibrationState, ParameterSpec
+from .terms import TermContext, take_conditions
 
 __all__ = [
     "ResidualSummary",
@@ -116,14 +118,16 @@ def _groups(sess: np.ndarray):
     return [(s, np.flatnonzero(sess == s)) for s in np.unique(sess)]
 
 
-def session_forward_kinematics(state: CalibrationState, readings, sess, initial=None):
+def session_forward_kinematics(state: CalibrationState, readings, sess, initial=None, conditions=None):
     """Forward kinematics of each pose with its session's model (``sess`` ``(n,)``: session
     indices): platform poses ``T_A^B`` and tool poses ``T_D^W`` ``(n, 4, 4)``, and convergence
-    flags ``(n,)``; ``initial`` ``(n, 4, 4)``: optional starting platform poses."""
+    flags ``(n,)``; ``initial`` ``(n, 4, 4)``: optional starting platform poses; ``conditions``
+    the poses' operating conditions."""
     n = len(readings)
     platform, poses, ok = np.zeros((n, 4, 4)), np.zeros((n, 4, 4)), np.zeros(n, dtype=bool)
     for s, idx in _groups(sess):
-        fk = forward_kinematics(state.session_model(s), readings[idx], None if initial is None else initial[idx])
+        fk = forward_kinematics(state.session_model(s), readings[idx], None if initial is None else initial[idx],
+                                conditions=take_conditions(conditions, idx))
         platform[idx], poses[idx], ok[idx] = fk.platform, fk.poses, fk.converged
     # poses that did not converge are flagged in ``ok``; identity stands in so that the arrays stay finite
     platform[~ok] = np.eye(4)
@@ -131,21 +135,23 @@ def session_forward_kinematics(state: CalibrationState, readings, sess, initial=
     return platform, poses, ok
 
 
-def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform, readings, sess) -> np.ndarray:
+def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform, readings, sess,
+                  conditions=None) -> np.ndarray:
     """Identification Jacobian ``(n, 6, P)`` of the tool body twist, with session columns.
 
     ``sess`` ``(n,)`` is each pose's session index; core columns come from
-    :func:`hexcal.jacobian.pose_jacobian` with the session's model.
+    :func:`hexcal.jacobian.pose_jacobian` with the session's model (and the poses' operating
+    ``conditions``).
     """
     groups = _groups(sess)
     if len(groups) == 1 and groups[0][0] == 0:  # one session: the core columns are all there is
-        return pose_jacobian(state.session_model(0), spec, T_base_platform, readings)
+        return pose_jacobian(state.session_model(0), spec, T_base_platform, readings, conditions)
     n = len(readings)
     J = np.zeros((n, 6, spec.size))
     sl = spec.slices()
     for s, idx in groups:
         m = state.session_model(s)
-        J[idx] = pose_jacobian(m, spec, T_base_platform[idx], readings[idx])
+        J[idx] = pose_jacobian(m, spec, T_base_platform[idx], readings[idx], take_conditions(conditions, idx))
         if s == 0:
             continue
         if "session_world" in sl:
@@ -160,13 +166,15 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
     return J
 
 
-def leg_residuals(state: CalibrationState, readings, poses, sess) -> np.ndarray:
+def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=None) -> np.ndarray:
     """Leg-length residuals ``(n, 6)`` (m): actual length from the reading minus the inverse
-    kinematics of the measured tool pose, per session."""
+    kinematics of the measured tool pose, per session (pose-dependent terms at the measured pose)."""
     out = np.zeros((len(readings), 6))
     for s, idx in _groups(sess):
         m = state.session_model(s)
-        out[idx] = m.actual_lengths(readings[idx]) - joint_lengths(m, platform_pose(m, poses[idx]))
+        P = platform_pose(m, poses[idx])
+        out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None)
+                    - joint_lengths(m, P))
     return out
 
 
@@ -225,19 +233,22 @@ class PoseResiduals(_Base):
 
     def evaluate(self, state, previous: Evaluation | None = None) -> Evaluation:
         init = None if previous is None else previous.cache["platform"]
-        platform, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess, init)
+        platform, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess, init,
+                                                         self.data.conditions)
         r = self._whiten(pose_error(poses, self.data.poses)).ravel()
         return Evaluation(r, ok, {"platform": platform, "poses": poses})
 
     def jacobian(self, spec, state, ev, start, stop) -> np.ndarray:
         sel = slice(start, stop)
-        J = tool_jacobian(spec, state, ev.cache["platform"][sel], self.data.readings[sel], self.sess[sel])
+        J = tool_jacobian(spec, state, ev.cache["platform"][sel], self.data.readings[sel], self.sess[sel],
+                          take_conditions(self.data.conditions, sel))
         return self._whiten(J, sel).reshape(-1, spec.size)
 
     def summary(self, state, ev, brief: bool = False) -> ResidualSummary:
         p, o = position_orientation_errors(ev.cache["poses"], self.data.poses)
         p, o = np.where(ev.ok, p, np.nan), np.where(ev.ok, o, np.nan)
-        return ResidualSummary(p, o, leg_residuals(state, self.data.readings, self.data.poses, self.sess))
+        return ResidualSummary(p, o, leg_residuals(state, self.data.readings, self.data.poses, self.sess,
+                                                   self.data.conditions))
 
 
 class LegResiduals(_Base):
@@ -258,6 +269,7 @@ class LegResiduals(_Base):
         """Residuals ``(n, 6)``, Jacobian ``(n, 6, P)`` of IK length minus actual length, and the
         pose-to-leg map ``K`` ``(n, 6, 6)`` (body twist of the measured {D} -> leg lengths)."""
         readings, poses, sess = self.data.readings[sel], self.data.poses[sel], self.sess[sel]
+        conditions = take_conditions(self.data.conditions, sel)
         n = len(readings)
         J = np.zeros((n, 6, spec.size))
         K = np.zeros((n, 6, 6))
@@ -272,7 +284,9 @@ class LegResiduals(_Base):
             legs = P - m.base_joints
             L = np.linalg.norm(legs, axis=-1)
             u = legs / L[..., None]
-            res[idx] = m.actual_lengths(readings[idx]) - L
+            cond = take_conditions(conditions, idx)
+            Tp = T if m.pose_dependent else None  # pose-dependent terms at the measured pose
+            res[idx] = m.actual_lengths(readings[idx], cond, Tp) - L
             uA = np.einsum("nji,nkj->nki", R, u)  # R^T u_i, leg direction in {A}
             right_A = np.concatenate([uA, np.cross(m.platform_joints, uA)], axis=-1)  # right twist of {A}
             Ad_tool = adjoint_inverse(invert(m.platform_tool))  # Ad(T_D^A)
@@ -287,15 +301,16 @@ class LegResiduals(_Base):
             lg[:, :, :, 1:4] = eye[None, :, :, None] * np.einsum("nij,njk->nik", u, R)[:, :, None, :]
             lg[:, :, :, 4:7] = -eye[None, :, :, None] * u[:, :, None, :]
             Ji[:, :, sl["platform_tool"]] = -Ki
-            # d(actual length) / d(g q + o): 1, or 1 / (1 - delta') with the reading nonlinearity
-            d = m.length_slope(res[idx] + L)[:, :, None] * eye
+            # d(actual length) / d(g q + o): 1, or 1 / (1 - delta') with terms of the length
+            d = m.length_slope(res[idx] + L, cond, Tp)[:, :, None] * eye
             lg[:, :, :, 0] = -d
             Ji[:, :, sl["legs"]] = lg.reshape(len(idx), 6, 42)
             if "gains" in sl:
                 Ji[:, :, sl["gains"]] = -d * readings[idx][:, None, :]
-            if "nonlinearity" in sl:
-                basis = m.nonlinearity.basis(res[idx] + L)  # (n, 6, K - 1)
-                Ji[:, :, sl["nonlinearity"]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
+            ctx = TermContext(m, cond, Tp)
+            for term in m.terms:
+                basis = term.basis(res[idx] + L, ctx)  # (n, 6, k)
+                Ji[:, :, sl[term.name]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
             if s > 0 and "session_world" in sl:
                 c = sl["session_world"].start + 6 * (s - 1)
                 Ji[:, :, c:c + 6] = -left_B @ adjoint_inverse(m.world_base)
@@ -323,11 +338,12 @@ class LegResiduals(_Base):
         return np.einsum("nij,njp->nip", ev.cache["W"][sel], J).reshape(-1, spec.size)
 
     def summary(self, state, ev, brief: bool = False) -> ResidualSummary:
-        legs = leg_residuals(state, self.data.readings, self.data.poses, self.sess)
+        legs = leg_residuals(state, self.data.readings, self.data.poses, self.sess, self.data.conditions)
         if brief:  # during the iterations: no forward kinematics
             nan = np.full(self.n, np.nan)
             return ResidualSummary(nan, nan, legs)
-        _, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess)
+        _, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess,
+                                                  conditions=self.data.conditions)
         p, o = position_orientation_errors(poses, self.data.poses)
         return ResidualSummary(np.where(ok, p, np.nan), np.where(ok, o, np.nan), legs)
 
@@ -354,14 +370,16 @@ class PointResiduals(_Base):
 
     def evaluate(self, state, previous=None) -> Evaluation:
         init = None if previous is None else previous.cache["platform"]
-        platform, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess, init)
+        platform, poses, ok = session_forward_kinematics(state, self.data.readings, self.sess, init,
+                                                         self.data.conditions)
         e = self.data.points - self._predict(state, poses, slice(None))
         return Evaluation((e * self.w).ravel(), ok, {"platform": platform, "poses": poses})
 
     def jacobian(self, spec, state, ev, start, stop) -> np.ndarray:
         sel = slice(start, stop)
         obs = slice(self.obs_starts[start], self.obs_starts[min(stop, self.n)])
-        Jt = tool_jacobian(spec, state, ev.cache["platform"][sel], self.data.readings[sel], self.sess[sel])
+        Jt = tool_jacobian(spec, state, ev.cache["platform"][sel], self.data.readings[sel], self.sess[sel],
+                           take_conditions(self.data.conditions, sel))
         pi = self.data.pose_index[obs] - start
         ti = self.data.target_index[obs]
         R = ev.cache["poses"][self.data.pose_index[obs], :3, :3]

@@ -25,7 +25,7 @@ import numpy as np
 from .errors import IdentificationError
 from .measurements import PointMeasurements
 from .model import Hexapod
-from .terms import reading_nonlinearity
+from .terms import TERM_CLASSES, TERM_NAMES
 from .validation import cross_validate
 
 __all__ = ["DEFAULT_CANDIDATES", "with_terms", "terms_label", "Candidate", "Selection", "select_terms"]
@@ -35,27 +35,18 @@ DEFAULT_CANDIDATES = ({}, {"nonlinearity": 2}, {"nonlinearity": 3})
 
 def terms_label(terms: dict) -> str:
     """Command-line spelling of a term set (``"none"``, ``"nonlinearity:2"``)."""
-    return ",".join(f"{k}:{v}" for k, v in sorted(terms.items())) or "none"
+    return ",".join(k if v is None else f"{k}:{v}" for k, v in sorted(terms.items())) or "none"
 
 
 def with_terms(model: Hexapod, terms: dict) -> Hexapod:
-    """``model`` carrying exactly the terms of ``terms`` (``{"nonlinearity": K}`` or ``{}``). A
-    nonlinearity the model already has keeps its centre, scale and the coefficients of the orders
-    both share; a new one starts at zero."""
-    unknown = sorted(set(terms) - {"nonlinearity"})
+    """``model`` carrying exactly the terms of ``terms`` (``{name: argument}``, e.g.
+    ``{"nonlinearity": K}``, or ``{}``). A term the model already has keeps what it can
+    (:meth:`hexcal.terms.Term.start`); a new one starts at zero."""
+    unknown = sorted(set(terms) - set(TERM_NAMES))
     if unknown:
-        raise IdentificationError(f"unknown term {unknown[0]!r}; known: nonlinearity")
-    if "nonlinearity" not in terms:
-        return model.replace(nonlinearity=None)
-    order = int(terms["nonlinearity"])
-    new = reading_nonlinearity(model, order)
-    old = model.nonlinearity
-    if old is None:
-        return model.replace(nonlinearity=new)
-    c = np.zeros((6, order - 1))
-    keep = min(order, old.order) - 1
-    c[:, :keep] = old.coefficients[:, :keep]
-    return model.replace(nonlinearity=type(old)(c, old.centre, old.scale))
+        raise IdentificationError(f"unknown term {unknown[0]!r}; known: {', '.join(TERM_NAMES)}")
+    return model.replace(terms=[TERM_CLASSES[name].start(model, terms[name], model.term(name))
+                                for name in TERM_NAMES if name in terms])
 
 
 @dataclass(frozen=True)
@@ -120,7 +111,7 @@ class Selection:
 
 
 def _n_terms(terms: dict) -> int:
-    return 6 * (int(terms["nonlinearity"]) - 1) if "nonlinearity" in terms else 0
+    return sum(TERM_CLASSES[name].size(arg) for name, arg in terms.items())
 
 
 def select_terms(calibrator, model: Hexapod, data, candidates=DEFAULT_CANDIDATES, k: int = 6,

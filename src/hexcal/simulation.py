@@ -46,10 +46,12 @@ def random_errors(
     gain: float = 0.0,
     nonlinearity: float = 0.0,
     spec: ParameterSpec | None = None,
+    **terms: float,
 ) -> np.ndarray:
     """A random correction vector: independent Gaussian errors with the given standard deviations
     (m, rad, and relative for gains) for joints, leg offsets, frame positions and frame angles,
-    and (m) for the reading-nonlinearity coefficients when the model has that term."""
+    and for the coefficients of each model term (keyword = term name, in the term's units; e.g.
+    ``nonlinearity`` m); terms not named get no error."""
     spec = spec or ParameterSpec.for_model(model)
     sigma = np.empty(spec.size)
     for k, name in enumerate(spec.names):
@@ -57,8 +59,8 @@ def random_errors(
             sigma[k] = frame_angle if name.split(".")[1].startswith("r") else frame_position
         elif name.endswith(".offset"):
             sigma[k] = offset
-        elif ".nonlinearity." in name:
-            sigma[k] = nonlinearity
+        elif name.count(".") == 2 and name.startswith("leg"):  # leg{i}.{term}.{suffix}
+            sigma[k] = {"nonlinearity": nonlinearity, **terms}.get(name.split(".")[1], 0.0)
         elif name.endswith(".gain"):
             sigma[k] = gain * abs(model.leg_gains[int(name[3]) - 1])
         else:
@@ -74,9 +76,11 @@ def measure(
     sigma_position: float = 0.0,
     sigma_orientation: float = 0.0,
     ids=None,
+    conditions=None,
 ) -> PoseMeasurements:
-    """Measurements of the true machine at leg readings ``(N, 6)``, with Gaussian noise."""
-    fk = forward_kinematics(truth, readings)
+    """Measurements of the true machine at leg readings ``(N, 6)``, with Gaussian noise, under the
+    poses' operating ``conditions`` ``{column: (N,)}`` (recorded with the measurements)."""
+    fk = forward_kinematics(truth, readings, conditions=conditions)
     if not fk.all_converged:
         bad = np.flatnonzero(~fk.converged) + 1
         raise KinematicsError(f"the true machine cannot reach the commanded leg readings of {len(bad)} rows (forward "
@@ -85,7 +89,7 @@ def measure(
     noise = np.column_stack([rng.normal(0, sigma_position, (n, 3)), rng.normal(0, sigma_orientation, (n, 3))])
     poses = fk.poses @ twist_transform(np.column_stack([np.zeros((n, 3)), noise[:, 3:]]))
     poses[:, :3, 3] += noise[:, :3]
-    return PoseMeasurements(readings, poses, ids)
+    return PoseMeasurements(readings, poses, ids, conditions=conditions)
 
 
 def simulate_campaign(

@@ -25,11 +25,12 @@ def _session_index(state: CalibrationState, sessions, n):
     return sessions, session_index(sessions, state.sessions)
 
 
-def tool_poses(state: CalibrationState, readings: np.ndarray, sessions=None) -> np.ndarray:
-    """True tool poses ``T_D^W`` ``(N, 4, 4)`` of ``state`` at leg readings ``(N, 6)``, per session."""
+def tool_poses(state: CalibrationState, readings: np.ndarray, sessions=None, conditions=None) -> np.ndarray:
+    """True tool poses ``T_D^W`` ``(N, 4, 4)`` of ``state`` at leg readings ``(N, 6)``, per session
+    (``conditions``: the poses' operating conditions)."""
     readings = np.asarray(readings, dtype=float)
     _, sess = _session_index(state, sessions, len(readings))
-    _, poses, ok = session_forward_kinematics(state, readings, sess)
+    _, poses, ok = session_forward_kinematics(state, readings, sess, conditions=conditions)
     if not ok.all():
         raise KinematicsError("the true machine cannot reach some of the commanded leg readings")
     return poses

@@ -66,8 +66,7 @@ def session_calibrator(model: Hexapod, data, per_session=("world_base", "offsets
     fixed += [] if "offsets" in per_session else ["leg?.offset"]
     if model.readings == "encoder" and settings.get("gains") is not False and "gains" not in per_session:
         fixed.append("leg?.gain")
-    if model.nonlinearity is not None:
-        fixed.append("leg?.nonlinearity.*")
+    fixed += [f"leg?.{t.name}.*" for t in model.terms]
     if isinstance(data, PointMeasurements):
         fixed.append("target*")
     settings = {**settings, "fixed": tuple(settings.get("fixed", ())) + tuple(fixed), "per_session": tuple(per_session),

@@ -177,8 +177,8 @@ def accuracy_command(model_path, tolerances_path, method, samples, poses, seed, 
 
     mf = load_model(model_path)
     model, units = mf.model, mf.units
-    if model.nonlinearity is not None:
-        raise HexcalError(f"{model_path}: [terms].nonlinearity: the tolerance analysis covers the geometric model "
+    if model.terms:
+        raise HexcalError(f"{model_path}: [terms].{model.terms[0].name}: the tolerance analysis covers the geometric model "
                           "(joints, offsets, frames, gains); analyse the design without its [terms] table")
     spec = ParameterSpec.for_model(model)
     tol = read_tolerances(tolerances_path, spec, units)

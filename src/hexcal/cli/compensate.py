@@ -37,10 +37,11 @@ from .common import (
 )
 
 
-def _unit_hints(model, limits, raw, rows, units: Units) -> dict[int, str]:
+def _unit_hints(model, limits, raw, rows, units: Units, conditions) -> dict[int, str]:
     """For unreachable rows, the nearest other reading of the units (one unit changed before two)
-    in which the target would be reachable."""
+    in which the target would be reachable (``conditions``: the chunk's operating conditions)."""
     from ..compensation import compensate
+    from ..terms import take_conditions
 
     current = (units.length, units.angle)
     others = [(lu, au) for lu in LENGTH_UNITS for au in ANGLE_UNITS if (lu, au) != current]
@@ -50,7 +51,8 @@ def _unit_hints(model, limits, raw, rows, units: Units) -> dict[int, str]:
     for lu, au in others:
         if todo.size == 0:
             break
-        alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]), limits=limits)
+        alt = compensate(model, Units(lu, au, units.euler).pose_to_si(raw[todo]), limits=limits,
+                         conditions=take_conditions(conditions, todo))
         changed = [f"lengths were in {lu}"] * (lu != current[0]) + [f"angles were in {au}"] * (au != current[1])
         options = ["--length-unit"] * (lu != current[0]) + ["--angle-unit"] * (au != current[1])
         for r in todo[alt.reachable]:
@@ -138,9 +140,11 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     import numpy as np
 
     from ..compensation import compensate, round_trip
+    from ..io.measurement_file import conditions_of
     from ..io.tables import POSE_COLUMNS
     from ..kinematics import platform_pose
     from ..prediction import accuracy_map
+    from ..terms import take_conditions
 
     raw, problems = table.numbers_or_problems(POSE_COLUMNS)
     problems = [f"bad input: {p}" if p else "" for p in problems]
@@ -148,16 +152,17 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     good = np.all(np.isfinite(raw), axis=1)
     T = np.full((n, 4, 4), np.nan)
     T[good] = units.pose_to_si(raw[good])
-    comp = compensate(model, T, nominal, limits)
+    conditions = conditions_of(table, model)
+    comp = compensate(model, T, nominal, limits, conditions)
     readings, excess, reachable = comp.readings, comp.excess, comp.reachable
     correction = comp.correction if comp.correction is not None else np.full((n, 6), np.nan)
     errors, executed = np.full((n, 6), np.nan), np.zeros(n, dtype=bool)
     if truth is not None:
-        rt = round_trip(truth, T, readings, reachable)
+        rt = round_trip(truth, T, readings, reachable, conditions)
         errors, executed = rt.errors, rt.executed
 
     out_of_reach = np.flatnonzero(good & ~reachable)
-    hints = _unit_hints(model, limits, raw, out_of_reach, units) if out_of_reach.size else {}
+    hints = _unit_hints(model, limits, raw, out_of_reach, units, conditions) if out_of_reach.size else {}
     for r in out_of_reach:
         problems[r] = _limit_text(excess[r], comp.feasibility.reasons(r)) + (f"; {hints[r]}" if r in hints else "")
     if truth is not None:
@@ -169,7 +174,8 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     extrapolated = reachable & np.any(outside > 0, axis=1)
     sigma = np.full((n, 2), np.nan)
     if trust.covariance is not None and reachable.any():
-        amap = accuracy_map(model, trust.spec, trust.covariance, platform[reachable])
+        amap = accuracy_map(model, trust.spec, trust.covariance, platform[reachable],
+                            conditions=take_conditions(conditions, reachable))
         sigma[reachable] = np.column_stack([amap.sigma_position, amap.sigma_orientation])
         run.sigma_inside.add(sigma[reachable & ~extrapolated, 0])
         run.sigma_outside.add(sigma[extrapolated, 0])

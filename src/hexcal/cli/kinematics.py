@@ -86,15 +86,15 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
-    chunks = iter_poses(poses_path, units, CHUNK_ROWS, progress=read)
+    chunks = iter_poses(poses_path, units, CHUNK_ROWS, progress=read, model=mf.model)
     first = next(chunks)
     check_output_file(out, [model_path, poses_path], force)
     scale = units.length_scale if mf.model.readings == "length" else 1.0
     n, n_bad, bad, counts = 0, 0, [], {}
     with TableWriter(out, ("id",) + LEG_COLUMNS + ("within_limits", "status")) as writer:
         with read.bar("inverse kinematics", len(first[1])) as step:
-            for T, ids in itertools.chain([first], chunks):
-                q = inverse_kinematics(mf.model, T)
+            for T, ids, conditions in itertools.chain([first], chunks):
+                q = inverse_kinematics(mf.model, T, conditions)
                 feas = check_poses(mf.model, limits, platform_pose(mf.model, T))
                 ok = feas.ok
                 writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok, _status(feas, len(ids))])
@@ -138,15 +138,15 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
     read = FileProgress()
-    chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read)
+    chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read, model=mf.model)
     first = next(chunks)
     check_output_file(out, [model_path, legs_path], force)
     n, n_bad, bad, failed = 0, 0, [], []
     n_breaks, breaks, counts = 0, [], {}
     with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged", "status")) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:
-            for q, ids in itertools.chain([first], chunks):
-                fk = forward_kinematics(mf.model, q, tol=tol)
+            for q, ids, conditions in itertools.chain([first], chunks):
+                fk = forward_kinematics(mf.model, q, conditions=conditions, tol=tol)
                 poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
                 values = units.pose_from_si(poses)
                 cols = [np.ma.masked_array(values[:, k], mask=~fk.converged) for k in range(6)]  # empty: no solution

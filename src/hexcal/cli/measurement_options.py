@@ -70,14 +70,14 @@ def load_data(mf, measurements_path, points_path, quaternion_order, length_unit,
 
     units = data_units(mf, length_unit, angle_unit)
     if points_path is not None:
-        data = read_points(points_path, measurements_path, units, mf.model.readings)
+        data = read_points(points_path, measurements_path, units, mf.model.readings, mf.model)
         try:
             check_points(data)
         except IdentificationError as exc:
             raise HexcalError(f"{points_path}: {exc}") from None
         return data
     order = quaternion_order or model_file_settings(mf.raw, model_path)["quaternion"]
-    data = read_measurements(measurements_path, units, mf.model.readings, order)
+    data = read_measurements(measurements_path, units, mf.model.readings, order, mf.model)
     if len(data) > 1 and len(set(data.sessions)) == len(data):
         raise HexcalError(f"{measurements_path}: column 'session' gives each of the {len(data)} poses its own session, "
                           "so no pose shares a world frame or leg offsets with another: is it a pose counter? A "

@@ -42,7 +42,7 @@ def prediction_errors(model: Hexapod, data: PoseMeasurements, initial=None) -> t
     Returns the summary and the :class:`~hexcal.kinematics.FKResult`; poses whose forward
     kinematics did not converge are reported as a :class:`~hexcal.errors.KinematicsError`.
     """
-    fk = forward_kinematics(model, data.readings, initial)
+    fk = forward_kinematics(model, data.readings, initial, conditions=data.conditions)
     if not fk.all_converged:
         bad = [data.ids[i] for i in np.flatnonzero(~fk.converged)]
         raise KinematicsError(f"forward kinematics did not converge for pose ids {', '.join(bad[:10])}")
@@ -87,7 +87,7 @@ def _aligned_start(problem: Problem, weights):
     frames = np.array([n.startswith(("world_base.", "platform_tool.")) for n in problem.spec.names])
     if problem.points or problem.fixed[frames].any():
         return state, ev, None
-    fk = forward_kinematics(state.model, problem.data.readings)
+    fk = forward_kinematics(state.model, problem.data.readings, conditions=problem.data.conditions)
     if not fk.all_converged:
         return state, ev, None
     aligned = state.replace(model=align_frames(state.model, problem.data, fk.platform))
@@ -400,8 +400,9 @@ class Calibrator:
         _express_targets(self, problem)
         return self
 
-    def predicted_covariance(self, readings: np.ndarray, sessions=None) -> np.ndarray:
+    def predicted_covariance(self, readings: np.ndarray, sessions=None, conditions=None) -> np.ndarray:
         """Predicted covariance ``J Cov J^T`` (``(N, 6, 6)``, body frame of {D}, SI) of the
         calibrated model's tool pose for leg readings ``(N, 6)`` (in the reference session, or
-        the given session labels): the Cramer-Rao floor of the held-out error."""
-        return tool_covariance(self.state_, self.spec_, self.covariance_, readings, sessions)
+        the given session labels; ``conditions`` the poses' operating conditions): the
+        Cramer-Rao floor of the held-out error."""
+        return tool_covariance(self.state_, self.spec_, self.covariance_, readings, sessions, conditions)

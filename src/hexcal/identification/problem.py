@@ -116,7 +116,7 @@ def _initial_targets(model: Hexapod, data: PointMeasurements, labels, given) -> 
             raise IdentificationError(f"targets: no starting position for target {missing[0]!r}")
         return np.array([np.asarray(given[k], dtype=float).reshape(3) for k in data.targets])
     state = CalibrationState(model, np.zeros((len(data.targets), 3)), labels)
-    fk = forward_kinematics(model, data.readings)
+    fk = forward_kinematics(model, data.readings, conditions=data.conditions)
     T = invert(fk.poses[data.pose_index])
     local = np.einsum("nij,nj->ni", T[:, :3, :3], data.points) + T[:, :3, 3]
     ok = fk.converged[data.pose_index]
@@ -208,7 +208,7 @@ def build_problem(model: Hexapod, data, settings) -> Problem:
     if isinstance(data, PointMeasurements):
         check_points(data)
         if settings.targets_route == "registration":
-            fk = forward_kinematics(model, data.readings)
+            fk = forward_kinematics(model, data.readings, conditions=data.conditions)
             registration = register_points(data, settings.sigma_point or settings.sigma_position,
                                            fk.poses if fk.all_converged else None)
             data = registration.measurements

@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import KinematicsError
 from ..information import RANK_RTOL, rank_split
 from ..residuals import session_forward_kinematics, session_index, tool_jacobian
+from ..terms import TERM_CLASSES
 from .gauge import apply_gauge, gauge_directions, gauge_projector, unseen_gauges
 
 __all__ = ["IDENTIFIABLE_RTOL", "NULL_RTOL", "COMPONENT_RTOL", "TERM_SHARE", "TERMS", "Decomposition", "decompose",
@@ -221,14 +222,15 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
                        describe_null(spec, post.null, applied, state), post.rank, determined & ~ident, by_prior, pinned)
 
 
-def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None) -> np.ndarray:
+def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None, conditions=None) -> np.ndarray:
     """Covariance ``J Cov J^T`` ``(N, 6, 6)`` (body frame of {D}, SI) of the tool pose of ``state``
     at leg readings ``(N, 6)``, for a parameter covariance ``cov`` ``(P, P)``; in the reference
-    session, or per pose in the given session labels."""
+    session, or per pose in the given session labels; ``conditions`` the poses' operating
+    conditions for the model terms."""
     readings = np.asarray(readings, dtype=float)
     sess = np.zeros(len(readings), dtype=int) if sessions is None else session_index(sessions, state.sessions)
-    platform, _, ok = session_forward_kinematics(state, readings, sess)
+    platform, _, ok = session_forward_kinematics(state, readings, sess, conditions=conditions)
     if not ok.all():
         raise KinematicsError("forward kinematics did not converge for some readings")
-    J = tool_jacobian(spec, state, platform, readings, sess)
+    J = tool_jacobian(spec, state, platform, readings, sess, conditions)
     return J @ cov @ np.swapaxes(J, 1, 2)

@@ -432,14 +432,23 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
         _array("hexcal_home_platform", _scaled_transform(model.home, s), f"home pose T_A^B, {unit}"),
         _array("hexcal_home_world_tool", _scaled_transform(home_tool, s), f"the tool pose T_D^W at home, {unit}"),
     ]
-    nl = model.nonlinearity
-    if nl is not None:
-        parts += [
-            f"#define HEXCAL_LEG_NL_ORDER {nl.order}",
-            f"#define HEXCAL_LEG_NL_STEPS {NEWTON_STEPS}",
-            f"#define HEXCAL_LEG_NL_SCALE {c_double(nl.scale / s)} /* {unit} */",
-            _array("hexcal_leg_nl", nl.coefficients / s, f"reading nonlinearity c_ik, k = 2..K, {unit}"),
-            _array("hexcal_leg_nl_centre", nl.centre / s, f"length where x = 0, {unit}"),
-        ]
-    parts += [_LEG_MODEL if nl is None else _LEG_MODEL_NONLINEAR, _KINEMATICS]
+    if len(model.terms) > 1:
+        raise ValueError(f"the C reference code carries one model term at a time; the model has "
+                         f"{', '.join(t.name for t in model.terms)}")
+    leg_model = _LEG_MODEL
+    for term in model.terms:  # each term writes its data and its leg model (Term.c_source)
+        data, leg_model = term.c_source(s, unit)
+        parts += data
+    parts += [leg_model, _KINEMATICS]
     return "\n".join(parts)
+
+
+def nonlinearity_c_source(nl, s: float, unit: str):
+    """Data and leg model of :class:`hexcal.terms.ReadingNonlinearity` in machine units of ``s`` m."""
+    return [
+        f"#define HEXCAL_LEG_NL_ORDER {nl.order}",
+        f"#define HEXCAL_LEG_NL_STEPS {NEWTON_STEPS}",
+        f"#define HEXCAL_LEG_NL_SCALE {c_double(nl.scale / s)} /* {unit} */",
+        _array("hexcal_leg_nl", nl.coefficients / s, f"reading nonlinearity c_ik, k = 2..K, {unit}"),
+        _array("hexcal_leg_nl_centre", nl.centre / s, f"length where x = 0, {unit}"),
+    ], _LEG_MODEL_NONLINEAR

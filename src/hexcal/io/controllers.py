@@ -32,6 +32,7 @@ import numpy as np
 from ..compensation import nominal_from_correction
 from ..frames import invert, vector_from_transform
 from ..model import Hexapod
+from ..terms import TERM_CLASSES
 from .c_model import c_model_source
 from .results import CalibrationRecord, ResultParameters, hexcal_version
 from .units import LENGTH_UNITS
@@ -171,9 +172,10 @@ def _joint_values(model: Hexapod, kinematics: str, scale: float):
         raise ValueError("the model has no stroke limits (leg_min, leg_max): LinuxCNC needs the joints' limits")
     reading_scale = scale if model.readings == "length" else 1.0
     if kinematics == "genhexkins":
-        if model.nonlinearity is not None:
+        if model.terms:
+            t = model.terms[0]
             raise ValueError("genhexkins' joints are strut lengths linear in the leg readings (INPUT_SCALE, HOME_OFFSET), "
-                             "which cannot express the model's reading nonlinearity ([terms.nonlinearity]): export the "
+                             f"which cannot express the model's {t.title} ([terms.{t.name}]): export the "
                              "calibrated kinematics component instead (--format linuxcnc-kins), which carries it")
         lo, hi = model.leg_min / scale, model.leg_max / scale
         return (
@@ -576,9 +578,7 @@ JSON_CONVENTIONS = {
     "joints": "base_joints[i] = b_i in {B}, platform_joints[i] = a_i in {A}; leg i+1 joins b_i to a_i",
     "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i] (+ delta_i(L_i) with a "
     "nonlinearity); leg_min <= L_i <= leg_max",
-    "nonlinearity": "null, or the reading nonlinearity delta_i(L) = sum_k coefficients[i][k-2] * x^k, k = 2..order, "
-    "x = (L - centre[i]) / scale: the reading is (L_i - leg_offsets[i] - delta_i(L_i)) / leg_gains[i], and the "
-    "length of a reading solves L - delta_i(L) = leg_gains[i] * reading + leg_offsets[i]",
+    **{name: cls.json_convention for name, cls in TERM_CLASSES.items()},
     "inverse_kinematics": "[R, t] = T_A^B = (T_B^W)^-1 T_D^W (T_D^A)^-1; L_i = |R a_i + t - b_i|; "
     "reading_i = (L_i - leg_offsets[i]) / leg_gains[i]",
     "parameters": "the seed paper's error vector y in its order (world_base, per leg offset/platform/base, "
@@ -645,8 +645,7 @@ def json_document(
 
 
 def _json_model(model: Hexapod) -> dict:
-    """The model's geometry, leg model and frames (SI; transforms as nested row lists)."""
-    nl = model.nonlinearity
+    """The model's geometry, leg model, frames and terms (SI; transforms as nested row lists)."""
     return {
         "readings": model.readings,
         "base_joints": _matrix(model.base_joints),
@@ -658,12 +657,7 @@ def _json_model(model: Hexapod) -> dict:
         "world_base": _matrix(model.world_base),
         "platform_tool": _matrix(model.platform_tool),
         "home": _matrix(model.home),
-        "nonlinearity": None if nl is None else {
-            "order": nl.order,
-            "coefficients": _matrix(nl.coefficients),
-            "centre": [float(v) for v in nl.centre],
-            "scale": nl.scale,
-        },
+        **{name: None if model.term(name) is None else model.term(name).to_json() for name in TERM_CLASSES},
     }
 
 

@@ -17,6 +17,11 @@ are errors; within tolerance they are normalised.
 
 Lengths and angles are in the model file's units unless overridden, or unless the header says
 ``x [mm]``: one length unit and one angle unit per file, a mix is an error.
+
+Operating conditions: measurement, leg and pose files may carry per-pose columns that model terms
+read (:data:`hexcal.terms.CONDITION_COLUMNS`: forces in N, moments in N*m, temperatures in degC,
+or the unit the header gives, e.g. ``fx [kN]``). A column the model's terms need and the file
+lacks is an error naming the file and the column.
 """
 
 from __future__ import annotations
@@ -28,9 +33,10 @@ from ..errors import InputFileError
 from ..frames import euler_matrix, make_transform
 from ..measurements import PointMeasurements, PoseMeasurements
 from ..parameters import SESSION_KINDS
+from ..terms import CONDITION_COLUMNS
 from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, iter_table,
                      read_table, write_table)
-from .units import ANGLE_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
+from .units import ANGLE_UNITS, CONDITION_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
 
 __all__ = [
     "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
@@ -104,6 +110,29 @@ def _file_units(table: Table, units: Units, length_columns, angle_columns) -> Un
                                  "use one unit per file", line=table.header_line)
         out[kind] = next(iter(found.values())) if found else None
     return units.with_overrides(out["length"], out["angle"])
+
+
+def conditions_of(table: Table, model=None) -> dict:
+    """The operating-condition columns of the file, ``{column: (N,) array}`` in SI (degC for
+    temperatures); every column ``model``'s terms need must be there."""
+    if model is not None:
+        missing = model.missing_conditions(table.header)
+        if missing:
+            name, column = missing[0]
+            raise InputFileError(table.path, f"missing column {column} (an operating condition the model's "
+                                 f"[terms.{name}] needs); the header has: {', '.join(table.header)}",
+                                 line=table.header_line)
+    out = {}
+    for column, kind in CONDITION_COLUMNS.items():
+        if not table.has(column):
+            continue
+        known = CONDITION_UNITS[kind]
+        unit = table.units.get(column, next(iter(known)))
+        if unit not in known:
+            raise InputFileError(table.path, f"column '{column}': unknown {kind} unit {unit!r} (expected one of "
+                                 f"{', '.join(known)})", line=table.header_line)
+        out[column] = table.numbers((column,))[:, 0] * known[unit]
+    return out
 
 
 def _readings(table: Table, units: Units, model_readings: str) -> np.ndarray:
@@ -183,25 +212,29 @@ def measurement_conventions(path, units: Units, readings: str = "length") -> tup
     return kind, _units_for(table, units, readings), angles
 
 
-def read_measurements(path, units: Units, readings: str = "length", quaternion: str | None = None) -> PoseMeasurements:
-    """Full-pose measurements: leg readings, measured tool poses and sessions, in SI.
+def read_measurements(path, units: Units, readings: str = "length", quaternion: str | None = None,
+                      model=None) -> PoseMeasurements:
+    """Full-pose measurements: leg readings, measured tool poses, sessions and operating
+    conditions, in SI.
 
-    ``quaternion`` declares the order of quaternion columns (``"xyzw"`` or ``"wxyz"``).
+    ``quaternion`` declares the order of quaternion columns (``"xyzw"`` or ``"wxyz"``); the
+    condition columns ``model``'s terms need are required.
     """
     table = read_table(path)
     table.require(LEG_COLUMNS, "leg readings")
     units = _units_for(table, units, readings)
     return PoseMeasurements(_readings(table, units, readings), _poses(table, units, quaternion), ids_of(table),
-                            sessions_of(table))
+                            sessions_of(table), conditions=conditions_of(table, model))
 
 
 POINT_COLUMNS = ("pose_id", "target", "x", "y", "z")
 
 
-def read_points(points_path, legs_path, units: Units, readings: str = "length") -> PointMeasurements:
+def read_points(points_path, legs_path, units: Units, readings: str = "length", model=None) -> PointMeasurements:
     """Point-target measurements: the point file (``pose_id, target, x, y, z``) joined to the leg
-    file (``id, l1 ... l6``, optional ``session``). Every ``pose_id`` needs leg readings, every
-    pose at least one target, and a target appears at most once per pose."""
+    file (``id, l1 ... l6``, optional ``session`` and operating conditions, those ``model``'s
+    terms need required). Every ``pose_id`` needs leg readings, every pose at least one target,
+    and a target appears at most once per pose."""
     legs = read_table(legs_path)
     legs.require(("id",) + LEG_COLUMNS, "pose ids and leg readings")
     q = _readings(legs, _units_for(legs, units, readings), readings)
@@ -232,7 +265,8 @@ def read_points(points_path, legs_path, units: Units, readings: str = "length") 
     for i, line in enumerate(legs.lines):
         if i not in observed:
             raise InputFileError(legs.path, f"pose {ids[i]!r} has leg readings but no target in {table.path}", line=line)
-    return PointMeasurements(q, ids, pose_index, target_index, pts, tuple(names), sessions_of(legs))
+    return PointMeasurements(q, ids, pose_index, target_index, pts, tuple(names), sessions_of(legs),
+                             conditions_of(legs, model))
 
 
 def read_target_positions(path, units: Units) -> dict:
@@ -253,38 +287,41 @@ def read_target_positions(path, units: Units) -> dict:
 
 def read_poses(path, units: Units) -> tuple[np.ndarray, tuple[str, ...]]:
     """Tool poses ``(N, 4, 4)`` and their ids."""
-    ((T, ids),) = iter_poses(path, units, chunk_rows=None)
+    ((T, ids, _),) = iter_poses(path, units, chunk_rows=None)
     return T, ids
 
 
-def iter_poses(path, units: Units, chunk_rows: int | None = CHUNK_ROWS, progress=None):
-    """:func:`read_poses` a chunk of the file at a time (bounded memory): yields ``(T (n, 4, 4), ids)``;
-    ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
+def iter_poses(path, units: Units, chunk_rows: int | None = CHUNK_ROWS, progress=None, model=None):
+    """:func:`read_poses` a chunk of the file at a time (bounded memory): yields ``(T (n, 4, 4), ids,
+    conditions)``, the operating conditions as in :func:`conditions_of` (those ``model``'s terms need
+    required); ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
     seen, start = set(), 0
     for table in iter_table(path, chunk_rows, progress):
         table.require(POSE_COLUMNS, "pose of {D} in {W}")
         T = _poses(table, _file_units(table, units, POSE_COLUMNS[:3], POSE_COLUMNS[3:]))
         ids = ids_of(table, seen, start)
         start += len(ids)
-        yield T, ids
+        yield T, ids, conditions_of(table, model)
 
 
 def read_legs(path, units: Units, readings: str = "length") -> tuple[np.ndarray, tuple[str, ...]]:
     """Leg readings ``(N, 6)`` (SI for length readings) and their ids."""
-    ((q, ids),) = iter_legs(path, units, readings, chunk_rows=None)
+    ((q, ids, _),) = iter_legs(path, units, readings, chunk_rows=None)
     return q, ids
 
 
-def iter_legs(path, units: Units, readings: str = "length", chunk_rows: int | None = CHUNK_ROWS, progress=None):
-    """:func:`read_legs` a chunk of the file at a time (bounded memory): yields ``(q (n, 6), ids)``;
-    ids are checked across chunks. ``progress`` as in :func:`~hexcal.io.tables.iter_table`."""
+def iter_legs(path, units: Units, readings: str = "length", chunk_rows: int | None = CHUNK_ROWS, progress=None,
+              model=None):
+    """:func:`read_legs` a chunk of the file at a time (bounded memory): yields ``(q (n, 6), ids,
+    conditions)`` (as :func:`iter_poses`); ids are checked across chunks. ``progress`` as in
+    :func:`~hexcal.io.tables.iter_table`."""
     seen, start = set(), 0
     for table in iter_table(path, chunk_rows, progress):
         table.require(LEG_COLUMNS, "leg readings")
         q = _readings(table, _units_for(table, units, readings), readings)
         ids = ids_of(table, seen, start)
         start += len(ids)
-        yield q, ids
+        yield q, ids, conditions_of(table, model)
 
 
 def _pose_columns(T, units: Units):

@@ -10,7 +10,8 @@ Schema (every length in ``[units].length``, every angle in ``[units].angle``, ev
     [legs]      offset = 6 numbers (default 0), min / max = 6 numbers (optional stroke limits),
                 readings = "length" | "encoder", gain = 6 numbers (length per reading unit; default 1)
     [home]      pose = pose (T_A^B at home)
-    [terms.nonlinearity]  optional reading nonlinearity (hexcal.terms): order = K (>= 2),
+    [terms.NAME] optional model terms (hexcal.terms), each table read and written by its term:
+    [terms.nonlinearity]  reading nonlinearity: order = K (>= 2),
                 coefficients = 6 x (K - 1) lengths (c_i2 ... c_iK; default 0), centre = 6 lengths
                 (default: the home lengths), scale = a length (default: half the stroke)
     [targets]   name = [x, y, z] per point target (positions in {D}; optional): the start of a
@@ -38,7 +39,7 @@ import tomli_w
 
 from ..errors import InputFileError
 from ..model import Hexapod
-from ..terms import ReadingNonlinearity, reading_nonlinearity
+from ..terms import TERM_CLASSES, TERM_NAMES
 from .atomic import write_text
 from .units import Units
 
@@ -55,7 +56,7 @@ MODEL_KEYS = {
     "sessions": ("per_session",),
     "limits": None,  # hexcal.io.workspace_file's keys
     "targets": None,  # target names
-    "terms": ("nonlinearity",),  # model terms, hexcal.terms (keys checked by _read_nonlinearity)
+    "terms": TERM_NAMES,  # model terms, hexcal.terms (each term checks its own table's keys)
     "calibration": None,  # checked by hexcal.io.results
 }
 
@@ -198,8 +199,9 @@ def read_model(path) -> ModelFile:
             name=name,
         )
         terms = table("terms")
-        if "nonlinearity" in terms:
-            model = model.replace(nonlinearity=_read_nonlinearity(path, model, terms["nonlinearity"], ls))
+        reader = TableReader(path, ls)
+        model = model.replace(terms=[TERM_CLASSES[name].from_table(model, terms[name], reader)
+                                     for name in TERM_NAMES if name in terms])
     except InputFileError:
         raise
     except ValueError as exc:
@@ -207,28 +209,28 @@ def read_model(path) -> ModelFile:
     return ModelFile(model, units, raw)
 
 
-def _read_nonlinearity(path, model: Hexapod, tbl, ls: float) -> ReadingNonlinearity:
-    """The ``[terms.nonlinearity]`` table (lengths in the file's unit, ``ls`` m each)."""
-    key = "[terms.nonlinearity]"
-    if not isinstance(tbl, dict):
-        raise InputFileError(path, "expected a table (order = K, optional coefficients, centre, scale)", key=key)
-    known = ("order", "coefficients", "centre", "scale")
-    for k in tbl:
-        if k not in known:
-            raise unknown_key(path, k, known, f"{key}.{k}")
-    order = tbl.get("order")
-    if isinstance(order, bool) or not isinstance(order, int) or order < 2:
-        raise InputFileError(path, "expected an integer >= 2 (orders 0 and 1 are the offset and the gain), "
-                             f"got {order!r}", key=f"{key}.order")
-    start = reading_nonlinearity(model, order)
-    c = start.coefficients
-    if "coefficients" in tbl:
-        c = _numbers(path, f"{key}.coefficients", tbl["coefficients"], (6, order - 1)) * ls
-    centre = _numbers(path, f"{key}.centre", tbl["centre"], (6,)) * ls if "centre" in tbl else start.centre
-    scale = tbl.get("scale", start.scale / ls)
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
-        raise InputFileError(path, f"expected a positive length, got {scale!r}", key=f"{key}.scale")
-    return ReadingNonlinearity(c, centre, scale * ls)
+@dataclass(frozen=True)
+class TableReader:
+    """What a term's :meth:`~hexcal.terms.Term.from_table` reads its ``[terms.NAME]`` table with:
+    the file's length unit and the model file's one-line errors naming the key."""
+
+    path: object
+    length_scale: float
+
+    def numbers(self, key: str, value, shape) -> np.ndarray:
+        """Finite numbers of ``shape`` (file units), or the error naming ``key``."""
+        return _numbers(self.path, key, value, shape)
+
+    def keys(self, key: str, table, known, expected: str) -> None:
+        """``table`` is a table whose keys are all ``known``; ``expected`` says what it holds."""
+        if not isinstance(table, dict):
+            raise InputFileError(self.path, f"expected {expected}", key=key)
+        for k in table:
+            if k not in known:
+                raise unknown_key(self.path, k, known, f"{key}.{k}")
+
+    def error(self, key: str, message: str):
+        raise InputFileError(self.path, message, key=key)
 
 
 def read_targets(mf: ModelFile, path) -> dict | None:
@@ -302,10 +304,9 @@ def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None, comme
         "legs": legs,
         "home": {"pose": _round(units.pose_from_si(model.home))},
     }
-    nl = model.nonlinearity
-    if nl is not None:
-        doc["terms"] = {"nonlinearity": {"order": nl.order, "coefficients": _round(nl.coefficients / ls),
-                                         "centre": _round(nl.centre / ls), "scale": nl.scale / ls}}
+    if model.terms:
+        doc["terms"] = {t.name: {k: _round(v) if isinstance(v, (float, np.ndarray)) else v
+                                 for k, v in t.to_table(ls).items()} for t in model.terms}
     doc.update(extra or {})
     text = _compact(tomli_w.dumps(doc))
     for name, comment in (comments or {}).items():

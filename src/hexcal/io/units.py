@@ -9,13 +9,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["Units", "LENGTH_UNITS", "ANGLE_UNITS", "QUATERNION_ORDERS"]
+__all__ = ["Units", "LENGTH_UNITS", "ANGLE_UNITS", "QUATERNION_ORDERS", "CONDITION_UNITS"]
 
 # numpy and hexcal.frames are imported where they are used: the command line's help reads these
 # names, and must not wait for the numerical stack to load
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6}
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 QUATERNION_ORDERS = ("xyzw", "wxyz")  # scalar last, scalar first
+# units of operating-condition columns (hexcal.terms.CONDITION_COLUMNS), per kind; the first is the default
+CONDITION_UNITS = {
+    "force": {"N": 1.0, "kN": 1e3},
+    "moment": {"N*m": 1.0, "N.m": 1.0, "Nm": 1.0, "kN*m": 1e3},
+    "temperature": {"degC": 1.0, "C": 1.0},
+}
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,8 @@ from scipy import stats
 from .. import formatting
 from ..io.atomic import write_bytes, write_text
 from ..io.results import hexcal_version
-from ..kinematics import forward_kinematics
+from ..kinematics import forward_kinematics, joint_lengths
+from ..terms import TermContext, take_conditions
 from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
 from ..workspace import Box
 from . import figures, html
@@ -502,7 +503,7 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
         ("convergence", "Convergence", _convergence_section(run, add)),
         ("residuals", "Residuals per pose", _residuals_section(run, add)),
         ("parameters", "Parameters", _parameters_section(run, add)),
-        ("terms", "Model terms", _nonlinearity_section(run, add)),
+        ("terms", "Model terms", _terms_section(run, add)),
         ("targets", "Point targets", _targets_section(run)),
         ("identifiability", "Identifiability", _identifiability_section(run, add)),
         ("poses", "Accuracy against number of poses",
@@ -517,35 +518,34 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
     return Report(html.page(title, subtitle, sections), figs, checks, passed, facts)
 
 
-def _nonlinearity_section(run: CalibrationRun, add) -> str | None:
-    """The reading-nonlinearity figure: each leg's fitted curve over its stroke (or the measured
-    range) with the 95% band from the covariance of that leg's coefficients; None without the term."""
-    nl, u = run.model.nonlinearity, run.units
-    if nl is None:
+def _terms_section(run: CalibrationRun, add) -> str | None:
+    """One figure per model term: each leg's fitted correction against the term's variable
+    (:meth:`hexcal.terms.Term.report_curve`) with the 95% band from the covariance of that leg's
+    coefficients; None without terms."""
+    if not run.model.terms:
         return None
-    measured = None
+    lengths, context = None, TermContext(run.model)
     if run.measurements is not None:
-        L = run.model.actual_lengths(run.measurements.readings)
-        measured = [L[:, i] for i in range(6)]
-    if run.model.leg_min is not None and run.model.leg_max is not None:
-        lo, hi = run.model.leg_min, run.model.leg_max
-    elif measured is not None:
-        lo, hi = np.min(L, axis=0), np.max(L, axis=0)
-    else:
-        lo, hi = nl.centre - nl.scale, nl.centre + nl.scale
-    grid = np.linspace(lo, hi, 101)  # (101, 6)
-    delta = nl.delta(grid).T
-    basis = nl.basis(grid)  # (101, 6, K - 1)
-    sl = run.spec.slices()["nonlinearity"]
-    cov = run.covariance[sl, sl].reshape(6, nl.order - 1, 6, nl.order - 1)
-    var = np.einsum("mik,ikl,mil->im", basis, _leg_blocks(cov), basis)  # (6, 101)
-    sigma = np.sqrt(np.maximum(var, 0.0))
-    png = add("terms", figures.term_curves(grid.T, delta, sigma, measured, u))
-    k = ", ".join(f"c{j}" for j in range(2, nl.order + 1))
-    return html.figure(
-        png, "reading nonlinearity", f"Fitted length error delta_i(L) = sum of c_k x^k (k = 2..{nl.order}; "
-        f"parameters {k} of each leg), x = (L - centre) / {nl.scale / u.length_scale:.4g} {u.length}, with the 95% "
-        "band from the covariance of the leg's coefficients; ticks mark the measured strut lengths.", "terms")
+        conditions = run.measurements.conditions
+        if run.model.pose_dependent:
+            fk = forward_kinematics(run.model, run.measurements.readings, conditions=conditions)
+            ok = fk.converged
+            context = TermContext(run.model, take_conditions(conditions, ok), fk.platform[ok])
+            lengths = joint_lengths(run.model, fk.platform[ok])
+        else:
+            lengths = run.model.actual_lengths(run.measurements.readings, conditions)
+    out = []
+    for term in run.model.terms:
+        curve = term.report_curve(lengths, context)
+        delta = np.einsum("mik,ik->im", curve.basis, term.coefficients)
+        sl, k = run.spec.slices()[term.name], term.coefficients.shape[1]
+        cov = run.covariance[sl, sl].reshape(6, k, 6, k)
+        var = np.einsum("mik,ikl,mil->im", curve.basis, _leg_blocks(cov), curve.basis)  # (6, M)
+        sigma = np.sqrt(np.maximum(var, 0.0))
+        name = "terms" if len(run.model.terms) == 1 else f"terms-{term.name}"
+        png = add(name, figures.term_curves(curve.x.T, delta, sigma, curve.measured, run.units, curve))
+        out.append(html.figure(png, term.title, curve.caption(run.units), name))
+    return "".join(out)
 
 
 def _leg_blocks(cov: np.ndarray) -> np.ndarray:
