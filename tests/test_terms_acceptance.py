@@ -1,7 +1,8 @@
-"""The reading-nonlinearity term in simulation, on both built-in designs: with the term in the truth a
-geometric fit leaves a clear held-out error, the extended fit's intervals cover the planted
-coefficients and its held-out error is the Cramer-Rao prediction; with the term absent, selection by
-cross-validation rejects it."""
+"""The model terms in simulation: the reading nonlinearity on both built-in designs, the axial leg
+compliance on the docking simulator under its payload. With the term in the truth a geometric fit
+leaves a clear held-out error, the extended fit's intervals cover the planted coefficients and its
+held-out error is the Cramer-Rao prediction; with the term absent, selection by cross-validation
+rejects it."""
 
 import numpy as np
 import pytest
@@ -11,10 +12,10 @@ from hexcal.identification.gauge import apply_gauge
 from hexcal.kinematics import inverse_kinematics
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import ParameterSpec
-from hexcal.selection import select_terms
+from hexcal.selection import default_candidates, select_terms
 from hexcal.simulation import measure, random_errors
 from hexcal.workspace import Box
-from hexcal.terms import reading_nonlinearity
+from hexcal.terms import LOAD_COLUMNS, LegCompliance, reading_nonlinearity
 
 # (design, position noise m, orientation noise rad): laser tracker on the simulator, interferometric
 # probe on the precision hexapod
@@ -82,3 +83,87 @@ def test_selection_rejects_an_absent_term_and_keeps_a_present_one(case):
     for s in range(3):
         sel = select_terms(settings, base, campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0], k=6, seed=s)
         assert sel.terms == {"nonlinearity": 2}, [(c.label, c.gain, c.std) for c in sel.candidates]
+
+
+# Axial leg compliance on the docking simulator: a 4 t docking mechanism (centre of mass 0.8 m above
+# {D}, off its axis) on hydraulic legs of 3..8e-9 m/N (a 125 mm bore cylinder's two oil columns, hoses
+# and structure in series), laser-tracker noise; half the poses carry a docking contact load from
+# the simulator's force sensor (up to 20 kN and 20 kN m, columns fx..mz), so that the leg forces
+# change more than the payload's weight shifting between the legs would make them.
+PAYLOAD = dict(mass=4000.0, centre_of_mass=[0.15, -0.1, 0.8])
+CONTACT = 2e4  # N, and N m
+
+
+def contact_loads(rng, n):
+    w = rng.uniform(-CONTACT, CONTACT, (n, 6))
+    w[: n // 2] = 0.0
+    return dict(zip(LOAD_COLUMNS, w.T))
+
+
+def planted_compliance(term=True):
+    """Nominal docking simulator with its payload and zero compliance, and a truth with geometric
+    errors and (when ``term``) compliances of 3..8e-9 m/N (seed fixed)."""
+    base = docking_simulator()
+    h = float(base.home[2, 3])
+    nominal = base.with_term(LegCompliance(np.zeros((6, 1)), **PAYLOAD))
+    spec = ParameterSpec.for_model(nominal)
+    rng = np.random.default_rng(7)
+    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)
+    y[spec.slices()["compliance"]] = rng.uniform(3e-9, 8e-9, 6) if term else 0.0
+    return base, nominal, spec.apply(nominal, y), 0.075 * h
+
+
+def loaded_campaign(base, nominal, truth, sp, so, translation, seed, n=40):
+    rng = np.random.default_rng(seed)
+    P = Box(translation, np.radians(8)).random(base, n, rng)
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so,
+                   conditions=contact_loads(rng, n))
+    P = Box(translation, np.radians(8)).random(base, 200, rng)
+    test = measure(truth, inverse_kinematics(nominal, P), rng, conditions=contact_loads(rng, 200))
+    return data, test
+
+
+@pytest.mark.slow
+def test_planted_compliance_is_recovered_at_the_cramer_rao_bound():
+    _, sp, so = CASES["docking"]
+    base, nominal, truth, tr = planted_compliance()
+    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
+    mse, crb, geometric, z = [], [], [], []
+    for seed in range(30):
+        data, test = loaded_campaign(base, nominal, truth, sp, so, tr, seed)
+        cal = Calibrator(sigma_position=sp, sigma_orientation=so).fit(nominal, data)
+        err, _ = prediction_errors(cal.model_, test)
+        cov = cal.predicted_covariance(test.readings, conditions=test.conditions)
+        mse.append(np.mean(err.position**2))
+        crb.append(np.mean(np.trace(cov[:, :3, :3], axis1=1, axis2=2)))
+        sl = cal.spec_.slices()["compliance"]
+        z.append(((cal.correction_ - cal.spec_.difference(nominal, truth_in_gauge)) / cal.std_)[sl])
+        geo = Calibrator(sigma_position=sp, sigma_orientation=so).fit(base, data)
+        geometric.append(np.mean(prediction_errors(geo.model_, test)[0].position ** 2))
+    ratio = np.sqrt(np.mean(mse) / np.mean(crb))
+    assert 0.9 <= ratio <= 1.1, ratio
+    coverage = np.mean(np.abs(np.array(z)) <= 1.959964)
+    assert 0.90 <= coverage <= 0.98, coverage
+    # the geometric fit cannot absorb the stretch under the changing loads
+    assert np.sqrt(np.mean(geometric) / np.mean(crb)) > 3.0
+
+
+@pytest.mark.slow
+def test_selection_rejects_an_absent_compliance_and_keeps_a_present_one():
+    """``--terms auto``'s candidates on a model with a payload and data with load columns: none,
+    the nonlinearity of order 2 and 3, compliance alone and with each."""
+    _, sp, so = CASES["docking"]
+    base, nominal, truth, tr = planted_compliance(term=False)
+    settings = Calibrator(sigma_position=sp, sigma_orientation=so)
+    chosen = []
+    for s in range(20):
+        data = loaded_campaign(base, nominal, truth, sp, so, tr, 100 + s)[0]
+        candidates = default_candidates(nominal, data)
+        assert len(candidates) == 6
+        chosen.append(select_terms(settings, nominal, data, candidates, k=6, seed=s).terms)
+    assert sum("compliance" not in c for c in chosen) >= 19, chosen
+    _, _, with_term, _ = planted_compliance()
+    for s in range(3):
+        data = loaded_campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0]
+        sel = select_terms(settings, nominal, data, default_candidates(nominal, data), k=6, seed=s)
+        assert sel.terms == {"compliance": None}, [(c.label, c.gain, c.std) for c in sel.candidates]

@@ -13,7 +13,9 @@ For leg readings q and a parameter correction y, the forward kinematics gives a 
   ``dL = (d(g q + o) + basis dc) / (1 - delta'(L))`` for terms of the length alone; a term that
   depends on the pose (``d delta / dx = D``) couples the legs through the motion it causes:
   ``dL = A (d(g q + o) + basis dc)`` with ``A = (I - diag(delta') - D M^-1)^-1``, and a joint
-  change ``dp`` moves the platform by ``M^-1 A (I - diag(delta')) (-dlambda/dp) dp``;
+  change ``dp`` moves the platform by ``M^-1 A ((I - diag(delta')) (-dlambda/dp) + d delta/dp) dp``
+  (the last part the term's own dependence on the geometry at a fixed pose, e.g. the leg forces
+  through ``M``; likewise for the frames);
 * frames (Eq. 23-27): the twist of ``T_B^W`` reaches {D} through ``Ad(U^-1)``, ``U = T_A^B T_D^A``;
   the platform twist through ``Ad(V^-1)``, ``V = T_D^A``; the tool twist directly.
 
@@ -210,6 +212,15 @@ def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray
     for term in model.terms:
         basis = term.basis(L, ctx)
         J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(n, 6, -1)
+        geometry = term.geometry_derivative(L, ctx) if term.pose_dependent else None
+        if geometry is None:
+            continue
+        for i in range(6):  # the correction's dependence on the geometry at a fixed pose: G A d delta / dp
+            c = offsets[i]
+            J[:, :, c + 1:c + 4] += G @ geometry["platform_joints"][:, :, i, :]
+            J[:, :, c + 4:c + 7] += G @ geometry["base_joints"][:, :, i, :]
+        J[:, :, sl["world_base"]] += G @ geometry["world_base"]
+        J[:, :, sl["platform_tool"]] += G @ geometry["platform_tool"]
 
 
 def finite_difference_jacobian(

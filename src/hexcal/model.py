@@ -141,17 +141,16 @@ class Hexapod:
         return [(t.name, c) for t in self.terms for c in t.required_columns(set(columns))]
 
     def _context(self, conditions, platform) -> TermContext:
-        missing = self.missing_conditions(conditions or {})
-        if missing:
-            name, column = missing[0]
-            raise ValueError(f"operating condition {column!r} is missing: the model's [terms.{name}] needs it")
+        # a condition not given is the reference one (no extra load); files must give what the
+        # terms need (checked where they are read, hexcal.io.measurement_file.conditions_of)
         return TermContext(self, dict(conditions or {}), None if platform is None else np.asarray(platform, dtype=float))
 
     def actual_lengths(self, readings: np.ndarray, conditions=None, platform=None) -> np.ndarray:
         """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)``: the root of
         ``L - sum of delta(L) = gain * reading + offset``.
 
-        ``conditions`` are the poses' operating conditions (:class:`hexcal.terms.TermContext`);
+        ``conditions`` are the poses' operating conditions (:class:`hexcal.terms.TermContext`; a
+        column not given means the reference condition, e.g. no extra load);
         pose-dependent terms need the platform poses ``T_A^B`` ``(N, 4, 4)`` (the forward
         kinematics iterates them, :func:`hexcal.kinematics.forward_kinematics`)."""
         linear = self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets

@@ -305,7 +305,8 @@ class ParameterSpec:
 
     @property
     def units(self) -> tuple[str, ...]:
-        """Kind of each entry: ``"length"`` (m), ``"angle"`` (rad) or ``"gain"`` (m per reading unit)."""
+        """Kind of each entry: ``"length"`` (m), ``"angle"`` (rad), ``"gain"`` (m per reading unit) or a
+        term's kind (``"compliance"``, m/N)."""
         return tuple(u for b in self.blocks for u in b.units)
 
     @property

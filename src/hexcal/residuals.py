@@ -156,7 +156,10 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
             continue
         if "session_world" in sl:
             c = sl["session_world"].start + 6 * (s - 1)
-            J[idx, :, c:c + 6] = adjoint_inverse(m.world_base @ T_base_platform[idx] @ m.platform_tool)
+            if m.pose_dependent:  # the left shift is the body twist Ad(W^-1) of the world_base columns
+                J[idx, :, c:c + 6] = J[idx][:, :, sl["world_base"]] @ adjoint_inverse(m.world_base)
+            else:
+                J[idx, :, c:c + 6] = adjoint_inverse(m.world_base @ T_base_platform[idx] @ m.platform_tool)
         if "session_offsets" in sl:
             c = sl["session_offsets"].start + 6 * (s - 1)
             J[idx, :, c:c + 6] = J[idx][:, :, sl["legs"].start:sl["legs"].stop:7]
@@ -176,6 +179,31 @@ def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=Non
         out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None)
                     - joint_lengths(m, P))
     return out
+
+
+def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, u, ra) -> np.ndarray:
+    """Implicit formulation with a pose-dependent term (in place on ``Ji``): the actual length
+    moves with the platform pose ``x`` that the frames give the measured {D}
+    (``d actual = d (D dx + d delta/dp dp)``, ``dx = M^-1 d lambda``), and with the geometry at a
+    fixed pose; returns the pose-to-leg map ``(I - d D M^-1) K`` of the residual."""
+    D = sum(t.pose_derivative(L, ctx) for t in m.terms if t.pose_dependent)
+    M = np.concatenate([u, np.cross(ra, u)], axis=-1)
+    E = d @ D @ np.linalg.inv(M)  # leg lengths -> actual-length change through the pose
+    geometry = [g for g in (t.geometry_derivative(L, ctx) for t in m.terms if t.pose_dependent) if g is not None]
+    total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None
+    W = Ji[:, :, sl["world_base"]].copy()
+    Ji[:, :, sl["world_base"]] = W - E @ W - (0 if total is None else d @ total["world_base"])
+    V = Ji[:, :, sl["platform_tool"]].copy()
+    Ji[:, :, sl["platform_tool"]] = V - E @ V - (0 if total is None else d @ total["platform_tool"])
+    if s > 0 and "session_world" in sl:
+        c = sl["session_world"].start + 6 * (s - 1)
+        Ji[:, :, c:c + 6] = Ji[:, :, sl["world_base"]] @ adjoint_inverse(m.world_base)
+    if total is not None:
+        for i in range(6):
+            c = sl["legs"].start + 7 * i
+            Ji[:, :, c + 1:c + 4] -= d @ total["platform_joints"][:, :, i, :]
+            Ji[:, :, c + 4:c + 7] -= d @ total["base_joints"][:, :, i, :]
+    return Ki - E @ Ki
 
 
 def _whitener(cov: np.ndarray) -> np.ndarray:
@@ -320,6 +348,8 @@ class LegResiduals(_Base):
             if s > 0 and "session_gains" in sl:
                 c = sl["session_gains"].start + 6 * (s - 1)
                 Ji[:, :, c:c + 6] = -d * readings[idx][:, None, :]
+            if m.pose_dependent:
+                K[idx] = _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, res[idx] + L, d, u, ra)
             J[idx] = Ji
         return res, J, K
 

@@ -28,9 +28,22 @@ from .model import Hexapod
 from .terms import TERM_CLASSES, TERM_NAMES
 from .validation import cross_validate
 
-__all__ = ["DEFAULT_CANDIDATES", "with_terms", "terms_label", "Candidate", "Selection", "select_terms"]
+__all__ = ["DEFAULT_CANDIDATES", "default_candidates", "with_terms", "terms_label", "Candidate", "Selection", "select_terms"]
 
 DEFAULT_CANDIDATES = ({}, {"nonlinearity": 2}, {"nonlinearity": 3})
+
+
+def default_candidates(model: Hexapod, data) -> tuple:
+    """The candidate term sets ``--terms auto`` compares on ``data``: :data:`DEFAULT_CANDIDATES`, and
+    with each further term the data can support (:meth:`hexcal.terms.Term.supported`: leg
+    compliance needs a payload in the model or load columns in the data) that term alone and with
+    each of them."""
+    out = list(DEFAULT_CANDIDATES)
+    for name, cls in TERM_CLASSES.items():
+        if any(name in c for c in out) or not cls.supported(model, data.conditions):
+            continue
+        out += [{**c, name: arg} for c in list(out) for arg in cls.candidate_arguments]
+    return tuple(out)
 
 
 def terms_label(terms: dict) -> str:

@@ -213,10 +213,12 @@ def print_cross_validation(cv, units) -> None:
 @click.option("--cv", "cv", type=click.IntRange(2, None), default=None, metavar="K",
               help="Also run K-fold cross-validation and report each fold's held-out errors and the mean.")
 @click.option("--terms", "terms", default=None, metavar="TERMS",
-              help="Model terms beyond the geometry: 'none', 'nonlinearity[:K]' (per-leg reading nonlinearity, a "
-                   "polynomial of order K >= 2 in the strut length), or 'auto' (choose among none, nonlinearity:2 "
-                   "and nonlinearity:3 by K-fold cross-validation, K from --cv, default 6; `hexcal select` compares "
-                   "without fitting) [default: the model file's [terms]].")
+              help="Model terms beyond the geometry, comma-separated: 'none', 'nonlinearity[:K]' (per-leg reading "
+                   "nonlinearity, a polynomial of order K >= 2 in the strut length), 'compliance' (axial leg "
+                   "compliance under the payload of [terms.compliance] and the file's load columns), or 'auto' "
+                   "(choose among none, nonlinearity:2, nonlinearity:3 and, when the model has a payload or the "
+                   "file load columns, compliance and its combinations, by K-fold cross-validation, K from --cv, "
+                   "default 6; `hexcal select` compares without fitting) [default: the model file's [terms]].")
 @click.option("--fix", "fixed", multiple=True, metavar="PATTERN",
               help="Hold parameters at nominal, by name or pattern (e.g. 'base*'); repeatable.")
 @click.option("--gauge", type=click.Choice(["nominal", "none"]), default="nominal", show_default=True,
@@ -244,6 +246,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
     OUT/result.json (parameters, standard deviations, rank, history, residuals).
     """
+    from ..errors import HexcalError
     from ..identification import Calibrator
     from ..planning import suggest_poses
 
@@ -259,6 +262,9 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
         return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
 
     model, selection = _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings)
+    for name, column in model.missing_conditions(data.conditions)[:1]:
+        raise HexcalError(f"{measurements_path}: missing column {column} (an operating condition the model's "
+                          f"[terms.{name}] needs)")
     args = (dataclasses.replace(mf, model=model), measurements_path, quaternion_order, length_unit, angle_unit,
             model_path)
     cal = _fit(make_calibrator, model, data, args)
@@ -301,20 +307,21 @@ def _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings
     """The model to fit with the ``--terms`` asked for, and the term selection (``--terms auto``,
     K-fold with K from ``--cv``, default 6) or None; ``settings["prior"]`` set from ``--prior``
     (its keys checked against the parameters of every model fitted)."""
-    from ..selection import DEFAULT_CANDIDATES, with_terms
+    from ..selection import default_candidates, with_terms
     from ..terms import parse_terms
 
     model = mf.model
+    candidates = default_candidates(model, data)
     if terms is not None and terms != "auto":
         try:
             model = with_terms(model, parse_terms(terms))
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--terms") from None
-    fits = [with_terms(model, t) for t in DEFAULT_CANDIDATES] if terms == "auto" else [model]
+    fits = [with_terms(model, t) for t in candidates] if terms == "auto" else [model]
     settings["prior"] = load_prior(prior_path, mf, fits, data, make_calibrator())
     if terms != "auto":
         return model, None
-    selection = run_selection(make_calibrator(), model, data, DEFAULT_CANDIDATES, cv or DEFAULT_FOLDS, 0)
+    selection = run_selection(make_calibrator(), model, data, candidates, cv or DEFAULT_FOLDS, 0)
     return with_terms(model, selection.terms), selection
 
 
@@ -360,7 +367,7 @@ def _write_model_and_result(out: Path, cal, mf, units, measurements_name: str, v
     from ..report.run import measured_box
 
     targets, comments = targets_table(cal, units)
-    record = calibration_table(cal, units, measurements_name, verdict, measured_box(cal.model_, data.readings))
+    record = calibration_table(cal, units, measurements_name, verdict, measured_box(cal.model_, data.readings, data.conditions))
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
                 extra={"calibration": record, **targets}, comments=comments)
     write_result(out / "result.json", document)

@@ -36,7 +36,8 @@ from .measurement_options import (
 
 DEFAULT_FOLDS = 6
 #: :data:`hexcal.selection.DEFAULT_CANDIDATES` as the help shows it (without importing the numerical modules)
-DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
+DEFAULT_CANDIDATES_TEXT = ("none; nonlinearity:2; nonlinearity:3; with a payload or load columns also compliance, "
+                           "and with a changing temperature column thermal, alone and with each")
 
 
 def run_selection(calibrator, model, data, candidates, k: int, seed: int):
@@ -155,16 +156,17 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     """
     from ..identification import Calibrator
     from ..io.results import provenance_document, write_result
-    from ..selection import DEFAULT_CANDIDATES, with_terms
+    from ..selection import default_candidates, with_terms
     from .common import check_output_file
 
     mf = load_model(model_path)
-    sets = parse_candidates(candidates) if candidates else list(DEFAULT_CANDIDATES)
+    sets = parse_candidates(candidates) if candidates else None
     inputs = [("model", model_path), ("measurements", measurements_path), ("points", points_path),
               ("targets", targets_path), ("prior", prior_path)]
     if out is not None:
         check_output_file(out, [p for _, p in inputs if p is not None], force)
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
+    sets = sets or list(default_candidates(mf.model, data))
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
                                    targets_route, per_session, loss, model_path, outlier_level)
     settings["targets"] = given_targets(mf, model_path, targets_path, data, points_path, length_unit)[0]

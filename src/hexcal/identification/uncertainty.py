@@ -117,7 +117,8 @@ def describe_null(spec, null: np.ndarray, applied, state, label: str = "unobserv
         return out
     # unit columns: the null basis is in parameter units, so a direction among small-unit parameters
     # (encoder gains, term coefficients) has a small norm without being any less lost
-    rest = null / np.linalg.norm(null, axis=0)
+    rest = null * _component_scales(names)[:, None]
+    rest = rest / np.linalg.norm(rest, axis=0)
     if applied:
         Qg = np.linalg.qr(np.hstack([gauge[k] for k in applied]))[0]
         rest = rest - Qg @ (Qg.T @ rest)

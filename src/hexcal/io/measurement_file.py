@@ -347,13 +347,14 @@ def write_legs(path, q, ids, units: Units, readings: str = "length", extra: dict
 
 
 def write_measurements(path, data: PoseMeasurements, units: Units, readings: str = "length", comments=()) -> None:
-    """Write a measurement file (ids, sessions when more than one, leg readings, measured poses) in file units."""
+    """Write a measurement file (ids, sessions when more than one, leg readings, measured poses and
+    the operating conditions, those in N, N*m and degC) in file units."""
     multi = len(set(data.sessions)) > 1
     write_table(
         path,
-        ("id",) + (("session",) if multi else ()) + LEG_COLUMNS + POSE_COLUMNS,
+        ("id",) + (("session",) if multi else ()) + LEG_COLUMNS + POSE_COLUMNS + tuple(data.conditions),
         [list(data.ids)] + ([list(data.sessions)] if multi else []) + _leg_columns(data.readings, units, readings)
-        + _pose_columns(data.poses, units),
+        + _pose_columns(data.poses, units) + list(data.conditions.values()),
         comments,
     )
 

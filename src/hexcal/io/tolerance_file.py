@@ -118,7 +118,8 @@ def read_entries(path, names, kinds, model_units: Units, with_value: bool = Fals
     if not isinstance(angle, str) or angle not in ANGLE_UNITS:
         raise InputFileError(path, f"unknown angle unit {angle!r}; expected one of {', '.join(ANGLE_UNITS)}",
                              key="units.angle")
-    to_si = {"length": LENGTH_UNITS[length], "angle": ANGLE_UNITS[angle], "gain": LENGTH_UNITS[length]}
+    to_si = {"length": LENGTH_UNITS[length], "angle": ANGLE_UNITS[angle], "gain": LENGTH_UNITS[length],
+             "compliance": LENGTH_UNITS[length]}
 
     n = len(names)
     sigma, uniform, value, keys = np.zeros(n), np.zeros(n, dtype=bool), np.full(n, np.nan), [None] * n

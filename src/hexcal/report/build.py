@@ -319,14 +319,15 @@ def _parameter_group(name: str) -> str:
 
 def _parameters_section(run: CalibrationRun, add) -> str:
     params, u = run.document["parameters"], run.units
-    kinds = np.array(["gain" if p["unit"].endswith("/reading") else ("angle" if p["unit"] == u.angle else "length")
-                      for p in params])
+    kinds = np.array(["gain" if p["unit"].endswith("/reading") else "compliance" if p["unit"].endswith("/N") else
+                      ("angle" if p["unit"] == u.angle else "length") for p in params])
     nan = lambda v: np.nan if v is None else v  # noqa: E731
     corr = np.array([nan(p["estimate"]) - nan(p["nominal"]) for p in params])
     std = np.array([nan(p["std"]) for p in params])
     png = add("parameters", figures.parameters([p["name"] for p in params], corr, std,
                                                [p["identifiable"] for p in params], kinds, u))
-    scale = {"length": (u.length_scale, "length"), "angle": (u.angle_scale, "angle"), "gain": (None, None)}
+    scale = {"length": (u.length_scale, "length"), "angle": (u.angle_scale, "angle"), "gain": (None, None),
+             "compliance": (None, None)}
     any_fixed = any(p["fixed"] for p in params)
     groups: dict[str, list] = {}
     for p, c, kind in zip(params, corr, kinds):

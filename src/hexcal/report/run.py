@@ -160,26 +160,27 @@ class CalibrationRun:
         """Platform poses ``T_A^B`` of the calibrated model at the fitted readings, or None."""
         if self.measurements is None:
             return None
-        return measured_platform(self.model, self.measurements.readings)
+        return measured_platform(self.model, self.measurements.readings, self.measurements.conditions)
 
     def workspace_box(self) -> Box:
         """The box around home spanned by the measured poses (the region the calibration covers),
         or the default box (:meth:`hexcal.workspace.Box.default`) without measurements."""
-        box = None if self.measurements is None else measured_box(self.model, self.measurements.readings)
+        box = None if self.measurements is None else measured_box(self.model, self.measurements.readings,
+                                                                   self.measurements.conditions)
         return Box.default(self.model) if box is None else box
 
 
-def measured_platform(model: Hexapod, readings: np.ndarray) -> np.ndarray:
+def measured_platform(model: Hexapod, readings: np.ndarray, conditions=None) -> np.ndarray:
     """Platform poses ``T_A^B`` ``(K, 4, 4)`` of ``model`` at leg readings ``(N, 6)`` (the
-    converged forward kinematics)."""
-    fk = forward_kinematics(model, readings)
+    converged forward kinematics, under the poses' operating ``conditions``)."""
+    fk = forward_kinematics(model, readings, conditions=conditions)
     return fk.platform[fk.converged]
 
 
-def measured_box(model: Hexapod, readings: np.ndarray) -> Box | None:
+def measured_box(model: Hexapod, readings: np.ndarray, conditions=None) -> Box | None:
     """The box around home spanned by the poses of ``model`` at the measured ``readings``, the
     region a calibration covers (None when no pose assembles)."""
-    T = measured_platform(model, readings)
+    T = measured_platform(model, readings, conditions)
     return Box.spanned(model, T) if len(T) else None
 
 
