@@ -328,3 +328,65 @@ def test_command_line_calibrates_and_exports_the_term(tmp_path, capsys):
     assert code == 0 and np.allclose(np.ravel(doc["coefficients"]), fitted.coefficients.ravel(), rtol=1e-15)
     code, _, err = run(["export", model, "--format", "linuxcnc", "-o", tmp_path / "k.hal"], capsys)
     assert code == 1 and "cannot express the model's axial leg compliance" in err and "--format linuxcnc-kins" in err
+
+
+LOADED_DRIVER = r"""
+#include <stdio.h>
+#include "model.h"
+/* i T[16] load[6]: inverse kinematics; f q[6] T[16] load[6]: forward kinematics from a tool seed */
+static int rd(double *v, int n) { for (int i = 0; i < n; i++) if (scanf("%lf", &v[i]) != 1) return 0; return 1; }
+int main(void) {
+    char c[4];
+    while (scanf("%3s", c) == 1) {
+        double T[4][4], q[6], out[4][4], res;
+        int it, code;
+        if (c[0] == 'i') {
+            if (!rd(&T[0][0], 16) || !rd(hexcal_extra_load, 6)) return 1;
+            code = hexcal_inverse_kinematics(T, q);
+            for (int i = 0; i < 6; i++) printf("%.17g ", q[i]);
+            printf("%d\n", code);
+            continue;
+        }
+        if (!rd(q, 6) || !rd(&T[0][0], 16) || !rd(hexcal_extra_load, 6)) return 1;
+        code = hexcal_forward_kinematics(q, T, out, HEXCAL_FK_TOL, HEXCAL_FK_MAX_ITER, HEXCAL_FK_MAX_ERROR, &it, &res);
+        printf("%d ", code);
+        for (int i = 0; i < 16; i++) printf("%.17g ", code == HEXCAL_FK_OK ? (&out[0][0])[i] : 0.0);
+        printf("\n");
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None and __import__("shutil").which("gcc") is None,
+                    reason="no C compiler (cc or gcc) on this machine; .ci/run installs gcc")
+def test_c_reference_code_carries_the_compliance(tmp_path):
+    """The C leg model's stretch under the payload and hexcal_extra_load is hexcal's: inverse
+    kinematics to 1e-13 of the strut length, forward kinematics (the same fixed point) to 1e-12."""
+    import shutil
+    import subprocess
+
+    from hexcal.io.c_model import c_model_source
+
+    rng = np.random.default_rng(9)
+    model, _, _, h = compliant_model("docking", rng, gains=False)
+    T = model.world_base @ Box(0.3, np.radians(8)).random(model, 200, rng) @ model.platform_tool
+    cond = loads(rng, 200, 2e4)
+    w = np.column_stack([cond[c] for c in LOAD_COLUMNS])
+    q = inverse_kinematics(model, T, cond)
+    (tmp_path / "model.h").write_text("#include <math.h>\n" + c_model_source(model, 1.0, "m"))
+    (tmp_path / "driver.c").write_text(LOADED_DRIVER)
+    cc = shutil.which("cc") or shutil.which("gcc")
+    subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Werror", "-o", str(tmp_path / "d"), str(tmp_path / "driver.c"),
+                    "-lm"], check=True, capture_output=True, text=True)
+    num = lambda *a: " ".join(repr(float(v)) for x in a for v in np.ravel(x))  # noqa: E731
+    lines = [f"i {num(T[k], w[k])}" for k in range(200)] + [f"f {num(q[k], T[k], w[k])}" for k in range(200)]
+    out = subprocess.run([str(tmp_path / "d")], input="\n".join(lines) + "\n", check=True, capture_output=True,
+                         text=True).stdout.splitlines()
+    ik = np.array([[float(v) for v in line.split()] for line in out[:200]])
+    fk = np.array([[float(v) for v in line.split()] for line in out[200:]])
+    assert np.max(np.abs(ik[:, :6] - q)) <= 1e-13 * h
+    assert np.all(fk[:, 0] == 0)
+    assert np.max(np.abs(pose_error(T, fk[:, 1:].reshape(-1, 4, 4)))) <= 1e-12 * h
+    # the term matters: without the loads the C commands are off by the stretch
+    assert np.max(np.abs(inverse_kinematics(model, T) - q)) > 1e-6 * h

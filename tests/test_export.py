@@ -378,7 +378,8 @@ def test_header_and_component_share_one_c_source():
     m = precision_hexapod()
     source = c_model_source(m, 1e-3, "mm")
     assert source in c_header(m, "mm") and source in linuxcnc_component(m, "mm", "mykins")
-    assert "hexcal_strut_length(i, readings[i])" in source and "hexcal_leg_reading(i, L[i])" in source
+    assert "hexcal_strut_length(i, readings[i])" in source and "hexcal_leg_reading(i, L[i] - stretch[i])" in source
+    assert "hexcal_leg_stretch(P, stretch)" in source
 
 
 @needs_cc

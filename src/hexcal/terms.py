@@ -226,10 +226,11 @@ class Term:
         """The term in the JSON export (SI)."""
         raise NotImplementedError
 
-    def c_source(self, unit_scale: float, unit: str):
-        """``(data lines, leg model source)`` of the C reference code (lengths in machine units of
-        ``unit_scale`` m); raises ``ValueError`` naming why when the C model cannot carry it."""
-        raise ValueError(f"the C reference code cannot carry the model's [terms.{self.name}] yet")
+    def c_source(self, model, unit_scale: float, unit: str):
+        """``(data lines, leg model source)`` of the C reference code of ``model`` (lengths in
+        machine units of ``unit_scale`` m; :mod:`hexcal.io.c_model`): the leg model defines
+        ``hexcal_strut_length``, ``hexcal_leg_reading`` and ``hexcal_leg_stretch``."""
+        raise NotImplementedError
 
     json_convention = ""  # what the JSON export's entry means (its "conventions" text)
 
@@ -400,7 +401,7 @@ class ReadingNonlinearity(Term):
         return {"order": self.order, "coefficients": [[float(v) for v in row] for row in self.coefficients],
                 "centre": [float(v) for v in self.centre], "scale": self.scale}
 
-    def c_source(self, unit_scale: float, unit: str):
+    def c_source(self, model, unit_scale: float, unit: str):
         from .io.c_model import nonlinearity_c_source
 
         return nonlinearity_c_source(self, unit_scale, unit)
@@ -678,6 +679,11 @@ class LegCompliance(Term):
         c = reader.numbers(f"{key}.compliance", table["compliance"], (6,)) * ls if "compliance" in table \
             else np.zeros(6)
         return cls(c.reshape(6, 1), float(mass), com, g)
+
+    def c_source(self, model, unit_scale: float, unit: str):
+        from .io.c_model import compliance_c_source
+
+        return compliance_c_source(self, model, unit_scale, unit)
 
     def to_json(self) -> dict:
         return {"coefficients": [[float(v)] for v in self.coefficients[:, 0]], "mass": self.mass,

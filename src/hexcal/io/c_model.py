@@ -11,12 +11,16 @@ unit, that repeat hexcal's kinematics operation for operation:
 * ``hexcal_matrix_from_xyzabc`` / ``hexcal_xyzabc_from_matrix``: LinuxCNC's pose ``x y z a b c``
   (``R = Rz(c) Ry(b) Rx(a)``, degrees; scipy ``"xyz"``).
 
-**The leg model** (``hexcal_strut_length`` and ``hexcal_leg_reading``) is the only place where a
-leg's non-geometric terms live: encoder gain and offset, and the reading nonlinearity of
-:mod:`hexcal.terms` when the model has it (:data:`_LEG_MODEL_NONLINEAR`: the reading from the
-length is explicit, the length from the reading is the same Newton solve as
-:meth:`hexcal.terms.ReadingNonlinearity.solve`). The kinematics call nothing else, so a further
-per-leg term is added there and in its data, without touching the kinematics or their callers.
+**The leg model** (``hexcal_strut_length``, ``hexcal_leg_reading`` and ``hexcal_leg_stretch``) is
+the only place where a leg's non-geometric terms live: encoder gain and offset, the reading
+nonlinearity of :mod:`hexcal.terms` when the model has it (:data:`_LEG_MODEL_NONLINEAR`: the
+reading from the length is explicit, the length from the reading is the same Newton solve as
+:meth:`hexcal.terms.ReadingNonlinearity.solve`), and the pose-dependent stretch of the axial leg
+compliance (:data:`_COMPLIANCE_STRETCH`: the leg forces of the pose under the payload and
+``hexcal_extra_load``, which the caller sets per pose; zero otherwise). The inverse kinematics
+subtracts the stretch at the target pose; the forward kinematics iterates the length-pose fixed
+point as :func:`hexcal.kinematics.forward_kinematics` does. Each term writes its data and leg
+model (:meth:`hexcal.terms.Term.c_source`); the kinematics call nothing else.
 
 The model's own constants (``(T_B^W)^-1`` and ``(T_D^A)^-1`` included) are computed once by numpy
 and written with 17 significant digits, so a header in metres holds hexcal's exact doubles.
@@ -29,7 +33,7 @@ import math
 import numpy as np
 
 from ..frames import invert
-from ..kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL
+from ..kinematics import COUPLED_MAX_ITER, DEFAULT_MAX_ITER, DEFAULT_TOL
 from ..model import Hexapod
 from ..terms import NEWTON_STEPS
 
@@ -73,6 +77,70 @@ static inline double hexcal_strut_length(int i, double q)
 static inline double hexcal_leg_reading(int i, double L)
 {
     return (L - hexcal_leg_offsets[i]) / hexcal_leg_gains[i];
+}
+"""
+
+# The pose-dependent part of the leg model: zero, or a term's (axial leg compliance).
+_NO_STRETCH = """/* Pose-dependent stretch of each leg at the platform pose P = T_A^B (machine units): none in this
+ * model. Returns 0 at a singular pose. */
+static inline int hexcal_leg_stretch(const double P[4][4], double stretch[6])
+{
+    (void)P;
+    for (int i = 0; i < 6; i++)
+        stretch[i] = 0.0;
+    return 1;
+}
+"""
+
+_COMPLIANCE_STRETCH = """/* Axial leg compliance: the stretch c_i F_i of each leg (machine units) at the platform pose
+ * P = T_A^B, F = M^-T w the axial leg forces (N, tension positive) that carry the wrench w on the
+ * platform (about the origin of {A}, axes of {B}) of the payload and of hexcal_extra_load, M the
+ * kinematic Jacobian (rows [u_i, (R a_i) x u_i]). Returns 0 at a singular pose. */
+static double hexcal_extra_load[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}; /* set per pose: fx fy fz (N), mx my mz
+                                     (N times HEXCAL_LENGTH_UNIT) in {W}, about the origin of {D} */
+static inline int hexcal_lu6(double M[6][6], int perm[6]); /* below, with the kinematics */
+static inline void hexcal_lu6_solve(const double LU[6][6], const int perm[6], const double rhs[6], double out[6]);
+
+static inline int hexcal_leg_stretch(const double P[4][4], double stretch[6])
+{
+    double MT[6][6], w[6], F[6], rc[3], rd[3], fl[3], ml[3], f[3];
+    int perm[6];
+    for (int i = 0; i < 6; i++) {
+        const double *a = hexcal_platform_joints[i], *b = hexcal_base_joints[i];
+        double ra[3], l[3];
+        for (int r = 0; r < 3; r++) {
+            ra[r] = P[r][0] * a[0] + P[r][1] * a[1] + P[r][2] * a[2];
+            l[r] = ra[r] + P[r][3] - b[r];
+        }
+        double L = sqrt(l[0] * l[0] + l[1] * l[1] + l[2] * l[2]);
+        double u0 = l[0] / L, u1 = l[1] / L, u2 = l[2] / L;
+        MT[0][i] = u0;
+        MT[1][i] = u1;
+        MT[2][i] = u2;
+        MT[3][i] = ra[1] * u2 - ra[2] * u1;
+        MT[4][i] = ra[2] * u0 - ra[0] * u2;
+        MT[5][i] = ra[0] * u1 - ra[1] * u0;
+    }
+    for (int r = 0; r < 3; r++) { /* points relative to the origin of {A}, loads in {B} */
+        rc[r] = P[r][0] * hexcal_payload_centre[0] + P[r][1] * hexcal_payload_centre[1] + P[r][2] * hexcal_payload_centre[2];
+        rd[r] = P[r][0] * hexcal_platform_tool[0][3] + P[r][1] * hexcal_platform_tool[1][3] + P[r][2] * hexcal_platform_tool[2][3];
+        fl[r] = hexcal_world_base[0][r] * hexcal_extra_load[0] + hexcal_world_base[1][r] * hexcal_extra_load[1]
+              + hexcal_world_base[2][r] * hexcal_extra_load[2];
+        ml[r] = hexcal_world_base[0][r] * hexcal_extra_load[3] + hexcal_world_base[1][r] * hexcal_extra_load[4]
+              + hexcal_world_base[2][r] * hexcal_extra_load[5];
+        f[r] = hexcal_payload_weight[r];
+    }
+    for (int r = 0; r < 3; r++) {
+        int r1 = (r + 1) % 3, r2 = (r + 2) % 3;
+        w[r] = f[r] + fl[r];
+        w[3 + r] = (rc[r1] * f[r2] - rc[r2] * f[r1]) + (rd[r1] * fl[r2] - rd[r2] * fl[r1]) + ml[r];
+    }
+    if (!hexcal_lu6(MT, perm))
+        return 0;
+    hexcal_lu6_solve(MT, perm, w, F);
+    for (int i = 0; i < 6; i++)
+        stretch[i] = hexcal_leg_compliance[i] * F[i];
+    return 1;
 }
 """
 
@@ -149,8 +217,12 @@ static inline int hexcal_inverse_kinematics(const double T_world_tool[4][4], dou
     hexcal_mul4(hexcal_base_world, T_world_tool, WT);
     hexcal_mul4(WT, hexcal_tool_platform, P);
     hexcal_platform_strut_lengths(P, L);
+    double stretch[6];
+    if (!hexcal_leg_stretch(P, stretch))
+        for (int i = 0; i < 6; i++)
+            stretch[i] = NAN; /* a singular pose carries no load: no command */
     for (int i = 0; i < 6; i++) {
-        readings[i] = hexcal_leg_reading(i, L[i]);
+        readings[i] = hexcal_leg_reading(i, L[i] - stretch[i]);
         if (!(L[i] >= hexcal_leg_min[i] && L[i] <= hexcal_leg_max[i]))
             outside++;
     }
@@ -347,12 +419,33 @@ static inline int hexcal_forward_kinematics(const double readings[6], const doub
                                             double T_world_tool[4][4], double tol, int max_iter,
                                             double max_error, int *iterations, double *residual)
 {
-    double lengths[6], WT[4][4], P[4][4];
+    double linear[6], stretch[6], lengths[6], WT[4][4], P[4][4];
     for (int i = 0; i < 6; i++)
-        lengths[i] = hexcal_strut_length(i, readings[i]);
+        linear[i] = hexcal_strut_length(i, readings[i]);
     hexcal_mul4(hexcal_base_world, T_seed, WT);
     hexcal_mul4(WT, hexcal_tool_platform, P);
-    int code = hexcal_platform_forward(lengths, P, tol, max_iter, max_error, iterations, residual);
+    /* the lengths depend on the pose they produce through the stretch (a fixed point, as in
+     * hexcal.kinematics): solve, take the stretch at the solution, until it moves by no more than tol */
+    int code = hexcal_leg_stretch(P, stretch) ? HEXCAL_FK_NO_CONVERGENCE : HEXCAL_FK_SINGULAR;
+    *iterations = 0;
+    for (int n = 0; n < HEXCAL_STRETCH_MAX_ITER && code == HEXCAL_FK_NO_CONVERGENCE; n++) {
+        int it;
+        for (int i = 0; i < 6; i++)
+            lengths[i] = linear[i] + stretch[i];
+        code = hexcal_platform_forward(lengths, P, tol, max_iter, max_error, &it, residual);
+        *iterations += it;
+        if (code != HEXCAL_FK_OK)
+            break;
+        if (!hexcal_leg_stretch(P, stretch)) {
+            code = HEXCAL_FK_SINGULAR;
+            break;
+        }
+        double change = 0.0;
+        for (int i = 0; i < 6; i++)
+            change = fmax(change, fabs(linear[i] + stretch[i] - lengths[i]));
+        if (change > tol)
+            code = HEXCAL_FK_NO_CONVERGENCE;
+    }
     if (code == HEXCAL_FK_OK)
         hexcal_world_tool_from_platform(P, T_world_tool);
     return code;
@@ -435,9 +528,10 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
     if len(model.terms) > 1:
         raise ValueError(f"the C reference code carries one model term at a time; the model has "
                          f"{', '.join(t.name for t in model.terms)}")
-    leg_model = _LEG_MODEL
+    parts.append(f"#define HEXCAL_STRETCH_MAX_ITER {COUPLED_MAX_ITER}")
+    leg_model = _LEG_MODEL + _NO_STRETCH
     for term in model.terms:  # each term writes its data and its leg model (Term.c_source)
-        data, leg_model = term.c_source(s, unit)
+        data, leg_model = term.c_source(model, s, unit)
         parts += data
     parts += [leg_model, _KINEMATICS]
     return "\n".join(parts)
@@ -451,4 +545,17 @@ def nonlinearity_c_source(nl, s: float, unit: str):
         f"#define HEXCAL_LEG_NL_SCALE {c_double(nl.scale / s)} /* {unit} */",
         _array("hexcal_leg_nl", nl.coefficients / s, f"reading nonlinearity c_ik, k = 2..K, {unit}"),
         _array("hexcal_leg_nl_centre", nl.centre / s, f"length where x = 0, {unit}"),
-    ], _LEG_MODEL_NONLINEAR
+    ], _LEG_MODEL_NONLINEAR + _NO_STRETCH
+
+
+def compliance_c_source(term, model, s: float, unit: str):
+    """Data and leg model of :class:`hexcal.terms.LegCompliance` in machine units of ``s`` m: the
+    payload's weight in {B} (N) and centre of mass in {A}, the compliances in machine units per N."""
+    V = model.platform_tool
+    weight = term.mass * (model.world_base[:3, :3].T @ term.gravity)
+    return [
+        _array("hexcal_leg_compliance", term.coefficients[:, 0] / s, f"axial leg compliance c_i, {unit}/N"),
+        _array("hexcal_payload_weight", weight, "payload weight m g in {B}, N"),
+        _array("hexcal_payload_centre", (V[:3, :3] @ term.centre_of_mass + V[:3, 3]) / s,
+               f"payload centre of mass in {{A}}, {unit}"),
+    ], _LEG_MODEL + _COMPLIANCE_STRETCH
