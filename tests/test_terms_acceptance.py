@@ -1,5 +1,6 @@
 """The model terms in simulation: the reading nonlinearity on both built-in designs, the axial leg
-compliance on the docking simulator under its payload. With the term in the truth a geometric fit
+compliance on the docking simulator under its payload, the thermal growth on the precision hexapod
+over a thermal cycle. With the term in the truth a geometric fit
 leaves a clear held-out error, the extended fit's intervals cover the planted coefficients and its
 held-out error is the Cramer-Rao prediction; with the term absent, selection by cross-validation
 rejects it."""
@@ -15,7 +16,7 @@ from hexcal.parameters import ParameterSpec
 from hexcal.selection import default_candidates, select_terms
 from hexcal.simulation import measure, random_errors
 from hexcal.workspace import Box
-from hexcal.terms import LOAD_COLUMNS, LegCompliance, reading_nonlinearity
+from hexcal.terms import LOAD_COLUMNS, LegCompliance, ThermalGrowth, reading_nonlinearity
 
 # (design, position noise m, orientation noise rad): laser tracker on the simulator, interferometric
 # probe on the precision hexapod
@@ -167,3 +168,71 @@ def test_selection_rejects_an_absent_compliance_and_keeps_a_present_one():
         data = loaded_campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0]
         sel = select_terms(settings, nominal, data, default_candidates(nominal, data), k=6, seed=s)
         assert sel.terms == {"compliance": None}, [(c.label, c.gain, c.std) for c in sel.candidates]
+
+
+# Thermal growth on the precision hexapod: legs of 10..25e-6 1/K (steel to aluminium) over a thermal
+# cycle of +/- 4 K about the model's 20 degC during the campaign (one temperature column), probe noise.
+def thermal_cycle(rng, n):
+    phase = 2 * np.pi * np.arange(n) / n + rng.uniform(0, 2 * np.pi)
+    return {"temperature": 20.0 + 4.0 * np.sin(phase) + rng.normal(0, 0.2, n)}
+
+
+def planted_thermal(term=True):
+    base = precision_hexapod()
+    h = float(base.home[2, 3])
+    nominal = base.with_term(ThermalGrowth(np.zeros((6, 1)), 20.0))
+    spec = ParameterSpec.for_model(nominal)
+    rng = np.random.default_rng(7)
+    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)
+    y[spec.slices()["thermal"]] = rng.uniform(10e-6, 25e-6, 6) if term else 0.0
+    return base, nominal, spec.apply(nominal, y), 0.075 * h
+
+
+def thermal_campaign(base, nominal, truth, sp, so, translation, seed, n=40):
+    rng = np.random.default_rng(seed)
+    P = Box(translation, np.radians(8)).random(base, n, rng)
+    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so,
+                   conditions=thermal_cycle(rng, n))
+    P = Box(translation, np.radians(8)).random(base, 200, rng)
+    return data, measure(truth, inverse_kinematics(nominal, P), rng, conditions=thermal_cycle(rng, 200))
+
+
+@pytest.mark.slow
+def test_planted_thermal_growth_is_recovered_at_the_cramer_rao_bound():
+    _, sp, so = CASES["precision"]
+    base, nominal, truth, tr = planted_thermal()
+    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
+    mse, crb, geometric, z = [], [], [], []
+    for seed in range(30):
+        data, test = thermal_campaign(base, nominal, truth, sp, so, tr, seed)
+        cal = Calibrator(sigma_position=sp, sigma_orientation=so).fit(nominal, data)
+        err, _ = prediction_errors(cal.model_, test)
+        cov = cal.predicted_covariance(test.readings, conditions=test.conditions)
+        mse.append(np.mean(err.position**2))
+        crb.append(np.mean(np.trace(cov[:, :3, :3], axis1=1, axis2=2)))
+        sl = cal.spec_.slices()["thermal"]
+        z.append(((cal.correction_ - cal.spec_.difference(nominal, truth_in_gauge)) / cal.std_)[sl])
+        geo = Calibrator(sigma_position=sp, sigma_orientation=so).fit(base, data)
+        geometric.append(np.mean(prediction_errors(geo.model_, test)[0].position ** 2))
+    ratio = np.sqrt(np.mean(mse) / np.mean(crb))
+    assert 0.9 <= ratio <= 1.1, ratio
+    coverage = np.mean(np.abs(np.array(z)) <= 1.959964)
+    assert 0.90 <= coverage <= 0.98, coverage
+    assert np.sqrt(np.mean(geometric) / np.mean(crb)) > 3.0
+
+
+@pytest.mark.slow
+def test_selection_rejects_an_absent_thermal_growth_and_keeps_a_present_one():
+    _, sp, so = CASES["precision"]
+    base, nominal, truth, tr = planted_thermal(term=False)
+    settings = Calibrator(sigma_position=sp, sigma_orientation=so)
+    chosen = []
+    for s in range(20):
+        data = thermal_campaign(base, nominal, truth, sp, so, tr, 100 + s)[0]
+        chosen.append(select_terms(settings, base, data, default_candidates(base, data), k=6, seed=s).terms)
+    assert sum("thermal" not in c for c in chosen) >= 19, chosen
+    _, _, with_term, _ = planted_thermal()
+    for s in range(3):
+        data = thermal_campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0]
+        sel = select_terms(settings, base, data, default_candidates(base, data), k=6, seed=s)
+        assert sel.terms == {"thermal": None}, [(c.label, c.gain, c.std) for c in sel.candidates]

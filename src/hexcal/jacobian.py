@@ -29,10 +29,10 @@ import numpy as np
 
 from .frames import pose_error
 from .kernels import invert6, leg_row
-from .kinematics import BLOCK, forward_kinematics, kinematic_jacobian, leg_vectors, run_batched
+from .kinematics import BLOCK, forward_kinematics, run_batched
 from .model import Hexapod
 from .parameters import ParameterSpec
-from .terms import TermContext
+from .terms import TermContext, pose_kinematics
 
 __all__ = ["pose_jacobian", "finite_difference_jacobian"]
 
@@ -194,16 +194,14 @@ def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray
         s = term.slope(L, ctx)
         slope = slope if s is None else slope + s
         D = D + term.pose_derivative(L, ctx) if term.pose_dependent else D
-    M = kinematic_jacobian(model, T)
-    A = np.linalg.inv(np.eye(6) - slope[:, :, None] * np.eye(6) - D @ np.linalg.inv(M))
+    A = np.linalg.inv(np.eye(6) - slope[:, :, None] * np.eye(6) - D @ pose_kinematics(ctx, inverse=True)["Minv"])
     offsets = np.arange(sl["legs"].start, sl["legs"].stop, 7)
     G = J[:, :, offsets] @ A  # (N, 6 rows, 6 legs)
     J[:, :, offsets] = G
     if "gains" in sl:
         J[:, :, sl["gains"]] = G * q[:, None, :]
     Gj = G * (1.0 - slope)[:, None, :]
-    legs = leg_vectors(model, T)
-    u = legs / np.linalg.norm(legs, axis=-1, keepdims=True)  # (N, 6, 3) in {B}
+    u = pose_kinematics(ctx)["u"]  # (N, 6, 3) in {B}
     uR = np.einsum("nij,njk->nik", u, T[:, :3, :3])  # u_i^T R, (N, 6, 3)
     for i in range(6):
         c = offsets[i]

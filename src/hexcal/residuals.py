@@ -34,7 +34,7 @@ from .jacobian import pose_jacobian
 from .kinematics import forward_kinematics, joint_lengths, platform_pose
 from .measurements import PointMeasurements, PoseMeasurements
 from .parameters import CalibrationState, ParameterSpec
-from .terms import TermContext, take_conditions
+from .terms import TermContext, pose_kinematics, take_conditions
 
 __all__ = [
     "ResidualSummary",
@@ -181,14 +181,16 @@ def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=Non
     return out
 
 
-def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, u, ra) -> np.ndarray:
+def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, columns=True) -> np.ndarray:
     """Implicit formulation with a pose-dependent term (in place on ``Ji``): the actual length
     moves with the platform pose ``x`` that the frames give the measured {D}
     (``d actual = d (D dx + d delta/dp dp)``, ``dx = M^-1 d lambda``), and with the geometry at a
-    fixed pose; returns the pose-to-leg map ``(I - d D M^-1) K`` of the residual."""
+    fixed pose; returns the pose-to-leg map ``(I - d D M^-1) K`` of the residual (only that when
+    ``columns`` is false)."""
     D = sum(t.pose_derivative(L, ctx) for t in m.terms if t.pose_dependent)
-    M = np.concatenate([u, np.cross(ra, u)], axis=-1)
-    E = d @ D @ np.linalg.inv(M)  # leg lengths -> actual-length change through the pose
+    E = d @ D @ pose_kinematics(ctx, inverse=True)["Minv"]  # leg lengths -> actual-length change through the pose
+    if not columns:
+        return Ki - E @ Ki
     geometry = [g for g in (t.geometry_derivative(L, ctx) for t in m.terms if t.pose_dependent) if g is not None]
     total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None
     W = Ji[:, :, sl["world_base"]].copy()
@@ -293,9 +295,10 @@ class LegResiduals(_Base):
         else:
             self.C = np.broadcast_to(np.diag(np.repeat([sigma_position, sigma_orientation], 3) ** 2), (self.n, 6, 6))
 
-    def _linearise(self, spec, state, sel):
+    def _linearise(self, spec, state, sel, columns=True):
         """Residuals ``(n, 6)``, Jacobian ``(n, 6, P)`` of IK length minus actual length, and the
-        pose-to-leg map ``K`` ``(n, 6, 6)`` (body twist of the measured {D} -> leg lengths)."""
+        pose-to-leg map ``K`` ``(n, 6, 6)`` (body twist of the measured {D} -> leg lengths); without
+        ``columns`` the Jacobian's pose-dependent-term corrections are left out (for the residuals)."""
         readings, poses, sess = self.data.readings[sel], self.data.poses[sel], self.sess[sel]
         conditions = take_conditions(self.data.conditions, sel)
         n = len(readings)
@@ -349,7 +352,7 @@ class LegResiduals(_Base):
                 c = sl["session_gains"].start + 6 * (s - 1)
                 Ji[:, :, c:c + 6] = -d * readings[idx][:, None, :]
             if m.pose_dependent:
-                K[idx] = _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, res[idx] + L, d, u, ra)
+                K[idx] = _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, res[idx] + L, d, columns)
             J[idx] = Ji
         return res, J, K
 
@@ -358,7 +361,7 @@ class LegResiduals(_Base):
 
     def evaluate(self, state, previous=None) -> Evaluation:
         spec = ParameterSpec.for_model(state.model, gains=False)
-        res, _, K = self._linearise(spec, state, slice(None))
+        res, _, K = self._linearise(spec, state, slice(None), columns=False)
         W = self._whiten(K, slice(None))
         return Evaluation(np.einsum("nij,nj->ni", W, res).ravel(), np.ones(self.n, dtype=bool), {"W": W})
 

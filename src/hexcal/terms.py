@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["Term", "TermContext", "TermCurve", "ReadingNonlinearity", "reading_nonlinearity",
-           "LegCompliance", "TERM_CLASSES", "TERM_NAMES", "CONDITION_COLUMNS", "parse_terms", "take_conditions"]
+           "LegCompliance", "ThermalGrowth", "TERM_CLASSES", "TERM_NAMES", "CONDITION_COLUMNS", "parse_terms", "take_conditions"]
 
 NEWTON_STEPS = 8  # the length solve converges quadratically; |delta'| << 1 in practice
 
@@ -60,12 +60,33 @@ class TermContext:
         Operating conditions ``{column: (N,) array}`` of the N poses, SI (temperatures in degC).
     platform : ndarray, shape (N, 4, 4), or None
         Platform poses ``T_A^B``; needed by pose-dependent terms only.
+    cache : dict
+        What the terms and the Jacobians compute once per context (:func:`pose_kinematics`).
     """
 
     model: object
     conditions: dict = field(default_factory=dict)
     platform: np.ndarray | None = None
+    cache: dict = field(default_factory=dict, compare=False, repr=False)
 
+
+def pose_kinematics(context: TermContext, inverse: bool = False) -> dict:
+    """The legs at the context's platform poses, computed once per context: ``R`` ``(N, 3, 3)``,
+    ``r = R a_i`` and unit leg vectors ``u`` ``(N, 6, 3)`` in {B}, lengths ``L`` ``(N, 6)``, the
+    kinematic Jacobian ``M`` ``(N, 6, 6)``, and with ``inverse`` its inverse ``Minv``."""
+    out = context.cache.get("kinematics")
+    if out is None:
+        T, model = context.platform, context.model
+        R = T[:, :3, :3]
+        r = np.swapaxes(R @ model.platform_joints.T, 1, 2)
+        legs = r + T[:, None, :3, 3] - model.base_joints
+        L = np.sqrt(np.sum(legs * legs, axis=-1))
+        u = legs / L[..., None]
+        M = np.concatenate([u, np.cross(r, u)], axis=-1)
+        out = context.cache["kinematics"] = {"R": R, "r": r, "u": u, "L": L, "M": M}
+    if inverse and "Minv" not in out:
+        out["Minv"] = np.linalg.inv(out["M"])
+    return out
 
 @dataclass(frozen=True)
 class TermCurve:
@@ -559,12 +580,15 @@ class LegCompliance(Term):
         cond = context.conditions
         if all(c in cond for c in FORCE_COLUMNS):
             return np.column_stack([cond[c] for c in FORCE_COLUMNS])
-        from .kinematics import kinematic_jacobian
-
-        forces, points, moment = self._loads(context)
-        w = np.concatenate([sum(forces), sum(np.cross(p, f) for p, f in zip(points, forces)) + moment], axis=-1)
-        M = kinematic_jacobian(context.model, context.platform)
-        return np.linalg.solve(np.swapaxes(M, 1, 2), w[..., None])[..., 0]
+        F = context.cache.get("leg_forces")
+        if F is None:
+            forces, points, moment = self._loads(context)
+            w = np.concatenate([sum(forces), sum(np.cross(p, f) for p, f in zip(points, forces)) + moment], axis=-1)
+            k = pose_kinematics(context)
+            F = (np.einsum("nji,nj->ni", k["Minv"], w) if "Minv" in k
+                 else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
+            context.cache["leg_forces"] = F
+        return F
 
     def basis(self, L, context: TermContext) -> np.ndarray:
         return self.forces(context)[..., None]
@@ -575,27 +599,30 @@ class LegCompliance(Term):
         n = len(context.platform)
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return np.zeros((n, 6, 6))
-        from .kinematics import kinematic_jacobian, leg_vectors
-
-        model, T = context.model, context.platform
-        F = self.forces(context)
-        legs = leg_vectors(model, T)
-        Lg = np.linalg.norm(legs, axis=-1)
-        u = legs / Lg[..., None]
-        r = np.einsum("nij,kj->nki", T[:, :3, :3], model.platform_joints)  # R a_i
-        P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / Lg[..., None, None]  # (N, 6, 3, 3)
-        ru, uu = _skew(r), _skew(u)
+        k = pose_kinematics(context, inverse=True)
+        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
         H = np.zeros((n, 6, 6))
-        H[:, :3, :3] = np.einsum("ni,nijk->njk", F, P)
-        H[:, :3, 3:] = -np.einsum("ni,nijk->njk", F, P @ ru)
-        H[:, 3:, :3] = np.einsum("ni,nijk->njk", F, ru @ P)
-        H[:, 3:, 3:] = np.einsum("ni,nijk->njk", F, uu @ ru - ru @ P @ ru)
+        FP = F[..., None, None] * P
+        H[:, :3, :3] = FP.sum(axis=1)
+        H[:, :3, 3:] = -(FP @ ru).sum(axis=1)
+        H[:, 3:, :3] = (ru @ FP).sum(axis=1)
+        H[:, 3:, 3:] = (F[..., None, None] * (uu @ ru) - ru @ FP @ ru).sum(axis=1)
         forces, points, _ = self._loads(context)
         dw = np.zeros((n, 6, 6))
         dw[:, 3:, 3:] = sum(_skew(f) @ _skew(p) for f, p in zip(forces, points))
-        M = kinematic_jacobian(model, T)
-        dF = np.linalg.solve(np.swapaxes(M, 1, 2), dw - H)
+        dF = np.swapaxes(k["Minv"], 1, 2) @ (dw - H)
         return self.coefficients[:, 0][None, :, None] * dF
+
+    def _leg_blocks(self, context: TermContext):
+        """``P_i = (I - u_i u_i^T) / L_i`` (``du_i = P_i dl_i``), ``[r_i]x`` and ``[u_i]x``, each
+        ``(N, 6, 3, 3)``, once per context."""
+        out = context.cache.get("leg_blocks")
+        if out is None:
+            k = pose_kinematics(context)
+            u = k["u"]
+            P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / k["L"][..., None, None]
+            out = context.cache["leg_blocks"] = (P, _skew(k["r"]), _skew(u))
+        return out
 
     def geometry_derivative(self, L, context: TermContext) -> dict | None:
         """``diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes), the
@@ -603,18 +630,11 @@ class LegCompliance(Term):
         points on the platform (``platform_tool``); zero for measured forces."""
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return None
-        from .kinematics import kinematic_jacobian, leg_vectors
-
         model, T = context.model, context.platform
         n = len(T)
-        F = self.forces(context)
-        legs = leg_vectors(model, T)
-        Lg = np.linalg.norm(legs, axis=-1)
-        u = legs / Lg[..., None]
-        R = T[:, :3, :3]
-        r = np.einsum("nij,kj->nki", R, model.platform_joints)
-        P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / Lg[..., None, None]
-        ru, uu = _skew(r), _skew(u)
+        k = pose_kinematics(context, inverse=True)
+        R = k["R"]
+        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
         # d(M^T F) / d a_j = F_j [P_j R; (-[u_j]x + [r_j]x P_j) R], / d b_j = -F_j [P_j; [r_j]x P_j]
         da = np.concatenate([P @ R[:, None], (ru @ P - uu) @ R[:, None]], axis=-2) * F[..., None, None]  # (N, 6, 6, 3)
         db = -np.concatenate([P, ru @ P], axis=-2) * F[..., None, None]
@@ -629,11 +649,11 @@ class LegCompliance(Term):
         if len(forces) > 1:
             moves.append(np.concatenate([RV, np.zeros((n, 3, 3))], axis=-1))
         dV[:, 3:, :] = sum(-_skew(f) @ m for f, m in zip(forces, moves))
-        Mt = np.swapaxes(kinematic_jacobian(model, T), 1, 2)
+        MinvT = np.swapaxes(k["Minv"], 1, 2)
         c = self.coefficients[:, 0][None, :, None]
 
         def solve(x):  # diag(c) M^-T x for x (N, 6, K)
-            return c * np.linalg.solve(Mt, x)
+            return c * (MinvT @ x)
 
         joints = lambda d: solve(np.moveaxis(d, 1, 2).reshape(n, 6, 18)).reshape(n, 6, 6, 3)  # noqa: E731
         return {"platform_joints": -joints(da), "base_joints": -joints(db), "world_base": solve(dW),
@@ -691,13 +711,150 @@ class LegCompliance(Term):
                 "gravity": [float(v) for v in self.gravity]}
 
 
+TEMPERATURE_COLUMNS = ("temperature",) + tuple(f"t{i}" for i in range(1, 7))  # degC: per pose, or per leg
+
+
+@dataclass(frozen=True, eq=False)
+class ThermalGrowth(Term):
+    """Thermal growth of the legs: each leg's length grows with its temperature,
+    ``delta_i = alpha_i L_i (T_i - T_ref)``, ``L_i`` the physical length.
+
+    The temperature is a per-pose operating condition: column ``temperature`` (one for the whole
+    machine), or ``t1 ... t6`` (one per leg, taking precedence), degC.
+
+    Attributes
+    ----------
+    coefficients : ndarray, shape (6, 1)
+        ``alpha_i``, 1/K (the leg's effective expansion coefficient: a steel leg about 12e-6).
+    reference : float
+        ``T_ref``, degC: the temperature at which the leg model holds without the term.
+    """
+
+    coefficients: np.ndarray
+    reference: float = 20.0
+
+    name = "thermal"
+    title = "thermal growth"
+    suffixes = ("alpha",)
+    unit = "expansion"
+    columns = TEMPERATURE_COLUMNS
+    length_dependent = True
+    aliases = {
+        "offset": "the temperature hardly changed over the poses, so the growth followed the length alone, the "
+                  "same as an offset and a gain: calibrate over a thermal cycle",
+        "gain": "the temperature hardly changed over the poses, so the growth was proportional to the length, the "
+                "same as a gain error: calibrate over a thermal cycle",
+    }
+    json_convention = (
+        "null, or the thermal growth delta_i = coefficients[i][0] * L_i * (T_i - reference) added to the strut "
+        "length (coefficients 1/K, temperatures degC: per-pose column temperature, or t1..t6 per leg); the length of "
+        "a reading is L = (leg_gains[i] * reading + leg_offsets[i]) / (1 - coefficients[i][0] * (T_i - reference))")
+
+    def __post_init__(self):
+        a = np.array(self.coefficients, dtype=float).reshape(6, 1) if np.size(self.coefficients) == 6 else \
+            np.array(self.coefficients, dtype=float)
+        if a.shape != (6, 1) or not np.all(np.isfinite(a)):
+            raise ValueError(f"thermal coefficients: expected 6 finite values, got shape {a.shape}")
+        if not math.isfinite(self.reference):
+            raise ValueError(f"thermal reference: expected a temperature (degC), got {self.reference!r}")
+        a.flags.writeable = False
+        object.__setattr__(self, "coefficients", a)
+        object.__setattr__(self, "reference", float(self.reference))
+
+    def replace(self, coefficients) -> "ThermalGrowth":
+        return ThermalGrowth(coefficients, self.reference)
+
+    @classmethod
+    def start(cls, model, argument, old=None) -> "ThermalGrowth":
+        """Zero expansion about 20 degC; an ``old`` term keeps its reference and coefficients."""
+        return cls(np.zeros((6, 1))) if old is None else old
+
+    @classmethod
+    def size(cls, argument) -> int:
+        return 6
+
+    @classmethod
+    def supported(cls, model, conditions) -> bool:
+        """A temperature column that changes over the poses."""
+        cond = conditions or {}
+        return any(c in cond and np.ptp(cond[c]) > 0 for c in TEMPERATURE_COLUMNS)
+
+    def required_columns(self, conditions=None) -> tuple:
+        """``temperature``, or all of ``t1 ... t6``."""
+        have = set(conditions or ())
+        legs = TEMPERATURE_COLUMNS[1:]
+        if have & set(legs):
+            return tuple(c for c in legs if c not in have)
+        return () if "temperature" in have else ("temperature",)
+
+    def excess(self, context: TermContext, n: int) -> np.ndarray:
+        """``T_i - T_ref`` ``(N, 6)``, K (0 where the conditions give no temperature)."""
+        cond = context.conditions
+        if all(c in cond for c in TEMPERATURE_COLUMNS[1:]):
+            return np.column_stack([cond[c] for c in TEMPERATURE_COLUMNS[1:]]) - self.reference
+        if "temperature" in cond:
+            return np.repeat((np.asarray(cond["temperature"]) - self.reference)[:, None], 6, axis=1)
+        return np.zeros((n, 6))
+
+    def basis(self, L, context: TermContext) -> np.ndarray:
+        L = np.asarray(L, dtype=float)
+        return (L * self.excess(context, len(L)))[..., None]
+
+    def slope(self, L, context: TermContext) -> np.ndarray:
+        L = np.asarray(L, dtype=float)
+        return self.coefficients[:, 0] * self.excess(context, len(L))
+
+    def report_curve(self, lengths, context: TermContext) -> TermCurve:
+        """``alpha_i L_home (T - T_ref)`` against the temperature, over the temperatures the data
+        saw (or +/- 10 K)."""
+        L0 = context.model.home_lengths
+        measured = None
+        if lengths is not None and (set(TEMPERATURE_COLUMNS) & set(context.conditions)):
+            dT = self.excess(context, len(lengths))
+            measured = [dT[:, i] + self.reference for i in range(6)]
+            lo, hi = np.minimum(dT.min(axis=0), 0.0), np.maximum(dT.max(axis=0), 0.0)
+        else:
+            lo, hi = np.full(6, -10.0), np.full(6, 10.0)
+        dT = np.linspace(lo, hi, 101)
+
+        def caption(u):
+            return (f"Fitted growth alpha_i L (T - T_ref) of each leg at its home length against its temperature, "
+                    f"T_ref = {self.reference:g} degC, with the 95% band from the variance of alpha_i.")
+
+        return TermCurve(dT + self.reference, (L0 * dT)[..., None], measured, "temperature", "degC",
+                         "leg temperature", "Thermal growth: length change of each leg against its temperature",
+                         caption)
+
+    def to_table(self, length_scale: float) -> dict:
+        return {"reference": self.reference, "expansion": self.coefficients[:, 0]}
+
+    @classmethod
+    def from_table(cls, model, table, reader) -> "ThermalGrowth":
+        key = "[terms.thermal]"
+        reader.keys(key, table, ("reference", "expansion"),
+                    "a table (reference = degC, optional expansion = 6 coefficients, 1/K)")
+        ref = table.get("reference", 20.0)
+        if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref):
+            reader.error(f"{key}.reference", f"expected a temperature (degC), got {ref!r}")
+        a = reader.numbers(f"{key}.expansion", table["expansion"], (6,)) if "expansion" in table else np.zeros(6)
+        return cls(a.reshape(6, 1), float(ref))
+
+    def to_json(self) -> dict:
+        return {"coefficients": [[float(v)] for v in self.coefficients[:, 0]], "reference": self.reference}
+
+    def c_source(self, model, unit_scale: float, unit: str):
+        from .io.c_model import thermal_c_source
+
+        return thermal_c_source(self, unit_scale, unit)
+
+
 # Every term, in the order of their parameter blocks and model-file tables.
-TERM_CLASSES = {cls.name: cls for cls in (ReadingNonlinearity, LegCompliance)}
+TERM_CLASSES = {cls.name: cls for cls in (ReadingNonlinearity, LegCompliance, ThermalGrowth)}
 TERM_NAMES = tuple(TERM_CLASSES)
 # Operating-condition columns of measurement and target files, and their kinds (SI inside; the file
 # boundary converts): every column some term reads.
 CONDITION_COLUMNS = {**{c: "force" for c in LOAD_COLUMNS[:3]}, **{c: "moment" for c in LOAD_COLUMNS[3:]},
-                     **{c: "force" for c in FORCE_COLUMNS}}
+                     **{c: "force" for c in FORCE_COLUMNS}, **{c: "temperature" for c in TEMPERATURE_COLUMNS}}
 
 
 def parse_terms(text: str) -> dict:

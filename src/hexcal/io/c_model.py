@@ -548,6 +548,35 @@ def nonlinearity_c_source(nl, s: float, unit: str):
     ], _LEG_MODEL_NONLINEAR + _NO_STRETCH
 
 
+_LEG_MODEL_THERMAL = """/* Leg model: joint-to-joint strut length L (machine units) from the leg reading q of leg i, and its
+ * inverse, with the thermal growth L = gain * q + offset + alpha_i L (T_i - T_ref), T_i the leg's
+ * temperature in hexcal_leg_temperature (degC, set by the caller; T_ref by default). Every
+ * non-geometric term of a leg lives here; the kinematics below call nothing else. */
+static double hexcal_leg_temperature[6] = {HEXCAL_THERMAL_REFERENCE, HEXCAL_THERMAL_REFERENCE, HEXCAL_THERMAL_REFERENCE,
+                                           HEXCAL_THERMAL_REFERENCE, HEXCAL_THERMAL_REFERENCE, HEXCAL_THERMAL_REFERENCE};
+
+static inline double hexcal_strut_length(int i, double q)
+{
+    return (hexcal_leg_gains[i] * q + hexcal_leg_offsets[i])
+           / (1.0 - hexcal_leg_expansion[i] * (hexcal_leg_temperature[i] - HEXCAL_THERMAL_REFERENCE));
+}
+
+static inline double hexcal_leg_reading(int i, double L)
+{
+    return (L - hexcal_leg_expansion[i] * L * (hexcal_leg_temperature[i] - HEXCAL_THERMAL_REFERENCE)
+            - hexcal_leg_offsets[i]) / hexcal_leg_gains[i];
+}
+"""
+
+
+def thermal_c_source(term, s: float, unit: str):
+    """Data and leg model of :class:`hexcal.terms.ThermalGrowth` (temperatures in degC)."""
+    return [
+        f"#define HEXCAL_THERMAL_REFERENCE {c_double(term.reference)} /* degC */",
+        _array("hexcal_leg_expansion", term.coefficients[:, 0], "thermal expansion alpha_i, 1/K"),
+    ], _LEG_MODEL_THERMAL + _NO_STRETCH
+
+
 def compliance_c_source(term, model, s: float, unit: str):
     """Data and leg model of :class:`hexcal.terms.LegCompliance` in machine units of ``s`` m: the
     payload's weight in {B} (N) and centre of mass in {A}, the compliances in machine units per N."""

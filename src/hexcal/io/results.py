@@ -98,7 +98,7 @@ def provenance_document(inputs, argv=None, now=None) -> dict:
 def parameter_unit_scales(kinds, units: Units) -> np.ndarray:
     """SI value per model-file unit for each parameter kind (length, angle, gain, compliance)."""
     table = {"length": units.length_scale, "angle": units.angle_scale, "gain": units.length_scale,
-             "compliance": units.length_scale}
+             "compliance": units.length_scale, "expansion": 1.0}
     return np.array([table[k] for k in kinds])
 
 
@@ -161,7 +161,7 @@ def parameters_document(cal: Calibrator, units: Units, free_only: bool = False) 
     fitted calibrator, in file units (only the free parameters with ``free_only``)."""
     scale = parameter_unit_scales(cal.spec_.units, units)
     unit_name = {"length": units.length, "angle": units.angle, "gain": f"{units.length}/reading",
-                 "compliance": f"{units.length}/N"}
+                 "compliance": f"{units.length}/N", "expansion": "1/K"}
     return [
         {
             "name": n,

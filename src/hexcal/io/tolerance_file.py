@@ -119,7 +119,7 @@ def read_entries(path, names, kinds, model_units: Units, with_value: bool = Fals
         raise InputFileError(path, f"unknown angle unit {angle!r}; expected one of {', '.join(ANGLE_UNITS)}",
                              key="units.angle")
     to_si = {"length": LENGTH_UNITS[length], "angle": ANGLE_UNITS[angle], "gain": LENGTH_UNITS[length],
-             "compliance": LENGTH_UNITS[length]}
+             "compliance": LENGTH_UNITS[length], "expansion": 1.0}
 
     n = len(names)
     sigma, uniform, value, keys = np.zeros(n), np.zeros(n, dtype=bool), np.full(n, np.nan), [None] * n

@@ -320,14 +320,15 @@ def _parameter_group(name: str) -> str:
 def _parameters_section(run: CalibrationRun, add) -> str:
     params, u = run.document["parameters"], run.units
     kinds = np.array(["gain" if p["unit"].endswith("/reading") else "compliance" if p["unit"].endswith("/N") else
-                      ("angle" if p["unit"] == u.angle else "length") for p in params])
+                      "expansion" if p["unit"] == "1/K" else ("angle" if p["unit"] == u.angle else "length")
+                      for p in params])
     nan = lambda v: np.nan if v is None else v  # noqa: E731
     corr = np.array([nan(p["estimate"]) - nan(p["nominal"]) for p in params])
     std = np.array([nan(p["std"]) for p in params])
     png = add("parameters", figures.parameters([p["name"] for p in params], corr, std,
                                                [p["identifiable"] for p in params], kinds, u))
     scale = {"length": (u.length_scale, "length"), "angle": (u.angle_scale, "angle"), "gain": (None, None),
-             "compliance": (None, None)}
+             "compliance": (None, None), "expansion": (None, None)}
     any_fixed = any(p["fixed"] for p in params)
     groups: dict[str, list] = {}
     for p, c, kind in zip(params, corr, kinds):
@@ -534,6 +535,7 @@ def _terms_section(run: CalibrationRun, add) -> str | None:
             context = TermContext(run.model, take_conditions(conditions, ok), fk.platform[ok])
             lengths = joint_lengths(run.model, fk.platform[ok])
         else:
+            context = TermContext(run.model, conditions)
             lengths = run.model.actual_lengths(run.measurements.readings, conditions)
     out = []
     for term in run.model.terms:

@@ -142,7 +142,8 @@ def parameters(names, correction, std, identifiable, kinds, units: Units) -> Fig
     ident = np.asarray(identifiable, bool)
     kinds = np.asarray(kinds)
     groups = [("length", f"correction [{units.length}]"), ("angle", f"correction [{units.angle}]"),
-              ("gain", f"correction [{units.length}/reading]"), ("compliance", f"correction [{units.length}/N]")]
+              ("gain", f"correction [{units.length}/reading]"), ("compliance", f"correction [{units.length}/N]"),
+              ("expansion", "correction [1/K]")]
     groups = [(k, lab) for k, lab in groups if np.any(kinds == k)]
     ratios = [max(1, int(np.sum(kinds == k))) for k, _ in groups]
     fig = _figure(9.0, 4.5)
