@@ -6,7 +6,9 @@ poses, and per term:
 
 * reading nonlinearity: a quadratic of about 1 mm per leg in the truth (54 + 6 parameters);
 * axial leg compliance: a 4 t payload, 3..8e-9 m/N per leg in the truth, and contact loads of up
-  to 20 kN and 20 kN m on half the poses (columns fx..mz; 54 + 6 parameters).
+  to 20 kN and 20 kN m on half the poses (columns fx..mz; 54 + 6 parameters);
+* thermal growth: 10..25e-6 1/K per leg in the truth over a +/- 4 K cycle (column temperature;
+  54 + 6 parameters).
 
 Timed on the same data: the geometric fit (54 parameters) and the extended fit, to convergence, in
 both formulations; best of interleaved runs, so that both see the same machine load.
@@ -20,7 +22,7 @@ from hexcal.identification import Calibrator
 from hexcal.kinematics import inverse_kinematics
 from hexcal.paper import paper_truth
 from hexcal.simulation import measure
-from hexcal.terms import LOAD_COLUMNS, LegCompliance, reading_nonlinearity
+from hexcal.terms import LOAD_COLUMNS, LegCompliance, ThermalGrowth, reading_nonlinearity
 from hexcal.workspace import Box
 
 from benchmarks import best_of
@@ -44,7 +46,15 @@ def compliance(nominal, truth, rng, n):
             dict(zip(LOAD_COLUMNS, loads.T)))
 
 
-TERMS = {"reading nonlinearity": nonlinearity, "axial leg compliance": compliance}
+def thermal(nominal, truth, rng, n):
+    """Truth and extended nominal with thermal growth, and a thermal cycle."""
+    term = ThermalGrowth(np.zeros((6, 1)), 20.0)
+    temperature = 20.0 + 4.0 * np.sin(2 * np.pi * np.arange(n) / n) + rng.normal(0, 0.2, n)
+    return (truth.with_term(term.replace(rng.uniform(10e-6, 25e-6, (6, 1)))), nominal.with_term(term),
+            {"temperature": temperature})
+
+
+TERMS = {"reading nonlinearity": nonlinearity, "axial leg compliance": compliance, "thermal growth": thermal}
 
 
 def campaign(term, n, seed=0):

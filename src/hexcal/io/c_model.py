@@ -15,8 +15,9 @@ unit, that repeat hexcal's kinematics operation for operation:
 the only place where a leg's non-geometric terms live: encoder gain and offset, the reading
 nonlinearity of :mod:`hexcal.terms` when the model has it (:data:`_LEG_MODEL_NONLINEAR`: the
 reading from the length is explicit, the length from the reading is the same Newton solve as
-:meth:`hexcal.terms.ReadingNonlinearity.solve`), and the pose-dependent stretch of the axial leg
-compliance (:data:`_COMPLIANCE_STRETCH`: the leg forces of the pose under the payload and
+:meth:`hexcal.terms.ReadingNonlinearity.solve`), the thermal growth
+(:data:`_LEG_MODEL_THERMAL`, the legs' temperatures in ``hexcal_leg_temperature``), and the
+pose-dependent stretch of the axial leg compliance (:data:`_COMPLIANCE_STRETCH`: the leg forces of the pose under the payload and
 ``hexcal_extra_load``, which the caller sets per pose; zero otherwise). The inverse kinematics
 subtracts the stretch at the target pose; the forward kinematics iterates the length-pose fixed
 point as :func:`hexcal.kinematics.forward_kinematics` does. Each term writes its data and leg

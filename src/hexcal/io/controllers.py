@@ -576,8 +576,8 @@ JSON_CONVENTIONS = {
     "chain": "T_D^W = T_B^W . T_A^B . T_D^A with {W} the world (measuring instrument), {B} the base, {A} the "
     "moving platform and {D} the tool (docking) frame; world_base = T_B^W, platform_tool = T_D^A, home = T_A^B",
     "joints": "base_joints[i] = b_i in {B}, platform_joints[i] = a_i in {A}; leg i+1 joins b_i to a_i",
-    "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i] (+ delta_i(L_i) with a "
-    "nonlinearity); leg_min <= L_i <= leg_max",
+    "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i] (+ the corrections of the "
+    "model terms below that are not null); leg_min <= L_i <= leg_max",
     **{name: cls.json_convention for name, cls in TERM_CLASSES.items()},
     "inverse_kinematics": "[R, t] = T_A^B = (T_B^W)^-1 T_D^W (T_D^A)^-1; L_i = |R a_i + t - b_i|; "
     "reading_i = (L_i - leg_offsets[i]) / leg_gains[i]",
