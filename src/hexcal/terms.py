@@ -858,9 +858,9 @@ CONDITION_COLUMNS = {**{c: "force" for c in LOAD_COLUMNS[:3]}, **{c: "moment" fo
 
 
 def parse_terms(text: str) -> dict:
-    """Terms from a command-line spelling: ``"none"``, or comma-separated ``NAME[:ARG]`` (e.g.
-    ``nonlinearity[:K]``, K the polynomial order, default 2). Returns ``{name: argument}``
-    (``{"nonlinearity": K}``; empty for none)."""
+    """Terms from a command-line spelling: ``"none"``, or comma-separated ``NAME[:ARG]``:
+    ``nonlinearity[:K]`` (K the polynomial order, default 2), ``compliance``, ``thermal``. Returns
+    ``{name: argument}`` (``{"nonlinearity": K, "compliance": None}``; empty for none)."""
     out = {}
     for part in [p.strip() for p in text.split(",") if p.strip()]:
         name, _, arg = part.partition(":")

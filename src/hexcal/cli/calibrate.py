@@ -215,10 +215,11 @@ def print_cross_validation(cv, units) -> None:
 @click.option("--terms", "terms", default=None, metavar="TERMS",
               help="Model terms beyond the geometry, comma-separated: 'none', 'nonlinearity[:K]' (per-leg reading "
                    "nonlinearity, a polynomial of order K >= 2 in the strut length), 'compliance' (axial leg "
-                   "compliance under the payload of [terms.compliance] and the file's load columns), or 'auto' "
-                   "(choose among none, nonlinearity:2, nonlinearity:3 and, when the model has a payload or the "
-                   "file load columns, compliance and its combinations, by K-fold cross-validation, K from --cv, "
-                   "default 6; `hexcal select` compares without fitting) [default: the model file's [terms]].")
+                   "compliance under the payload of [terms.compliance] and the file's load columns), 'thermal' "
+                   "(thermal growth with the file's temperature columns), or 'auto' (choose among none, "
+                   "nonlinearity:2, nonlinearity:3 and the combinations with compliance and thermal that the data "
+                   "can support, by K-fold cross-validation, K from --cv, default 6; `hexcal select` compares "
+                   "without fitting) [default: the model file's [terms]].")
 @click.option("--fix", "fixed", multiple=True, metavar="PATTERN",
               help="Hold parameters at nominal, by name or pattern (e.g. 'base*'); repeatable.")
 @click.option("--gauge", type=click.Choice(["nominal", "none"]), default="nominal", show_default=True,
