@@ -14,8 +14,9 @@ the measurement or target file: payload forces, temperatures; see :data:`CONDITI
 The protocol, written once in :class:`Term`, is all the rest of hexcal uses: the parameter block
 (``leg{i}.{name}.{suffix}``), the leg-length correction and its derivatives for the Jacobians
 (:meth:`Term.basis`, :meth:`Term.slope`, :meth:`Term.pose_derivative`), the operating-condition
-columns a term needs, and its representations (model-file table, JSON, C). A new term is one
-class registered in :data:`TERM_CLASSES`.
+columns a term needs, and its representations (model-file table, JSON; its C leg model is
+written by :mod:`hexcal.io.c_model`, keyed by the term's name). A new term is one class registered
+in :data:`TERM_CLASSES`, and one C writer when the C reference code is to carry it.
 
 :class:`ReadingNonlinearity` is a polynomial of the *physical* length, so that the term belongs to
 the leg and survives a re-homing (a change of ``o_i``)::
@@ -247,12 +248,6 @@ class Term:
         """The term in the JSON export (SI)."""
         raise NotImplementedError
 
-    def c_source(self, model, unit_scale: float, unit: str):
-        """``(data lines, leg model source)`` of the C reference code of ``model`` (lengths in
-        machine units of ``unit_scale`` m; :mod:`hexcal.io.c_model`): the leg model defines
-        ``hexcal_strut_length``, ``hexcal_leg_reading`` and ``hexcal_leg_stretch``."""
-        raise NotImplementedError
-
     json_convention = ""  # what the JSON export's entry means (its "conventions" text)
 
 
@@ -421,11 +416,6 @@ class ReadingNonlinearity(Term):
     def to_json(self) -> dict:
         return {"order": self.order, "coefficients": [[float(v) for v in row] for row in self.coefficients],
                 "centre": [float(v) for v in self.centre], "scale": self.scale}
-
-    def c_source(self, model, unit_scale: float, unit: str):
-        from .io.c_model import nonlinearity_c_source
-
-        return nonlinearity_c_source(self, unit_scale, unit)
 
 
 def reading_nonlinearity(model, order: int) -> ReadingNonlinearity:
@@ -700,11 +690,6 @@ class LegCompliance(Term):
             else np.zeros(6)
         return cls(c.reshape(6, 1), float(mass), com, g)
 
-    def c_source(self, model, unit_scale: float, unit: str):
-        from .io.c_model import compliance_c_source
-
-        return compliance_c_source(self, model, unit_scale, unit)
-
     def to_json(self) -> dict:
         return {"coefficients": [[float(v)] for v in self.coefficients[:, 0]], "mass": self.mass,
                 "centre_of_mass": [float(v) for v in self.centre_of_mass],
@@ -841,11 +826,6 @@ class ThermalGrowth(Term):
 
     def to_json(self) -> dict:
         return {"coefficients": [[float(v)] for v in self.coefficients[:, 0]], "reference": self.reference}
-
-    def c_source(self, model, unit_scale: float, unit: str):
-        from .io.c_model import thermal_c_source
-
-        return thermal_c_source(self, unit_scale, unit)
 
 
 # Every term, in the order of their parameter blocks and model-file tables.

@@ -21,7 +21,7 @@ pose-dependent stretch of the axial leg compliance (:data:`_COMPLIANCE_STRETCH`:
 ``hexcal_extra_load``, which the caller sets per pose; zero otherwise). The inverse kinematics
 subtracts the stretch at the target pose; the forward kinematics iterates the length-pose fixed
 point as :func:`hexcal.kinematics.forward_kinematics` does. Each term writes its data and leg
-model (:meth:`hexcal.terms.Term.c_source`); the kinematics call nothing else.
+model (:data:`TERM_C_SOURCES`); the kinematics call nothing else.
 
 The model's own constants (``(T_B^W)^-1`` and ``(T_D^A)^-1`` included) are computed once by numpy
 and written with 17 significant digits, so a header in metres holds hexcal's exact doubles.
@@ -531,14 +531,14 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
                          f"{', '.join(t.name for t in model.terms)}")
     parts.append(f"#define HEXCAL_STRETCH_MAX_ITER {COUPLED_MAX_ITER}")
     leg_model = _LEG_MODEL + _NO_STRETCH
-    for term in model.terms:  # each term writes its data and its leg model (Term.c_source)
-        data, leg_model = term.c_source(model, s, unit)
+    for term in model.terms:  # each term writes its data and its leg model (TERM_C_SOURCES)
+        data, leg_model = TERM_C_SOURCES[term.name](term, model, s, unit)
         parts += data
     parts += [leg_model, _KINEMATICS]
     return "\n".join(parts)
 
 
-def nonlinearity_c_source(nl, s: float, unit: str):
+def nonlinearity_c_source(nl, model, s: float, unit: str):
     """Data and leg model of :class:`hexcal.terms.ReadingNonlinearity` in machine units of ``s`` m."""
     return [
         f"#define HEXCAL_LEG_NL_ORDER {nl.order}",
@@ -570,7 +570,7 @@ static inline double hexcal_leg_reading(int i, double L)
 """
 
 
-def thermal_c_source(term, s: float, unit: str):
+def thermal_c_source(term, model, s: float, unit: str):
     """Data and leg model of :class:`hexcal.terms.ThermalGrowth` (temperatures in degC)."""
     return [
         f"#define HEXCAL_THERMAL_REFERENCE {c_double(term.reference)} /* degC */",
@@ -589,3 +589,10 @@ def compliance_c_source(term, model, s: float, unit: str):
         _array("hexcal_payload_centre", (V[:3, :3] @ term.centre_of_mass + V[:3, 3]) / s,
                f"payload centre of mass in {{A}}, {unit}"),
     ], _LEG_MODEL + _COMPLIANCE_STRETCH
+
+
+# The C writer of each model term (hexcal.terms): ``(data lines, leg model source)`` of a term of a
+# model in machine units of ``s`` m; the leg model defines hexcal_strut_length, hexcal_leg_reading
+# and hexcal_leg_stretch.
+TERM_C_SOURCES = {"nonlinearity": nonlinearity_c_source, "compliance": compliance_c_source,
+                  "thermal": thermal_c_source}
