@@ -77,7 +77,7 @@ def test_map_of_a_weak_term_is_the_linearised_posterior():
     standard deviation."""
     base = docking_simulator()
     h = float(base.home[2, 3])
-    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 3))
+    nominal = base.with_term(reading_nonlinearity(base, 3))
     spec = ParameterSpec.for_model(nominal)
     rng = np.random.default_rng(5)
     y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h, frame_angle=5e-3,
@@ -129,7 +129,7 @@ def test_map_of_a_weak_term_is_the_linearised_posterior():
 def test_an_infinitely_wide_prior_changes_nothing(formulation):
     base = docking_simulator()
     h = float(base.home[2, 3])
-    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 2))
+    nominal = base.with_term(reading_nonlinearity(base, 2))
     spec = ParameterSpec.for_model(nominal)
     rng = np.random.default_rng(2)
     truth = spec.apply(nominal, random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2e-3 * h,
@@ -154,7 +154,7 @@ def test_a_prior_fixes_what_the_data_cannot_see_and_says_so():
     the data's rank and identifiability stay what they were, and the coefficients are reported as
     determined by the prior with the prior's standard deviation."""
     base = precision_hexapod().replace(readings="encoder")
-    nominal = base.replace(nonlinearity=reading_nonlinearity(base, 2))
+    nominal = base.with_term(reading_nonlinearity(base, 2))
     rng = np.random.default_rng(4)
     lengths = inverse_kinematics(base, base.home)[0]
     q = np.array(list(itertools.product(*[(-1, 1)] * 6))) * 0.004 + lengths  # 64 poses, two lengths per leg

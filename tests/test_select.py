@@ -27,7 +27,7 @@ def planted(tmp_path_factory):
     base = precision_hexapod()
     rng = np.random.default_rng(3)
     nl = reading_nonlinearity(base, 2)
-    truth = base.replace(nonlinearity=nl.replace(rng.normal(0, 50e-6, (6, 1))), leg_offsets=rng.normal(0, 1e-4, 6))
+    truth = base.with_term(nl.replace(rng.normal(0, 50e-6, (6, 1)))).replace(leg_offsets=rng.normal(0, 1e-4, 6))
     P = Box(0.015, np.radians(8)).random(base, 40, rng)
     data = measure(truth, inverse_kinematics(base, P), rng, sigma_position=1e-6, sigma_orientation=np.radians(0.001))
     write_model(tmp / "m.toml", base, U)

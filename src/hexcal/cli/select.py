@@ -36,8 +36,7 @@ from .measurement_options import (
 
 DEFAULT_FOLDS = 6
 #: :data:`hexcal.selection.DEFAULT_CANDIDATES` as the help shows it (without importing the numerical modules)
-DEFAULT_CANDIDATES_TEXT = ("none; nonlinearity:2; nonlinearity:3; with a payload or load columns also compliance, "
-                           "and with a changing temperature column thermal, alone and with each")
+DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
 
 
 def run_selection(calibrator, model, data, candidates, k: int, seed: int):
@@ -130,7 +129,9 @@ def parse_candidates(values) -> list[dict]:
             "provenance).", required=False)
 @click.option("--candidates", "candidates", multiple=True, metavar="SETS",
               help="Candidate term sets, separated by ';' or given one per option: 'none', 'nonlinearity:K' "
-                   f"(see calibrate --terms) [default: {DEFAULT_CANDIDATES_TEXT}].")
+                   f"(see calibrate --terms) [default: {DEFAULT_CANDIDATES_TEXT}; and compliance, alone and with "
+                   "each, when the model has a payload or the file load columns; thermal likewise when a "
+                   "temperature column changes].")
 @click.option("--cv-folds", "k", type=click.IntRange(2, None), default=DEFAULT_FOLDS, show_default=True,
               metavar="K", help="Number of cross-validation folds.")
 @seed_option("Seed of the shuffle that deals the poses into folds (the same folds for every candidate).")

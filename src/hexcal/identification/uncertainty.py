@@ -127,8 +127,31 @@ def describe_null(spec, null: np.ndarray, applied, state, label: str = "unobserv
         v = U[:, j] / np.abs(U[:, j]).max()
         big = np.flatnonzero(np.abs(v) > TERM_SHARE)
         terms = " ".join(f"{v[i]:+.3g}*{names[i]}" for i in big[np.argsort(-np.abs(v[big]))][:TERMS])
-        out.append({"description": f"{label}: {terms}", "parameters": [names[i] for i in big]})
+        note = _alias_note([names[i] for i in big])
+        out.append({"description": f"{label}: {terms}{note}", "parameters": [names[i] for i in big]})
     return out
+
+
+def _component_scales(names) -> np.ndarray:
+    """Per parameter, what makes its component of a lost direction comparable with a length: a
+    term's :attr:`~hexcal.terms.Term.component_scale` (a compliance times a typical leg force),
+    else 1."""
+    out = np.ones(len(names))
+    for k, n in enumerate(names):
+        parts = n.split(".")
+        if len(parts) == 3 and parts[0].startswith("leg") and parts[1] in TERM_CLASSES:
+            out[k] = TERM_CLASSES[parts[1]].component_scale
+    return out
+
+
+def _alias_note(names) -> str:
+    """What a model term's :attr:`~hexcal.terms.Term.aliases` say about a lost direction among
+    ``names`` (a term's coefficient with a leg offset or gain), as ``" (why)"``; ``""`` if nothing."""
+    parts = [n.split(".") for n in names]
+    found = {p[1] for p in parts if len(p) == 3 and p[1] in TERM_CLASSES}
+    others = {p[1] for p in parts if len(p) == 2 and p[0].startswith("leg")}
+    notes = [TERM_CLASSES[t].aliases[o] for t in sorted(found) for o in sorted(others) if o in TERM_CLASSES[t].aliases]
+    return f" ({'; '.join(notes)})" if notes else ""
 
 
 def prior_only(data: Decomposition, posterior: Decomposition) -> np.ndarray:
