@@ -8,7 +8,9 @@ poses, and per term:
 * axial leg compliance: a 4 t payload, 3..8e-9 m/N per leg in the truth, and contact loads of up
   to 20 kN and 20 kN m on half the poses (columns fx..mz; 54 + 6 parameters);
 * thermal growth: 10..25e-6 1/K per leg in the truth over a +/- 4 K cycle (column temperature;
-  54 + 6 parameters).
+  54 + 6 parameters);
+* operating-condition pose correction: a quadratic in the elevation over 15..90 deg of about
+  0.2 mm and 0.2 mrad per monomial in the truth (column elevation; 54 + 12 parameters).
 
 Timed on the same data: the geometric fit (54 parameters) and the extended fit, to convergence, in
 both formulations; best of interleaved runs, so that both see the same machine load.
@@ -22,7 +24,7 @@ from hexcal.identification import Calibrator
 from hexcal.kinematics import inverse_kinematics
 from hexcal.paper import paper_truth
 from hexcal.simulation import measure
-from hexcal.terms import LOAD_COLUMNS, LegCompliance, ThermalGrowth, reading_nonlinearity
+from hexcal.terms import LOAD_COLUMNS, LegCompliance, PoseCorrection, ThermalGrowth, reading_nonlinearity
 from hexcal.workspace import Box
 
 from benchmarks import best_of
@@ -54,7 +56,15 @@ def thermal(nominal, truth, rng, n):
             {"temperature": temperature})
 
 
-TERMS = {"reading nonlinearity": nonlinearity, "axial leg compliance": compliance, "thermal growth": thermal}
+def pose_correction(nominal, truth, rng, n):
+    """Truth and extended nominal with a quadratic elevation correction of {D}, and elevations."""
+    term = PoseCorrection.start(nominal, (("elevation",), 2))
+    return (truth.with_term(term.replace(rng.normal(0, 2e-4, (6, 2)))), nominal.with_term(term),
+            {"elevation": np.radians(rng.uniform(15.0, 90.0, n))})
+
+
+TERMS = {"reading nonlinearity": nonlinearity, "axial leg compliance": compliance, "thermal growth": thermal,
+         "pose correction": pose_correction}
 
 
 def campaign(term, n, seed=0):
@@ -68,7 +78,7 @@ def campaign(term, n, seed=0):
 
 
 def main():
-    print("== Extended fit (54 + 6 parameters) against the geometric fit (54), same data ==")
+    print("== Extended fit (54 + the term's parameters) against the geometric fit (54), same data ==")
     print(f"{'term':>21} {'formulation':>12} {'poses':>7} {'geometric [s]':>14} {'iters':>6} {'extended [s]':>13} "
           f"{'iters':>6} {'ratio':>6} {'limit':>6}")
     for term in TERMS:

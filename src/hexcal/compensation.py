@@ -130,7 +130,7 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
         raise ValueError(f"targets: expected shape (N, 4, 4), got {T.shape}")
     valid = _valid_targets(T)
     T = np.where(valid[:, None, None], T, np.nan)
-    platform = platform_pose(model, T)
+    platform = platform_pose(model, T, conditions)
     L = joint_lengths(model, platform)
     readings = model.readings_for(L, conditions, platform if model.pose_dependent else None)
     excess = np.zeros_like(L)
@@ -205,7 +205,8 @@ def round_trip(truth: Hexapod, targets, readings, execute=None, conditions=None)
     executed = np.zeros(len(q), dtype=bool)
     idx = np.flatnonzero(run)
     if idx.size:
-        fk = forward_kinematics(truth, q[idx], platform_pose(truth, T[idx]), conditions=take_conditions(conditions, idx))
+        fk = forward_kinematics(truth, q[idx], platform_pose(truth, T[idx], take_conditions(conditions, idx)),
+                                conditions=take_conditions(conditions, idx))
         ok = idx[fk.converged]
         poses[ok] = fk.poses[fk.converged]
         errors[ok] = pose_error(T[ok], poses[ok])

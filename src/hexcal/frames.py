@@ -19,6 +19,7 @@ import numpy as np
 
 __all__ = [
     "skew",
+    "twist_derivative",
     "make_transform",
     "invert",
     "transform_from_vector",
@@ -134,6 +135,24 @@ def twist_transform(xi: np.ndarray) -> np.ndarray:
     """
     xi = np.asarray(xi, dtype=float)
     return make_transform(_rotvec_matrix(xi[..., 3:6]), xi[..., :3])
+
+
+def twist_derivative(xi: np.ndarray) -> np.ndarray:
+    """``(N, 6, 6)``: the body twist of ``twist_transform(xi)`` for a change ``dxi`` of twists
+    ``xi`` ``(N, 6)``, ``[Rot(delta)^T dd; J_r(delta) ddelta]`` (``J_r`` the rotation vector's right
+    Jacobian: ``Rot(delta)^T Rot(delta + ddelta) = Rot(J_r ddelta)`` to first order)."""
+    xi = np.asarray(xi, dtype=float)
+    w = xi[:, 3:]
+    theta = np.linalg.norm(w, axis=-1)[:, None, None]
+    W = skew(w)
+    small = theta < 1e-4  # series: the closed forms lose digits near 0
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24, (1 - np.cos(t)) / t**2)
+    b = np.where(small, 1 / 6 - theta**2 / 120, (t - np.sin(t)) / t**3)
+    out = np.zeros((len(xi), 6, 6))
+    out[:, :3, :3] = np.swapaxes(_rotvec_matrix(w), 1, 2)
+    out[:, 3:, 3:] = np.eye(3) - a * W + b * (W @ W)
+    return out
 
 
 def twist_from_transform(T: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .frames import pose_error
+from .frames import adjoint_inverse, pose_error, twist_derivative
 from .kernels import invert6, leg_row
 from .kinematics import BLOCK, forward_kinematics, run_batched
 from .model import Hexapod
@@ -159,9 +159,42 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
                 sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start, c_gain)
     if model.pose_dependent:
         _coupled_term_columns(model, J, sl, q, T, conditions)
-    elif model.terms:
+    elif model.leg_terms:
         _term_columns(model, J, sl, q, conditions)
+    if len(model.leg_terms) < len(model.terms):
+        _tool_term_columns(model, J, sl, conditions)
     return J
+
+
+@numba.njit(cache=True, parallel=True)
+def _left_multiply(A, J):
+    """``J[k] = A[k] @ J[k]`` in place for ``A`` ``(N, 6, 6)`` and ``J`` ``(N, 6, P)`` (a batched
+    matrix product without the temporaries, poses in parallel)."""
+    for k in numba.prange(J.shape[0]):
+        tmp = np.empty(6)
+        for c in range(J.shape[2]):
+            for i in range(6):
+                s = 0.0
+                for j in range(6):
+                    s += A[k, i, j] * J[k, j, c]
+                tmp[i] = s
+            for i in range(6):
+                J[k, i, c] = tmp[i]
+
+
+def _tool_term_columns(model: Hexapod, J: np.ndarray, sl: dict, conditions) -> None:
+    """With a pose correction (``T_D^W = ... T_D^A E``): every other column's twist of ``T_D^A`` is
+    carried to the corrected tool frame by ``Ad(E^-1)``, and the correction's own columns are the
+    body twist of its offset, ``twist_derivative . basis`` (in place)."""
+    n = J.shape[0]
+    E = model.tool_correction(conditions, n)
+    _left_multiply(np.ascontiguousarray(adjoint_inverse(E)), J)
+    ctx = TermContext(model, dict(conditions or {}))
+    for term in model.terms:
+        if term.acts_on_tool:
+            D = twist_derivative(term.tool_twist(ctx, n))  # (n, 6, 6)
+            m = term.tool_basis(ctx, n)  # (n, k)
+            J[:, :, sl[term.name]] = (D[:, :, :, None] * m[:, None, None, :]).reshape(n, 6, -1)
 
 
 def _term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, conditions) -> None:
@@ -176,7 +209,7 @@ def _term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, condit
     if "gains" in sl:
         J[:, :, sl["gains"]] *= d[:, None, :]
     ctx = TermContext(model, dict(conditions or {}))
-    for term in model.terms:
+    for term in model.leg_terms:
         basis = term.basis(L, ctx)  # (N, 6, k)
         J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(len(q), 6, -1)
 
@@ -190,7 +223,7 @@ def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray
     L = model.actual_lengths(q, conditions, T)
     slope = np.zeros((n, 6))
     D = np.zeros((n, 6, 6))
-    for term in model.terms:
+    for term in model.leg_terms:
         s = term.slope(L, ctx)
         slope = slope if s is None else slope + s
         D = D + term.pose_derivative(L, ctx) if term.pose_dependent else D
@@ -207,7 +240,7 @@ def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray
         c = offsets[i]
         J[:, :, c + 1:c + 4] = -Gj[:, :, i, None] * uR[:, None, i, :]
         J[:, :, c + 4:c + 7] = Gj[:, :, i, None] * u[:, None, i, :]
-    for term in model.terms:
+    for term in model.leg_terms:
         basis = term.basis(L, ctx)
         J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(n, 6, -1)
         geometry = term.geometry_derivative(L, ctx) if term.pose_dependent else None

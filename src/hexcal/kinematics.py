@@ -58,9 +58,15 @@ def _as_legs(q) -> tuple[np.ndarray, bool]:
     return (q[None], True) if q.ndim == 1 else (q, False)
 
 
-def platform_pose(model: Hexapod, T_world_tool) -> np.ndarray:
-    """``T_A^B = (T_B^W)^-1 . T_D^W . (T_D^A)^-1`` for tool poses ``(..., 4, 4)``."""
-    return invert(model.world_base) @ np.asarray(T_world_tool, dtype=float) @ invert(model.platform_tool)
+def platform_pose(model: Hexapod, T_world_tool, conditions=None) -> np.ndarray:
+    """``T_A^B = (T_B^W)^-1 . T_D^W . E^-1 . (T_D^A)^-1`` for tool poses ``(..., 4, 4)``, ``E`` the
+    tool-frame offset of the model's pose correction under the poses' ``conditions`` (identity
+    without one, :meth:`hexcal.model.Hexapod.tool_correction`)."""
+    T = np.asarray(T_world_tool, dtype=float)
+    E = model.tool_correction(conditions, len(T.reshape(-1, 4, 4)))
+    if E is not None:
+        T = T @ invert(E).reshape(T.shape)
+    return invert(model.world_base) @ T @ invert(model.platform_tool)
 
 
 def leg_vectors(model: Hexapod, T_base_platform) -> np.ndarray:
@@ -82,7 +88,9 @@ def inverse_kinematics(model: Hexapod, T_world_tool, conditions=None) -> np.ndar
     ``conditions`` are the poses' operating conditions ``{column: (N,)}`` for the model's terms.
     """
     T, single = _as_poses(T_world_tool)
-    P = platform_pose(model, T)
+    if single and conditions:
+        conditions = {k: np.atleast_1d(v) for k, v in conditions.items()}
+    P = platform_pose(model, T, conditions)
     q = model.readings_for(joint_lengths(model, P), conditions, P if model.pose_dependent else None)
     return q[0] if single else q
 
@@ -238,6 +246,9 @@ def forward_kinematics(
         out = _solve_fk(model, model.actual_lengths(q, conditions), init, tol, max_iter)
     else:
         out = _solve_coupled_fk(model, q, conditions, init, tol, max_iter)
+    E = model.tool_correction(conditions, n)
+    if E is not None:  # the pose correction offsets {D}: T_D^W = T_B^W T_A^B T_D^A E
+        out = (out[0] @ E,) + tuple(out[1:])
     if single:
         return FKResult(*(x[0] for x in out))
     return FKResult(*out)

@@ -131,9 +131,29 @@ class Hexapod:
         return self.replace(terms=[t for t in self.terms if t.name != name])
 
     @property
+    def leg_terms(self) -> tuple:
+        """The terms that correct leg lengths (all but those that offset the tool frame)."""
+        return tuple(t for t in self.terms if not t.acts_on_tool)
+
+    @property
     def pose_dependent(self) -> bool:
         """Whether some term's leg-length correction depends on the platform pose."""
-        return any(t.pose_dependent for t in self.terms)
+        return any(t.pose_dependent for t in self.leg_terms)
+
+    def tool_correction(self, conditions, n: int) -> np.ndarray | None:
+        """The offset ``E`` ``(n, 4, 4)`` of the tool frame under the poses' ``conditions``
+        (``T_D^W = T_B^W T_A^B T_D^A E``, :class:`hexcal.terms.PoseCorrection`), or None when no
+        term offsets it."""
+        tool = [t for t in self.terms if t.acts_on_tool]
+        if not tool:
+            return None
+        from .frames import twist_transform
+
+        ctx = self._context(conditions, None)
+        E = np.broadcast_to(np.eye(4), (n, 4, 4))
+        for t in tool:
+            E = E @ twist_transform(t.tool_twist(ctx, n))
+        return E
 
     def missing_conditions(self, columns) -> list[tuple[str, str]]:
         """``(term name, column)`` of every operating-condition column the terms need and the
@@ -154,15 +174,15 @@ class Hexapod:
         pose-dependent terms need the platform poses ``T_A^B`` ``(N, 4, 4)`` (the forward
         kinematics iterates them, :func:`hexcal.kinematics.forward_kinematics`)."""
         linear = self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets
-        if not self.terms:
+        if not self.leg_terms:
             return linear
         ctx = self._context(conditions, platform)
         if self.pose_dependent and platform is None:
             raise ValueError("the model's pose-dependent terms need the platform poses")
-        fixed = [t for t in self.terms if not t.length_dependent]
+        fixed = [t for t in self.leg_terms if not t.length_dependent]
         if fixed:  # corrections that do not depend on the length itself
             linear = linear + sum(t.delta(linear, ctx) for t in fixed)
-        moving = [t for t in self.terms if t not in fixed]
+        moving = [t for t in self.leg_terms if t not in fixed]
         if len(moving) == 1 and hasattr(moving[0], "solve"):
             return moving[0].solve(linear)
         L = linear.copy()
@@ -177,19 +197,19 @@ class Hexapod:
         """Leg readings ``(N, 6)`` that give joint-to-joint lengths ``(N, 6)`` (m): inverse of
         :meth:`actual_lengths` (same ``conditions`` and ``platform``)."""
         L = np.asarray(lengths, dtype=float)
-        if self.terms:
+        if self.leg_terms:
             ctx = self._context(conditions, platform)
-            L = L - sum(t.delta(L, ctx) for t in self.terms)
+            L = L - sum(t.delta(L, ctx) for t in self.leg_terms)
         return (L - self.leg_offsets) / self.leg_gains
 
     def length_slope(self, lengths, conditions=None, platform=None) -> np.ndarray:
         """``dL / d(gain * reading + offset)`` ``(N, 6)`` at physical lengths ``(N, 6)`` and a fixed
         pose: 1 for the linear reading model, ``1 / (1 - sum of d delta / dL)`` with terms."""
         L = np.asarray(lengths, dtype=float)
-        if not self.terms:
+        if not self.leg_terms:
             return np.ones_like(L)
         ctx = self._context(conditions, platform)
-        slopes = [s for s in (t.slope(L, ctx) for t in self.terms) if s is not None]
+        slopes = [s for s in (t.slope(L, ctx) for t in self.leg_terms) if s is not None]
         return np.ones_like(L) if not slopes else 1.0 / (1.0 - sum(slopes))
 
     @property

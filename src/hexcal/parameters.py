@@ -175,7 +175,7 @@ class _TermBlock:
     def __init__(self, term):
         self.key = term.name
         self.names = term.parameter_names
-        self.units = (term.unit,) * len(self.names)
+        self.units = term.parameter_units
 
     def apply(self, model, y, terms=None):
         """``{"terms": ...}``: ``terms`` (default the model's) with this term moved by ``y``."""

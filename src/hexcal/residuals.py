@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import KinematicsError
-from .frames import adjoint_inverse, invert, position_orientation_errors, pose_error, skew
+from .frames import adjoint_inverse, invert, position_orientation_errors, pose_error, skew, twist_derivative
 from .information import sigma_weights
 from .jacobian import pose_jacobian
 from .kinematics import forward_kinematics, joint_lengths, platform_pose
@@ -159,7 +159,9 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
             if m.pose_dependent:  # the left shift is the body twist Ad(W^-1) of the world_base columns
                 J[idx, :, c:c + 6] = J[idx][:, :, sl["world_base"]] @ adjoint_inverse(m.world_base)
             else:
-                J[idx, :, c:c + 6] = adjoint_inverse(m.world_base @ T_base_platform[idx] @ m.platform_tool)
+                tool = m.world_base @ T_base_platform[idx] @ m.platform_tool
+                E = m.tool_correction(take_conditions(conditions, idx), len(idx))
+                J[idx, :, c:c + 6] = adjoint_inverse(tool if E is None else tool @ E)
         if "session_offsets" in sl:
             c = sl["session_offsets"].start + 6 * (s - 1)
             J[idx, :, c:c + 6] = J[idx][:, :, sl["legs"].start:sl["legs"].stop:7]
@@ -175,7 +177,7 @@ def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=Non
     out = np.zeros((len(readings), 6))
     for s, idx in _groups(sess):
         m = state.session_model(s)
-        P = platform_pose(m, poses[idx])
+        P = platform_pose(m, poses[idx], take_conditions(conditions, idx))
         out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None)
                     - joint_lengths(m, P))
     return out
@@ -308,21 +310,23 @@ class LegResiduals(_Base):
         sl = spec.slices()
         for s, idx in _groups(sess):
             m = state.session_model(s)
-            T = platform_pose(m, poses[idx])
+            cond = take_conditions(conditions, idx)
+            T = platform_pose(m, poses[idx], cond)  # with a pose correction, of the measured pose less its offset
             R, t = T[:, :3, :3], T[:, :3, 3]
             ra = np.einsum("njk,ik->nij", R, m.platform_joints)
             P = ra + t[:, None, :]
             legs = P - m.base_joints
             L = np.linalg.norm(legs, axis=-1)
             u = legs / L[..., None]
-            cond = take_conditions(conditions, idx)
             Tp = T if m.pose_dependent else None  # pose-dependent terms at the measured pose
             res[idx] = m.actual_lengths(readings[idx], cond, Tp) - L
             uA = np.einsum("nji,nkj->nki", R, u)  # R^T u_i, leg direction in {A}
             right_A = np.concatenate([uA, np.cross(m.platform_joints, uA)], axis=-1)  # right twist of {A}
             Ad_tool = adjoint_inverse(invert(m.platform_tool))  # Ad(T_D^A)
             Ki = right_A @ Ad_tool
-            K[idx] = Ki
+            E = m.tool_correction(cond, len(idx))
+            # a twist of the measured {D} moves the offset-free pose by Ad(E) of it
+            K[idx] = Ki if E is None else Ki @ adjoint_inverse(invert(E))
             left_B = np.concatenate([u, np.cross(P, u)], axis=-1)  # left twist of {A} in {B}
             Ji = np.zeros((len(idx), 6, spec.size))
             Ji[:, :, sl["world_base"]] = -left_B
@@ -339,9 +343,13 @@ class LegResiduals(_Base):
             if "gains" in sl:
                 Ji[:, :, sl["gains"]] = -d * readings[idx][:, None, :]
             ctx = TermContext(m, cond, Tp)
-            for term in m.terms:
+            for term in m.leg_terms:
                 basis = term.basis(res[idx] + L, ctx)  # (n, 6, k)
                 Ji[:, :, sl[term.name]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
+            for term in (t for t in m.terms if t.acts_on_tool):  # the offset moves the offset-free pose by -Ad(E) D
+                KD = -K[idx] @ twist_derivative(term.tool_twist(ctx, len(idx)))
+                Ji[:, :, sl[term.name]] = (KD[:, :, :, None] * term.tool_basis(ctx, len(idx))[:, None, None, :]).reshape(
+                    len(idx), 6, -1)
             if s > 0 and "session_world" in sl:
                 c = sl["session_world"].start + 6 * (s - 1)
                 Ji[:, :, c:c + 6] = -left_B @ adjoint_inverse(m.world_base)

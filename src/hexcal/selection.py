@@ -48,7 +48,7 @@ def default_candidates(model: Hexapod, data) -> tuple:
 
 def terms_label(terms: dict) -> str:
     """Command-line spelling of a term set (``"none"``, ``"nonlinearity:2"``)."""
-    return ",".join(k if v is None else f"{k}:{v}" for k, v in sorted(terms.items())) or "none"
+    return ",".join(TERM_CLASSES[k].spelling(v) for k, v in sorted(terms.items())) or "none"
 
 
 def with_terms(model: Hexapod, terms: dict) -> Hexapod:

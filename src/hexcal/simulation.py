@@ -19,6 +19,7 @@ from .kinematics import forward_kinematics, inverse_kinematics
 from .measurements import PoseMeasurements
 from .model import Hexapod
 from .parameters import ParameterSpec
+from .terms import TERM_NAMES
 from .workspace import Box
 
 __all__ = ["Campaign", "random_errors", "measure", "simulate_campaign"]
@@ -61,6 +62,8 @@ def random_errors(
             sigma[k] = offset
         elif name.count(".") == 2 and name.startswith("leg"):  # leg{i}.{term}.{suffix}
             sigma[k] = {"nonlinearity": nonlinearity, **terms}.get(name.split(".")[1], 0.0)
+        elif name.split(".")[0] in TERM_NAMES:  # a term of the whole machine: {term}.{...}
+            sigma[k] = terms.get(name.split(".")[0], 0.0)
         elif name.endswith(".gain"):
             sigma[k] = gain * abs(model.leg_gains[int(name[3]) - 1])
         else:

@@ -216,8 +216,11 @@ def print_cross_validation(cv, units) -> None:
               help="Model terms beyond the geometry, comma-separated: 'none', 'nonlinearity[:K]' (per-leg reading "
                    "nonlinearity, a polynomial of order K >= 2 in the strut length), 'compliance' (axial leg "
                    "compliance under the payload of [terms.compliance] and the file's load columns), 'thermal' "
-                   "(thermal growth with the file's temperature columns), or 'auto' (choose among none, "
-                   "nonlinearity:2, nonlinearity:3 and the combinations with compliance and thermal that the data "
+                   "(thermal growth with the file's temperature columns), 'pose_correction:COLUMN[+COLUMN...][/K]' (an "
+                   "offset of {D} that is a polynomial of order K, default 1, in condition columns such as elevation "
+                   "and temperature), or 'auto' (choose among none, "
+                   "nonlinearity:2, nonlinearity:3 and the combinations with compliance, thermal and an elevation "
+                   "correction that the data "
                    "can support, by K-fold cross-validation, K from --cv, default 6; `hexcal select` compares "
                    "without fitting) [default: the model file's [terms]].")
 @click.option("--fix", "fixed", multiple=True, metavar="PATTERN",

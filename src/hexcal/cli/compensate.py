@@ -169,7 +169,7 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
     platform = platform_pose(model, np.where(reachable[:, None, None], T, model.world_base @ model.home
-                                             @ model.platform_tool))
+                                             @ model.platform_tool), conditions)
     outside = np.zeros((n, 2)) if trust.box is None else trust.box.excess(model, platform)
     extrapolated = reachable & np.any(outside > 0, axis=1)
     sigma = np.full((n, 2), np.nan)

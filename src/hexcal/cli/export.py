@@ -103,7 +103,7 @@ def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini
     if fmt.startswith("linuxcnc"):
         _export_linuxcnc(mf.model, model_path, fmt, out, unit, ini_path, ini_template, switch, inputs, force)
     elif fmt == "c-header":
-        _export_c_header(mf.model, out, unit)
+        _export_c_header(mf.model, model_path, out, unit)
     else:
         _export_json(mf.model, record, result_path, out)
 
@@ -203,12 +203,16 @@ def _configure_from_template(template: Path, ini: Path, settings: str, kinematic
     return config.ini, copies
 
 
-def _export_c_header(model, output, unit) -> None:
+def _export_c_header(model, model_path, output, unit) -> None:
     """c-header: the model's data and C kinematics at ``output``."""
     from ..io.atomic import write_text
     from ..io.controllers import C_HEADER_CONVENTION, c_header
 
-    write_text(output, c_header(model, unit))
+    try:
+        text = c_header(model, unit)
+    except ValueError as exc:  # a term the C code cannot carry
+        raise HexcalError(f"{model_path}: {exc}") from None
+    write_text(output, text)
     _print_convention(model, C_HEADER_CONVENTION, unit)
     console.print(f"wrote {output}", markup=False, soft_wrap=True)
 

@@ -95,7 +95,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
         with read.bar("inverse kinematics", len(first[1])) as step:
             for T, ids, conditions in itertools.chain([first], chunks):
                 q = inverse_kinematics(mf.model, T, conditions)
-                feas = check_poses(mf.model, limits, platform_pose(mf.model, T))
+                feas = check_poses(mf.model, limits, platform_pose(mf.model, T, conditions))
                 ok = feas.ok
                 writer.write([list(ids)] + [q[:, k] / scale for k in range(6)] + [ok, _status(feas, len(ids))])
                 n, n_bad = n + len(ids), n_bad + int(np.sum(~ok))

@@ -242,8 +242,23 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
     pinned = tuple(k for k in unseen if k not in unfixed)
     by_prior = [] if post is dec else describe_null(spec, prior_only(dec, post), pinned, state,
                                                     "determined by the prior, not seen by the data")
+    named = describe_null(spec, post.null, applied, state)
+    named += confounded_terms(spec, state.model, problem.data.conditions, ident)  # ident is determined without a prior
     return Uncertainty(state, ev, dec, unseen, cov, ident, standard_deviations(cov, determined, free),
-                       describe_null(spec, post.null, applied, state), post.rank, determined & ~ident, by_prior, pinned)
+                       named, post.rank, determined & ~ident, by_prior, pinned)
+
+
+def confounded_terms(spec, model, conditions, ident: np.ndarray) -> list[dict]:
+    """Named items ``{"description", "parameters"}`` of what the data's operating conditions cannot
+    separate (:meth:`hexcal.terms.Term.unseparable`, e.g. thermal growth at one temperature); the
+    confounded term coefficients are marked not identifiable in ``ident`` (in place), however well
+    the fit's rank happens to pin them."""
+    out = []
+    for term in model.terms:
+        for text, own, rigid in term.unseparable(conditions):
+            ident[[spec.index(n) for n in own]] = False
+            out.append({"description": text, "parameters": own + [n for n in rigid if n in spec.names]})
+    return out
 
 
 def tool_covariance(state, spec, cov: np.ndarray, readings: np.ndarray, sessions=None, conditions=None) -> np.ndarray:

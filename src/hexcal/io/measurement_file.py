@@ -112,6 +112,11 @@ def _file_units(table: Table, units: Units, length_columns, angle_columns) -> Un
     return units.with_overrides(out["length"], out["angle"])
 
 
+def _default_condition_unit(column: str) -> float:
+    """SI per unit of an operating-condition column without a unit in its header."""
+    return next(iter(CONDITION_UNITS[CONDITION_COLUMNS[column]].values()))
+
+
 def conditions_of(table: Table, model=None) -> dict:
     """The operating-condition columns of the file, ``{column: (N,) array}`` in SI (degC for
     temperatures); every column ``model``'s terms need must be there."""
@@ -348,13 +353,13 @@ def write_legs(path, q, ids, units: Units, readings: str = "length", extra: dict
 
 def write_measurements(path, data: PoseMeasurements, units: Units, readings: str = "length", comments=()) -> None:
     """Write a measurement file (ids, sessions when more than one, leg readings, measured poses and
-    the operating conditions, those in N, N*m and degC) in file units."""
+    the operating conditions, those in their columns' default units: N, N*m, degC, deg) in file units."""
     multi = len(set(data.sessions)) > 1
     write_table(
         path,
         ("id",) + (("session",) if multi else ()) + LEG_COLUMNS + POSE_COLUMNS + tuple(data.conditions),
         [list(data.ids)] + ([list(data.sessions)] if multi else []) + _leg_columns(data.readings, units, readings)
-        + _pose_columns(data.poses, units) + list(data.conditions.values()),
+        + _pose_columns(data.poses, units) + [v / _default_condition_unit(c) for c, v in data.conditions.items()],
         comments,
     )
 

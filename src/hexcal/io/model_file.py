@@ -41,7 +41,7 @@ from ..errors import InputFileError
 from ..model import Hexapod
 from ..terms import TERM_CLASSES, TERM_NAMES
 from .atomic import write_text
-from .units import Units
+from .units import CONDITION_UNITS, Units
 
 __all__ = ["ModelFile", "read_model", "read_toml", "read_targets", "write_model", "model_to_toml", "unknown_key", "MODEL_KEYS"]
 
@@ -199,7 +199,7 @@ def read_model(path) -> ModelFile:
             name=name,
         )
         terms = table("terms")
-        reader = TableReader(path, ls)
+        reader = TableReader(path, ls, units.angle_scale, units.angle)
         model = model.replace(terms=[TERM_CLASSES[name].from_table(model, terms[name], reader)
                                      for name in TERM_NAMES if name in terms])
     except InputFileError:
@@ -216,6 +216,8 @@ class TableReader:
 
     path: object
     length_scale: float
+    angle_scale: float = 1.0
+    angle_unit: str = "rad"
 
     def numbers(self, key: str, value, shape) -> np.ndarray:
         """Finite numbers of ``shape`` (file units), or the error naming ``key``."""
@@ -231,6 +233,18 @@ class TableReader:
 
     def error(self, key: str, message: str):
         raise InputFileError(self.path, message, key=key)
+
+    def default_condition_unit(self, kind: str) -> str:
+        """The unit of an operating condition of ``kind`` in a table that names none: the file's
+        angle unit for angles, else the kind's first unit (:data:`hexcal.io.units.CONDITION_UNITS`)."""
+        return self.angle_unit if kind == "angle" else next(iter(CONDITION_UNITS[kind]))
+
+    def condition_scale(self, key: str, column: str, kind: str, unit) -> float:
+        """SI per ``unit`` of the condition ``column`` of ``kind``, or the error naming ``key``."""
+        known = CONDITION_UNITS[kind]
+        if unit not in known:
+            self.error(key, f"unknown {kind} unit {unit!r} for {column} (expected one of {', '.join(known)})")
+        return known[unit]
 
 
 def read_targets(mf: ModelFile, path) -> dict | None:
@@ -306,7 +320,7 @@ def model_to_toml(model: Hexapod, units: Units, extra: dict | None = None, comme
     }
     if model.terms:
         doc["terms"] = {t.name: {k: _round(v) if isinstance(v, (float, np.ndarray)) else v
-                                 for k, v in t.to_table(ls).items()} for t in model.terms}
+                                 for k, v in t.to_file_table(units).items()} for t in model.terms}
     doc.update(extra or {})
     text = _compact(tomli_w.dumps(doc))
     for name, comment in (comments or {}).items():

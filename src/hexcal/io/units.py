@@ -21,6 +21,7 @@ CONDITION_UNITS = {
     "force": {"N": 1.0, "kN": 1e3},
     "moment": {"N*m": 1.0, "N.m": 1.0, "Nm": 1.0, "kN*m": 1e3},
     "temperature": {"degC": 1.0, "C": 1.0},
+    "angle": {"deg": math.pi / 180.0, "rad": 1.0},
 }
 
 

@@ -524,7 +524,8 @@ def _terms_section(run: CalibrationRun, add) -> str | None:
     """One figure per model term: each leg's fitted correction against the term's variable
     (:meth:`hexcal.terms.Term.report_curve`) with the 95% band from the covariance of that leg's
     coefficients; None without terms."""
-    if not run.model.terms:
+    terms = run.model.leg_terms  # the pose correction's coefficients are in the parameter table
+    if not terms:
         return None
     lengths, context = None, TermContext(run.model)
     if run.measurements is not None:
@@ -538,14 +539,14 @@ def _terms_section(run: CalibrationRun, add) -> str | None:
             context = TermContext(run.model, conditions)
             lengths = run.model.actual_lengths(run.measurements.readings, conditions)
     out = []
-    for term in run.model.terms:
+    for term in terms:
         curve = term.report_curve(lengths, context)
         delta = np.einsum("mik,ik->im", curve.basis, term.coefficients)
         sl, k = run.spec.slices()[term.name], term.coefficients.shape[1]
         cov = run.covariance[sl, sl].reshape(6, k, 6, k)
         var = np.einsum("mik,ikl,mil->im", curve.basis, _leg_blocks(cov), curve.basis)  # (6, M)
         sigma = np.sqrt(np.maximum(var, 0.0))
-        name = "terms" if len(run.model.terms) == 1 else f"terms-{term.name}"
+        name = "terms" if len(terms) == 1 else f"terms-{term.name}"
         png = add(name, figures.term_curves(curve.x.T, delta, sigma, curve.measured, run.units, curve))
         out.append(html.figure(png, term.title, curve.caption(run.units), name))
     return "".join(out)
