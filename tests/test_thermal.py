@@ -197,3 +197,28 @@ int main(void) {
     rows = np.array([[float(v) for v in line.split()] for line in out])
     assert np.max(np.abs(rows[:, :6] - q)) <= 1e-15 * h and np.all(rows[:, 6] == 0)
     assert np.max(np.abs(pose_error(T, rows[:, 7:].reshape(-1, 4, 4)))) <= 1e-12 * h
+
+
+def test_linuxcnc_component_reads_the_leg_temperatures_from_pins(tmp_path, capsys):
+    """The generated kinematics component carries the thermal leg model and sets its leg
+    temperatures from input pins NAME.temperature.1..6 before every kinematics call (starting at
+    T_ref); a model without such a term has no input pins."""
+    from clirun import run
+
+    from hexcal.io.controllers import linuxcnc_component
+    from hexcal.io.model_file import write_model
+    from hexcal.io.units import Units
+
+    model = docking_simulator().with_term(ThermalGrowth(np.full((6, 1), 12e-6), 22.0))
+    write_model(tmp_path / "m.toml", model, Units("mm", "deg", "xyz"))
+    code, _, err = run(["export", tmp_path / "m.toml", "--format", "linuxcnc-kins", "-o", tmp_path / "hexcalkins.comp"],
+                       capsys)
+    comp = (tmp_path / "hexcalkins.comp").read_text()
+    assert code == 0, err
+    assert 'hal_pin_float_newf(HAL_IN, &hexcal_hal->temperature[i], comp_id, "%s.temperature.%d", prefix, i + 1)' in comp
+    assert "if (!res) *hexcal_hal->temperature[i] = hexcal_leg_temperature[i];" in comp
+    assert "hexcal_leg_temperature[i] = *hexcal_hal->temperature[i];" in comp
+    forward, inverse = comp.split("int kinematicsForward(")[1], comp.split("int kinematicsInverse(")[1]
+    assert "hexcal_read_inputs();" in forward.split("hexcal_forward_kinematics(")[0]
+    assert "hexcal_read_inputs();" in inverse.split("hexcal_inverse_kinematics(")[0]
+    assert "temperature[" not in linuxcnc_component(docking_simulator())

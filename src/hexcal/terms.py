@@ -276,6 +276,9 @@ class Term:
         raise NotImplementedError
 
     json_convention = ""  # what the JSON export's entry means (its "conventions" text)
+    # per-leg inputs of the C leg model that the caller sets: (C array of 6 doubles, HAL pin name,
+    # what it is); the LinuxCNC component makes them input pins NAME.PIN.N, N = 1..6
+    c_inputs: tuple = ()
 
 
 
@@ -751,6 +754,7 @@ class ThermalGrowth(Term):
     unit = "expansion"
     columns = TEMPERATURE_COLUMNS
     length_dependent = True
+    c_inputs = (("hexcal_leg_temperature", "temperature", "temperature of the leg, degC"),)
     aliases = {
         "offset": "the temperature hardly changed over the poses, so the growth followed the length alone, the "
                   "same as an offset and a gain: calibrate over a thermal cycle",

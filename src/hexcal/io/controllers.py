@@ -185,11 +185,12 @@ def _joint_values(model: Hexapod, kinematics: str, scale: float):
             hi,
             lambda r: model.actual_lengths(np.asarray(r) * reading_scale) / scale,
         )
-    q_lo = model.readings_for(model.leg_min) / reading_scale
-    q_hi = model.readings_for(model.leg_max) / reading_scale
+    # the readings of the stroke ends and of home, (3, 6): batch-first for the terms (at their
+    # reference conditions: thermal growth at T_ref)
+    q_lo, q_hi, q_home = model.readings_for(np.stack([model.leg_min, model.leg_max, model.home_lengths])) / reading_scale
     return (
         "leg reading (as in hexcal's measurement and command files)",
-        model.readings_for(model.home_lengths) / reading_scale,
+        q_home,
         np.minimum(q_lo, q_hi),
         np.maximum(q_lo, q_hi),
         lambda r: np.asarray(r, dtype=float),
@@ -456,8 +457,13 @@ static struct hexcal_haldata {{
     hal_u32_t *iter_limit;
     hal_float_t *max_error;
     hal_u32_t *last_iter;
-    hal_u32_t *max_iter;
+    hal_u32_t *max_iter;{input_fields}
 }} *hexcal_hal;
+
+/* the leg model's inputs (operating conditions) from their pins, before each kinematics call */
+static void hexcal_read_inputs(void)
+{{{input_reads}
+}}
 
 /* the fwd-kins-fail pin is the component's declared pin; kinematicsForward reaches it here */
 #undef fwd_kins_fail
@@ -474,7 +480,7 @@ EXTRA_SETUP() {{
     res += hal_pin_float_newf(HAL_IN, &hexcal_hal->max_error, comp_id, "%s.max-error", prefix);
     res += hal_pin_u32_newf(HAL_OUT, &hexcal_hal->last_iter, comp_id, "%s.last-iterations", prefix);
     res += hal_pin_u32_newf(HAL_OUT, &hexcal_hal->max_iter, comp_id, "%s.max-iterations", prefix);
-    if (res) return -1;
+{input_pins}    if (res) return -1;
     *hexcal_hal->conv_criterion = HEXCAL_FK_TOL;
     *hexcal_hal->iter_limit = HEXCAL_FK_MAX_ITER;
     *hexcal_hal->max_error = HEXCAL_FK_MAX_ERROR;
@@ -510,6 +516,7 @@ int kinematicsForward(const double *joints, EmcPose *pos, const KINEMATICS_FORWA
     int iterations;
     (void)fflags;
     (void)iflags;
+    hexcal_read_inputs();
     hexcal_pose_array(pos, seed);
     hexcal_matrix_from_xyzabc(seed, T0);
     int code = hexcal_forward_kinematics(joints, T0, T, *hexcal_hal->conv_criterion, (int)*hexcal_hal->iter_limit,
@@ -539,6 +546,7 @@ int kinematicsInverse(const EmcPose *pos, double *joints, const KINEMATICS_INVER
     double p[6], T[4][4];
     (void)iflags;
     (void)fflags;
+    hexcal_read_inputs();
     hexcal_pose_array(pos, p);
     hexcal_matrix_from_xyzabc(p, T);
     hexcal_inverse_kinematics(T, joints);  /* LinuxCNC checks the joint (stroke) limits itself */
@@ -555,12 +563,21 @@ def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins
     hexcal's Newton solver seeded with LinuxCNC's previous pose. Pins, as genhexkins' where it has them:
     ``NAME.convergence-criterion``, ``NAME.limit-iterations``, ``NAME.max-error`` (in), and
     ``NAME.last-iterations``, ``NAME.max-iterations``, ``NAME.fwd-kins-fail`` (out).
+    The leg model's inputs (:attr:`hexcal.terms.Term.c_inputs`) are input pins too: with thermal
+    growth ``NAME.temperature.1`` ... ``.6`` (degC, starting at ``T_ref``), read before every call.
     """
     scale = _check_linuxcnc_unit(unit)
     check_component_name(name)
     reading = _reading_text(model, unit)
     title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
+    inputs = [(array, pin) for t in model.terms for array, pin, _ in t.c_inputs]
     return _COMPONENT_TEMPLATE.format(
+        input_fields="".join(f"\n    hal_float_t *{pin}[6];" for _, pin in inputs),
+        input_reads="".join(f"\n    for (int i = 0; i < 6; i++) {array}[i] = *hexcal_hal->{pin}[i];"
+                            for array, pin in inputs),
+        input_pins="".join(f"    for (int i = 0; i < 6; i++) {{\n        res += hal_pin_float_newf(HAL_IN, &hexcal_hal->{pin}[i], "
+                           f"comp_id, \"%s.{pin}.%d\", prefix, i + 1);\n        if (!res) *hexcal_hal->{pin}[i] = {array}[i];\n"
+                           "    }\n" for array, pin in inputs),
         name=name,
         title=title,
         version=hexcal_version(),
