@@ -1104,10 +1104,6 @@ class PoseCorrection(Term):
             c[3:] = reader.numbers(f"{key}.rotation", table["rotation"], (3, k)) * reader.angle_scale
         return cls(c, tuple(columns), ref, scale, order)
 
-    def c_source(self, model, unit_scale: float, unit: str):
-        raise ValueError("the C reference code cannot carry the model's [terms.pose_correction] yet (its leg model "
-                         "has no tool-frame offset): export --format json, which carries it")
-
     def to_json(self) -> dict:
         return {"variables": list(self.variables), "order": self.order, "exponents": [list(e) for e in self.exponents],
                 "reference": [float(v) for v in self.reference], "scale": [float(v) for v in self.scale],

@@ -131,7 +131,8 @@ def parse_candidates(values) -> list[dict]:
               help="Candidate term sets, separated by ';' or given one per option: 'none', 'nonlinearity:K' "
                    f"(see calibrate --terms) [default: {DEFAULT_CANDIDATES_TEXT}; and compliance, alone and with "
                    "each, when the model has a payload or the file load columns; thermal likewise when a "
-                   "temperature column changes].")
+                   "temperature column changes; pose_correction:elevation and pose_correction:elevation/2 when an "
+                   "elevation column changes].")
 @click.option("--cv-folds", "k", type=click.IntRange(2, None), default=DEFAULT_FOLDS, show_default=True,
               metavar="K", help="Number of cross-validation folds.")
 @seed_option("Seed of the shuffle that deals the poses into folds (the same folds for every candidate).")

@@ -250,9 +250,9 @@ def analyse(problem, eqs, state, ev, weights, *, gauge: str = "nominal", rank_to
 
 def confounded_terms(spec, model, conditions, ident: np.ndarray) -> list[dict]:
     """Named items ``{"description", "parameters"}`` of what the data's operating conditions cannot
-    separate (:meth:`hexcal.terms.Term.unseparable`, e.g. thermal growth at one temperature); the
-    confounded term coefficients are marked not identifiable in ``ident`` (in place), however well
-    the fit's rank happens to pin them."""
+    separate (:meth:`hexcal.terms.Term.unseparable`, e.g. a pose correction's column that never
+    changes); the confounded term coefficients are marked not identifiable in ``ident`` (in place),
+    however well the fit's rank happens to pin them."""
     out = []
     for term in model.terms:
         for text, own, rigid in term.unseparable(conditions):

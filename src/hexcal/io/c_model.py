@@ -532,6 +532,9 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
     parts.append(f"#define HEXCAL_STRETCH_MAX_ITER {COUPLED_MAX_ITER}")
     leg_model = _LEG_MODEL + _NO_STRETCH
     for term in model.terms:  # each term writes its data and its leg model (TERM_C_SOURCES)
+        if term.name not in TERM_C_SOURCES:  # the pose correction offsets the tool, not a leg
+            raise ValueError(f"the C reference code cannot carry the model's [terms.{term.name}] yet (its leg model "
+                             "holds leg terms only): export --format json, which carries it")
         data, leg_model = TERM_C_SOURCES[term.name](term, model, s, unit)
         parts += data
     parts += [leg_model, _KINEMATICS]
