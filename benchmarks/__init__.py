@@ -1,5 +1,6 @@
 """Benchmarks: ``python -m benchmarks`` runs every ``bench_*`` module (``make bench``)."""
 
+import os
 import time
 
 
@@ -11,3 +12,8 @@ def best_of(fn, repeat: int):
         out = fn()
         times.append(time.perf_counter() - t)
     return min(times), out
+
+
+def load() -> str:
+    """The machine's load average (1, 5, 15 minutes): figures from a shared machine need it."""
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())

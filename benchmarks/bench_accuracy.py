@@ -8,7 +8,7 @@ Run: ``python -m benchmarks.bench_accuracy``.
 * ``monte carlo``: 10^4 Sobol machines x 10^2 workspace poses through the full nonlinear forward
   kinematics (:func:`hexcal.accuracy.monte_carlo`). Target: <= 30 s.
 
-Best of a few runs (the numba kernels are compiled, or loaded from the cache, by a warm-up run).
+Best of a few runs after a warm-up run (imports, the operating system's file cache).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def main() -> None:
     model = docking_simulator()
     box = Box.default(model)
     tol = tolerances(ParameterSpec.for_model(model))
-    # warm-up: compile or load the kernels
+    # warm-up: imports, file cache
     small = box.sample(model, 256, seed=0)
     accuracy.linearised(model, tol, small)
     accuracy.monte_carlo(model, tol, small, 64)

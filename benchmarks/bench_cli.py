@@ -2,9 +2,8 @@
 
 Run: ``python -m benchmarks.bench_cli`` (``--poses N`` for another campaign size). Every figure is
 the wall time of a whole process (``python -m hexcal ...``: interpreter start, imports, file
-reading, fit, files written), best of several runs after one warm-up run (the warm-up loads the
-compiled kernels from the numba cache in ``__pycache__``; the very first run after an install
-compiles them, which is not counted here).
+reading, fit, files written), best of several runs after one warm-up run (the operating system's
+file cache; the first run after an install is measured by ``bench_firstrun``).
 
 * ``hexcal --help`` and ``hexcal CMD --help`` for every command: target <= 0.3 s.
 * ``hexcal calibrate`` of a 1,000-pose docking-simulator campaign (tracker noise): target <= 0.6 s.
@@ -17,6 +16,7 @@ compiles them, which is not counted here).
 from __future__ import annotations
 
 import argparse
+import resource
 import subprocess
 import sys
 import tempfile
@@ -30,14 +30,22 @@ SPEEDUP_TARGET = 10.0
 
 def wall(cmd: list[str], repeat: int) -> float:
     """Best wall time (s) of ``repeat`` runs of the process ``cmd`` (which must succeed)."""
-    best = float("inf")
+    return timed(cmd, repeat)[0]
+
+
+def timed(cmd: list[str], repeat: int) -> tuple[float, float]:
+    """Best wall time and least CPU time (user + system), in s, of ``repeat`` runs of the process ``cmd``."""
+    best, cpu = float("inf"), float("inf")
     for _ in range(repeat):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         done = subprocess.run(cmd, capture_output=True, text=True)
         best = min(best, time.perf_counter() - t)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = min(cpu, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
         if done.returncode != 0:
             raise SystemExit(f"failed ({done.returncode}): {' '.join(cmd)}\n{done.stderr[-2000:]}")
-    return best
+    return best, cpu
 
 
 def hexcal(*args) -> list[str]:
@@ -100,6 +108,9 @@ def main(argv=None) -> None:
         return
     from hexcal.cli import cli
 
+    from benchmarks import load
+
+    print(load())
     print("== Start-up: whole process, best of", args.repeat, "==")
     worst = 0.0
     for name in [None] + sorted(cli.commands):
@@ -113,17 +124,19 @@ def main(argv=None) -> None:
         d = Path(tmp)
         model, meas = setup(d, args.poses)
         cal = hexcal("calibrate", model, meas, "-o", d / "out", "--force", "-q")
-        wall(cal, 1)  # warm-up: the compiled kernels' cache
-        t_cal = wall(cal, args.repeat)
+        wall(cal, 1)  # warm-up: the file cache
+        t_cal, cpu_cal = timed(cal, args.repeat)
         base = [sys.executable, "-m", "benchmarks.bench_cli", "--baseline", str(model), str(meas)]
-        t_base = wall(base, 2)
+        t_base, cpu_base = timed(base, 2)
     ok = t_cal <= CALIBRATE_TARGET
-    print(f"\n== {args.poses}-pose calibration, end to end, whole process (warm numba cache) ==")
-    print(f"  hexcal calibrate: {t_cal:.3f} s (best of {args.repeat}; target <= {CALIBRATE_TARGET} s: "
-          f"{'ok' if ok else 'MISSED'})")
-    print(f"  baseline script (scipy least_squares, LM, FD Jacobian): {t_base:.2f} s (best of 2)")
+    print(f"\n== {args.poses}-pose calibration, end to end, whole process ==")
+    print(f"  hexcal calibrate: {t_cal:.3f} s, CPU {cpu_cal:.3f} s (best of {args.repeat}; target <= "
+          f"{CALIBRATE_TARGET} s: {'ok' if ok else 'MISSED'})")
+    print(f"  baseline script (scipy least_squares, LM, FD Jacobian): {t_base:.2f} s, CPU {cpu_base:.2f} s (best of 2)")
     speedup = t_base / t_cal
-    print(f"  speed-up: {speedup:.1f}x (target >= {SPEEDUP_TARGET:.0f}x: {'ok' if speedup >= SPEEDUP_TARGET else 'MISSED'})")
+    print(f"  speed-up: {speedup:.1f}x (target >= {SPEEDUP_TARGET:.0f}x: {'ok' if speedup >= SPEEDUP_TARGET else 'MISSED'})"
+          f", in CPU time {cpu_base / cpu_cal:.1f}x")
+    print(load())
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ Run: ``python -m benchmarks.bench_core`` (add ``--full`` for the 10,000-pose bas
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -23,7 +24,7 @@ from hexcal.parameters import ParameterSpec
 from hexcal.simulation import measure
 from hexcal.workspace import Box
 
-from benchmarks import best_of
+from benchmarks import best_of, load
 
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
 TARGETS = {100: 0.020, 10_000: 0.5, 100_000: 5.0}  # seconds, for a full calibration
@@ -57,10 +58,11 @@ def hexcal_fit(nominal, data):
 
 def main(argv):
     full = "--full" in argv
+    print(load())
     print("== Calibration, 54 parameters, to convergence (docking simulator, tracker noise) ==")
     print(f"{'poses':>8} {'hexcal [s]':>11} {'iters':>6} {'target [s]':>11} {'baseline [s]':>13} {'speed-up':>9}")
     rows, same = {}, {}
-    hexcal_fit(*campaign(50, seed=1))  # warm-up: compiled-kernel cache, BLAS
+    hexcal_fit(*campaign(50, seed=1))  # warm-up: imports, BLAS
     for n in (100, 1000, 10_000, 100_000):
         nominal, data = campaign(n)
         t_hex, cal = best_of(lambda: hexcal_fit(nominal, data), 5 if n <= 1000 else (2 if n <= 10_000 else 1))
@@ -85,10 +87,13 @@ def main(argv):
     P = Box(0.4, np.radians(10)).random(nominal, n, rng)
     q = inverse_kinematics(nominal, P)
     forward_kinematics(nominal, q[:1000])
+    cpu = time.process_time()
     t, fk = best_of(lambda: forward_kinematics(nominal, q), 5)
+    cpu = (time.process_time() - cpu) / 5
     err = np.max(np.abs(fk.poses - P))
-    print(f"{n:,} poses in {t:.3f} s: {n / t:,.0f} poses/s (target >= 1,000,000), "
+    print(f"{n:,} poses in {t:.3f} s (CPU {cpu:.3f} s a run, all threads): {n / t:,.0f} poses/s (target >= 1,000,000), "
           f"all converged: {fk.all_converged}, mean iterations {fk.iterations.mean():.2f}, max pose error {err:.1e}")
+    print(load())
 
 
 if __name__ == "__main__":

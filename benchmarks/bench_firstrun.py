@@ -1,4 +1,4 @@
-"""The first run after a fresh install: what a user meets before the compiled kernels are cached.
+"""The first run after a fresh install: what a user meets before anything is cached.
 
 Run: ``python -m benchmarks.bench_firstrun`` (``--poses N`` for another campaign size, ``--source
 DIR`` to install another checkout, e.g. an older version for comparison). It creates a
@@ -8,17 +8,19 @@ whole processes of that environment's ``hexcal``:
 
 * the first ``hexcal calibrate`` of a 1,000-pose docking-simulator campaign, then a second one
   (target for the first: <= 3 s end to end);
-* with the compiled-kernel cache emptied again (as after an install), the first ``hexcal accuracy``
+* with any compiled-kernel cache emptied again (as after an install), the first ``hexcal accuracy``
   (linear, 10,000 poses) and a second one (target for the first: <= 5 s).
 
 Each figure is the wall time and the CPU time (user + system, of the process and its threads) of
 one run: a first run happens once, so it is not repeated. On a machine shared with other jobs the
 wall time varies with the load; the CPU time is the steadier figure of the work done.
 
-The kernels' on-disk cache (numba, ``cache=True``) lives in the installed package's
-``__pycache__``; where that folder is not writable (a read-only site-packages), numba falls back
-to a user-wide cache folder (``~/.cache/numba``, or ``NUMBA_CACHE_DIR``). The benchmark reports
-which folder received the cache.
+hexcal compiles nothing at run time (its batch computations are numpy), so a first run differs
+from later ones only by the operating system's file cache, also in a read-only site-packages.
+Versions before that compiled numba kernels on first use and cached them in the installed
+package's ``__pycache__`` (``*.nbi`` / ``*.nbc``, or a user-wide folder where that one was not
+writable); with ``--source`` such a version is measured as its users met it: the benchmark empties
+that cache before each command and reports which folder received it.
 """
 
 from __future__ import annotations

@@ -83,7 +83,7 @@ def main(argv):
     quick = "--quick" in argv
     for design in (docking_simulator, precision_hexapod):
         model = design()
-        plan_poses(model, 30, candidates=500)  # warm-up (numba caches, imports)
+        plan_poses(model, 30, candidates=500)  # warm-up (imports)
         print(f"\n== {model.name}: plan 30 poses from 5,000 candidates (target <= {TARGET_S:.0f} s)")
         plans = {}
         for criterion in CRITERIA:

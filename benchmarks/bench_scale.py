@@ -6,7 +6,7 @@ run with ``--check``). In a temporary folder it calibrates a simulated docking-s
 writes a target file of random workspace poses (every 1,000th raised 2 m, out of reach), then runs
 each command as a subprocess under ``/usr/bin/time -v`` (Debian package ``time``), which reports
 the process's maximum resident set size: ``compensate`` on the targets, ``ik`` on the same poses
-and ``fk`` on the legs ``ik`` wrote. Each runs once untimed first (compiled-kernel cache), then is
+and ``fk`` on the legs ``ik`` wrote. Each runs once untimed first (the file cache), then is
 timed. Targets for 10^6 rows: <= 5 s and <= 500 MiB each (``compensate --check`` is reported too).
 """
 
@@ -29,6 +29,8 @@ from hexcal.model import docking_simulator
 from hexcal.simulation import simulate_campaign
 from hexcal.workspace import Box
 
+from benchmarks import load
+
 TARGET_BYTES = 500 << 20
 TARGET_SECONDS = 5.0
 TIME = "/usr/bin/time"
@@ -38,15 +40,17 @@ def hexcal(*args) -> list[str]:
     return [sys.executable, "-m", "hexcal", *map(str, args)]
 
 
-def measured(cmd: list[str]) -> tuple[float, int]:
-    """Wall time (s) and maximum resident set size (bytes) of ``cmd`` under ``/usr/bin/time -v``."""
+def measured(cmd: list[str]) -> tuple[float, int, float]:
+    """Wall time (s), maximum resident set size (bytes) and CPU time (user + system, s) of ``cmd``
+    under ``/usr/bin/time -v``."""
     done = subprocess.run([TIME, "-v", *cmd], capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"failed ({done.returncode}): {' '.join(cmd)}\n{done.stderr[-2000:]}")
     rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", done.stderr).group(1)) * 1024
     wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (?:(\d+):)?(\d+):([\d.]+)", done.stderr)
     hours, minutes, seconds = int(wall.group(1) or 0), int(wall.group(2)), float(wall.group(3))
-    return hours * 3600 + minutes * 60 + seconds, rss
+    cpu = sum(float(re.search(rf"{kind} time \(seconds\): ([\d.]+)", done.stderr).group(1)) for kind in ("User", "System"))
+    return hours * 3600 + minutes * 60 + seconds, rss, cpu
 
 
 def setup(d: Path, rows: int) -> Path:
@@ -86,16 +90,17 @@ def main(argv=None) -> None:
                                                 d / "truth.toml"], d / "commands.csv", False))
         runs += [("ik", ["ik", model, targets, "-o", d / "legs.csv"], d / "legs.csv", True),
                  ("fk", ["fk", model, d / "legs.csv", "-o", d / "poses.csv"], d / "poses.csv", True)]
+        print(load())
         for name, cmd, out, targeted in runs:
-            measured(hexcal(*cmd, "--force", "-q"))  # warm-up: the compiled kernels' cache
-            wall, rss = measured(hexcal(*cmd, "--force", "-q"))
+            measured(hexcal(*cmd, "--force", "-q"))  # warm-up: the file cache
+            wall, rss, cpu = measured(hexcal(*cmd, "--force", "-q"))
             with open(out, "rb") as f:
                 written = sum(1 for line in f if not line.startswith(b"#")) - 1
             assert written == args.rows, (written, args.rows)
             verdict = ("ok" if wall <= TARGET_SECONDS and rss <= TARGET_BYTES else "ABOVE TARGET") if targeted else "-"
-            print(f"{name}: {args.rows:,} rows in {wall:.1f} s wall ({args.rows / wall:,.0f} rows/s); "
+            print(f"{name}: {args.rows:,} rows in {wall:.1f} s wall, {cpu:.1f} s CPU ({args.rows / wall:,.0f} rows/s); "
                   f"peak RSS {rss / 2**20:.0f} MiB (targets <= {TARGET_SECONDS:.0f} s, <= {TARGET_BYTES >> 20} MiB: "
-                  f"{verdict}); output {out.stat().st_size / 2**20:.0f} MiB", flush=True)
+                  f"{verdict}); output {out.stat().st_size / 2**20:.0f} MiB; {load()}", flush=True)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from tests.test_measurement_types import SIGMA, SIGMA_O, TARGETS, readings, trut
 def speed(n_poses: int = 1000, repeats: int = 5) -> tuple[float, Calibrator]:
     nominal, truth, rng = truth_state(1, targets=TARGETS)
     data = measure_targets(truth, readings(nominal, n_poses, rng), rng, sigma=SIGMA)
-    Calibrator().fit(nominal, data)  # warm-up (compiled kernels)
+    Calibrator().fit(nominal, data)  # warm-up (imports, BLAS)
     times = []
     for _ in range(repeats):
         t = time.perf_counter()

@@ -87,7 +87,7 @@ def main():
             fit = lambda m, d=data: Calibrator(sigma_position=SIGMA_P, sigma_orientation=SIGMA_O,  # noqa: E731
                                                formulation=formulation).fit(m, d)
             warm = campaign(term, 50, seed=1)
-            fit(warm[1], warm[2])  # warm-up: compiled kernels, BLAS
+            fit(warm[1], warm[2])  # warm-up: imports, BLAS
             times = {"geometric": [], "extended": []}
             for _ in range(3):  # interleaved
                 for name, model in (("geometric", geometric), ("extended", extended)):

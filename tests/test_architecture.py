@@ -21,11 +21,8 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
 
 MAX_FUNCTION_LINES = 80
 MAX_CLASS_LINES = 250
-#: Functions allowed over the limit, with the reason (docs/architecture.md lists them too).
-LONG_FUNCTIONS = {
-    "accuracy._propagate_one": "numba kernel: its explicit loops assemble one pose's covariance and column norms; "
-                               "splitting it adds calls in the innermost loop of a 10^6-pose pass and compile time",
-}
+#: Functions allowed over the limit, with the reason (docs/architecture.md lists them too): none.
+LONG_FUNCTIONS: dict[str, str] = {}
 #: The edges: files, terminal, report. Everything else in the package is the numerical core.
 EDGE_PACKAGES = ("io", "cli", "report", "__main__")
 EDGE_LIBRARIES = ("click", "rich", "matplotlib")
@@ -222,8 +219,8 @@ def planted(tmp_path):
     return root
 
 
-def test_the_scan_sees_the_exempt_kernel_and_a_planted_long_function(planted):
-    assert oversized(PACKAGE).keys() == LONG_FUNCTIONS.keys()  # the kernel is seen, at its real length
+def test_the_scan_sees_a_planted_long_function_and_class(planted):
+    assert oversized(PACKAGE).keys() == LONG_FUNCTIONS.keys()
     body = "".join(f"    x{k} = {k}\n" for k in range(MAX_FUNCTION_LINES))
     with open(planted / "frames.py", "a", encoding="utf-8") as f:
         f.write(f"\n\ndef planted():\n    '''81 lines with this one.'''\n{body}")

@@ -1,84 +1,90 @@
-"""The compiled 6x6 primitives against numpy: LU solve, inverse, determinant sign, products,
-adjoints, one kinematic Jacobian row and Newton's method for one pose."""
+"""The batched 6x6 primitives against numpy and scipy: the LU solve (both its paths), the
+determinant sign, singular matrices, the exponential map; per-pose geometry in the Newton solver."""
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
-from hexcal.frames import adjoint_inverse, make_transform
-from hexcal.kernels import (
-    adjoint_inverse6,
-    det_sign,
-    fk_one,
-    invert6,
-    leg_row,
-    lu6,
-    lu6_solve,
-    matmul6,
-)
-from hexcal.kinematics import forward_kinematics, joint_lengths, kinematic_jacobian
-from hexcal.model import docking_simulator
+from hexcal.kernels import lu_solve6, rodrigues
+from hexcal.kinematics import forward_kinematics, joint_lengths, kinematic_jacobian, solve_platform
+from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.workspace import Box
 
 
-def test_lu6_solves_inverts_and_signs_like_numpy(rng):
-    for _ in range(20):
-        A = rng.normal(size=(6, 6))
-        b = rng.normal(size=6)
-        LU, perm, x = A.copy(), np.empty(6, dtype=np.int64), np.empty(6)
-        assert lu6(LU, perm)
-        lu6_solve(LU, perm, b, x)
-        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-12)
-        assert det_sign(LU, perm) == np.sign(np.linalg.det(A))
-        inv = np.empty((6, 6))
-        assert invert6(A.copy(), inv, np.empty(6, dtype=np.int64), np.empty(6), np.empty(6))
-        np.testing.assert_allclose(inv @ A, np.eye(6), atol=1e-10)
+def entry_major(x):
+    return np.ascontiguousarray(np.moveaxis(x, 0, -1))
 
 
-def test_lu6_refuses_a_singular_matrix(rng):
-    A = rng.normal(size=(6, 6))
-    A[5] = A[0] + A[1]
-    assert not lu6(A.copy(), np.empty(6, dtype=np.int64))
-    assert not lu6(np.zeros((6, 6)), np.empty(6, dtype=np.int64))
+def backward_error(M, X, B):
+    return np.abs(M @ X - B).max(axis=(1, 2)) / (np.abs(M).max(axis=(1, 2)) * np.abs(X).max(axis=(1, 2)))
 
 
-def test_matmul6_and_adjoint_inverse6_match_numpy(rng):
-    A, B, out = rng.normal(size=(6, 6)), rng.normal(size=(6, 6)), np.empty((6, 6))
-    matmul6(A, B, out)
-    np.testing.assert_allclose(out, A @ B, rtol=1e-14, atol=1e-14)
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    R = q * np.sign(np.linalg.det(q))
-    p = rng.normal(size=3)
-    adjoint_inverse6(R, p, out)
-    np.testing.assert_allclose(out, adjoint_inverse(make_transform(R, p)), atol=1e-14)
+def test_lu_solve6_solves_and_signs_like_numpy(rng):
+    M = rng.normal(size=(500, 6, 6))
+    B = rng.normal(size=(500, 6, 3))
+    X, ok, sign = lu_solve6(entry_major(M), entry_major(B))
+    X = np.moveaxis(X, -1, 0)
+    assert ok.all()
+    np.testing.assert_allclose(X, np.linalg.solve(M, B), rtol=1e-8, atol=1e-10)
+    assert backward_error(M, X, B).max() < 1e-15
+    np.testing.assert_array_equal(sign, np.sign(np.linalg.det(M)))
 
 
-def test_leg_rows_and_one_pose_forward_kinematics():
+def test_each_solve_is_independent_of_its_batch(rng):
+    """The same matrix alone or among others gives the same bits (forward kinematics of a pose
+    must not depend on the poses it is batched with)."""
+    m = precision_hexapod()
+    P = Box(0.01, 0.05).random(m, 300, np.random.default_rng(4))
+    M = kinematic_jacobian(m, P)
+    b = rng.normal(size=(300, 6, 1))
+    X, ok, sign = lu_solve6(entry_major(M), entry_major(b))
+    assert ok.all()
+    for k in (0, 17, 299):
+        Xk, _, sk = lu_solve6(entry_major(M[k:k + 1]), entry_major(b[k:k + 1]))
+        assert np.array_equal(Xk[..., 0], X[..., k]) and sk[0] == sign[k]
+
+
+def test_lu_solve6_refuses_singular_and_non_finite_matrices(rng):
+    M = rng.normal(size=(4, 6, 6))
+    M[0, 5] = M[0, 0] + M[0, 1]
+    M[1] = 0.0
+    M[2, 3, 3] = np.nan
+    _, ok, _ = lu_solve6(entry_major(M), entry_major(rng.normal(size=(4, 6, 1))))
+    assert ok.tolist() == [False, False, False, True]
+
+
+def test_rodrigues_matches_scipy(rng):
+    w = rng.normal(size=(3, 50))
+    w[:, 0] = 0.0
+    w[:, 1] *= 1e-10
+    w[:, 2] *= 3.0
+    np.testing.assert_allclose(np.moveaxis(rodrigues(w), -1, 0), Rotation.from_rotvec(w.T).as_matrix(), atol=2e-16)
+
+
+def test_per_pose_geometry_equals_one_machine_at_a_time(rng):
+    """Monte Carlo solves many machines at once: each (machine, pose) pair as if alone."""
     m = docking_simulator()
-    T = Box(0.3, 0.1).random(m, 5, np.random.default_rng(2))
-    for P in T:
-        R, t = P[:3, :3].copy(), P[:3, 3].copy()
-        M = np.empty((6, 6))
-        L = [leg_row(m.base_joints, m.platform_joints, R, t, i, M)[0] for i in range(6)]
-        np.testing.assert_allclose(L, joint_lengths(m, P[None])[0], rtol=1e-14)
-        np.testing.assert_allclose(M, kinematic_jacobian(m, P[None])[0], atol=1e-13)
-        # Newton from home reaches the pose of these leg lengths
-        R0, t0 = m.home[:3, :3].copy(), m.home[:3, 3].copy()
-        ok, it, worst = fk_one(m.base_joints, m.platform_joints, np.array(L), R0, t0, 1e-12, 30, np.empty((6, 6)),
-                               np.empty(6), np.empty(6), np.empty(6, dtype=np.int64))
-        assert ok and worst <= 1e-12 and it <= 10
-        np.testing.assert_allclose(R0, R, atol=1e-12)
-        np.testing.assert_allclose(t0, t, atol=1e-12)
+    P = Box(0.2, 0.1).random(m, 6, rng)
+    base = m.base_joints + rng.normal(scale=1e-3, size=(6, 6, 3))
+    plat = m.platform_joints + rng.normal(scale=1e-3, size=(6, 6, 3))
+    L = joint_lengths(m, P)
+    R, t, conv, _, _ = solve_platform(base, plat, L, m.home[:3, :3], m.home[:3, 3])
+    assert conv.all()
+    for k in range(6):
+        Rk, tk, ck, _, _ = solve_platform(base[k], plat[k], L[k:k + 1], m.home[:3, :3], m.home[:3, 3])
+        assert ck[0]
+        np.testing.assert_allclose(R[k], Rk[0], atol=1e-14)
+        np.testing.assert_allclose(t[k], tk[0], atol=1e-14)
+        legs = np.einsum("ij,kj->ki", Rk[0], plat[k]) + tk[0] - base[k]
+        np.testing.assert_allclose(np.linalg.norm(legs, axis=1), L[k], atol=1e-12)
 
 
 @pytest.mark.parametrize("bad", [0, 3])
 def test_a_nan_leg_length_is_never_converged(bad):
     m = docking_simulator()
-    lengths = m.home_lengths.copy()
-    lengths[bad] = np.nan
-    R0, t0 = m.home[:3, :3].copy(), m.home[:3, 3].copy()
-    ok, _, _ = fk_one(m.base_joints, m.platform_joints, lengths, R0, t0, 1e-12, 30, np.empty((6, 6)), np.empty(6),
-                      np.empty(6), np.empty(6, dtype=np.int64))
-    assert not ok
-    q = np.tile(m.home_lengths, (2, 1))
+    q = np.tile(m.home_lengths, (3, 1))
     q[1, bad] = np.nan
-    assert forward_kinematics(m, q).converged.tolist() == [True, False]
+    q[2, bad] = np.inf
+    fk = forward_kinematics(m, q)
+    assert fk.converged.tolist() == [True, False, False]
+    assert np.isnan(fk.poses[1:]).all() and np.isinf(fk.residual[1:]).all()

@@ -10,9 +10,9 @@ pose to the actual one (as :func:`hexcal.frames.pose_error`).
 - :func:`linearised`: exact covariance propagation through the identification Jacobian,
   ``C_k = J_k diag(sigma^2) J_k^T`` per pose, assembled in the paper's factorised form (Eq. 8 for
   the legs, ``dL = J_s de_g`` carried to the platform by ``J_p``; Eq. 27 for the frames): the
-  same columns as :func:`hexcal.jacobian.pose_jacobian`, fused in one compiled pass per pose so
-  that 10^6 poses take about a second. The kernel takes the column offsets of each parameter
-  block from the :class:`~hexcal.parameters.ParameterSpec`.
+  same columns as :func:`hexcal.jacobian.pose_jacobian`, from their factors
+  (:func:`hexcal.jacobian.twist_maps_at`) without forming the ``(N, 6, P)`` Jacobian, block by
+  block; the blocks of parameters are found in the :class:`~hexcal.parameters.ParameterSpec`.
 - :func:`monte_carlo`: Sobol quasi-Monte Carlo (``scipy.stats.qmc``, scrambled) over the
   tolerance distribution, through the full nonlinear forward kinematics (the core's Newton
   solver, warm-started at the nominal pose) for every (machine, pose) pair.
@@ -31,12 +31,9 @@ predicted accuracy of a *calibrated* model is :mod:`hexcal.prediction`. Everythi
 
 from __future__ import annotations
 
-import os
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from scipy import special, stats
 from scipy.optimize import brentq
@@ -44,11 +41,12 @@ from scipy.stats import qmc
 
 from .errors import HexcalError
 from .frames import twist_transform
-from .kernels import adjoint_inverse6, fk_one, invert6, leg_row, matmul6
-from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, joint_lengths
+from .jacobian import twist_maps_at
+from .kernels import for_blocks
+from .kinematics import DEFAULT_MAX_ITER, DEFAULT_TOL, joint_lengths, solve_platform
 from .model import Hexapod
 from .parameters import ParameterSpec
-from .workspace import BoxSample
+from .workspace import BoxSample, box_rotations
 
 __all__ = [
     "Tolerances",
@@ -66,9 +64,10 @@ __all__ = [
 
 QUANTILE = 0.95
 POOLED_SUBSAMPLE = 1 << 16  # poses used for the pooled 95th percentile of the linearised method
-PROPAGATE_BLOCK = 1024  # poses per work item of the linearised propagation (one thread takes a range of them)
 LEG_STRIDE = 7  # columns per leg in the legs block: offset, platform joint x y z, base joint x y z
-MC_CHUNK = 512  # Monte Carlo machines per compiled pass (and per progress call)
+SHARE_DECIMALS = 12  # sensitivity shares equal to this many decimals rank as ties
+MC_CHUNK = 512  # Monte Carlo machines per progress call
+MC_PAIRS = 1 << 16  # (machine, pose) pairs per batched forward-kinematics call (bounded memory)
 SOBOL_CLIP = 1e-12  # Sobol points are kept this far inside (0, 1), where the Gaussian quantile is finite
 # the pooled quantile is below the largest per-pose one: its root search brackets up to that (with a
 # margin over the interpolation of :func:`norm_quantile`) and stops at these tolerances
@@ -284,133 +283,13 @@ def _summary(rms_all: float, p95_all: float, per_pose_p95: np.ndarray, workspace
 # -- linearised propagation ---------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True)
-def _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh, th, off,
-                   cols, w, v, perm, Cp, Co, colsq):
-    """Pose error covariance blocks of one box pose; returns False when unreachable or singular.
-
-    ``cols`` (4,) are the first columns of the world_base, legs, platform_tool and gains blocks
-    (:meth:`~hexcal.parameters.ParameterSpec.slices`; -1: no gains). ``w`` (8, 6, 6), ``v`` (12, 6)
-    and ``perm`` (6,) are scratch space; ``colsq`` (P, 2) receives each Jacobian column's squared
-    position and orientation norms, in :class:`~hexcal.parameters.ParameterSpec` order.
-    """
-    c_world, c_legs, c_tool, c_gain = cols[0], cols[1], cols[2], cols[3]
-    M, Ms, Minv, G, Ad, C, B, X = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
-    rhs, x, q, t, Up = v[0], v[1], v[2], v[3], v[4]
-    u, uR = v[5:11, :3], v[5:11, 3:6]
-    R, Ur = X[3:6, :3], X[3:6, 3:6]
-    # platform pose T_A^B = [Rbox R_home, t_home + dt], Rbox = Rz Ry Rx (scipy "xyz")
-    ca, sa, cb, sb = np.cos(off[3]), np.sin(off[3]), np.cos(off[4]), np.sin(off[4])
-    cc, sc = np.cos(off[5]), np.sin(off[5])
-    Rb = X[:3, :3]
-    Rb[0, 0], Rb[0, 1], Rb[0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
-    Rb[1, 0], Rb[1, 1], Rb[1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
-    Rb[2, 0], Rb[2, 1], Rb[2, 2] = -sb, cb * sa, cb * ca
-    for r in range(3):
-        t[r] = th[r] + off[r]
-        for s in range(3):
-            R[r, s] = Rb[r, 0] * Rh[0, s] + Rb[r, 1] * Rh[1, s] + Rb[r, 2] * Rh[2, s]
-    for i in range(6):
-        L, u[i, 0], u[i, 1], u[i, 2] = leg_row(base, plat, R, t, i, Ms)
-        if not (L >= lmin[i] and L <= lmax[i] and L > 0.0):
-            return False
-        q[i] = (L - offsets[i]) / gains[i]
-        for k in range(3):
-            uR[i, k] = u[i, 0] * R[0, k] + u[i, 1] * R[1, k] + u[i, 2] * R[2, k]
-    # M^-1 column by column (mixed twist of {A} in {B} per unit leg change: the paper's J_p)
-    for r in range(6):  # element loops, not slice copies (see hexcal.kinematics._fk_range)
-        for s in range(6):
-            M[r, s] = Ms[r, s]
-    if not invert6(M, Minv, perm, rhs, x):
-        return False
-    # B = blockdiag(R^T, R^T) M^-1, then G = Ad(V^-1) B: body twist of {D} per unit leg change
-    for j in range(6):
-        for r in range(3):
-            B[r, j] = R[0, r] * Minv[0, j] + R[1, r] * Minv[1, j] + R[2, r] * Minv[2, j]
-            B[3 + r, j] = R[0, r] * Minv[3, j] + R[1, r] * Minv[4, j] + R[2, r] * Minv[5, j]
-    adjoint_inverse6(Vr, Vp, Ad)
-    matmul6(Ad, B, G)
-    # Ad(U^-1), U = T_A^B T_D^A: the world_base columns (Eq. 27)
-    for r in range(3):
-        Up[r] = R[r, 0] * Vp[0] + R[r, 1] * Vp[1] + R[r, 2] * Vp[2] + t[r]
-        for s in range(3):
-            Ur[r, s] = R[r, 0] * Vr[0, s] + R[r, 1] * Vr[1, s] + R[r, 2] * Vr[2, s]
-    adjoint_inverse6(Ur, Up, Ad)
-    C[:, :] = 0.0
-    for j in range(6):
-        for r in range(6):
-            a = var_wb[j] * Ad[r, j]
-            for s in range(3 * (r // 3), 3 * (r // 3) + 3):  # the position and orientation blocks only
-                C[r, s] += a * Ad[s, j]
-        colsq[c_world + j, 0] = Ad[0, j] ** 2 + Ad[1, j] ** 2 + Ad[2, j] ** 2
-        colsq[c_world + j, 1] = Ad[3, j] ** 2 + Ad[4, j] ** 2 + Ad[5, j] ** 2
-    # legs (Eq. 8): dL_i = d offset_i - (u_i^T R) d a_i + u_i^T d b_i (+ q_i d gain_i)
-    for i in range(6):
-        gp = G[0, i] ** 2 + G[1, i] ** 2 + G[2, i] ** 2
-        go = G[3, i] ** 2 + G[4, i] ** 2 + G[5, i] ** 2
-        vL = var_gain[i] * q[i] ** 2 + var_legs[i, 0]
-        c = c_legs + LEG_STRIDE * i  # the leg's offset, then its platform and base joint coordinates
-        colsq[c, 0], colsq[c, 1] = gp, go
-        for k in range(3):
-            c1, c2 = uR[i, k] ** 2, u[i, k] ** 2
-            vL += var_legs[i, 1 + k] * c1 + var_legs[i, 4 + k] * c2
-            colsq[c + 1 + k, 0], colsq[c + 1 + k, 1] = gp * c1, go * c1
-            colsq[c + 4 + k, 0], colsq[c + 4 + k, 1] = gp * c2, go * c2
-        if c_gain >= 0:
-            colsq[c_gain + i, 0], colsq[c_gain + i, 1] = gp * q[i] ** 2, go * q[i] ** 2
-        for r in range(6):
-            a = vL * G[r, i]
-            for s in range(3 * (r // 3), 3 * (r // 3) + 3):
-                C[r, s] += a * G[s, i]
-    # platform_tool twist: identity columns
-    for j in range(6):
-        C[j, j] += var_pt[j]
-        colsq[c_tool + j, 0] = 1.0 if j < 3 else 0.0
-        colsq[c_tool + j, 1] = 0.0 if j < 3 else 1.0
-    for r in range(3):
-        for s in range(3):
-            Cp[r, s] = C[r, s]
-            Co[r, s] = C[3 + r, 3 + s]
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _propagate_blocks(b0, b1, base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax, Rh,
-                      th, offs, cols, Cp, Co, ok, sens):
-    """Covariance blocks for the box poses of blocks ``b0..b1-1`` (:data:`PROPAGATE_BLOCK` poses
-    each); per-block sums of squared column norms in ``sens`` ``(blocks, P, 2)``. Releases the
-    GIL: :func:`_propagate` runs it on threads (numba's ``parallel=True`` compiles several
-    seconds longer, which a user pays on the first run)."""
-    n = offs.shape[0]
-    block = PROPAGATE_BLOCK
-    for b in range(b0, b1):
-        w = np.zeros((8, 6, 6))
-        v = np.zeros((12, 6))
-        perm = np.empty(6, dtype=np.int64)
-        colsq = np.zeros((sens.shape[1], 2))
-        for p in range(b * block, min(n, (b + 1) * block)):
-            good = _propagate_one(base, plat, Vr, Vp, var_wb, var_legs, var_pt, var_gain, gains, offsets, lmin, lmax,
-                                  Rh, th, offs[p], cols, w, v, perm, Cp[p], Co[p], colsq)
-            ok[p] = good
-            if good:
-                for j in range(colsq.shape[0]):
-                    sens[b, j, 0] += colsq[j, 0]
-                    sens[b, j, 1] += colsq[j, 1]
-            else:
-                Cp[p] = np.nan
-                Co[p] = np.nan
-
-
 _MODEL_BLOCKS = {"world_base", "legs", "platform_tool"}  # and optionally "gains"
 
 
-def _columns(spec: ParameterSpec) -> np.ndarray:
-    """First columns ``(4,)`` of the world_base, legs, platform_tool and gains blocks (-1: no gains)."""
+def _check_blocks(spec: ParameterSpec) -> None:
     sl = spec.slices()
     if not _MODEL_BLOCKS <= set(sl) <= _MODEL_BLOCKS | {"gains"}:
         raise ValueError(f"tolerances: expected the model parameters (frames, legs, gains), got blocks {list(sl)}")
-    return np.array([sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start,
-                     sl["gains"].start if "gains" in sl else -1], dtype=np.int64)
 
 
 def _variances(tol: Tolerances) -> dict:
@@ -424,32 +303,61 @@ def _variances(tol: Tolerances) -> dict:
     }
 
 
+def _propagate_block(model: Hexapod, var: dict, sl: dict, offsets: np.ndarray):
+    """Covariance blocks of the box poses of coordinates ``offsets`` ``(n, 6)``: position and orientation
+    ``(n, 3, 3)`` each (NaN where unreachable or singular), the mask of good poses and the squared
+    position / orientation norms of each Jacobian column summed over the good poses ``(P, 2)``.
+
+    ``C = J diag(sigma^2) J^T`` in the paper's factorised form: the frame columns are ``Ad(U^-1)``,
+    a leg's columns are its column of ``G`` times ``dL_i = d offset_i - (u_i^T R) d a_i +
+    u_i^T d b_i + q_i d gain_i`` (Eq. 8), the tool columns the identity.
+    """
+    off = np.ascontiguousarray(offsets.T)
+    maps = twist_maps_at(model, box_rotations(model, off), model.home[:3, 3, None] + off[:3])
+    L, G, Ad, u, uR = maps.lengths, maps.legs, maps.world, maps.u, maps.uR
+    lmin = -np.inf if model.leg_min is None else model.leg_min
+    lmax = np.inf if model.leg_max is None else model.leg_max
+    with np.errstate(invalid="ignore"):
+        ok = maps.regular & np.all((L >= lmin) & (L <= lmax) & (L > 0.0), axis=1)
+    q = (L - model.leg_offsets) / model.leg_gains
+    vl = var["var_legs"]
+    vL = var["var_gain"] * q**2 + vl[:, 0] + np.sum(vl[:, 1:4] * uR**2 + vl[:, 4:7] * u**2, axis=-1)  # (n, 6)
+    cov = []
+    for rows in (slice(0, 3), slice(3, 6)):
+        A, Gb = Ad[:, rows], G[:, rows]
+        C = (A * var["var_wb"]) @ np.swapaxes(A, 1, 2) + (Gb * vL[:, None]) @ np.swapaxes(Gb, 1, 2)
+        C += np.diag(var["var_pt"][rows])
+        C[~ok] = np.nan
+        cov.append(C)
+    g = G[ok]
+    gn = np.stack([np.sum(g[:, :3] ** 2, axis=1), np.sum(g[:, 3:] ** 2, axis=1)], axis=-1)  # (m, 6 legs, 2)
+    colsq = np.zeros((max(s.stop for s in sl.values()), 2))
+    a = Ad[ok]
+    colsq[sl["world_base"]] = np.stack([np.sum(a[:, :3] ** 2, axis=(0, 1)), np.sum(a[:, 3:] ** 2, axis=(0, 1))], axis=-1)
+    legs = np.empty((6, LEG_STRIDE, 2))
+    legs[:, 0] = gn.sum(axis=0)
+    legs[:, 1:4] = np.einsum("mik,mij->ijk", gn, uR[ok] ** 2)
+    legs[:, 4:7] = np.einsum("mik,mij->ijk", gn, u[ok] ** 2)
+    colsq[sl["legs"]] = legs.reshape(6 * LEG_STRIDE, 2)
+    if "gains" in sl:
+        colsq[sl["gains"]] = np.einsum("mik,mi->ik", gn, q[ok] ** 2)
+    colsq[sl["platform_tool"]] = np.repeat(np.eye(2), 3, axis=0) * len(g)
+    return cov[0], cov[1], ok, colsq
+
+
 def _propagate(model: Hexapod, tol: Tolerances, workspace: BoxSample):
-    """Run the compiled propagation; returns position/orientation covariance blocks ``(N, 3, 3)``
-    each, a reachable mask and the squared column norms summed over good poses ``(P, 2)``."""
+    """The linearised propagation over ``workspace``, block by block (:func:`~hexcal.kernels.for_blocks`):
+    position/orientation covariance blocks ``(N, 3, 3)`` each, the reachable mask and the mean
+    squared Jacobian column norms over the good poses ``(P, 2)``."""
+    _check_blocks(tol.spec)
     n = len(workspace)
-    Cp, Co = np.empty((n, 3, 3)), np.empty((n, 3, 3))
-    ok = np.zeros(n, dtype=np.bool_)
-    cols = _columns(tol.spec)
-    sens = np.zeros((-(-n // PROPAGATE_BLOCK), tol.spec.size, 2))
-    big = np.full(6, np.inf)
-    c = np.ascontiguousarray
-    v = _variances(tol)
-    args = (
-        c(model.base_joints), c(model.platform_joints), c(model.platform_tool[:3, :3]), c(model.platform_tool[:3, 3]),
-        v["var_wb"], v["var_legs"], v["var_pt"], v["var_gain"], c(model.leg_gains), c(model.leg_offsets),
-        -big if model.leg_min is None else c(model.leg_min), big if model.leg_max is None else c(model.leg_max),
-        c(model.home[:3, :3]), c(model.home[:3, 3]), c(workspace.offsets, dtype=float), cols, Cp, Co, ok, sens,
-    )
-    nb = sens.shape[0]
-    workers = min(nb, os.cpu_count() or 1)
-    edges = [nb * w // workers for w in range(workers + 1)]
-    if workers == 1:
-        _propagate_blocks(0, nb, *args)
-    else:  # blocks are independent and each writes only its own rows: the result does not depend on the split
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(lambda w: _propagate_blocks(edges[w], edges[w + 1], *args), range(workers)))
-    colsq = sens.sum(axis=0) / max(1, int(ok.sum()))
+    var, sl = _variances(tol), tol.spec.slices()
+    offsets = np.asarray(workspace.offsets, dtype=float)
+    parts = for_blocks(n, lambda b: _propagate_block(model, var, sl, offsets[b]))
+    if not parts:
+        return np.empty((0, 3, 3)), np.empty((0, 3, 3)), np.zeros(0, dtype=bool), np.zeros((tol.spec.size, 2))
+    Cp, Co, ok = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    colsq = sum(p[3] for p in parts) / max(1, int(ok.sum()))
     return Cp, Co, ok, colsq
 
 
@@ -492,8 +400,8 @@ class Sensitivity:
         RMS over the workspace of the error per unit parameter error (m per unit, rad per unit):
         what a tolerance of 1 would cost, independent of the tolerance set.
     position_order, orientation_order : ndarray of int, shape (P,)
-        Parameters by decreasing position share (ties: orientation share), and by decreasing
-        orientation share (ties: position share). The two orders can differ completely: a base
+        Parameters by decreasing position share (ties, equal to :data:`SHARE_DECIMALS` decimals:
+        orientation share), and by decreasing orientation share (ties: position share). The two orders can differ completely: a base
         rotation about z moves the tool's orientation much more than its position.
     method : str
         ``"linear"``: where the shares come from.
@@ -542,53 +450,36 @@ def _ranking(colsq: np.ndarray, tolerances: Tolerances) -> Sensitivity:
     contrib = colsq * tolerances.sigma[:, None] ** 2
     total = contrib.sum(axis=0)
     share = np.divide(contrib, total, out=np.zeros_like(contrib), where=total > 0)
+    key = -np.round(share, SHARE_DECIMALS)  # equal in theory (e.g. the three base-frame rotations' orientation
+    # shares) must tie whatever the summation's rounding, so that the second key decides
     return Sensitivity(tolerances.spec.names, share[:, 0], share[:, 1], np.sqrt(colsq[:, 0]), np.sqrt(colsq[:, 1]),
-                       np.lexsort((-share[:, 1], -share[:, 0])), np.lexsort((-share[:, 0], -share[:, 1])))
+                       np.lexsort((key[:, 1], key[:, 0])), np.lexsort((key[:, 0], key[:, 1])))
 
 
 # -- Monte Carlo --------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, parallel=True)
-def _mc_kernel(Wr, Wt, Vr, Vt, base, plat, offsets, gains, readings, P0, D0t, D0r, tol, max_iter, perr, oerr):
-    """Forward kinematics of every perturbed machine ``s`` at every reading ``k`` (warm start at
-    the nominal platform pose), and the error magnitudes from the nominal tool pose
-    (``perr``/``oerr`` (S, N), NaN where not converged)."""
-    S, N = perr.shape
-    for s in numba.prange(S):
-        M = np.empty((6, 6))
-        f = np.empty(6)
-        dx = np.empty(6)
-        perm = np.empty(6, dtype=np.int64)
-        R = np.empty((3, 3))
-        t = np.empty(3)
-        lengths = np.empty(6)
-        for k in range(N):
-            for i in range(6):
-                lengths[i] = gains[s, i] * readings[k, i] + offsets[s, i]
-            for r in range(3):  # element loops, not slice copies (see hexcal.kinematics._fk_range)
-                t[r] = P0[k, r, 3]
-                for c in range(3):
-                    R[r, c] = P0[k, r, c]
-            ok, it, worst = fk_one(base[s], plat[s], lengths, R, t, tol, max_iter, M, f, dx, perm)
-            if not ok:
-                perr[s, k] = np.nan
-                oerr[s, k] = np.nan
-                continue
-            # tool pose D = W [R t] V
-            Rd = Wr[s] @ (R @ Vr[s])
-            td = Wr[s] @ (R @ Vt[s] + t) + Wt[s]
-            d0 = td[0] - D0t[k, 0]
-            d1 = td[1] - D0t[k, 1]
-            d2 = td[2] - D0t[k, 2]
-            perr[s, k] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            E = D0r[k] @ Rd  # R0^T R: rotation from nominal to actual, in the nominal tool frame
-            vx = E[2, 1] - E[1, 2]
-            vy = E[0, 2] - E[2, 0]
-            vz = E[1, 0] - E[0, 1]
-            sin2 = np.sqrt(vx * vx + vy * vy + vz * vz)  # 2 sin(angle)
-            cos2 = E[0, 0] + E[1, 1] + E[2, 2] - 1.0  # 2 cos(angle)
-            oerr[s, k] = np.arctan2(sin2, cos2)
+def _mc_errors(a: dict, readings: np.ndarray, P0: np.ndarray, D0: np.ndarray):
+    """Forward kinematics of every perturbed machine ``s`` of the geometry ``a``
+    (:func:`perturbed_arrays`) at every reading ``k`` ``(N, 6)``, warm-started at the nominal
+    platform pose ``P0[k]``, and the error magnitudes from the nominal tool pose ``D0[k]``:
+    position and orientation ``(S, N)`` each, NaN where not converged."""
+    S, N = a["leg_gains"].shape[0], readings.shape[0]
+    pairs = np.repeat  # machine s's geometry for each of its N poses
+    lengths = a["leg_gains"][:, None] * readings[None] + a["leg_offsets"][:, None]  # (S, N, 6)
+    R, t, conv, _, _ = solve_platform(pairs(a["base_joints"], N, axis=0), pairs(a["platform_joints"], N, axis=0),
+                                      lengths.reshape(-1, 6), np.tile(P0[:, :3, :3], (S, 1, 1)),
+                                      np.tile(P0[:, :3, 3], (S, 1)), tol=DEFAULT_TOL, max_iter=DEFAULT_MAX_ITER)
+    P = np.zeros((S * N, 4, 4))
+    P[:, :3, :3], P[:, :3, 3], P[:, 3, 3] = R, t, 1.0
+    D = pairs(a["world_base"], N, axis=0) @ P @ pairs(a["platform_tool"], N, axis=0)
+    D0 = np.tile(D0, (S, 1, 1))
+    perr = np.linalg.norm(D[:, :3, 3] - D0[:, :3, 3], axis=1)
+    E = np.swapaxes(D0[:, :3, :3], 1, 2) @ D[:, :3, :3]  # R0^T R: nominal to actual, in the nominal tool frame
+    sin2 = np.linalg.norm(np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]]), axis=0)
+    oerr = np.arctan2(sin2, np.trace(E, axis1=1, axis2=2) - 1.0)  # from 2 sin(angle) and 2 cos(angle)
+    perr[~conv], oerr[~conv] = np.nan, np.nan
+    return perr.reshape(S, N), oerr.reshape(S, N)
 
 
 def monte_carlo(
@@ -613,18 +504,16 @@ def monte_carlo(
     spec = tolerances.spec
     P0 = workspace.platform(model)
     D0 = model.world_base @ P0 @ model.platform_tool
-    D0t, D0r = np.ascontiguousarray(D0[:, :3, 3]), np.ascontiguousarray(np.swapaxes(D0[:, :3, :3], 1, 2))
-    readings = np.ascontiguousarray(model.readings_for(joint_lengths(model, P0)))
+    readings = model.readings_for(joint_lengths(model, P0))
     draw = tolerances.sampler(seed)
     n = len(workspace)
     perr, oerr = np.empty((n_samples, n)), np.empty((n_samples, n))
+    step = max(1, MC_PAIRS // max(1, n))  # machines per forward-kinematics batch
     for s in range(0, n_samples, chunk):
-        a = perturbed_arrays(model, spec, draw(min(chunk, n_samples - s)))
-        c = np.ascontiguousarray
-        W, V = a["world_base"], a["platform_tool"]
-        _mc_kernel(c(W[:, :3, :3]), c(W[:, :3, 3]), c(V[:, :3, :3]), c(V[:, :3, 3]), c(a["base_joints"]),
-                   c(a["platform_joints"]), c(a["leg_offsets"]), c(a["leg_gains"]), readings, c(P0), D0t, D0r,
-                   DEFAULT_TOL, DEFAULT_MAX_ITER, perr[s : s + chunk], oerr[s : s + chunk])
+        y = draw(min(chunk, n_samples - s))
+        for m in range(0, len(y), step):
+            rows = slice(s + m, s + min(len(y), m + step))
+            perr[rows], oerr[rows] = _mc_errors(perturbed_arrays(model, spec, y[m:m + step]), readings, P0, D0)
         if progress is not None:
             progress(min(n_samples, s + chunk), n_samples)
     failed = ~np.isfinite(perr)

@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .errors import HexcalError
 from .frames import make_transform
@@ -80,6 +79,8 @@ def _alternatives(data: PoseMeasurements, orientation: str, units, readings: str
                   angles: np.ndarray | None):
     """``(change, fix, data')`` for every reading of the file other than the one used; ``angles``
     are the Euler angles as written (file units), when known."""
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial is slow to import, and seldom needed
+
     R = data.poses[:, :3, :3]
     p = data.poses[:, :3, 3]
 

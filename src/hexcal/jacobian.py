@@ -24,110 +24,20 @@ All quantities SI; columns follow :class:`hexcal.parameters.ParameterSpec` order
 
 from __future__ import annotations
 
-import numba
+from dataclasses import dataclass
+
 import numpy as np
 
 from .frames import adjoint_inverse, pose_error, twist_derivative
-from .kernels import invert6, leg_row
-from .kinematics import BLOCK, forward_kinematics, run_batched
+from .kernels import for_blocks, lu_solve6
+from .kinematics import forward_kinematics, leg_rows
 from .model import Hexapod
 from .parameters import ParameterSpec
 from .terms import TermContext, pose_kinematics
 
-__all__ = ["pose_jacobian", "finite_difference_jacobian"]
+__all__ = ["pose_jacobian", "finite_difference_jacobian", "TwistMaps", "twist_maps", "twist_maps_at"]
 
-
-@numba.njit(cache=True, nogil=True)
-def _jacobian_one(base, plat, R, t, V, q, M, Minv, C, perm, e, col, u, uR, J, c_world, c_legs, c_tool, c_gain):
-    """The core columns of one pose's Jacobian ``J`` (6, P), written at the given column offsets
-    (``c_gain < 0``: no gain columns). ``M``, ``Minv``, ``C`` (6, 6), ``u``, ``uR`` (6, 3) are scratch.
-
-    Explicit loops throughout: small matrix products inside a kernel would each call BLAS.
-    """
-    for i in range(6):
-        _, u0, u1, u2 = leg_row(base, plat, R, t, i, M)
-        u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
-        for k in range(3):
-            uR[i, k] = u0 * R[0, k] + u1 * R[1, k] + u2 * R[2, k]
-    if not invert6(M, Minv, perm, e, col):
-        J[:, :] = np.nan
-        return
-    # C = Ad(V^-1) . blkdiag(R^T, R^T) takes the mixed twist of {A} in {B} to the body twist of {D}.
-    # With V = [RV, pV]: Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T], and [pV]x w = pV x w.
-    for i in range(3):
-        for j in range(3):
-            a = 0.0  # (RV^T R^T)_ij = sum_k RV_ki R_jk
-            for k in range(3):
-                a += V[k, i] * R[j, k]
-            C[i, j] = a
-            C[i + 3, j + 3] = a
-            C[i + 3, j] = 0.0
-        for j in range(3):
-            # column j of [pV]x R^T is pV x (R^T e_j) = pV x R[j, :]
-            w0 = V[1, 3] * R[j, 2] - V[2, 3] * R[j, 1]
-            w1 = V[2, 3] * R[j, 0] - V[0, 3] * R[j, 2]
-            w2 = V[0, 3] * R[j, 1] - V[1, 3] * R[j, 0]
-            C[i, j + 3] = -(V[0, i] * w0 + V[1, i] * w1 + V[2, i] * w2)
-    # G = C Minv: leg-length changes -> body twist of {D}; then the columns of J_s (Eq. 10)
-    for r in range(6):
-        for i in range(6):
-            g = 0.0
-            for k in range(6):
-                g += C[r, k] * Minv[k, i]
-            c = c_legs + 7 * i
-            J[r, c] = g  # leg offset
-            for k in range(3):
-                J[r, c + 1 + k] = -g * uR[i, k]  # platform joint a_i: -u_i^T R
-                J[r, c + 4 + k] = g * u[i, k]  # base joint b_i: u_i^T
-            if c_gain >= 0:
-                J[r, c_gain + i] = g * q[i]
-    # Ad(U^-1) for U = T_A^B V: R_U = R RV, p_U = R pV + t; Ad(U^-1) = [R_U^T, -R_U^T [p_U]x; 0, R_U^T]
-    p0 = R[0, 0] * V[0, 3] + R[0, 1] * V[1, 3] + R[0, 2] * V[2, 3] + t[0]
-    p1 = R[1, 0] * V[0, 3] + R[1, 1] * V[1, 3] + R[1, 2] * V[2, 3] + t[1]
-    p2 = R[2, 0] * V[0, 3] + R[2, 1] * V[1, 3] + R[2, 2] * V[2, 3] + t[2]
-    for i in range(3):
-        for j in range(3):
-            a = 0.0  # (R_U^T)_ij = (R RV)_ji
-            for k in range(3):
-                a += R[j, k] * V[k, i]
-            C[i, j] = a  # scratch: R_U^T
-    for i in range(3):
-        for j in range(3):
-            J[i, c_world + j] = C[i, j]
-            J[i + 3, c_world + j + 3] = C[i, j]
-            J[i + 3, c_world + j] = 0.0
-        # row i of -R_U^T [p_U]x: -(R_U^T)_i. (p_U x e_j)
-        r0, r1, r2 = C[i, 0], C[i, 1], C[i, 2]
-        J[i, c_world + 3] = -(r1 * p2 - r2 * p1)
-        J[i, c_world + 4] = -(r2 * p0 - r0 * p2)
-        J[i, c_world + 5] = -(r0 * p1 - r1 * p0)
-    for i in range(6):
-        for j in range(6):
-            J[i, c_tool + j] = 1.0 if i == j else 0.0
-
-
-@numba.njit(cache=True, nogil=True)
-def _jacobian_range(start, stop, base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain):
-    """:func:`_jacobian_one` for poses ``start..stop-1``, sharing scratch space."""
-    M = np.empty((6, 6))
-    Minv = np.empty((6, 6))
-    C = np.empty((6, 6))
-    perm = np.empty(6, dtype=np.int64)
-    e = np.empty(6)
-    col = np.empty(6)
-    u = np.empty((6, 3))
-    uR = np.empty((6, 3))
-    for p in range(start, stop):
-        _jacobian_one(base, plat, T[p, :3, :3], T[p, :3, 3], V, q[p], M, Minv, C, perm, e, col, u, uR, J[p],
-                      c_world, c_legs, c_tool, c_gain)
-
-
-@numba.njit(cache=True, parallel=True)
-def _jacobian_parallel(base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain):
-    """:func:`_jacobian_range` over blocks of poses on all cores."""
-    n = T.shape[0]
-    for b in numba.prange((n + BLOCK - 1) // BLOCK):
-        _jacobian_range(b * BLOCK, min(n, (b + 1) * BLOCK), base, plat, T, V, q, J, c_world, c_legs, c_tool, c_gain)
+LEG_STRIDE = 7  # columns per leg in the legs block: offset, platform joint x y z, base joint x y z
 
 
 def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarray, readings: np.ndarray,
@@ -148,15 +58,12 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     conditions : dict, optional
         The poses' operating conditions ``{column: (N,)}`` (:mod:`hexcal.terms`).
     """
-    T = np.ascontiguousarray(T_base_platform, dtype=float)
-    q = np.ascontiguousarray(np.broadcast_to(np.asarray(readings, dtype=float), (T.shape[0], 6)))
+    T = np.asarray(T_base_platform, dtype=float)
+    q = np.broadcast_to(np.asarray(readings, dtype=float), (T.shape[0], 6))
     n = T.shape[0]
     J = np.zeros((n, 6, spec.size))
     sl = spec.slices()
-    c_gain = sl["gains"].start if "gains" in sl else -1
-    run_batched(_jacobian_range, _jacobian_parallel, n, np.ascontiguousarray(model.base_joints),
-                np.ascontiguousarray(model.platform_joints), T, np.ascontiguousarray(model.platform_tool), q, J,
-                sl["world_base"].start, sl["legs"].start, sl["platform_tool"].start, c_gain)
+    for_blocks(n, lambda b: _core_columns(model, T[b], q[b], J[b], sl))
     if model.pose_dependent:
         _coupled_term_columns(model, J, sl, q, T, conditions)
     elif model.leg_terms:
@@ -166,20 +73,104 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     return J
 
 
-@numba.njit(cache=True, parallel=True)
-def _left_multiply(A, J):
-    """``J[k] = A[k] @ J[k]`` in place for ``A`` ``(N, 6, 6)`` and ``J`` ``(N, 6, P)`` (a batched
-    matrix product without the temporaries, poses in parallel)."""
-    for k in numba.prange(J.shape[0]):
-        tmp = np.empty(6)
-        for c in range(J.shape[2]):
-            for i in range(6):
-                s = 0.0
-                for j in range(6):
-                    s += A[k, i, j] * J[k, j, c]
-                tmp[i] = s
-            for i in range(6):
-                J[k, i, c] = tmp[i]
+@dataclass(frozen=True, eq=False)
+class TwistMaps:
+    """How leg-length and frame changes move the tool, per pose (the factors of the Jacobian).
+
+    Attributes
+    ----------
+    legs : ndarray, shape (n, 6, 6)
+        ``G = Ad(V^-1) blkdiag(R^T, R^T) M^-1``: body twist of {D} per unit change of each leg length
+        (column i: leg i); NaN at singular poses.
+    world : ndarray, shape (n, 6, 6)
+        ``Ad(U^-1)``, ``U = T_A^B T_D^A``: body twist of {D} per twist of ``T_B^W`` (Eq. 27).
+    u, uR : ndarray, shape (n, 6, 3)
+        Unit leg vectors ``u_i`` in {B} and ``u_i^T R``: a leg's length changes by ``u_i . db_i`` for
+        a base joint and by ``-u_i^T R da_i`` for a platform joint moved by ``db_i``, ``da_i`` (Eq. 8).
+    lengths : ndarray, shape (n, 6)
+        Joint-to-joint lengths, m.
+    regular : ndarray of bool, shape (n,)
+        False at singular poses.
+    """
+
+    legs: np.ndarray
+    world: np.ndarray
+    u: np.ndarray
+    uR: np.ndarray
+    lengths: np.ndarray
+    regular: np.ndarray
+
+
+def twist_maps(model: Hexapod, T_base_platform: np.ndarray) -> TwistMaps:
+    """:class:`TwistMaps` at platform poses ``T_A^B`` ``(n, 4, 4)`` (one block: callers split large
+    batches in blocks of :data:`~hexcal.kernels.BLOCK`)."""
+    T = np.asarray(T_base_platform, dtype=float)
+    return twist_maps_at(model, np.moveaxis(T[:, :3, :3], 0, -1), T[:, :3, 3].T)
+
+
+def twist_maps_at(model: Hexapod, R: np.ndarray, t: np.ndarray) -> TwistMaps:
+    """:func:`twist_maps` of the platform poses ``[R, t]`` given entry-major: ``R`` (3, 3, n),
+    ``t`` (3, n).
+
+    Elementwise arithmetic in a fixed order (no BLAS), so that each pose's result does not depend
+    on the batch it comes in.
+    """
+    n = R.shape[-1]
+    V = model.platform_tool
+    L, u, M = leg_rows(model.base_joints[..., None], model.platform_joints[..., None], R, t)
+    uR = u[:, 0, None] * R[None, 0] + u[:, 1, None] * R[None, 1] + u[:, 2, None] * R[None, 2]  # u_i^T R
+    Minv, regular, _ = lu_solve6(M, np.broadcast_to(np.eye(6)[..., None], (6, 6, n)))
+    # C = Ad(V^-1) . blkdiag(R^T, R^T) takes the mixed twist of {A} in {B} to the body twist of {D}.
+    # With V = [RV, pV]: Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T], and [pV]x w = pV x w.
+    C = np.zeros((6, 6, n))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = C[i + 3, j + 3] = V[0, i] * R[j, 0] + V[1, i] * R[j, 1] + V[2, i] * R[j, 2]  # (RV^T R^T)_ij
+            # column j of [pV]x R^T is pV x (R^T e_j) = pV x R[j, :]
+            w0 = V[1, 3] * R[j, 2] - V[2, 3] * R[j, 1]
+            w1 = V[2, 3] * R[j, 0] - V[0, 3] * R[j, 2]
+            w2 = V[0, 3] * R[j, 1] - V[1, 3] * R[j, 0]
+            C[i, j + 3] = -(V[0, i] * w0 + V[1, i] * w1 + V[2, i] * w2)
+    # G = C M^-1 (leg-length changes -> body twist of {D}), the sums in the order k = 0..5 (the
+    # lower-left block of C is zero: those terms add nothing)
+    G = np.empty((6, 6, n))
+    G[:3] = C[:3, 0, None] * Minv[None, 0]
+    for k in range(1, 6):
+        G[:3] += C[:3, k, None] * Minv[None, k]
+    G[3:] = C[3:, 3, None] * Minv[None, 3]
+    for k in (4, 5):
+        G[3:] += C[3:, k, None] * Minv[None, k]
+    # Ad(U^-1) for U = T_A^B V: R_U = R RV, p_U = R pV + t; Ad(U^-1) = [R_U^T, -R_U^T [p_U]x; 0, R_U^T]
+    p = [R[r, 0] * V[0, 3] + R[r, 1] * V[1, 3] + R[r, 2] * V[2, 3] + t[r] for r in range(3)]
+    world = np.zeros((6, 6, n))
+    world[:3, :3] = world[3:, 3:] = C[:3, :3]  # R_U^T
+    for i in range(3):
+        r0, r1, r2 = C[i, 0], C[i, 1], C[i, 2]  # row i of -R_U^T [p_U]x: -(R_U^T)_i. x p_U
+        world[i, 3], world[i, 4], world[i, 5] = -(r1 * p[2] - r2 * p[1]), -(r2 * p[0] - r0 * p[2]), -(r0 * p[1] - r1 * p[0])
+    G[..., ~regular] = np.nan
+
+    def batch_first(x):
+        return np.ascontiguousarray(np.moveaxis(x, -1, 0))
+
+    return TwistMaps(batch_first(G), batch_first(world), batch_first(u), batch_first(uR), L.T.copy(), regular)
+
+
+def _core_columns(model: Hexapod, T: np.ndarray, q: np.ndarray, J: np.ndarray, sl: dict) -> None:
+    """The world_base, legs, platform_tool (and gains) columns of ``J`` ``(n, 6, P)`` for platform
+    poses ``T`` ``(n, 4, 4)`` and readings ``q`` ``(n, 6)``, in place; NaN rows at singular poses."""
+    maps = twist_maps(model, T)
+    G = maps.legs
+    # the columns of J_s (Eq. 10) per leg: offset, platform joint a_i (-u_i^T R), base joint b_i (u_i^T)
+    legs = J[:, :, sl["legs"]].reshape(len(T), 6, 6, LEG_STRIDE)  # a view into J
+    legs[..., 0] = G
+    np.multiply(-G[..., None], maps.uR[:, None], out=legs[..., 1:4])
+    np.multiply(G[..., None], maps.u[:, None], out=legs[..., 4:7])
+    if "gains" in sl:
+        J[:, :, sl["gains"]] = G * q[:, None, :]
+    J[:, :, sl["world_base"]] = maps.world
+    J[:, :, sl["platform_tool"]] = np.eye(6)
+    if not maps.regular.all():
+        J[~maps.regular] = np.nan
 
 
 def _tool_term_columns(model: Hexapod, J: np.ndarray, sl: dict, conditions) -> None:
@@ -188,7 +179,7 @@ def _tool_term_columns(model: Hexapod, J: np.ndarray, sl: dict, conditions) -> N
     body twist of its offset, ``twist_derivative . basis`` (in place)."""
     n = J.shape[0]
     E = model.tool_correction(conditions, n)
-    _left_multiply(np.ascontiguousarray(adjoint_inverse(E)), J)
+    J[...] = np.matmul(adjoint_inverse(E), J)
     ctx = TermContext(model, dict(conditions or {}))
     for term in model.terms:
         if term.acts_on_tool:

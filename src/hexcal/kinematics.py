@@ -17,12 +17,11 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .frames import invert
-from .kernels import fk_one
+from .kernels import BLOCK, DIVERGED, for_blocks, lu_solve6, rodrigues
 from .model import Hexapod
 from .terms import take_conditions
 
@@ -33,6 +32,7 @@ __all__ = [
     "leg_vectors",
     "inverse_kinematics",
     "forward_kinematics",
+    "solve_platform",
     "kinematic_jacobian",
     "condition_number",
     "blas_single_threaded",
@@ -40,8 +40,6 @@ __all__ = [
 
 DEFAULT_TOL = 1e-12  # m, on the leg-length residual
 DEFAULT_MAX_ITER = 30
-BLOCK = 256  # poses per parallel work item
-PARALLEL_MIN = 4096  # smallest batch worth the thread pool
 
 
 def _as_poses(T) -> tuple[np.ndarray, bool]:
@@ -122,69 +120,134 @@ class FKResult:
         return bool(np.all(self.converged))
 
 
-@numba.njit(cache=True, fastmath=False, nogil=True)
-def _fk_range(start, stop, base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv, iters, resid):
-    """Forward kinematics of poses ``start..stop-1``, sharing one set of scratch arrays.
+def leg_rows(base, plat, R, t):
+    """The legs at poses ``[R, t]``, entry-major (``R`` (3, 3, n), ``t`` (3, n); joints ``(6, 3, 1)``
+    for one machine or ``(6, 3, n)``): the joint-to-joint lengths ``L`` (6, n), the unit leg vectors
+    ``u`` (6, 3, n) and the kinematic Jacobian ``M`` (6, 6, n), rows ``[u_i, (R a_i) x u_i]``.
+    A zero-length leg gives NaN rows."""
+    ra = plat[:, None, 0] * R[None, :, 0] + plat[:, None, 1] * R[None, :, 1] + plat[:, None, 2] * R[None, :, 2]
+    legs = ra + t[None] - base
+    L = np.sqrt(legs[:, 0] * legs[:, 0] + legs[:, 1] * legs[:, 1] + legs[:, 2] * legs[:, 2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = legs / L[:, None]
+    M = np.empty((6, 6) + L.shape[1:])
+    M[:, :3] = u
+    M[:, 3] = ra[:, 1] * u[:, 2] - ra[:, 2] * u[:, 1]
+    M[:, 4] = ra[:, 2] * u[:, 0] - ra[:, 0] * u[:, 2]
+    M[:, 5] = ra[:, 0] * u[:, 1] - ra[:, 1] * u[:, 0]
+    return L, u, M
 
-    ``T0`` holds one starting guess per pose, or a single one ``(1, 4, 4)`` for all.
-    Writes ``T_A^B`` to ``P_out`` and ``T_D^W = W . T_A^B . V`` to ``D_out`` (NaN if not converged).
+
+def _newton_block(base, plat, lengths, R, t, tol, max_iter):
+    """Newton's method for one block of poses, entry-major (see :func:`solve_platform`).
+
+    Every pose follows the steps of the one-pose algorithm, in lockstep: evaluate the legs; stop
+    (not converged) on a non-finite or diverged residual, a singular Jacobian, or convergence into
+    another assembly mode (the kinematic Jacobian's determinant has the other sign than at the
+    starting guess); take the step; stop (converged) once the residual was within ``tol`` before
+    the step, which then polishes the solution to rounding level. Finished poses leave the batch.
     """
-    M = np.empty((6, 6))
-    f = np.empty(6)
-    dx = np.empty(6)
-    perm = np.empty(6, dtype=np.int64)
-    R = np.empty((3, 3))
-    t = np.empty(3)
-    for p in range(start, stop):
-        p0 = p if T0.shape[0] > 1 else 0
-        # element loops, not slice copies: a copy between arrays compiles numba's shape-mismatch
-        # error formatting, most of the first run's compile time
-        for i in range(3):
-            t[i] = T0[p0, i, 3]
-            for j in range(3):
-                R[i, j] = T0[p0, i, j]
-        ok, it, worst = fk_one(base, plat, lengths[p], R, t, tol, max_iter, M, f, dx, perm)
-        conv[p] = ok
-        iters[p] = it
-        resid[p] = worst
-        if not ok:
-            P_out[p] = np.nan
-            D_out[p] = np.nan
-            continue
-        P = P_out[p]
-        for i in range(3):
-            P[i, 3] = t[i]
-            P[3, i] = 0.0
-            for j in range(3):
-                P[i, j] = R[i, j]
-        P[3, 3] = 1.0
-        D = D_out[p]
-        for i in range(4):
-            for j in range(4):
-                s = 0.0
-                for k in range(4):
-                    wp = 0.0
-                    for m in range(4):
-                        wp += W[i, m] * P[m, k]
-                    s += wp * V[k, j]
-                D[i, j] = s
+    n = lengths.shape[1]
+    R_out, t_out = np.full((3, 3, n), np.nan), np.full((3, n), np.nan)
+    conv = np.zeros(n, dtype=bool)
+    iters = np.full(n, max_iter, dtype=np.int64)
+    resid = np.full(n, np.inf)
+    act = np.arange(n)
+    start_sign = None
+    per_pose = base.shape[-1] > 1 or plat.shape[-1] > 1
+    for it in range(1, max_iter + 1):
+        L, _, M = leg_rows(base, plat, R, t)  # a zero-length leg: a NaN Jacobian, singular
+        with np.errstate(invalid="ignore"):
+            f = lengths - L
+        finite = np.isfinite(f).all(axis=0)
+        worst = np.where(finite, np.abs(f).max(axis=0), np.inf)
+        dx, regular, sign = lu_solve6(M, np.where(finite, f, 0.0)[:, None])
+        if start_sign is None:
+            start_sign = sign
+        small = worst <= tol
+        failed = ~finite | (worst > DIVERGED) | ~regular | (small & (sign != start_sign))
+        resid[act] = worst
+        iters[act] = it
+        dx = dx[:, 0]
+        t = t + dx[:3]
+        E = rodrigues(dx[3:])
+        R = E[:, 0, None] * R[None, 0] + E[:, 1, None] * R[None, 1] + E[:, 2, None] * R[None, 2]
+        done = small & ~failed
+        if done.any():
+            idx = act[done]
+            conv[idx] = True
+            R_out[:, :, idx] = R[:, :, done]
+            t_out[:, idx] = t[:, done]
+        keep = ~(done | failed)
+        if not keep.all():
+            act, R, t, lengths, start_sign = act[keep], R[:, :, keep], t[:, keep], lengths[:, keep], start_sign[keep]
+            if per_pose:
+                base = base[..., keep] if base.shape[-1] > 1 else base
+                plat = plat[..., keep] if plat.shape[-1] > 1 else plat
+        if not act.size:
+            break
+    return R_out, t_out, conv, iters, resid
 
 
-@numba.njit(cache=True, parallel=True)
-def _fk_parallel(base, plat, lengths, T0, W, V, tol, max_iter, P_out, D_out, conv, iters, resid):
-    """:func:`_fk_range` over blocks of poses on all cores."""
+def _chain(W: np.ndarray, P: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``W . P . V`` for poses ``P`` ``(N, 4, 4)`` and fixed ``W``, ``V`` (4, 4), by explicit
+    sums in a fixed order: each pose's result is the same whatever the batch (BLAS would not
+    promise that). Block by block, so that the temporaries stay small."""
+    out = np.empty_like(P)
+    for s in range(0, len(P), BLOCK):
+        Pb = P[s:s + BLOCK]
+        WP = W[None, :, 0, None] * Pb[:, None, 0, :]
+        for m in range(1, 4):
+            WP += W[None, :, m, None] * Pb[:, None, m, :]
+        acc = WP[:, :, 0, None] * V[None, None, 0, :]
+        for k in range(1, 4):
+            acc += WP[:, :, k, None] * V[None, None, k, :]
+        out[s:s + BLOCK] = acc
+    return out
+
+
+def solve_platform(base_joints, platform_joints, lengths, R0, t0, *, tol: float = DEFAULT_TOL,
+                   max_iter: int = DEFAULT_MAX_ITER):
+    """Platform poses ``T_A^B`` with the joint-to-joint ``lengths`` ``(N, 6)`` (m), by Newton's
+    method from the starting guesses ``R0`` ``(3, 3)`` or ``(N, 3, 3)`` and ``t0`` ``(3,)`` or ``(N, 3)``.
+
+    The joints ``base_joints`` b_i and ``platform_joints`` a_i are ``(6, 3)`` for one machine, or
+    ``(N, 6, 3)`` for one machine per pose (Monte Carlo over perturbed machines). Returns
+    ``(R (N, 3, 3), t (N, 3), converged (N,), iterations (N,), residual (N,))``; rotations and
+    translations are NaN where not converged. Batched numpy, in blocks of :data:`~hexcal.kernels.BLOCK`.
+    """
+    lengths = np.asarray(lengths, dtype=float)
     n = lengths.shape[0]
-    for b in numba.prange((n + BLOCK - 1) // BLOCK):
-        _fk_range(b * BLOCK, min(n, (b + 1) * BLOCK), base, plat, lengths, T0, W, V, tol, max_iter,
-                  P_out, D_out, conv, iters, resid)
+
+    def entry_major(x, k):  # batch-first (N, ...) or shared (...) -> (..., N) or (..., 1)
+        x = np.asarray(x, dtype=float)
+        return np.moveaxis(x, 0, -1) if x.ndim == k + 1 else x[..., None]
+
+    base, plat = entry_major(base_joints, 2), entry_major(platform_joints, 2)
+    R0, t0 = entry_major(R0, 2), entry_major(t0, 1)
+    L = lengths.T
+    R, t = np.empty((n, 3, 3)), np.empty((n, 3))
+    conv, iters, resid = np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64), np.zeros(n)
+    def block(b):
+        def part(x):
+            return np.ascontiguousarray(x[..., b] if x.shape[-1] > 1 else x)
+
+        m = b.stop - b.start
+        Rb, tb, conv[b], iters[b], resid[b] = _newton_block(
+            part(base), part(plat), np.ascontiguousarray(L[:, b]), np.ascontiguousarray(np.broadcast_to(part(R0), (3, 3, m))),
+            np.ascontiguousarray(np.broadcast_to(part(t0), (3, m))), float(tol), int(max_iter))
+        R[b], t[b] = np.moveaxis(Rb, -1, 0), tb.T
+
+    for_blocks(n, block)
+    return R, t, conv, iters, resid
 
 
 def blas_single_threaded(fn):
     """Decorator: run ``fn`` with BLAS on one thread.
 
-    Work that alternates the multi-core compiled kernels with BLAS calls on small matrices (normal
-    equations, 54 x 54 decompositions) otherwise stalls: the two thread pools fight for the cores
-    and each hand-over costs milliseconds. The kernels keep all cores.
+    Work that alternates multi-threaded batch blocks (:func:`~hexcal.kernels.for_blocks`) with BLAS
+    calls on small matrices (normal equations, 54 x 54 decompositions) otherwise stalls: the two
+    thread pools fight for the cores and each hand-over costs milliseconds. The blocks keep all cores.
     """
 
     @functools.wraps(fn)
@@ -193,15 +256,6 @@ def blas_single_threaded(fn):
             return fn(*args, **kwargs)
 
     return wrapper
-
-
-def run_batched(kernel_range, kernel_parallel, n: int, *args) -> None:
-    """Run a batch kernel serially for small batches and on all cores for large ones: starting the
-    thread pool costs more than a few thousand poses take, and small fits alternate with BLAS."""
-    if n >= PARALLEL_MIN:
-        kernel_parallel(*args)
-    else:
-        kernel_range(0, n, *args)
 
 
 def forward_kinematics(
@@ -282,24 +336,17 @@ def _solve_coupled_fk(model: Hexapod, q, conditions, init, tol, max_iter):
 
 
 def _solve_fk(model: Hexapod, lengths, init, tol, max_iter):
-    """The compiled Newton solve for strut ``lengths`` ``(n, 6)``: tool poses, platform poses,
-    convergence flags, iterations and residuals (the fields of :class:`FKResult`)."""
+    """The Newton solve for strut ``lengths`` ``(n, 6)`` (:func:`solve_platform`): tool poses,
+    platform poses, convergence flags, iterations and residuals (the fields of :class:`FKResult`)."""
     n = lengths.shape[0]
-    lengths = np.ascontiguousarray(lengths)
-    init = np.array(np.asarray(init, dtype=float).reshape(-1, 4, 4), order="C")  # writable: one compiled specialisation
-    platform = np.empty((n, 4, 4))
-    poses = np.empty((n, 4, 4))
-    conv = np.zeros(n, dtype=np.bool_)
-    iters = np.zeros(n, dtype=np.int64)
-    resid = np.zeros(n)
-    if n:
-        run_batched(
-            _fk_range, _fk_parallel, n,
-            np.ascontiguousarray(model.base_joints),
-            np.ascontiguousarray(model.platform_joints),
-            lengths, init, np.ascontiguousarray(model.world_base), np.ascontiguousarray(model.platform_tool),
-            float(tol), int(max_iter), platform, poses, conv, iters, resid,
-        )
+    init = np.asarray(init, dtype=float)
+    R, t, conv, iters, resid = solve_platform(model.base_joints, model.platform_joints, lengths, init[..., :3, :3],
+                                              init[..., :3, 3], tol=tol, max_iter=max_iter)
+    platform = np.zeros((n, 4, 4))
+    platform[:, :3, :3], platform[:, :3, 3], platform[:, 3, 3] = R, t, 1.0
+    del R, t  # 10^6 poses: a hundred MiB less at the peak
+    platform[~conv] = np.nan
+    poses = _chain(model.world_base, platform, model.platform_tool)
     return poses, platform, conv, iters, resid
 
 

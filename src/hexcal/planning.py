@@ -27,7 +27,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .errors import HexcalError, KinematicsError
 from .identification import gauge_directions
@@ -589,6 +588,8 @@ def suggest_poses(cal, data, *, n_candidates: int = SUGGEST_CANDIDATES, seed: in
     home = model.home
     height = abs(float(home[2, 3])) or 1.0
     spread_t = float(np.max(np.abs(platform[:, :3, 3] - home[:3, 3])))
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial is slow to import
+
     spread_r = float(np.max(np.linalg.norm(Rotation.from_matrix(
         np.swapaxes(home[:3, :3], 0, 1) @ platform[:, :3, :3]).as_rotvec(), axis=1)))
     try:

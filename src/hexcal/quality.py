@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import null_space
-from scipy.stats import chi2
+from scipy.special import gammaincinv  # chi2.ppf(p, d) is 2 gammaincinv(d / 2, p); scipy.stats is slow to import
 
 from .identification import gauge_directions
 from .kinematics import joint_lengths
@@ -77,7 +77,7 @@ def variance_band(dof: int) -> tuple[float, float, float]:
     ``chi^2_dof / dof`` widened by ``SIGMA_FACTOR_OK**2`` (the band of an *ok* variance factor),
     and the upper quantile widened by ``SIGMA_FACTOR_FAILED**2`` (above it: failed)."""
     dof = max(int(dof), 1)
-    lo, hi = chi2.ppf(TAIL, dof) / dof, chi2.ppf(1.0 - TAIL, dof) / dof
+    lo, hi = (2 * gammaincinv(dof / 2, p) / dof for p in (TAIL, 1.0 - TAIL))
     return lo / SIGMA_FACTOR_OK**2, hi * SIGMA_FACTOR_OK**2, hi * SIGMA_FACTOR_FAILED**2
 
 

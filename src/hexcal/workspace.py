@@ -39,12 +39,11 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .errors import HexcalError, KinematicsError, ModelError
 from .frames import make_transform, vector_from_transform
+from .kernels import for_blocks
 from .kinematics import condition_number, joint_lengths
 from .model import Hexapod
 
@@ -449,6 +448,8 @@ class Box:
     def poses(model: Hexapod, offsets: np.ndarray) -> np.ndarray:
         """Platform poses ``T_A^B`` ``(N, 4, 4)`` of box coordinates ``(N, 6)`` (m, rad)."""
         offsets = np.asarray(offsets, dtype=float).reshape(-1, 6)
+        from scipy.spatial.transform import Rotation  # here: scipy.spatial is slow to import
+
         R = Rotation.from_euler("xyz", offsets[:, 3:]).as_matrix()
         return make_transform(R @ model.home[:3, :3], offsets[:, :3] + model.home[:3, 3])
 
@@ -540,44 +541,46 @@ class Box:
     @staticmethod
     def _reachable(model: Hexapod, offsets: np.ndarray) -> np.ndarray:
         """``(N,)`` True where the pose of box coordinates ``offsets`` keeps every leg in its stroke
-        (one compiled pass: a sample of a box mostly outside the strokes checks millions of poses)."""
-        ok = np.empty(len(offsets), dtype=np.bool_)
-        big = np.full(6, np.inf)
-        c = np.ascontiguousarray
-        _box_stroke_kernel(c(offsets, dtype=float), c(model.home[:3, :3]), c(model.home[:3, 3]), c(model.base_joints),
-                           c(model.platform_joints), -big if model.leg_min is None else c(model.leg_min, dtype=float),
-                           big if model.leg_max is None else c(model.leg_max, dtype=float), ok)
-        return ok
+        (every joint-to-joint length finite and inside ``[leg_min, leg_max]``), block by block: a
+        sample of a box mostly outside the strokes checks millions of poses."""
+        offsets = np.asarray(offsets, dtype=float).reshape(-1, 6)
+        lmin = np.full(6, -np.inf) if model.leg_min is None else model.leg_min
+        lmax = np.full(6, np.inf) if model.leg_max is None else model.leg_max
+        base, plat, th = model.base_joints, model.platform_joints, model.home[:3, 3]
+
+        def block(b):
+            off = np.ascontiguousarray(offsets[b].T)
+            R = box_rotations(model, off)
+            ok = np.ones(off.shape[1], dtype=bool)
+            with np.errstate(invalid="ignore"):
+                for i in range(6):
+                    L2 = 0.0
+                    for r in range(3):
+                        d = R[r, 0] * plat[i, 0] + R[r, 1] * plat[i, 1] + R[r, 2] * plat[i, 2] + th[r] + off[r] - base[i, r]
+                        L2 = L2 + d * d
+                    L = np.sqrt(L2)
+                    ok &= (L >= lmin[i]) & (L <= lmax[i])
+            return ok
+
+        return np.concatenate(for_blocks(len(offsets), block) or [np.zeros(0, dtype=bool)])
 
 
-@numba.njit(cache=True, parallel=True)
-def _box_stroke_kernel(offsets, Rh, th, base, plat, lmin, lmax, ok):
-    """``ok[p]``: every joint-to-joint length of the box pose ``offsets[p]`` is finite and inside
-    ``[lmin, lmax]``. The rotation ``Rz(az) Ry(ay) Rx(ax)`` of :meth:`Box.poses` (scipy ``"xyz"``)
-    is written out here."""
-    for p in numba.prange(offsets.shape[0]):
-        off = offsets[p]
-        ca, sa, cb, sb = np.cos(off[3]), np.sin(off[3]), np.cos(off[4]), np.sin(off[4])
-        cc, sc = np.cos(off[5]), np.sin(off[5])
-        Rb = np.empty((3, 3))
-        Rb[0, 0], Rb[0, 1], Rb[0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
-        Rb[1, 0], Rb[1, 1], Rb[1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
-        Rb[2, 0], Rb[2, 1], Rb[2, 2] = -sb, cb * sa, cb * ca
-        R = np.empty((3, 3))
-        for r in range(3):
-            for k in range(3):
-                R[r, k] = Rb[r, 0] * Rh[0, k] + Rb[r, 1] * Rh[1, k] + Rb[r, 2] * Rh[2, k]
-        good = True
-        for i in range(6):
-            L2 = 0.0
-            for r in range(3):
-                d = R[r, 0] * plat[i, 0] + R[r, 1] * plat[i, 1] + R[r, 2] * plat[i, 2] + th[r] + off[r] - base[i, r]
-                L2 += d * d
-            L = np.sqrt(L2)
-            if not (L >= lmin[i] and L <= lmax[i]):
-                good = False
-                break
-        ok[p] = good
+def box_rotations(model: Hexapod, offsets_T: np.ndarray) -> np.ndarray:
+    """Platform rotations ``R = Rz(az) Ry(ay) Rx(ax) R_home`` (3, 3, N), entry-major, of box
+    coordinates given as columns ``offsets_T`` (6, N) (m, rad): the rotation of :meth:`Box.poses`
+    (scipy's ``"xyz"``) written out, for the passes over millions of poses."""
+    off = offsets_T
+    ca, sa, cb, sb = np.cos(off[3]), np.sin(off[3]), np.cos(off[4]), np.sin(off[4])
+    cc, sc = np.cos(off[5]), np.sin(off[5])
+    Rb = ((cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa),
+          (sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa),
+          (-sb, cb * sa, cb * ca))
+    Rh = model.home[:3, :3]
+    R = np.empty((3, 3, off.shape[1]))
+    for r in range(3):
+        for k in range(3):
+            R[r, k] = Rb[r][0] * Rh[0, k] + Rb[r][1] * Rh[1, k] + Rb[r][2] * Rh[2, k]
+    return R
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,7 +2,7 @@
 ``--quiet``, ``--seed``, ``--json``, units), model loading, output folders.
 
 Start-up is part of the interface: this module and every command module import only click, rich's
-console and hexcal's light modules at the top; the numerical stack (numpy, scipy, numba,
+console and hexcal's light modules at the top; the numerical stack (numpy, scipy, polars,
 matplotlib) loads inside the commands that use it, so that ``hexcal --help`` and ``hexcal CMD
 --help`` answer at once.
 """
@@ -171,7 +171,7 @@ def interrupt_between_chunks():
     """Defer Ctrl-C during chunked work to the next ``checkpoint()`` (yielded), called between chunks.
 
     A KeyboardInterrupt raised at an arbitrary instruction can land inside a progress bar's lock
-    or a compiled kernel's dispatcher and leave the process unable to exit; raised from
+    or a thread pool's shutdown and leave the process unable to exit; raised from
     ``checkpoint()`` it always unwinds cleanly (and the atomic writers leave nothing behind). A
     Ctrl-C after the last checkpoint is raised when the block ends; a second Ctrl-C stops at once.
     Nothing changes outside the main thread (signals cannot be caught there) or when SIGINT is

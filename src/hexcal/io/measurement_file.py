@@ -27,7 +27,6 @@ lacks is an error naming the file and the column.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import InputFileError
 from ..frames import euler_matrix, make_transform
@@ -180,6 +179,8 @@ def _rotations(table: Table, units: Units, quaternion: str | None) -> np.ndarray
         if bad.size:
             raise InputFileError(table.path, f"quaternion norm is {norm[bad[0]]:.6g}, not 1 (tolerance "
                                  f"{QUATERNION_TOLERANCE:g}): is this a unit quaternion?", line=table.lines[bad[0]])
+        from scipy.spatial.transform import Rotation  # here: scipy.spatial is slow to import
+
         return Rotation.from_quat(q / norm[:, None]).as_matrix()
     table.require(MATRIX_COLUMNS, "measured rotation matrix, row by row")
     R = table.numbers(MATRIX_COLUMNS).reshape(-1, 3, 3)

@@ -22,13 +22,11 @@ from ..terms import TermContext, take_conditions
 from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
 from ..workspace import Box
 from . import figures, html
+from .files import FIGURES, remove_figures, remove_report
 from .run import CalibrationRun
 
 __all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "banner", "write_report", "remove_report",
            "FIGURES", "OUTLIER_LEVEL"]
-
-# every figure a report may hold (figures/NAME.png and .svg): a new report removes the others
-FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
 
 OUTLIER_LEVEL = 1e-3  # tail probability of the chi-square(6) test on a pose's normalised residual
 MAP_POSES = 1000  # Sobol poses of the accuracy map
@@ -562,30 +560,9 @@ def write_report(report: Report, folder) -> Path:
     remove the figures of an earlier report that this one does not have; returns the path of
     ``report.html``."""
     folder = Path(folder)
-    _remove_figures(folder, keep=report.figures)
+    remove_figures(folder, keep=report.figures)
     for name, (png, svg) in report.figures.items():
         write_bytes(folder / "figures" / f"{name}.png", png)
         write_bytes(folder / "figures" / f"{name}.svg", svg)
     write_text(folder / "report.html", report.html)
     return folder / "report.html"
-
-
-def _remove_figures(folder: Path, keep=()) -> None:
-    """Remove ``figures/NAME.png|svg`` of :data:`FIGURES` other than ``keep`` (other files stay),
-    and the ``figures`` folder when that leaves it empty."""
-    figs = Path(folder) / "figures"
-    if not figs.is_dir():
-        return
-    for name in FIGURES:
-        if name not in keep:
-            for ext in ("png", "svg"):
-                (figs / f"{name}.{ext}").unlink(missing_ok=True)
-    if not any(figs.iterdir()):
-        figs.rmdir()
-
-
-def remove_report(folder) -> None:
-    """Remove the report an earlier run wrote into ``folder`` (``report.html`` and its figures),
-    so that the folder never mixes two runs."""
-    (Path(folder) / "report.html").unlink(missing_ok=True)
-    _remove_figures(folder)
