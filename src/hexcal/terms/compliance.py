@@ -1,0 +1,279 @@
+"""Axial leg compliance: each leg stretches with the axial force it carries, from the statics of
+the pose (payload weight, per-pose extra load) or from load cells' measured leg forces.
+
+:data:`LOAD_COLUMNS` and :data:`FORCE_COLUMNS` are the operating-condition columns it reads.
+Everything SI; arrays batch-first ``(N, 6)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import Term, TermContext, TermCurve, pose_kinematics
+
+LOAD_COLUMNS = ("fx", "fy", "fz", "mx", "my", "mz")  # extra load on {D}: force (N) and moment (N m) in {W}
+FORCE_COLUMNS = tuple(f"f{i}" for i in range(1, 7))  # measured axial leg forces, N, tension positive
+STANDARD_GRAVITY = 9.80665  # m/s^2
+
+
+def _skew(v) -> np.ndarray:
+    """``[v]x`` ``(..., 3, 3)`` of vectors ``(..., 3)``."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+@dataclass(frozen=True, eq=False)
+class LegCompliance(Term):
+    """Axial leg compliance: each leg stretches in proportion to the axial force it carries,
+    ``delta_i = c_i F_i`` (tension positive: a leg in tension gets longer).
+
+    The leg forces come from the statics of the pose: the wrench ``w`` on the platform (about the
+    origin of {A}, axes of {B}) of the payload's weight (``mass`` at ``centre_of_mass`` in {D},
+    ``gravity`` in {W}) and of an optional per-pose extra load (columns ``fx fy fz`` in N and
+    ``mx my mz`` in N m, in {W}, about the origin of {D}) is carried by the legs,
+    ``M^T F = w`` with ``M`` the kinematic Jacobian (:func:`hexcal.kinematics.kinematic_jacobian`),
+    so ``F = M^-T w``. Load cells' measured forces (columns ``f1 ... f6``, N) replace the statics
+    where the file gives them.
+
+    Attributes
+    ----------
+    coefficients : ndarray, shape (6, 1)
+        ``c_i``, m/N.
+    mass : float
+        Payload mass, kg (0: only the file's load columns load the legs).
+    centre_of_mass : ndarray, shape (3,)
+        Payload centre of mass in {D}, m.
+    gravity : ndarray, shape (3,)
+        Gravitational acceleration in {W}, m/s^2 (default ``(0, 0, -9.80665)``: -z_W is down).
+    """
+
+    coefficients: np.ndarray
+    mass: float = 0.0
+    centre_of_mass: np.ndarray = None
+    gravity: np.ndarray = None
+
+    name = "compliance"
+    title = "axial leg compliance"
+    suffixes = ("c",)
+    unit = "compliance"
+    columns = LOAD_COLUMNS + FORCE_COLUMNS
+    pose_dependent = True
+    component_scale = 1e4  # N: a compliance times a leg force of 10 kN is a length
+    aliases = {
+        "offset": "the leg force hardly changed over the poses, so the leg's stretch was a constant length, the "
+                  "same as an offset: vary the load (extra load columns, or poses that shift the payload's weight "
+                  "between the legs)",
+        "gain": "the leg force changed in proportion to the leg reading, so the stretch was the same as a gain "
+                "error: vary the load independently of the stroke",
+    }
+    json_convention = (
+        "null, or the axial leg compliance delta_i = coefficients[i][0] * F_i added to the strut length (m/N, "
+        "tension positive), F = M^-T w the leg forces carrying the wrench w on the platform (about the origin of {A}, "
+        "axes of {B}) of the payload (mass kg at centre_of_mass in {D}, gravity m/s^2 in {W}) and of an extra load "
+        "(per-pose columns fx fy fz N, mx my mz N m in {W} about the origin of {D}), M the kinematic Jacobian "
+        "(rows [u_i, (R a_i) x u_i]); measured leg forces f1..f6 (N) replace F where given")
+
+    def __post_init__(self):
+        c = np.array(self.coefficients, dtype=float).reshape(-1, 1) if np.size(self.coefficients) == 6 else \
+            np.array(self.coefficients, dtype=float)
+        if c.shape != (6, 1):
+            raise ValueError(f"compliance coefficients: expected 6 values, got shape {c.shape}")
+        com = np.zeros(3) if self.centre_of_mass is None else np.array(self.centre_of_mass, dtype=float)
+        g = np.array([0.0, 0.0, -STANDARD_GRAVITY]) if self.gravity is None else np.array(self.gravity, dtype=float)
+        if com.shape != (3,) or g.shape != (3,):
+            raise ValueError("compliance: centre_of_mass and gravity are 3-vectors")
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(com)) and np.all(np.isfinite(g))):
+            raise ValueError("compliance: values must be finite")
+        if not (math.isfinite(self.mass) and self.mass >= 0):
+            raise ValueError(f"compliance mass: must be a mass >= 0 kg, got {self.mass!r}")
+        for name, value in (("coefficients", c), ("centre_of_mass", com), ("gravity", g)):
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "mass", float(self.mass))
+
+    def replace(self, coefficients) -> "LegCompliance":
+        return LegCompliance(coefficients, self.mass, self.centre_of_mass, self.gravity)
+
+    @classmethod
+    def start(cls, model, argument, old=None) -> "LegCompliance":
+        """Zero compliance; an ``old`` term keeps its payload and coefficients."""
+        return cls(np.zeros((6, 1))) if old is None else old
+
+    @classmethod
+    def size(cls, argument) -> int:
+        return 6
+
+    @classmethod
+    def supported(cls, model, conditions) -> bool:
+        """A payload in the model's term, or a full set of load or force columns."""
+        old = model.term(cls.name)
+        have = set(conditions or ())
+        return (old is not None and old.mass > 0) or set(LOAD_COLUMNS) <= have or set(FORCE_COLUMNS) <= have
+
+    def required_columns(self, conditions=None) -> tuple:
+        """Without a payload the legs are loaded by the file: a full set of ``fx ... mz`` or of
+        ``f1 ... f6``; a set given in part must be complete."""
+        have = set(conditions or ())
+        missing = ()
+        for group in (LOAD_COLUMNS, FORCE_COLUMNS):
+            if have & set(group):
+                missing += tuple(c for c in group if c not in have)
+        if not missing and self.mass == 0 and not (have & set(self.columns)):
+            missing = LOAD_COLUMNS[:1]
+        return missing
+
+    # -- the statics of the pose --
+    def _loads(self, context: TermContext):
+        """Point forces ``(N, 3)`` in {B} with their points ``rho`` ``(N, 3)`` relative to the origin
+        of {A} (axes of {B}), and the extra pure moment ``(N, 3)`` in {B}."""
+        model, T = context.model, context.platform
+        n = len(T)
+        Rw = model.world_base[:3, :3].T  # {W} axes -> {B} axes
+        R = T[:, :3, :3]
+        V = model.platform_tool
+        com_A = V[:3, :3] @ self.centre_of_mass + V[:3, 3]
+        forces = [np.broadcast_to(self.mass * (Rw @ self.gravity), (n, 3))]
+        points = [R @ com_A]
+        moment = np.zeros((n, 3))
+        cond = context.conditions
+        if all(c in cond for c in LOAD_COLUMNS):
+            load = np.column_stack([cond[c] for c in LOAD_COLUMNS])
+            forces.append(load[:, :3] @ Rw.T)
+            points.append(R @ V[:3, 3])
+            moment = load[:, 3:] @ Rw.T
+        return forces, points, moment
+
+    def forces(self, context: TermContext) -> np.ndarray:
+        """Axial leg forces ``F`` ``(N, 6)``, N (tension positive): measured, or ``M^-T w``."""
+        cond = context.conditions
+        if all(c in cond for c in FORCE_COLUMNS):
+            return np.column_stack([cond[c] for c in FORCE_COLUMNS])
+        F = context.cache.get("leg_forces")
+        if F is None:
+            forces, points, moment = self._loads(context)
+            w = np.concatenate([sum(forces), sum(np.cross(p, f) for p, f in zip(points, forces)) + moment], axis=-1)
+            k = pose_kinematics(context)
+            F = (np.einsum("nji,nj->ni", k["Minv"], w) if "Minv" in k
+                 else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
+            context.cache["leg_forces"] = F
+        return F
+
+    def basis(self, L, context: TermContext) -> np.ndarray:
+        return self.forces(context)[..., None]
+
+    def pose_derivative(self, L, context: TermContext) -> np.ndarray:
+        """``diag(c) dF/dx``: ``dF/dx = M^-T (dw/dx - d(M^T F)/dx)`` at fixed ``F`` (the legs turn
+        and the payload's moment arm turns with the platform); zero for measured forces."""
+        n = len(context.platform)
+        if all(c in context.conditions for c in FORCE_COLUMNS):
+            return np.zeros((n, 6, 6))
+        k = pose_kinematics(context, inverse=True)
+        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
+        H = np.zeros((n, 6, 6))
+        FP = F[..., None, None] * P
+        H[:, :3, :3] = FP.sum(axis=1)
+        H[:, :3, 3:] = -(FP @ ru).sum(axis=1)
+        H[:, 3:, :3] = (ru @ FP).sum(axis=1)
+        H[:, 3:, 3:] = (F[..., None, None] * (uu @ ru) - ru @ FP @ ru).sum(axis=1)
+        forces, points, _ = self._loads(context)
+        dw = np.zeros((n, 6, 6))
+        dw[:, 3:, 3:] = sum(_skew(f) @ _skew(p) for f, p in zip(forces, points))
+        dF = np.swapaxes(k["Minv"], 1, 2) @ (dw - H)
+        return self.coefficients[:, 0][None, :, None] * dF
+
+    def _leg_blocks(self, context: TermContext):
+        """``P_i = (I - u_i u_i^T) / L_i`` (``du_i = P_i dl_i``), ``[r_i]x`` and ``[u_i]x``, each
+        ``(N, 6, 3, 3)``, once per context."""
+        out = context.cache.get("leg_blocks")
+        if out is None:
+            k = pose_kinematics(context)
+            u = k["u"]
+            P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / k["L"][..., None, None]
+            out = context.cache["leg_blocks"] = (P, _skew(k["r"]), _skew(u))
+        return out
+
+    def geometry_derivative(self, L, context: TermContext) -> dict | None:
+        """``diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes), the
+        frames turn the loads into {B} (``world_base``) and move the payload's and the load's
+        points on the platform (``platform_tool``); zero for measured forces."""
+        if all(c in context.conditions for c in FORCE_COLUMNS):
+            return None
+        model, T = context.model, context.platform
+        n = len(T)
+        k = pose_kinematics(context, inverse=True)
+        R = k["R"]
+        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
+        # d(M^T F) / d a_j = F_j [P_j R; (-[u_j]x + [r_j]x P_j) R], / d b_j = -F_j [P_j; [r_j]x P_j]
+        da = np.concatenate([P @ R[:, None], (ru @ P - uu) @ R[:, None]], axis=-2) * F[..., None, None]  # (N, 6, 6, 3)
+        db = -np.concatenate([P, ru @ P], axis=-2) * F[..., None, None]
+        forces, points, moment = self._loads(context)
+        dW = np.zeros((n, 6, 6))  # world_base twist: the loads turn in {B}, d f_B = [f_B]x w
+        dW[:, :3, 3:] = sum(_skew(f) for f in forces)
+        dW[:, 3:, 3:] = sum(_skew(p) @ _skew(f) for p, f in zip(points, forces)) + _skew(moment)
+        V = model.platform_tool
+        RV = R @ V[:3, :3]
+        dV = np.zeros((n, 6, 6))  # platform_tool twist: the points move, d rho = R R_V (t - [p_D]x w)
+        moves = [np.concatenate([RV, -RV @ _skew(self.centre_of_mass)], axis=-1)]
+        if len(forces) > 1:
+            moves.append(np.concatenate([RV, np.zeros((n, 3, 3))], axis=-1))
+        dV[:, 3:, :] = sum(-_skew(f) @ m for f, m in zip(forces, moves))
+        MinvT = np.swapaxes(k["Minv"], 1, 2)
+        c = self.coefficients[:, 0][None, :, None]
+
+        def solve(x):  # diag(c) M^-T x for x (N, 6, K)
+            return c * (MinvT @ x)
+
+        joints = lambda d: solve(np.moveaxis(d, 1, 2).reshape(n, 6, 18)).reshape(n, 6, 6, 3)  # noqa: E731
+        return {"platform_joints": -joints(da), "base_joints": -joints(db), "world_base": solve(dW),
+                "platform_tool": solve(dV)}
+
+    def report_curve(self, lengths, context: TermContext) -> TermCurve:
+        """``c_i F`` against the leg force, from 0 over the forces the data saw (or, without data,
+        +/- the payload's weight)."""
+        measured = None
+        if context.platform is not None:
+            F = self.forces(context)
+            measured = [F[:, i] for i in range(6)]
+            lo, hi = np.minimum(F.min(axis=0), 0.0), np.maximum(F.max(axis=0), 0.0)
+        else:
+            w = max(self.mass * float(np.linalg.norm(self.gravity)), 1.0)
+            lo, hi = np.full(6, -w), np.full(6, w)
+        grid = np.linspace(lo, hi, 101)
+
+        def caption(u):
+            return ("Fitted length change c_i F of each leg against its axial force F (tension positive), with the "
+                    "95% band from the variance of c_i.")
+
+        return TermCurve(grid, grid[..., None], measured, "force", "N", "leg force",
+                         "Axial leg compliance: length change of each leg against its force", caption)
+
+    def to_table(self, length_scale: float) -> dict:
+        return {"mass": self.mass, "centre_of_mass": self.centre_of_mass / length_scale, "gravity": self.gravity,
+                "compliance": self.coefficients[:, 0] / length_scale}
+
+    @classmethod
+    def from_table(cls, model, table, reader) -> "LegCompliance":
+        key, ls = "[terms.compliance]", reader.length_scale
+        reader.keys(key, table, ("mass", "centre_of_mass", "gravity", "compliance"),
+                    "a table (mass = kg, centre_of_mass = [x, y, z] in {D}, optional gravity, compliance)")
+        mass = table.get("mass", 0.0)
+        if isinstance(mass, bool) or not isinstance(mass, (int, float)) or not (math.isfinite(mass) and mass >= 0):
+            reader.error(f"{key}.mass", f"expected a mass >= 0 (kg), got {mass!r}")
+        com = reader.numbers(f"{key}.centre_of_mass", table["centre_of_mass"], (3,)) * ls \
+            if "centre_of_mass" in table else np.zeros(3)
+        if mass > 0 and "centre_of_mass" not in table:
+            reader.error(f"{key}.centre_of_mass", "missing: a payload needs its centre of mass in {D}")
+        g = reader.numbers(f"{key}.gravity", table["gravity"], (3,)) if "gravity" in table else None
+        c = reader.numbers(f"{key}.compliance", table["compliance"], (6,)) * ls if "compliance" in table \
+            else np.zeros(6)
+        return cls(c.reshape(6, 1), float(mass), com, g)
+
+    def to_json(self) -> dict:
+        return {"coefficients": [[float(v)] for v in self.coefficients[:, 0]], "mass": self.mass,
+                "centre_of_mass": [float(v) for v in self.centre_of_mass],
+                "gravity": [float(v) for v in self.gravity]}
