@@ -7,15 +7,11 @@ rejects it."""
 
 import numpy as np
 import pytest
+from term_simulation import assert_recovered, campaign, planted_truth, recovery
 
-from hexcal.identification import Calibrator, prediction_errors
-from hexcal.identification.gauge import apply_gauge
-from hexcal.kinematics import inverse_kinematics
+from hexcal.identification import Calibrator
 from hexcal.model import docking_simulator, precision_hexapod
-from hexcal.parameters import ParameterSpec
 from hexcal.selection import default_candidates, select_terms
-from hexcal.simulation import measure, random_errors
-from hexcal.workspace import Box
 from hexcal.terms import LOAD_COLUMNS, LegCompliance, ThermalGrowth, reading_nonlinearity
 
 # (design, position noise m, orientation noise rad): laser tracker on the simulator, interferometric
@@ -28,61 +24,31 @@ def planted(design, sp, term=True):
     """Nominal model with a zero order-2 nonlinearity, and a truth with geometric errors and (when
     ``term``) coefficients of about 50 position sigmas (seed fixed)."""
     base = design()
-    h = float(base.home[2, 3])
     nominal = base.with_term(reading_nonlinearity(base, 2))
-    spec = ParameterSpec.for_model(nominal)
-    rng = np.random.default_rng(7)
-    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)
-    y[spec.slices()["nonlinearity"]] = rng.normal(0, 50 * sp, 6) if term else 0.0
-    return base, nominal, spec.apply(nominal, y), 0.075 * h
-
-
-def campaign(base, nominal, truth, sp, so, translation, seed, n=40):
-    rng = np.random.default_rng(seed)
-    P = Box(translation, np.radians(8)).random(base, n, rng)
-    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so)
-    test = measure(truth, inverse_kinematics(nominal, Box(translation, np.radians(8)).random(base, 200, rng)), rng)
-    return data, test
+    draw = (lambda rng: rng.normal(0, 50 * sp, 6)) if term else None
+    return base, nominal, planted_truth(nominal, "nonlinearity", draw)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_planted_nonlinearity_is_recovered_at_the_cramer_rao_bound(case):
     design, sp, so = CASES[case]
-    base, nominal, truth, tr = planted(design, sp)
-    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
-    mse, crb, geometric, z = [], [], [], []
-    for seed in range(30):
-        data, test = campaign(base, nominal, truth, sp, so, tr, seed)
-        cal = Calibrator(sigma_position=sp, sigma_orientation=so).fit(nominal, data)
-        err, _ = prediction_errors(cal.model_, test)
-        cov = cal.predicted_covariance(test.readings)
-        mse.append(np.mean(err.position**2))
-        crb.append(np.mean(np.trace(cov[:, :3, :3], axis1=1, axis2=2)))
-        sl = cal.spec_.slices()["nonlinearity"]
-        z.append(((cal.correction_ - cal.spec_.difference(nominal, truth_in_gauge)) / cal.std_)[sl])
-        geo = Calibrator(sigma_position=sp, sigma_orientation=so).fit(base, data)
-        geometric.append(np.mean(prediction_errors(geo.model_, test)[0].position ** 2))
-    ratio = np.sqrt(np.mean(mse) / np.mean(crb))
-    assert 0.9 <= ratio <= 1.1, ratio
-    coverage = np.mean(np.abs(np.array(z)) <= 1.959964)
-    assert 0.90 <= coverage <= 0.98, coverage
-    # the geometric fit cannot absorb the term: its held-out error is several times the bound
-    assert np.sqrt(np.mean(geometric) / np.mean(crb)) > 3.0
+    base, nominal, truth = planted(design, sp)
+    assert_recovered(*recovery(base, nominal, truth, sp, so, "nonlinearity"))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_selection_rejects_an_absent_term_and_keeps_a_present_one(case):
     design, sp, so = CASES[case]
-    base, nominal, truth, tr = planted(design, sp, term=False)
+    base, nominal, truth = planted(design, sp, term=False)
     settings = Calibrator(sigma_position=sp, sigma_orientation=so)
-    chosen = [select_terms(settings, base, campaign(base, nominal, truth, sp, so, tr, 100 + s)[0], k=6, seed=s).terms
+    chosen = [select_terms(settings, base, campaign(base, nominal, truth, sp, so, 100 + s)[0], k=6, seed=s).terms
               for s in range(20)]
     assert sum(c == {} for c in chosen) >= 19, chosen
-    _, _, with_term, _ = planted(design, sp)
+    _, _, with_term = planted(design, sp)
     for s in range(3):
-        sel = select_terms(settings, base, campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0], k=6, seed=s)
+        sel = select_terms(settings, base, campaign(base, nominal, with_term, sp, so, 200 + s)[0], k=6, seed=s)
         assert sel.terms == {"nonlinearity": 2}, [(c.label, c.gain, c.std) for c in sel.candidates]
 
 
@@ -105,48 +71,17 @@ def planted_compliance(term=True):
     """Nominal docking simulator with its payload and zero compliance, and a truth with geometric
     errors and (when ``term``) compliances of 3..8e-9 m/N (seed fixed)."""
     base = docking_simulator()
-    h = float(base.home[2, 3])
     nominal = base.with_term(LegCompliance(np.zeros((6, 1)), **PAYLOAD))
-    spec = ParameterSpec.for_model(nominal)
-    rng = np.random.default_rng(7)
-    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)
-    y[spec.slices()["compliance"]] = rng.uniform(3e-9, 8e-9, 6) if term else 0.0
-    return base, nominal, spec.apply(nominal, y), 0.075 * h
-
-
-def loaded_campaign(base, nominal, truth, sp, so, translation, seed, n=40):
-    rng = np.random.default_rng(seed)
-    P = Box(translation, np.radians(8)).random(base, n, rng)
-    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so,
-                   conditions=contact_loads(rng, n))
-    P = Box(translation, np.radians(8)).random(base, 200, rng)
-    test = measure(truth, inverse_kinematics(nominal, P), rng, conditions=contact_loads(rng, 200))
-    return data, test
+    draw = (lambda rng: rng.uniform(3e-9, 8e-9, 6)) if term else None
+    return base, nominal, planted_truth(nominal, "compliance", draw)
 
 
 @pytest.mark.slow
 def test_planted_compliance_is_recovered_at_the_cramer_rao_bound():
+    """The geometric fit cannot absorb the stretch under the changing loads."""
     _, sp, so = CASES["docking"]
-    base, nominal, truth, tr = planted_compliance()
-    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
-    mse, crb, geometric, z = [], [], [], []
-    for seed in range(30):
-        data, test = loaded_campaign(base, nominal, truth, sp, so, tr, seed)
-        cal = Calibrator(sigma_position=sp, sigma_orientation=so).fit(nominal, data)
-        err, _ = prediction_errors(cal.model_, test)
-        cov = cal.predicted_covariance(test.readings, conditions=test.conditions)
-        mse.append(np.mean(err.position**2))
-        crb.append(np.mean(np.trace(cov[:, :3, :3], axis1=1, axis2=2)))
-        sl = cal.spec_.slices()["compliance"]
-        z.append(((cal.correction_ - cal.spec_.difference(nominal, truth_in_gauge)) / cal.std_)[sl])
-        geo = Calibrator(sigma_position=sp, sigma_orientation=so).fit(base, data)
-        geometric.append(np.mean(prediction_errors(geo.model_, test)[0].position ** 2))
-    ratio = np.sqrt(np.mean(mse) / np.mean(crb))
-    assert 0.9 <= ratio <= 1.1, ratio
-    coverage = np.mean(np.abs(np.array(z)) <= 1.959964)
-    assert 0.90 <= coverage <= 0.98, coverage
-    # the geometric fit cannot absorb the stretch under the changing loads
-    assert np.sqrt(np.mean(geometric) / np.mean(crb)) > 3.0
+    base, nominal, truth = planted_compliance()
+    assert_recovered(*recovery(base, nominal, truth, sp, so, "compliance", contact_loads))
 
 
 @pytest.mark.slow
@@ -154,18 +89,18 @@ def test_selection_rejects_an_absent_compliance_and_keeps_a_present_one():
     """``--terms auto``'s candidates on a model with a payload and data with load columns: none,
     the nonlinearity of order 2 and 3, compliance alone and with each."""
     _, sp, so = CASES["docking"]
-    base, nominal, truth, tr = planted_compliance(term=False)
+    base, nominal, truth = planted_compliance(term=False)
     settings = Calibrator(sigma_position=sp, sigma_orientation=so)
     chosen = []
     for s in range(20):
-        data = loaded_campaign(base, nominal, truth, sp, so, tr, 100 + s)[0]
+        data = campaign(base, nominal, truth, sp, so, 100 + s, contact_loads)[0]
         candidates = default_candidates(nominal, data)
         assert len(candidates) == 6
         chosen.append(select_terms(settings, nominal, data, candidates, k=6, seed=s).terms)
     assert sum("compliance" not in c for c in chosen) >= 19, chosen
-    _, _, with_term, _ = planted_compliance()
+    _, _, with_term = planted_compliance()
     for s in range(3):
-        data = loaded_campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0]
+        data = campaign(base, nominal, with_term, sp, so, 200 + s, contact_loads)[0]
         sel = select_terms(settings, nominal, data, default_candidates(nominal, data), k=6, seed=s)
         assert sel.terms == {"compliance": None}, [(c.label, c.gain, c.std) for c in sel.candidates]
 
@@ -179,60 +114,30 @@ def thermal_cycle(rng, n):
 
 def planted_thermal(term=True):
     base = precision_hexapod()
-    h = float(base.home[2, 3])
     nominal = base.with_term(ThermalGrowth(np.zeros((6, 1)), 20.0))
-    spec = ParameterSpec.for_model(nominal)
-    rng = np.random.default_rng(7)
-    y = random_errors(nominal, rng, joint=1e-3 * h, offset=1e-3 * h, frame_position=2.5e-3 * h, frame_angle=5e-3, spec=spec)
-    y[spec.slices()["thermal"]] = rng.uniform(10e-6, 25e-6, 6) if term else 0.0
-    return base, nominal, spec.apply(nominal, y), 0.075 * h
-
-
-def thermal_campaign(base, nominal, truth, sp, so, translation, seed, n=40):
-    rng = np.random.default_rng(seed)
-    P = Box(translation, np.radians(8)).random(base, n, rng)
-    data = measure(truth, inverse_kinematics(nominal, P), rng, sigma_position=sp, sigma_orientation=so,
-                   conditions=thermal_cycle(rng, n))
-    P = Box(translation, np.radians(8)).random(base, 200, rng)
-    return data, measure(truth, inverse_kinematics(nominal, P), rng, conditions=thermal_cycle(rng, 200))
+    draw = (lambda rng: rng.uniform(10e-6, 25e-6, 6)) if term else None
+    return base, nominal, planted_truth(nominal, "thermal", draw)
 
 
 @pytest.mark.slow
 def test_planted_thermal_growth_is_recovered_at_the_cramer_rao_bound():
     _, sp, so = CASES["precision"]
-    base, nominal, truth, tr = planted_thermal()
-    truth_in_gauge = apply_gauge(nominal, truth, ["base", "platform"])
-    mse, crb, geometric, z = [], [], [], []
-    for seed in range(30):
-        data, test = thermal_campaign(base, nominal, truth, sp, so, tr, seed)
-        cal = Calibrator(sigma_position=sp, sigma_orientation=so).fit(nominal, data)
-        err, _ = prediction_errors(cal.model_, test)
-        cov = cal.predicted_covariance(test.readings, conditions=test.conditions)
-        mse.append(np.mean(err.position**2))
-        crb.append(np.mean(np.trace(cov[:, :3, :3], axis1=1, axis2=2)))
-        sl = cal.spec_.slices()["thermal"]
-        z.append(((cal.correction_ - cal.spec_.difference(nominal, truth_in_gauge)) / cal.std_)[sl])
-        geo = Calibrator(sigma_position=sp, sigma_orientation=so).fit(base, data)
-        geometric.append(np.mean(prediction_errors(geo.model_, test)[0].position ** 2))
-    ratio = np.sqrt(np.mean(mse) / np.mean(crb))
-    assert 0.9 <= ratio <= 1.1, ratio
-    coverage = np.mean(np.abs(np.array(z)) <= 1.959964)
-    assert 0.90 <= coverage <= 0.98, coverage
-    assert np.sqrt(np.mean(geometric) / np.mean(crb)) > 3.0
+    base, nominal, truth = planted_thermal()
+    assert_recovered(*recovery(base, nominal, truth, sp, so, "thermal", thermal_cycle))
 
 
 @pytest.mark.slow
 def test_selection_rejects_an_absent_thermal_growth_and_keeps_a_present_one():
     _, sp, so = CASES["precision"]
-    base, nominal, truth, tr = planted_thermal(term=False)
+    base, nominal, truth = planted_thermal(term=False)
     settings = Calibrator(sigma_position=sp, sigma_orientation=so)
     chosen = []
     for s in range(20):
-        data = thermal_campaign(base, nominal, truth, sp, so, tr, 100 + s)[0]
+        data = campaign(base, nominal, truth, sp, so, 100 + s, thermal_cycle)[0]
         chosen.append(select_terms(settings, base, data, default_candidates(base, data), k=6, seed=s).terms)
     assert sum("thermal" not in c for c in chosen) >= 19, chosen
-    _, _, with_term, _ = planted_thermal()
+    _, _, with_term = planted_thermal()
     for s in range(3):
-        data = thermal_campaign(base, nominal, with_term, sp, so, tr, 200 + s)[0]
+        data = campaign(base, nominal, with_term, sp, so, 200 + s, thermal_cycle)[0]
         sel = select_terms(settings, base, data, default_candidates(base, data), k=6, seed=s)
         assert sel.terms == {"thermal": None}, [(c.label, c.gain, c.std) for c in sel.candidates]
