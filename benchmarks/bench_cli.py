@@ -3,7 +3,8 @@
 Run: ``python -m benchmarks.bench_cli`` (``--poses N`` for another campaign size). Every figure is
 the wall time of a whole process (``python -m hexcal ...``: interpreter start, imports, file
 reading, fit, files written), best of several runs after one warm-up run (the operating system's
-file cache; the first run after an install is measured by ``bench_firstrun``).
+file cache and Python's bytecode cache, as on a user's machine; the first run after an install is
+measured by ``bench_firstrun``).
 
 * ``hexcal --help`` and ``hexcal CMD --help`` for every command: target <= 0.3 s.
 * ``hexcal calibrate`` of a 1,000-pose docking-simulator campaign (tracker noise): target <= 0.6 s.
@@ -16,6 +17,7 @@ file cache; the first run after an install is measured by ``bench_firstrun``).
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import subprocess
 import sys
@@ -26,6 +28,9 @@ from pathlib import Path
 STARTUP_TARGET = 0.3  # s
 CALIBRATE_TARGET = 0.6  # s
 SPEEDUP_TARGET = 10.0
+# the processes run as on a user's machine, where Python caches compiled modules: a development shell's
+# PYTHONDONTWRITEBYTECODE would recompile every hexcal module in every process (0.17 s measured)
+USER_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
 def wall(cmd: list[str], repeat: int) -> float:
@@ -39,7 +44,7 @@ def timed(cmd: list[str], repeat: int) -> tuple[float, float]:
     for _ in range(repeat):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
-        done = subprocess.run(cmd, capture_output=True, text=True)
+        done = subprocess.run(cmd, capture_output=True, text=True, env=USER_ENV)
         best = min(best, time.perf_counter() - t)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = min(cpu, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)

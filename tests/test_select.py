@@ -3,6 +3,7 @@ data (the same selection as ``calibrate --terms auto``), and priors from a file,
 errors for bad prior files."""
 
 import json
+import tomllib
 
 import numpy as np
 import pytest
@@ -103,6 +104,21 @@ def test_calibrate_with_a_prior_records_it(planted, capsys):
     page = (tmp / "map" / "report.html").read_text()
     assert "prior (MAP fit)" in page and "Gaussian priors on 7 parameters" in page
     assert f"rank {doc['rank']}; set by the prior, not seen by the data:</p><p class=\"note\">none" in page
+    # the calibrated model says which numbers a prior shaped, in its units (um), and reads back
+    record = tomllib.loads((tmp / "map" / "calibrated.toml").read_text())["calibration"]["prior"]
+    assert record["source"] == str(tmp / "prior.toml") and record["rank_with_prior"] == doc["rank"]
+    assert record["parameters"] == [r["name"] for r in prior["parameters"]] and record["determined_by_prior"] == []
+    assert record["value"] == pytest.approx([r["value"] for r in prior["parameters"]], abs=1e-12)
+    assert record["sigma"] == pytest.approx([r["sigma"] for r in prior["parameters"]], rel=1e-12)
+    code, _, err = run(["export", tmp / "map" / "calibrated.toml", "--format", "json", "-o", tmp / "m.json"], capsys)
+    assert code == 0, err
+    text = (tmp / "map" / "calibrated.toml").read_text()
+    for edit, message in ((("[calibration.prior]", "[calibration.prior]\nsigmas = 1"),
+                           "[calibration.prior].sigmas: unknown key (did you mean sigma?)"),
+                          (("sigma = [", "sigma = [1, "), "[calibration.prior].sigma: expected 7 finite numbers")):
+        (tmp / "bad.toml").write_text(text.replace(*edit))
+        code, _, err = run(["export", tmp / "bad.toml", "--format", "json", "-o", tmp / "bad.json"], capsys)
+        assert code == 1 and f"bad.toml: {message}" in err and not (tmp / "bad.json").exists(), err
 
 
 @pytest.mark.parametrize("text, message", [

@@ -219,18 +219,24 @@ def result_document(cal: Calibrator, units: Units, ids, suggested: dict | None =
     }
 
 
+def _prior_in_units(cal: Calibrator, units: Units) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit scales, prior values and prior sigmas of a MAP fit's prior parameters (model units)."""
+    pr = cal.prior_
+    scale = parameter_unit_scales(cal.spec_.units, units)[pr.index]
+    return scale, (pr.reference + pr.mean) / scale, pr.sigma / scale
+
+
 def prior_document(cal: Calibrator, units: Units) -> dict:
     """The Gaussian prior of a MAP fit (model units): each parameter's prior value and sigma beside
     its estimate, posterior standard deviation and the share of its information from the data
     (``1 - posterior variance / prior variance``: near 0 when the prior decides it), the rank of
     the data with and without the prior, and what the prior determines that the data cannot see."""
     pr = cal.prior_
-    scale = parameter_unit_scales(cal.spec_.units, units)[pr.index]
-    mean = pr.reference + pr.mean
+    scale, mean, sigma = _prior_in_units(cal, units)
     rows = []
     for j, k in enumerate(pr.index):
         std = cal.std_[k]
-        rows.append({"name": cal.names_[k], "value": float(mean[j] / scale[j]), "sigma": float(pr.sigma[j] / scale[j]),
+        rows.append({"name": cal.names_[k], "value": float(mean[j]), "sigma": float(sigma[j]),
                      "estimate": float(cal.estimate_values_[k] / scale[j]), "std": _num(std / scale[j]),
                      "data_share": _num(1.0 - (std / pr.sigma[j]) ** 2),
                      "determined_by_prior": bool(cal.prior_determined_[k])})
@@ -324,7 +330,8 @@ class CalibrationRecord:
 
 # the keys of the [calibration] record (calibration_table writes them; read_calibration knows no others)
 CALIBRATION_KEYS = ("tool", "measurements", "n_poses", "rank", "method", "gauge", "converged", "rms_position",
-                    "rms_orientation", "parameters", "correction", "quality", "measured_box")
+                    "rms_orientation", "parameters", "correction", "quality", "measured_box", "prior")
+PRIOR_KEYS = ("source", "rank_with_prior", "parameters", "value", "sigma", "determined_by_prior")
 
 
 def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict: Verdict | None = None,
@@ -351,7 +358,19 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict:
         "quality": verdict.to_dict(),
         **({"measured_box": {"translation": measured_box.translation / units.length_scale,
                              "rotation": measured_box.rotation / units.angle_scale}} if measured_box else {}),
+        **({"prior": prior_record(cal, units)} if len(cal.prior_) else {}),
     }
+
+
+def prior_record(cal: Calibrator, units: Units) -> dict:
+    """The ``[calibration.prior]`` table of a MAP fit (model units): where the prior came from, its
+    values and sigmas, and the parameters it determines that the data cannot see, so that a model
+    file says which of its numbers are the prior's rather than the measurements'."""
+    _, mean, sigma = _prior_in_units(cal, units)
+    return {"source": cal.prior.source or "given", "rank_with_prior": int(cal.prior_rank_),
+            "parameters": [cal.names_[k] for k in cal.prior_.index],
+            "value": [float(v) for v in mean], "sigma": [float(v) for v in sigma],
+            "determined_by_prior": [cal.names_[k] for k in np.flatnonzero(cal.prior_determined_)]}
 
 
 def _model_entries(names, model: Hexapod, path, key: str) -> tuple[ParameterSpec, np.ndarray]:
@@ -381,17 +400,36 @@ def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
             raise unknown_key(path, key, CALIBRATION_KEYS, f"[calibration].{key}")
     names, values = table.get("parameters"), table.get("correction")
     spec, index = _model_entries(names, mf.model, path, "[calibration].parameters")
-    if (
-        not isinstance(values, list)
-        or len(values) != len(names)
-        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values)
-    ):
-        raise InputFileError(path, f"expected {len(names)} finite numbers, one per parameter",
-                             key="[calibration].correction")
+    _check_numbers(values, len(names), path, "[calibration].correction")
     y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
+    _check_prior(table.get("prior"), path)
     info = {k: v for k, v in table.items() if k not in ("parameters", "correction", "quality", "measured_box")}
     return CalibrationRecord(spec.names, y, spec, info, _quality(table.get("quality"), path),
                              _measured_box(table.get("measured_box"), path, mf.units))
+
+
+def _check_prior(table, path) -> None:
+    """Check a ``[calibration.prior]`` record (kept as written, in the record's ``info``)."""
+    if table is None:
+        return
+    key = "[calibration.prior]"
+    if not isinstance(table, dict):
+        raise InputFileError(path, "expected a table", key=key)
+    for name in table:
+        if name not in PRIOR_KEYS:
+            raise unknown_key(path, name, PRIOR_KEYS, f"{key}.{name}")
+    names = table.get("parameters")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise InputFileError(path, "expected a list of parameter names", key=f"{key}.parameters")
+    for name in ("value", "sigma"):
+        _check_numbers(table.get(name), len(names), path, f"{key}.{name}")
+
+
+def _check_numbers(values, n: int, path, key: str) -> None:
+    """Check that ``values`` is a list of ``n`` finite numbers, one per parameter."""
+    if not isinstance(values, list) or len(values) != n or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+        raise InputFileError(path, f"expected {n} finite numbers, one per parameter", key=key)
 
 
 def _measured_box(table, path, units: Units) -> Box | None:
