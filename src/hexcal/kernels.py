@@ -62,43 +62,55 @@ def lu_solve6(M: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     sign : ndarray, shape (N,)
         Sign of ``det M`` (+1 or -1; meaningful where ``ok``).
     """
-    A = np.array(M, dtype=float)
-    X = np.array(B, dtype=float)
-    n = A.shape[2]
-    scale = np.abs(A.reshape(36, n)).max(axis=0)
+    A0 = np.array(M, dtype=float)
+    n = A0.shape[2]
+    scale = np.abs(A0.reshape(36, n)).max(axis=0)
+    A = list(A0)  # rows (6, n): a row swap that every matrix makes is an exchange of two names
+    X = list(np.array(B, dtype=float))  # rows (K, n)
     ok = scale > 0.0
-    sign = np.ones(n)
+    odd = np.zeros(n, dtype=bool)  # the determinant's sign is negative
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for k in range(6):
             p = np.full(n, k)  # the first row of largest magnitude (argmax along a batch axis is slower)
-            best = np.abs(A[k, k])
+            best = np.abs(A[k][k])
             for i in range(k + 1, 6):
-                a = np.abs(A[i, k])
-                larger = a > best
-                p[larger] = i
+                a = np.abs(A[i][k])
+                p = np.where(a > best, i, p)
                 np.maximum(best, a, out=best)
-            sw = np.nonzero(p != k)[0]
-            if sw.size:  # swap rows k and p (columns k.. of M: the earlier ones are not needed again)
-                ps = p[sw]
-                row = A[k, k:, sw].copy()  # (m, 6 - k)
-                A[k, k:, sw] = A[ps, k:, sw]
-                A[ps, k:, sw] = row
-                row = X[k, :, sw].copy()
-                X[k, :, sw] = X[ps, :, sw]
-                X[ps, :, sw] = row
-                sign[sw] = -sign[sw]
-            piv = A[k, k]
+            for i in range(k + 1, 6):
+                _swap_rows(A, X, k, i, p == i)
+            odd ^= p != k
+            piv = A[k][k]
             ok &= np.abs(piv) > PIVOT_RTOL * scale
-            np.negative(sign, out=sign, where=piv < 0.0)
-            if k < 5:
-                F = A[k + 1:, k] / piv
-                A[k + 1:, k + 1:] -= F[:, None] * A[k, None, k + 1:]
-                X[k + 1:] -= F[:, None] * X[k, None]
+            odd ^= piv < 0.0
+            for i in range(k + 1, 6):  # columns before k are not needed again
+                f = A[i][k] / piv
+                A[i][k + 1:] -= f * A[k][k + 1:]
+                X[i] -= f * X[k]
         for i in range(5, -1, -1):  # back substitution
             for j in range(i + 1, 6):
-                X[i] -= A[i, j] * X[j]
-            X[i] /= A[i, i]
-    return X, ok & np.isfinite(scale), sign
+                X[i] -= A[i][j] * X[j]
+            X[i] /= A[i][i]
+    return np.stack(X), ok & np.isfinite(scale), np.where(odd, -1.0, 1.0)
+
+
+def _swap_rows(A: list, X: list, k: int, i: int, swap: np.ndarray) -> None:
+    """Exchange rows ``k`` and ``i`` of the matrices ``A`` and right-hand sides ``X`` (lists of
+    entry-major rows) where ``swap`` ``(N,)``: the names when every matrix swaps, otherwise the bits
+    of the selected entries (columns ``k..`` of ``A``), by XOR, which moves the doubles exactly."""
+    count = np.count_nonzero(swap)
+    if count == swap.size:
+        A[k], A[i], X[k], X[i] = A[i], A[k], X[i], X[k]
+        return
+    if not count:
+        return
+    bits = -swap.astype(np.int64)  # every bit set where a matrix swaps
+    for a, b in ((A[k][k:], A[i][k:]), (X[k], X[i])):
+        a, b = a.view(np.int64), b.view(np.int64)
+        d = np.bitwise_xor(a, b)
+        d &= bits
+        a ^= d
+        b ^= d
 
 
 def rodrigues(w: np.ndarray) -> np.ndarray:
