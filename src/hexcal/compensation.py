@@ -73,6 +73,8 @@ class Compensation:
     feasibility : Feasibility
         Which constraints each platform pose breaks (:func:`hexcal.workspace.check_poses`; invalid
         targets are not marked there).
+    platform : ndarray, shape (N, 4, 4)
+        The platform poses ``T_A^B`` of the targets (NaN where invalid).
     correction : ndarray, shape (N, 6), or None
         ``readings`` minus the nominal model's readings for the same targets (reading units);
         None when no nominal model was given.
@@ -88,6 +90,7 @@ class Compensation:
     correction: np.ndarray | None
     has_limits: bool
     feasibility: Feasibility
+    platform: np.ndarray
 
     def __len__(self) -> int:
         return self.readings.shape[0]
@@ -144,7 +147,7 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
     reachable = valid & np.all(excess == 0.0, axis=1) & feas.ok
     correction = None if nominal is None else readings - inverse_kinematics(nominal, T, conditions)
     has_limits = model.leg_min is not None or model.leg_max is not None
-    return Compensation(readings, L, valid, excess, reachable, correction, has_limits, feas)
+    return Compensation(readings, L, valid, excess, reachable, correction, has_limits, feas, platform)
 
 
 @dataclass(frozen=True, eq=False)

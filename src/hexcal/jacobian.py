@@ -110,7 +110,18 @@ def twist_maps(model: Hexapod, T_base_platform: np.ndarray) -> TwistMaps:
 
 def twist_maps_at(model: Hexapod, R: np.ndarray, t: np.ndarray) -> TwistMaps:
     """:func:`twist_maps` of the platform poses ``[R, t]`` given entry-major: ``R`` (3, 3, n),
-    ``t`` (3, n).
+    ``t`` (3, n)."""
+
+    def batch_first(x):
+        return np.ascontiguousarray(np.moveaxis(x, -1, 0))
+
+    G, world, u, uR, L, regular = _maps_entry_major(model, R, t)
+    return TwistMaps(batch_first(G), batch_first(world), batch_first(u), batch_first(uR), L.T.copy(), regular)
+
+
+def _maps_entry_major(model: Hexapod, R: np.ndarray, t: np.ndarray):
+    """The fields of :class:`TwistMaps` entry-major (``G``, ``world`` (6, 6, n), ``u``, ``uR``
+    (6, 3, n), lengths (6, n), ``regular`` (n,)) at platform poses ``R`` (3, 3, n), ``t`` (3, n).
 
     Elementwise arithmetic in a fixed order (no BLAS), so that each pose's result does not depend
     on the batch it comes in.
@@ -148,29 +159,30 @@ def twist_maps_at(model: Hexapod, R: np.ndarray, t: np.ndarray) -> TwistMaps:
         r0, r1, r2 = C[i, 0], C[i, 1], C[i, 2]  # row i of -R_U^T [p_U]x: -(R_U^T)_i. x p_U
         world[i, 3], world[i, 4], world[i, 5] = -(r1 * p[2] - r2 * p[1]), -(r2 * p[0] - r0 * p[2]), -(r0 * p[1] - r1 * p[0])
     G[..., ~regular] = np.nan
-
-    def batch_first(x):
-        return np.ascontiguousarray(np.moveaxis(x, -1, 0))
-
-    return TwistMaps(batch_first(G), batch_first(world), batch_first(u), batch_first(uR), L.T.copy(), regular)
+    return G, world, u, uR, L, regular
 
 
 def _core_columns(model: Hexapod, T: np.ndarray, q: np.ndarray, J: np.ndarray, sl: dict) -> None:
     """The world_base, legs, platform_tool (and gains) columns of ``J`` ``(n, 6, P)`` for platform
-    poses ``T`` ``(n, 4, 4)`` and readings ``q`` ``(n, 6)``, in place; NaN rows at singular poses."""
-    maps = twist_maps(model, T)
-    G = maps.legs
+    poses ``T`` ``(n, 4, 4)`` and readings ``q`` ``(n, 6)``, in place; NaN rows at singular poses.
+
+    Built entry-major (each entry of every pose one contiguous vector), then transposed into ``J``
+    in one copy."""
+    n = len(T)
+    G, world, u, uR, _, regular = _maps_entry_major(model, np.moveaxis(T[:, :3, :3], 0, -1), T[:, :3, 3].T)
+    Je = np.zeros((6, J.shape[2], n))
     # the columns of J_s (Eq. 10) per leg: offset, platform joint a_i (-u_i^T R), base joint b_i (u_i^T)
-    legs = J[:, :, sl["legs"]].reshape(len(T), 6, 6, LEG_STRIDE)  # a view into J
-    legs[..., 0] = G
-    np.multiply(-G[..., None], maps.uR[:, None], out=legs[..., 1:4])
-    np.multiply(G[..., None], maps.u[:, None], out=legs[..., 4:7])
+    legs = Je[:, sl["legs"]].reshape(6, 6, LEG_STRIDE, n)  # a view into Je: (row, leg, column of the leg, pose)
+    legs[:, :, 0] = G
+    np.multiply(-G[:, :, None], uR[None], out=legs[:, :, 1:4])
+    np.multiply(G[:, :, None], u[None], out=legs[:, :, 4:7])
     if "gains" in sl:
-        J[:, :, sl["gains"]] = G * q[:, None, :]
-    J[:, :, sl["world_base"]] = maps.world
-    J[:, :, sl["platform_tool"]] = np.eye(6)
-    if not maps.regular.all():
-        J[~maps.regular] = np.nan
+        Je[:, sl["gains"]] = G * q.T[None]
+    Je[:, sl["world_base"]] = world
+    Je[:, sl["platform_tool"]] = np.eye(6)[..., None]
+    J[...] = np.moveaxis(Je, -1, 0)
+    if not regular.all():
+        J[~regular] = np.nan
 
 
 def _tool_term_columns(model: Hexapod, J: np.ndarray, sl: dict, conditions) -> None:

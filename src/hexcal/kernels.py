@@ -26,11 +26,12 @@ DIVERGED = 1e6
 BLOCK = 8192
 
 
-def for_blocks(n: int, work) -> list:
-    """``[work(slice) for each block of BLOCK of range(n)]``, on one thread per core when there is
-    more than one block (numpy releases the GIL inside its array operations; the blocks are
-    independent, so the results do not depend on the split)."""
-    blocks = [slice(s, min(n, s + BLOCK)) for s in range(0, n, BLOCK)]
+def for_blocks(n: int, work, block: int | None = None) -> list:
+    """``[work(slice) for each block of range(n)]``, blocks of ``block`` (default :data:`BLOCK`), on
+    one thread per core when there is more than one block (numpy releases the GIL inside its array
+    operations; the blocks are independent, so the results do not depend on the split)."""
+    size = block or BLOCK
+    blocks = [slice(s, min(n, s + size)) for s in range(0, n, size)]
     workers = min(len(blocks), os.cpu_count() or 1)
     if workers <= 1:
         return [work(b) for b in blocks]

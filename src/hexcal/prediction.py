@@ -28,11 +28,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .errors import HexcalError
 from .identification import gauge_directions
 from .information import pseudo_inverse, rank_split, sigma_weights, spd_inverse
 from .jacobian import pose_jacobian
+from .kernels import for_blocks
 from .kinematics import inverse_kinematics, joint_lengths
 from .model import Hexapod
 from .parameters import ParameterSpec
@@ -45,13 +47,15 @@ __all__ = [
     "InformationModel",
     "AccuracyMap",
     "commanded",
+    "world_covariance",
+    "rms_size",
     "accuracy_map",
     "accuracy_vs_poses",
 ]
 
 #: A gauge direction whose singular value is below this fraction of the largest one depends on the others.
 GAUGE_RTOL = 1e-10
-MAP_CHUNK = 4096  # poses per Jacobian block of :func:`accuracy_map` (bounds the memory)
+MAP_CHUNK = 2048  # poses per Jacobian block of :func:`world_covariance` (bounds the memory)
 
 
 @dataclass(frozen=True)
@@ -239,14 +243,17 @@ class AccuracyMap:
     p95_orientation: np.ndarray
 
 
-def accuracy_map(model: Hexapod, spec: ParameterSpec, covariance: np.ndarray, platform: np.ndarray,
-                 chunk: int = MAP_CHUNK, conditions=None) -> AccuracyMap:
+def world_covariance(model: Hexapod, spec: ParameterSpec, covariance: np.ndarray, platform: np.ndarray,
+                     conditions=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Propagate a parameter covariance ``(P, P)`` (SI, order of ``spec``) to the tool pose at
     platform poses ``T_A^B`` ``(N, 4, 4)`` (under operating ``conditions`` ``{column: (N,)}``):
     ``C_k = J_k Cov J_k^T`` with :func:`hexcal.jacobian.pose_jacobian` (gauge directions carry no
-    pose change, so a covariance in any gauge gives the same map)."""
-    from .accuracy import norm_quantile  # here: it imports scipy.stats, which a plan does not need
+    pose change, so a covariance in any gauge gives the same result). Returns the tool poses
+    ``T_D^W`` ``(N, 4, 4)`` and the position (m^2) and orientation (rad^2) blocks of ``C_k`` along
+    the world axes, ``(N, 3, 3)`` each.
 
+    Blocks of :data:`MAP_CHUNK` poses on one thread per core, BLAS on one thread; each pose's
+    numbers do not depend on the block it comes in."""
     platform = np.asarray(platform, dtype=float)
     cov = np.asarray(covariance, dtype=float)
     if cov.shape != (spec.size, spec.size):
@@ -254,20 +261,34 @@ def accuracy_map(model: Hexapod, spec: ParameterSpec, covariance: np.ndarray, pl
     readings = model.readings_for(joint_lengths(model, platform), conditions,
                                   platform if model.pose_dependent else None)
     tool = model.world_base @ platform @ model.platform_tool
-    C = np.empty((len(platform), 6, 6))
-    for s in range(0, len(platform), chunk):
-        J = pose_jacobian(model, spec, platform[s : s + chunk], readings[s : s + chunk],
-                          take_conditions(conditions, slice(s, s + chunk)))
-        C[s : s + chunk] = J @ cov @ np.swapaxes(J, 1, 2)
-    R = tool[:, :3, :3]
-    Cp = R @ C[:, :3, :3] @ np.swapaxes(R, 1, 2)  # world axes (body-frame twist rotated by R_D)
-    Co = R @ C[:, 3:, 3:] @ np.swapaxes(R, 1, 2)
+    Cp, Co = np.empty((len(platform), 3, 3)), np.empty((len(platform), 3, 3))
+
+    def block(b):
+        J = pose_jacobian(model, spec, platform[b], readings[b], take_conditions(conditions, b))
+        C = (J.reshape(-1, spec.size) @ cov).reshape(J.shape) @ np.swapaxes(J, 1, 2)
+        R = tool[b, :3, :3]
+        Cp[b] = R @ C[:, :3, :3] @ np.swapaxes(R, 1, 2)  # world axes (body-frame twist rotated by R_D)
+        Co[b] = R @ C[:, 3:, 3:] @ np.swapaxes(R, 1, 2)
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        for_blocks(len(platform), block, MAP_CHUNK)
+    return tool, Cp, Co
+
+
+def rms_size(C: np.ndarray) -> np.ndarray:
+    """RMS error magnitude ``sqrt(trace C_k)`` ``(N,)`` of covariances ``C`` ``(N, 3, 3)``."""
+    return np.sqrt(np.clip(np.trace(C, axis1=1, axis2=2), 0, None))
+
+
+def accuracy_map(model: Hexapod, spec: ParameterSpec, covariance: np.ndarray, platform: np.ndarray,
+                 conditions=None) -> AccuracyMap:
+    """:class:`AccuracyMap` of a parameter covariance ``(P, P)`` (SI, order of ``spec``) at platform
+    poses ``T_A^B`` ``(N, 4, 4)`` under operating ``conditions`` (:func:`world_covariance`)."""
+    from .accuracy import norm_quantile  # here: it imports scipy.stats, which a plan does not need
+
+    tool, Cp, Co = world_covariance(model, spec, covariance, platform, conditions)
     diag = lambda X: np.sqrt(np.clip(np.diagonal(X, axis1=1, axis2=2), 0.0, None))  # noqa: E731
-    return AccuracyMap(
-        tool, diag(Cp), diag(Co),
-        np.sqrt(np.clip(np.trace(Cp, axis1=1, axis2=2), 0, None)), np.sqrt(np.clip(np.trace(Co, axis1=1, axis2=2), 0, None)),
-        norm_quantile(Cp), norm_quantile(Co),
-    )
+    return AccuracyMap(tool, diag(Cp), diag(Co), rms_size(Cp), rms_size(Co), norm_quantile(Cp), norm_quantile(Co))
 
 
 def accuracy_vs_poses(

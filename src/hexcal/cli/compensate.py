@@ -142,8 +142,7 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     from ..compensation import compensate, round_trip
     from ..io.measurement_file import conditions_of
     from ..io.tables import POSE_COLUMNS
-    from ..kinematics import platform_pose
-    from ..prediction import accuracy_map
+    from ..prediction import rms_size, world_covariance
     from ..terms import take_conditions
 
     raw, problems = table.numbers_or_problems(POSE_COLUMNS)
@@ -168,15 +167,14 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     if truth is not None:
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
-    platform = platform_pose(model, np.where(reachable[:, None, None], T, model.world_base @ model.home
-                                             @ model.platform_tool), conditions)
+    platform = np.where(reachable[:, None, None], comp.platform, model.home)
     outside = np.zeros((n, 2)) if trust.box is None else trust.box.excess(model, platform)
     extrapolated = reachable & np.any(outside > 0, axis=1)
     sigma = np.full((n, 2), np.nan)
     if trust.covariance is not None and reachable.any():
-        amap = accuracy_map(model, trust.spec, trust.covariance, platform[reachable],
-                            conditions=take_conditions(conditions, reachable))
-        sigma[reachable] = np.column_stack([amap.sigma_position, amap.sigma_orientation])
+        _, Cp, Co = world_covariance(model, trust.spec, trust.covariance, platform[reachable],
+                                     take_conditions(conditions, reachable))
+        sigma[reachable] = np.column_stack([rms_size(Cp), rms_size(Co)])
         run.sigma_inside.add(sigma[reachable & ~extrapolated, 0])
         run.sigma_outside.add(sigma[extrapolated, 0])
     run.extrapolated += int(extrapolated.sum())

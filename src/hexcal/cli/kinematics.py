@@ -46,9 +46,22 @@ def _unit_hint(model, q_failed, units) -> str:
     return ""
 
 
-def _status(feasibility, rows) -> list[str]:
-    """``ok``, or ``breaks`` and the constraints (:data:`hexcal.workspace.CONSTRAINTS`) each row breaks."""
-    return ["breaks " + ", ".join(r) if (r := feasibility.reasons(i)) else "ok" for i in range(rows)]
+def _status(feasibility, rows: int, converged=None) -> list[str]:
+    """``ok``, or ``breaks`` and the constraints (:data:`hexcal.workspace.CONSTRAINTS`) each row
+    breaks, or ``not converged`` where ``converged`` (bool ``(rows,)``, optional) is False. Each
+    combination of broken constraints is spelled once; the rows pick theirs by number."""
+    import numpy as np
+
+    names = list(feasibility.violations)
+    code = np.zeros(rows, dtype=np.int64)
+    for bit, name in enumerate(names):
+        code |= feasibility.violations[name].astype(np.int64) << bit
+    if converged is not None:
+        code[~np.asarray(converged, dtype=bool)] = -1
+    combos, which = np.unique(code, return_inverse=True)
+    texts = ["not converged" if c < 0 else
+             "breaks " + ", ".join(n for b, n in enumerate(names) if c >> b & 1) if c else "ok" for c in combos]
+    return np.array(texts, dtype=object)[which].tolist()
 
 
 def _warn_breaks(n_bad: int, what: str, counts: dict, bad: list) -> None:
@@ -153,8 +166,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
                 platform = np.where(fk.converged[:, None, None], fk.platform, mf.model.home)
                 feas = check_poses(mf.model, limits, platform)
                 feas = Feasibility({k: v & fk.converged for k, v in feas.violations.items()})
-                status = ["not converged" if not c else s for c, s in zip(fk.converged, _status(feas, len(ids)))]
-                writer.write([list(ids)] + cols + [fk.converged, status])
+                writer.write([list(ids)] + cols + [fk.converged, _status(feas, len(ids), fk.converged)])
                 n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
                 bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
                 failed += list(q[~fk.converged][: HINT_ROWS - len(failed)])
