@@ -29,14 +29,29 @@ BLOCK = 8192
 def for_blocks(n: int, work, block: int | None = None) -> list:
     """``[work(slice) for each block of range(n)]``, blocks of ``block`` (default :data:`BLOCK`), on
     one thread per core when there is more than one block (numpy releases the GIL inside its array
-    operations; the blocks are independent, so the results do not depend on the split)."""
+    operations; the blocks are independent, so the results do not depend on the split).
+
+    The calling thread takes blocks too, beside one helper thread per further core: each thread
+    that allocates keeps a heap of its own (glibc's malloc arenas), so fewer threads hold less
+    memory (on two cores a third of the peak of a 10^6-pose forward kinematics)."""
     size = block or BLOCK
     blocks = [slice(s, min(n, s + size)) for s in range(0, n, size)]
     workers = min(len(blocks), os.cpu_count() or 1)
     if workers <= 1:
         return [work(b) for b in blocks]
-    with ThreadPoolExecutor(workers) as pool:
-        return list(pool.map(work, blocks))
+    results = [None] * len(blocks)
+    order = iter(range(len(blocks)))  # shared by the threads: next() of a range iterator holds the GIL
+
+    def drain():
+        for k in order:
+            results[k] = work(blocks[k])
+
+    with ThreadPoolExecutor(workers - 1) as pool:
+        helpers = [pool.submit(drain) for _ in range(workers - 1)]
+        drain()
+        for h in helpers:
+            h.result()
+    return results
 
 
 def lu_solve6(M: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
