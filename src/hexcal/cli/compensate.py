@@ -308,7 +308,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
     from ..compensation import nominal_from_correction
     from ..io.measurement_file import ids_of
     from ..io.results import read_calibration
-    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
+    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table, prefetched
     from ..io.workspace_file import read_limits
 
     mf = load_model(model_path)
@@ -344,7 +344,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
     run = _Run()
     with TableWriter(out, header) as writer:
         with read.bar("compensating", len(first)) as step:
-            for table in itertools.chain([first], chunks):
+            for table in itertools.chain([first], prefetched(chunks)):
                 ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
                 writer.write(_compensate_chunk(table, ids, model, nominal, limits, trust, truth, units, run))
                 step()

@@ -90,7 +90,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     import numpy as np
 
     from ..io.measurement_file import iter_poses
-    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, TableWriter
+    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, TableWriter, prefetched
     from ..io.workspace_file import read_limits
     from ..kinematics import inverse_kinematics, platform_pose
     from ..workspace import check_poses
@@ -106,7 +106,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     n, n_bad, bad, counts = 0, 0, [], {}
     with TableWriter(out, ("id",) + LEG_COLUMNS + ("within_limits", "status")) as writer:
         with read.bar("inverse kinematics", len(first[1])) as step:
-            for T, ids, conditions in itertools.chain([first], chunks):
+            for T, ids, conditions in itertools.chain([first], prefetched(chunks)):
                 q = inverse_kinematics(mf.model, T, conditions)
                 feas = check_poses(mf.model, limits, platform_pose(mf.model, T, conditions))
                 ok = feas.ok
@@ -142,7 +142,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     import numpy as np
 
     from ..io.measurement_file import iter_legs
-    from ..io.tables import CHUNK_ROWS, POSE_COLUMNS, TableWriter
+    from ..io.tables import CHUNK_ROWS, POSE_COLUMNS, TableWriter, prefetched
     from ..io.workspace_file import read_limits
     from ..kinematics import forward_kinematics
     from ..workspace import Feasibility, check_poses
@@ -158,7 +158,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     n_breaks, breaks, counts = 0, [], {}
     with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged", "status")) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:
-            for q, ids, conditions in itertools.chain([first], chunks):
+            for q, ids, conditions in itertools.chain([first], prefetched(chunks)):
                 fk = forward_kinematics(mf.model, q, conditions=conditions, tol=tol)
                 poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
                 values = units.pose_from_si(poses)

@@ -43,9 +43,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputFileError
+from ..kernels import share_heaps
 from .atomic import atomic_write, cannot_write
 
-__all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "FAST_BYTES",
+__all__ = ["Table", "read_table", "iter_table", "prefetched", "write_table", "TableWriter", "CHUNK_ROWS", "FAST_BYTES",
            "LEG_COLUMNS", "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
 
 LEG_COLUMNS = tuple(f"l{i}" for i in range(1, 7))
@@ -189,6 +190,7 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
             f.seek(0)
             yield from _exact_table(f, path, size, chunk_rows, progress)
             return
+        share_heaps()  # before polars starts its threads
         chunks = 0
         for block, first_line, n_lines in _blocks(f, header_row + 1, chunk_rows):
             table = _fast_chunk(block, n_lines, path, header, units, header_row, first_line)
@@ -201,6 +203,22 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
                     yield t
         if not chunks:
             raise InputFileError(path, "no data rows after the header")
+
+
+def prefetched(items: Iterator) -> Iterator:
+    """The items of ``items`` in order, the next one made on a helper thread while the caller works
+    on the current one: a long file's next chunk is read and parsed beside the computation on this
+    one (polars and numpy release the GIL). An error of ``items`` is raised where its item would
+    have come; leaving early waits for the one item under way."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    share_heaps()
+    end = object()
+    with ThreadPoolExecutor(1) as pool:
+        ahead = pool.submit(next, items, end)
+        while (item := ahead.result()) is not end:
+            ahead = pool.submit(next, items, end)
+            yield item
 
 
 def _exact_table(f, path, size, chunk_rows, progress) -> Iterator[Table]:
