@@ -55,7 +55,7 @@ __all__ = [
 
 #: A gauge direction whose singular value is below this fraction of the largest one depends on the others.
 GAUGE_RTOL = 1e-10
-MAP_CHUNK = 2048  # poses per Jacobian block of :func:`world_covariance` (bounds the memory)
+MAP_CHUNK = 4096  # poses per Jacobian block of :func:`world_covariance` (bounds the memory)
 
 
 @dataclass(frozen=True)

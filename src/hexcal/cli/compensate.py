@@ -180,17 +180,17 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     run.extrapolated += int(extrapolated.sum())
     if extrapolated.any():
         run.outside = list(np.maximum(run.outside, outside[extrapolated].max(axis=0)))
-    status = [p or (_extrapolation_text(outside[k]) if extrapolated[k] else "ok") for k, p in enumerate(problems)]
+    status = ["ok" if not p else p for p in problems]
+    for k in np.flatnonzero(extrapolated & ~np.array([bool(p) for p in problems], dtype=bool)):
+        status[k] = _extrapolation_text(outside[k])
 
     has_corr = nominal is not None
     run.rows += n
     run.valid += int(good.sum())
     run.reachable += int(reachable.sum())
-    for i, p in zip(ids, problems):
-        if p:
-            run.bad += 1
-            if len(run.first_bad) < 5:
-                run.first_bad.append((i, p))
+    bad = [k for k, p in enumerate(problems) if p]
+    run.bad += len(bad)
+    run.first_bad += [(ids[k], problems[k]) for k in bad[:5 - len(run.first_bad)]]
     size = np.max(np.abs(correction), axis=1)
     if has_corr:
         run.correction.add(size[reachable])
