@@ -88,3 +88,37 @@ def test_a_nan_leg_length_is_never_converged(bad):
     fk = forward_kinematics(m, q)
     assert fk.converged.tolist() == [True, False, False]
     assert np.isnan(fk.poses[1:]).all() and np.isinf(fk.residual[1:]).all()
+
+
+def test_lu_solve6_row_swaps_of_the_whole_batch_and_of_some_matrices(rng):
+    """The two ways a row swap is made (every matrix of the batch pivots on the same row: the rows
+    trade names; some do: their entries trade bits) give what each matrix gives alone, and solve."""
+    base = rng.normal(size=(6, 6))
+    same = base + 1e-6 * rng.normal(size=(40, 6, 6))  # one pivot order for all
+    mixed = rng.normal(size=(40, 6, 6))  # pivot orders differ
+    ties = rng.integers(-3, 4, size=(400, 6, 6)).astype(float)  # equal candidates for the pivot
+    ties = ties[np.abs(np.linalg.det(ties)) > 1.0][:40]
+    for M in (same, mixed, ties):
+        b = rng.normal(size=(40, 6, 2))
+        X, ok, sign = lu_solve6(entry_major(M), entry_major(b))
+        assert ok.all()
+        np.testing.assert_array_equal(sign, np.sign(np.linalg.det(M)))
+        assert backward_error(M, np.moveaxis(X, -1, 0), b).max() < 1e-15
+        for k in (0, 13, 39):
+            Xk, _, sk = lu_solve6(entry_major(M[k:k + 1]), entry_major(b[k:k + 1]))
+            assert np.array_equal(Xk[..., 0], X[..., k]) and sk[0] == sign[k]
+
+
+def test_for_blocks_keeps_the_order_of_the_blocks_and_passes_errors():
+    from hexcal.kernels import for_blocks
+
+    parts = for_blocks(10_000, lambda b: (b.start, b.stop), block=1000)
+    assert parts == [(s, s + 1000) for s in range(0, 10_000, 1000)]
+
+    def fail(b):
+        if b.start == 3000:
+            raise ValueError("block 3")
+        return b.start
+
+    with pytest.raises(ValueError, match="block 3"):
+        for_blocks(10_000, fail, block=1000)

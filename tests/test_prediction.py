@@ -89,3 +89,26 @@ def test_information_model_removes_only_the_gauge_motions_that_keep_fixed_parame
     assert part.rank == free.sum() - 9
     X = part.rows(T)
     assert np.linalg.matrix_rank(X.reshape(-1, part.rank)) == part.rank
+
+
+def test_world_covariance_is_the_propagation_pose_by_pose():
+    """``world_covariance`` (blocks on threads, ``J Cov`` as one product) gives, to the bit, the
+    propagation of one pose at a time, and ``rms_size`` the square root of its trace; the map's
+    RMS sizes are the same numbers."""
+    from hexcal.prediction import MAP_CHUNK, rms_size, world_covariance
+
+    model = docking_simulator()
+    spec = ParameterSpec.for_model(model)
+    A = np.random.default_rng(3).normal(size=(spec.size, spec.size)) * 1e-4
+    cov = A @ A.T
+    n = 2 * MAP_CHUNK + 7
+    P = Box(0.2, np.radians(5)).random(model, n, np.random.default_rng(4))
+    tool, Cp, Co = world_covariance(model, spec, cov, P)
+    for k in (0, MAP_CHUNK, n - 1):
+        J = pose_jacobian(model, spec, P[k:k + 1], model.readings_for(joint_lengths(model, P[k:k + 1])))
+        C = J @ cov @ np.swapaxes(J, 1, 2)
+        R = tool[k, :3, :3]
+        assert np.array_equal(Cp[k], R @ C[0, :3, :3] @ R.T) and np.array_equal(Co[k], R @ C[0, 3:, 3:] @ R.T)
+    np.testing.assert_allclose(rms_size(Cp) ** 2, np.trace(Cp, axis1=1, axis2=2), rtol=1e-14)
+    amap = accuracy_map(model, spec, cov, P)
+    assert np.array_equal(amap.sigma_position, rms_size(Cp)) and np.array_equal(amap.sigma_orientation, rms_size(Co))

@@ -18,3 +18,28 @@ def test_numbers_or_problems_names_the_first_bad_cell_of_each_row(tmp_path):
     assert problems == ["", "column b is empty", "column b: 'inf' is not a finite number", ""]
     with pytest.raises(InputFileError, match=r"t.csv:3: column 'b' is empty"):
         t.numbers(["a", "b"])
+
+
+def test_prefetched_gives_the_items_in_order_and_raises_where_the_error_comes():
+    from hexcal.io.tables import prefetched
+
+    made = []
+
+    def items(n, bad=None):
+        for k in range(n):
+            if k == bad:
+                raise InputFileError("f.csv", "bad chunk", line=k)
+            made.append(k)
+            yield k
+
+    assert list(prefetched(items(50))) == list(range(50))
+    got = []
+    with pytest.raises(InputFileError, match="bad chunk"):
+        for k in prefetched(items(10, bad=4)):
+            got.append(k)
+    assert got == [0, 1, 2, 3]
+    made.clear()
+    for k in prefetched(items(100)):
+        if k == 2:
+            break
+    assert made in ([0, 1, 2], [0, 1, 2, 3])  # at most one item made ahead
