@@ -36,7 +36,10 @@ def share_heaps() -> None:
     arenas at most 2; elsewhere nothing changes). By default every thread that allocates gets a
     heap of its own, which keeps the memory its blocks freed: hundreds of MiB on a 10^6-row run.
     Called before the first helper thread starts."""
-    mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
+    try:
+        mallopt = getattr(ctypes.CDLL(None), "mallopt", None)  # the C library of the process
+    except (OSError, TypeError):  # no C library to open by the process handle (Windows)
+        return
     if mallopt is not None:
         mallopt(_M_ARENA_MAX, 2)
 
@@ -74,7 +77,10 @@ def lu_solve6(M: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 
     Each matrix gets exactly the operations of textbook partial pivoting (the row of largest
     magnitude, the first of equals, becomes the pivot; the right-hand sides are eliminated with
-    the rows), so its result depends on it alone, not on the batch it comes in.
+    the rows), so its result depends on it alone, not on the batch it comes in. The rows are held
+    as a list of ``(6, N)`` arrays: a swap that every matrix makes exchanges two list entries, one
+    that some make exchanges the bits of their entries (:func:`_swap_rows`), and no data moves
+    through fancy indexing.
 
     Parameters
     ----------
