@@ -11,14 +11,12 @@ SI units throughout.
 
 from __future__ import annotations
 
-import ctypes
-import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["PIVOT_RTOL", "DIVERGED", "BLOCK", "for_blocks", "share_heaps", "lu_solve6", "rodrigues"]
+__all__ = ["PIVOT_RTOL", "DIVERGED", "BLOCK", "for_blocks", "lu_solve6", "rodrigues"]
 
 #: A pivot below this fraction of the largest entry makes a 6x6 matrix singular (a singular pose).
 PIVOT_RTOL = 1e-14
@@ -26,22 +24,7 @@ PIVOT_RTOL = 1e-14
 DIVERGED = 1e6
 #: Poses per block of the batched computations (entry vectors of 8,192 doubles stay in cache).
 BLOCK = 8192
-#: glibc's ``mallopt`` parameter ``M_ARENA_MAX`` (malloc.h).
-_M_ARENA_MAX = -8
 
-
-@functools.cache
-def share_heaps() -> None:
-    """Let the helper threads allocate from one heap beside the main thread's (glibc's malloc
-    arenas at most 2; elsewhere nothing changes). By default every thread that allocates gets a
-    heap of its own, which keeps the memory its blocks freed: hundreds of MiB on a 10^6-row run.
-    Called before the first helper thread starts."""
-    try:
-        mallopt = getattr(ctypes.CDLL(None), "mallopt", None)  # the C library of the process
-    except (OSError, TypeError):  # no C library to open by the process handle (Windows)
-        return
-    if mallopt is not None:
-        mallopt(_M_ARENA_MAX, 2)
 
 
 def for_blocks(n: int, work, block: int | None = None) -> list:
@@ -49,14 +32,12 @@ def for_blocks(n: int, work, block: int | None = None) -> list:
     one thread per core when there is more than one block (numpy releases the GIL inside its array
     operations; the blocks are independent, so the results do not depend on the split).
 
-    The calling thread takes blocks too, beside one helper thread per further core (the helpers
-    share one heap, :func:`share_heaps`)."""
+    The calling thread takes blocks too, beside one helper thread per further core."""
     size = block or BLOCK
     blocks = [slice(s, min(n, s + size)) for s in range(0, n, size)]
     workers = min(len(blocks), os.cpu_count() or 1)
     if workers <= 1:
         return [work(b) for b in blocks]
-    share_heaps()
     results = [None] * len(blocks)
     order = iter(range(len(blocks)))  # shared by the threads: next() of a range iterator holds the GIL
 

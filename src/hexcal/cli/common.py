@@ -166,6 +166,25 @@ def workspace_box(default, units: Units, translation: float | None, rotation: fl
     return Box(base.translation if t is None else t, base.rotation if r is None else r)
 
 
+_M_ARENA_MAX = -8  # glibc's ``mallopt`` parameter (malloc.h)
+
+
+def share_heaps() -> None:
+    """Let this process's threads allocate from at most two malloc heaps (glibc's ``M_ARENA_MAX``;
+    elsewhere nothing changes). By default every thread that allocates gets a heap of its own,
+    which keeps the memory its blocks freed: hundreds of MiB on a 10^6-row run of ``compensate``,
+    ``ik`` or ``fk``. A setting of the whole process, so the commands make it, not the library;
+    called before the first helper thread starts."""
+    import ctypes
+
+    try:
+        mallopt = getattr(ctypes.CDLL(None), "mallopt", None)  # the C library of the process
+    except (OSError, TypeError):  # no C library to open by the process handle (Windows)
+        return
+    if mallopt is not None:
+        mallopt(_M_ARENA_MAX, 2)
+
+
 @contextmanager
 def interrupt_between_chunks():
     """Defer Ctrl-C during chunked work to the next ``checkpoint()`` (yielded), called between chunks.

@@ -33,6 +33,7 @@ from .common import (
     print_json,
     quiet_option,
     result_option,
+    share_heaps,
     unit_options,
 )
 
@@ -330,6 +331,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
         if truth.readings != model.readings:
             raise HexcalError(f"{truth_path}: readings are {truth.readings!r}, but {model_path} has {model.readings!r}")
     units = data_units(mf, length_unit, angle_unit)
+    share_heaps()
     read = FileProgress()
     chunks = iter_table(targets_path, CHUNK_ROWS, progress=read)
     first = next(chunks)

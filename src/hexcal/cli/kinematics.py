@@ -23,6 +23,7 @@ from .common import (
     model_argument,
     out_option,
     print_json,
+    share_heaps,
     quiet_option,
     unit_options,
 )
@@ -98,6 +99,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     mf = load_model(model_path)
     limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
+    share_heaps()
     read = FileProgress()
     chunks = iter_poses(poses_path, units, CHUNK_ROWS, progress=read, model=mf.model)
     first = next(chunks)
@@ -150,6 +152,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     mf = load_model(model_path)
     limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
+    share_heaps()
     read = FileProgress()
     chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read, model=mf.model)
     first = next(chunks)

@@ -43,7 +43,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputFileError
-from ..kernels import share_heaps
 from .atomic import atomic_write, cannot_write
 
 __all__ = ["Table", "read_table", "iter_table", "prefetched", "write_table", "TableWriter", "CHUNK_ROWS", "FAST_BYTES",
@@ -190,7 +189,6 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
             f.seek(0)
             yield from _exact_table(f, path, size, chunk_rows, progress)
             return
-        share_heaps()  # before polars starts its threads
         chunks = 0
         for block, first_line, n_lines in _blocks(f, header_row + 1, chunk_rows):
             table = _fast_chunk(block, n_lines, path, header, units, header_row, first_line)
@@ -212,7 +210,6 @@ def prefetched(items: Iterator) -> Iterator:
     have come; leaving early waits for the one item under way."""
     from concurrent.futures import ThreadPoolExecutor
 
-    share_heaps()
     end = object()
     with ThreadPoolExecutor(1) as pool:
         ahead = pool.submit(next, items, end)
