@@ -425,3 +425,99 @@ def test_demo_report_prints_to_a_clean_pdf(demo, case, tmp_path):
     assert shown == pytest.approx(doc["held_out"]["after"]["rms_position"], rel=5e-4)
     first = re.search(r'<td class="name">calibrated</td><td>([^<]*)</td>', held).group(1)
     assert re.search(rf"calibrated\s+{re.escape(first)}\s", text)
+
+
+def _pose_correction_model():
+    """The precision hexapod with a seeded order-2 pose correction in elevation and temperature."""
+    from hexcal.model import precision_hexapod
+    from hexcal.terms import PoseCorrection
+
+    base = precision_hexapod()
+    start = PoseCorrection.start(base, (("elevation", "temperature"), 2))
+    rng = np.random.default_rng(12)
+    coefficients = rng.normal(0, 2e-5, start.coefficients.shape)
+    return base.with_term(start.replace(coefficients)), rng
+
+
+def test_pose_correction_curve_is_the_models_offset_with_the_propagated_band():
+    """The curve's values are the offset the model's forward kinematics gives under each grid
+    condition, and its band the covariance of the coefficients propagated through central
+    differences of that forward kinematics."""
+    from hexcal.frames import pose_error
+    from hexcal.kinematics import forward_kinematics
+    from hexcal.parameters import ParameterSpec
+    from hexcal.report.build import term_band
+    from hexcal.terms import TermContext
+
+    model, rng = _pose_correction_model()
+    term = model.term("pose_correction")
+    seen = {"elevation": np.radians(rng.uniform(20, 75, 30)), "temperature": rng.uniform(15, 25, 30)}
+    curve = term.report_curve(None, TermContext(model, seen))
+    grid = curve.x[:, 0]
+    assert curve.x.shape == (101, 6) and np.all(curve.x == grid[:, None])
+    assert grid[0] == seen["elevation"].min() and grid[-1] == seen["elevation"].max()
+    assert all(np.array_equal(m, seen["elevation"]) for m in curve.measured)
+    assert [p[0] for p in curve.panels] == ["x", "y", "z", "rx", "ry", "rz"]
+    assert f"temperature held at {np.mean(seen['temperature']):.4g} degC" in curve.caption(UNITS)
+    spec = ParameterSpec.for_model(model)
+    sl = spec.slices()["pose_correction"]
+    a = rng.normal(size=(sl.stop - sl.start,) * 2)
+    cov = (a @ a.T + np.eye(len(a))) * 1e-12
+    delta, sigma = term_band(term, curve, cov)
+
+    conditions = {"elevation": grid, "temperature": np.full(len(grid), np.mean(seen["temperature"]))}
+    q = np.tile(model.readings_for(model.home_lengths[None]), (len(grid), 1))  # the legs at home
+
+    def offsets(m):  # (M, 6): the tool pose under the conditions relative to the pose at the reference ones
+        at_reference = forward_kinematics(m, q, conditions=term.reference_conditions(len(grid))).poses
+        return pose_error(at_reference, forward_kinematics(m, q, conditions=conditions).poses)
+
+    np.testing.assert_allclose(delta.T, offsets(model), rtol=0, atol=1e-12)
+    assert np.ptp(delta[2]) > 1e-5  # a curve, not a constant
+    h = 1e-7
+    J = np.stack([(offsets(spec.apply(model, e)) - offsets(spec.apply(model, -e))) / (2 * h)
+                  for e in np.eye(spec.size)[sl] * h], axis=-1)  # (M, 6, P)
+    propagated = np.sqrt(np.einsum("mip,pq,miq->im", J, cov, J))
+    np.testing.assert_allclose(sigma, propagated, rtol=1e-6)
+    without = term.report_curve(None, TermContext(model))  # no data: the reference +/- one scale
+    np.testing.assert_allclose(without.x[[0, -1], 0], [-np.pi / 2, np.pi / 2])
+    assert without.measured is None
+
+
+def test_report_draws_the_pose_correction_against_its_condition(tmp_path, capsys):
+    from hexcal.report import figures
+    from hexcal.report.build import term_band
+    from hexcal.terms import TermContext
+
+    d = tmp_path / "sim"
+    code, _, err = run(["simulate", "--design", "precision-hexapod", "--terms", "pose_correction:elevation/2",
+                        "--poses", "30", "--seed", "2", "--sigma-position", "0.001", "--sigma-orientation", "0.001",
+                        "--length-unit", "mm", "--out", d, "-q"], capsys)
+    assert code == 0, err
+    code, _, err = run(["calibrate", d / "nominal.toml", d / "measurements.csv", "--terms", "pose_correction:elevation/2",
+                        "--sigma-position", "0.001", "--sigma-orientation", "0.001", "--out", d / "fit", "--report",
+                        "-q"], capsys)
+    assert code == 0, err
+    text = (d / "fit" / "report.html").read_text(encoding="utf-8")
+    assert ">Model terms</h2>" in text and 'alt="operating-condition pose correction"' in text
+    assert len(re.findall(r"<img ", text)) == len(FIGURES) + 1
+    png = (d / "fit" / "figures" / "terms.png").read_bytes()
+    assert base64.b64encode(png).decode() in text and png_size(png)[0] > 300
+    assert "against elevation, over the elevation range of the data" in text
+    # the figure: one panel per axis, translations in mm and rotations in deg against elevation in deg
+    run_ = CalibrationRun.from_folder(d / "fit", d / "measurements.csv")
+    term = run_.model.term("pose_correction")
+    curve = term.report_curve(None, TermContext(run_.model, run_.measurements.conditions))
+
+    sl = run_.spec.slices()["pose_correction"]
+    delta, sigma = term_band(term, curve, run_.covariance[sl, sl])
+    fig = figures.term_curves(curve.x.T, delta, sigma, curve.measured, run_.units, curve)
+    assert [ax.get_title() for ax in fig.axes] == ["x", "y", "z", "rx", "ry", "rz"]
+    assert fig.axes[0].get_ylabel() == "offset [mm]" and fig.axes[3].get_ylabel() == "offset [deg]"
+    assert fig.axes[3].get_xlabel() == "elevation [deg]"
+    x_deg, z_mm = fig.axes[2].lines[0].get_data()
+    np.testing.assert_allclose(x_deg, np.degrees(curve.x[:, 2]))
+    np.testing.assert_allclose(z_mm, delta[2] / 1e-3)
+    np.testing.assert_allclose(fig.axes[4].lines[0].get_ydata(), np.degrees(delta[4]))
+    el = np.degrees(run_.measurements.conditions["elevation"])
+    assert x_deg[0] == pytest.approx(el.min()) and x_deg[-1] == pytest.approx(el.max())

@@ -25,8 +25,8 @@ from . import figures, html
 from .files import FIGURES, remove_figures, remove_report
 from .run import CalibrationRun
 
-__all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "banner", "write_report", "remove_report",
-           "FIGURES", "OUTLIER_LEVEL"]
+__all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "banner", "term_band", "write_report",
+           "remove_report", "FIGURES", "OUTLIER_LEVEL"]
 
 OUTLIER_LEVEL = 1e-3  # tail probability of the chi-square(6) test on a pose's normalised residual
 MAP_POSES = 1000  # Sobol poses of the accuracy map
@@ -519,10 +519,10 @@ def build_report(run: CalibrationRun, spec: AccuracySpec | None = None, *, plan=
 
 
 def _terms_section(run: CalibrationRun, add) -> str | None:
-    """One figure per model term: each leg's fitted correction against the term's variable
-    (:meth:`hexcal.terms.Term.report_curve`) with the 95% band from the covariance of that leg's
-    coefficients; None without terms."""
-    terms = run.model.leg_terms  # the pose correction's coefficients are in the parameter table
+    """One figure per model term: each leg's fitted correction (each axis of the pose correction's
+    offset of {D}) against the term's variable (:meth:`hexcal.terms.Term.report_curve`) with the
+    95% band (:func:`term_band`); None without terms."""
+    terms = run.model.terms
     if not terms:
         return None
     lengths, context = None, TermContext(run.model)
@@ -539,20 +539,24 @@ def _terms_section(run: CalibrationRun, add) -> str | None:
     out = []
     for term in terms:
         curve = term.report_curve(lengths, context)
-        delta = np.einsum("mik,ik->im", curve.basis, term.coefficients)
-        sl, k = run.spec.slices()[term.name], term.coefficients.shape[1]
-        cov = run.covariance[sl, sl].reshape(6, k, 6, k)
-        var = np.einsum("mik,ikl,mil->im", curve.basis, _leg_blocks(cov), curve.basis)  # (6, M)
-        sigma = np.sqrt(np.maximum(var, 0.0))
+        sl = run.spec.slices()[term.name]
+        delta, sigma = term_band(term, curve, run.covariance[sl, sl])
         name = "terms" if len(terms) == 1 else f"terms-{term.name}"
         png = add(name, figures.term_curves(curve.x.T, delta, sigma, curve.measured, run.units, curve))
         out.append(html.figure(png, term.title, curve.caption(run.units), name))
     return "".join(out)
 
 
-def _leg_blocks(cov: np.ndarray) -> np.ndarray:
-    """The per-leg diagonal blocks ``(6, K-1, K-1)`` of a coefficient covariance ``(6, K-1, 6, K-1)``."""
-    return np.stack([cov[i, :, i, :] for i in range(6)])
+def term_band(term, curve, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The fitted correction ``(6, M)`` along a term's curve and its standard deviation ``(6, M)``,
+    from the covariance of the term's coefficients (its block, ``(6k, 6k)``, row-major like the
+    coefficients ``(6, k)``: a leg's, or an axis's, ``k`` coefficients together); SI."""
+    delta = np.einsum("mik,ik->im", curve.basis, term.coefficients)
+    k = term.coefficients.shape[1]
+    cov = covariance.reshape(6, k, 6, k)
+    blocks = np.stack([cov[i, :, i, :] for i in range(6)])  # each leg's (axis's) own (k, k) block
+    var = np.einsum("mik,ikl,mil->im", curve.basis, blocks, curve.basis)
+    return delta, np.sqrt(np.maximum(var, 0.0))
 
 
 def write_report(report: Report, folder) -> Path:

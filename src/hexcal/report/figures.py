@@ -107,27 +107,30 @@ def residuals(before: list[dict], after: list[dict], outliers: set, units: Units
 
 def term_curves(x, delta, sigma, measured, units: Units, curve) -> Figure:
     """A model term's fitted correction of each leg, ``delta_i`` against the term's variable (the
-    strut length, the leg force, ...), with its 95% band (+/- 1.96 sigma) and ticks at the measured
-    values; inputs SI, ``(6, M)`` for ``x``, ``delta``, ``sigma`` and a list of 6 arrays (or None)
-    for ``measured``. ``curve`` is the term's :class:`hexcal.terms.TermCurve` (axis and title)."""
-    ls = units.length_scale
-    xs, xunit = (ls, units.length) if curve.kind == "length" else (1.0, curve.unit)
+    strut length, the leg force, ...), or of each axis of a tool offset (``curve.panels``), with its
+    95% band (+/- 1.96 sigma) and ticks at the measured values; inputs SI, ``(6, M)`` for ``x``,
+    ``delta``, ``sigma`` and a list of 6 arrays (or None) for ``measured``. ``curve`` is the term's
+    :class:`hexcal.terms.TermCurve` (axes, panels and title)."""
+    file_units = {"length": (units.length_scale, units.length), "angle": (units.angle_scale, units.angle)}
+    xs, xunit = file_units.get(curve.kind, (1.0, curve.unit))
+    panels = curve.panels or tuple((f"leg {i + 1}", "length") for i in range(6))
     fig = _figure(9.0, 5.0)
-    for i in range(6):
+    for i, (title, kind) in enumerate(panels):
         ax = fig.add_subplot(2, 3, i + 1)
-        L, d, s = x[i] / xs, delta[i] / ls, sigma[i] / ls
+        ys, yunit = file_units[kind]
+        L, d, s = x[i] / xs, delta[i] / ys, sigma[i] / ys
         ax.fill_between(L, d - 1.96 * s, d + 1.96 * s, color=BLUE, alpha=0.25, lw=0, label="95% band")
         ax.plot(L, d, color=BLUE, label="fitted")
         if measured is not None and measured[i] is not None and len(measured[i]):
             ax.plot(measured[i] / xs, np.full(len(measured[i]), ax.get_ylim()[0]), "|", color=GREY, ms=8,
                     label=f"measured {curve.variable}s")
         ax.axhline(0.0, color=GREY, lw=0.6)
-        ax.set_title(f"leg {i + 1}", fontsize=9)
+        ax.set_title(title, fontsize=9)
         ax.grid(True, alpha=0.3)
         if i >= 3:
             ax.set_xlabel(f"{curve.variable} [{xunit}]")
         if i % 3 == 0:
-            ax.set_ylabel(f"delta [{units.length}]")
+            ax.set_ylabel(f"{'offset' if curve.panels else 'delta'} [{yunit}]")
         if i == 0:
             ax.legend(fontsize=7, loc="best")
     fig.suptitle(curve.title)

@@ -65,7 +65,8 @@ def pose_kinematics(context: TermContext, inverse: bool = False) -> dict:
 
 @dataclass(frozen=True)
 class TermCurve:
-    """A term's report figure: each leg's correction against one variable of the term.
+    """A term's report figure: each leg's correction (or each axis of a tool offset) against one
+    variable of the term.
 
     Attributes
     ----------
@@ -81,6 +82,9 @@ class TermCurve:
     title : str
     caption : callable
         ``caption(units)``: the figure's caption in the file's units.
+    panels : tuple
+        The six panels' ``(title, kind)``, ``kind`` ``"length"`` or ``"angle"`` (of the correction);
+        empty for the legs' length corrections (``delta_i``).
     """
 
     x: np.ndarray
@@ -91,6 +95,7 @@ class TermCurve:
     variable: str
     title: str
     caption: object
+    panels: tuple = ()
 
 
 class Term:

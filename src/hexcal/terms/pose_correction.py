@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import Term, TermContext
+from .base import Term, TermContext, TermCurve
 from .conditions import CONDITION_COLUMNS
 
 TOOL_AXES = ("x", "y", "z", "rx", "ry", "rz")
@@ -201,6 +201,19 @@ class PoseCorrection(Term):
     def basis(self, L, context: TermContext) -> np.ndarray:
         raise TypeError("the pose correction offsets the tool frame, not a leg length")
 
+    def report_curve(self, lengths, context: TermContext) -> TermCurve:
+        """The offset ``[d; w]`` of {D} (x y z, rx ry rz) against the first column, over the values
+        the data saw (or the reference +/- one scale without data), any other column held at its
+        mean over the data (or at its reference)."""
+        grid, held, seen = _curve_conditions(self, context.conditions, 101)
+        along = TermContext(context.model, {self.variables[0]: grid, **{c: np.full(101, v) for c, v in held.items()}})
+        basis = np.repeat(self.tool_basis(along, 101)[:, None, :], 6, axis=1)
+        column, kind = self.variables[0], CONDITION_COLUMNS[self.variables[0]]
+        return TermCurve(np.repeat(grid[:, None], 6, axis=1), basis, None if seen is None else [seen] * 6, kind,
+                         _SI_UNITS[kind], column, f"Pose correction: offset of {{D}} against {column}",
+                         lambda u: _curve_caption(column, held, u),
+                         tuple((a, "length" if a in "xyz" else "angle") for a in TOOL_AXES))
+
     def unseparable(self, conditions) -> list[tuple[str, list, list]]:
         """Variables that never change: their monomials are a constant offset of {D}, which
         ``platform_tool`` gives."""
@@ -264,3 +277,33 @@ class PoseCorrection(Term):
         return {"variables": list(self.variables), "order": self.order, "exponents": [list(e) for e in self.exponents],
                 "reference": [float(v) for v in self.reference], "scale": [float(v) for v in self.scale],
                 "coefficients": [[float(v) for v in row] for row in self.coefficients]}
+
+
+# -- the report figure (PoseCorrection.report_curve) --
+_SI_UNITS = {"angle": "rad", "temperature": "degC", "force": "N", "moment": "N*m"}  # of each condition kind
+
+
+def _curve_conditions(term: PoseCorrection, conditions: dict, m: int):
+    """The report curve's grid ``(m,)`` of the first column (the data's range, or the reference
+    +/- one scale), the other columns' held values ``{column: value}`` (the data's mean, or the
+    reference) and the first column's measured values (or None); SI."""
+    seen = np.asarray(conditions[term.variables[0]], dtype=float) if term.variables[0] in conditions else None
+    if seen is not None and len(seen) and np.ptp(seen) > 0:
+        grid = np.linspace(seen.min(), seen.max(), m)
+    else:
+        grid = np.linspace(term.reference[0] - term.scale[0], term.reference[0] + term.scale[0], m)
+    held = {c: float(np.mean(conditions[c])) if c in conditions and len(conditions[c]) else float(r)
+            for c, r in zip(term.variables[1:], term.reference[1:])}
+    return grid, held, seen
+
+
+def _curve_caption(column: str, held: dict, units) -> str:
+    """The report figure's caption, held columns in the file's ``units`` (angles) or degC."""
+    def value(c, v):
+        angle = CONDITION_COLUMNS[c] == "angle"
+        return f"{v / units.angle_scale if angle else v:.4g} {units.angle if angle else _SI_UNITS[CONDITION_COLUMNS[c]]}"
+
+    at = "".join(f", {c} held at {value(c, v)}" for c, v in held.items())
+    return (f"Fitted offset of the tool frame {{D}} in its own axes (translations x y z, rotations rx ry rz) against "
+            f"{column}{at}, over the {column} range of the data, with the 95% band from the covariance of the "
+            "coefficients.")
