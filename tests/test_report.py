@@ -481,7 +481,7 @@ def test_pose_correction_curve_is_the_models_offset_with_the_propagated_band():
     np.testing.assert_allclose(sigma, propagated, rtol=1e-6)
     without = term.report_curve(None, TermContext(model))  # no data: the reference +/- one scale
     np.testing.assert_allclose(without.x[[0, -1], 0], [-np.pi / 2, np.pi / 2])
-    assert without.measured is None
+    assert without.measured is None and "over its reference +/- one scale (no data)" in without.caption(UNITS)
 
 
 def test_report_draws_the_pose_correction_against_its_condition(tmp_path, capsys):

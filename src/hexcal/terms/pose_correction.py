@@ -211,7 +211,7 @@ class PoseCorrection(Term):
         column, kind = self.variables[0], CONDITION_COLUMNS[self.variables[0]]
         return TermCurve(np.repeat(grid[:, None], 6, axis=1), basis, None if seen is None else [seen] * 6, kind,
                          _SI_UNITS[kind], column, f"Pose correction: offset of {{D}} against {column}",
-                         lambda u: _curve_caption(column, held, u),
+                         lambda u: _curve_caption(column, held, seen, u),
                          tuple((a, "length" if a in "xyz" else "angle") for a in TOOL_AXES))
 
     def unseparable(self, conditions) -> list[tuple[str, list, list]]:
@@ -297,13 +297,17 @@ def _curve_conditions(term: PoseCorrection, conditions: dict, m: int):
     return grid, held, seen
 
 
-def _curve_caption(column: str, held: dict, units) -> str:
-    """The report figure's caption, held columns in the file's ``units`` (angles) or degC."""
+def _curve_caption(column: str, held: dict, seen, units) -> str:
+    """The report figure's caption, held columns in the file's ``units`` (angles) or degC; ``seen``
+    the first column's measured values (or None)."""
     def value(c, v):
         angle = CONDITION_COLUMNS[c] == "angle"
         return f"{v / units.angle_scale if angle else v:.4g} {units.angle if angle else _SI_UNITS[CONDITION_COLUMNS[c]]}"
 
     at = "".join(f", {c} held at {value(c, v)}" for c, v in held.items())
+    if seen is not None and len(seen) and np.ptp(seen) > 0:
+        over = f"over the {column} range of the data"
+    else:
+        over = "over its reference +/- one scale (" + ("the data do not vary it)" if seen is not None else "no data)")
     return (f"Fitted offset of the tool frame {{D}} in its own axes (translations x y z, rotations rx ry rz) against "
-            f"{column}{at}, over the {column} range of the data, with the 95% band from the covariance of the "
-            "coefficients.")
+            f"{column}{at}, {over}, with the 95% band from the covariance of the coefficients.")
