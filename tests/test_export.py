@@ -247,7 +247,7 @@ int main(void) {
         } else {
             if (!rd(q, 6) || !rd(&S[0][0], 16)) return 1;
             if (c[0] == 'p') {
-                for (int i = 0; i < 6; i++) L[i] = hexcal_strut_length(i, q[i]);
+                for (int i = 0; i < 6; i++) L[i] = hexcal_strut_length(i, q[i], 0.0);
                 code = hexcal_platform_forward(L, S, HEXCAL_FK_TOL, HEXCAL_FK_MAX_ITER, HEXCAL_FK_MAX_ERROR, &it, &res);
                 if (code == HEXCAL_FK_OK) hexcal_world_tool_from_platform(S, out);
             } else {
@@ -378,8 +378,8 @@ def test_header_and_component_share_one_c_source():
     m = precision_hexapod()
     source = c_model_source(m, 1e-3, "mm")
     assert source in c_header(m, "mm") and source in linuxcnc_component(m, "mm", "mykins")
-    assert "hexcal_strut_length(i, readings[i])" in source and "hexcal_leg_reading(i, L[i] - stretch[i])" in source
-    assert "hexcal_leg_stretch(P, stretch)" in source
+    assert "hexcal_strut_length(i, readings[i], stretch[i])" in source
+    assert "hexcal_leg_reading(i, L[i], stretch[i])" in source and "hexcal_leg_stretch(P, stretch)" in source
 
 
 @needs_cc

@@ -280,7 +280,7 @@ def test_cli_calibrate_compensate_and_exports(tmp_path, capsys, rng):
     code, _, err = run(["compensate", tmp_path / "out" / "calibrated.toml", tmp_path / "zenith.csv", "-o",
                         tmp_path / "cmd2.csv"], capsys)
     assert code == 1 and "zenith.csv" in err and "missing column elevation" in err and len(err.strip().splitlines()) == 1
-    # exports: JSON carries it; genhexkins and the C code say they cannot
+    # exports: JSON and the C code carry it; genhexkins says it cannot
     code, _, err = run(["export", tmp_path / "out" / "calibrated.toml", "--format", "json", "-o", tmp_path / "m.json"],
                        capsys)
     j = json.loads((tmp_path / "m.json").read_text())["model"]["pose_correction"]
@@ -291,5 +291,5 @@ def test_cli_calibrate_compensate_and_exports(tmp_path, capsys, rng):
     assert code == 1 and "cannot express the model's operating-condition pose correction" in err
     code, _, err = run(["export", tmp_path / "out" / "calibrated.toml", "--format", "c-header", "-o", tmp_path / "m.h"],
                        capsys)
-    assert code == 1 and "C reference code cannot carry the model's [terms.pose_correction]" in err
-    assert not (tmp_path / "m.h").exists()
+    assert code == 0, err  # the C code carries it, its condition an input in degrees (tests/test_export.py)
+    assert "static double hexcal_condition_elevation = 0.0;" in (tmp_path / "m.h").read_text()
