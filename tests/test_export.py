@@ -607,32 +607,176 @@ def test_cli_export_linuxcnc_options(fitted, capsys, tmp_path):
     assert code == 1 and "LINEAR_UNITS has no 'm'" in err
 
 
-@needs_cc
-def test_c_leg_model_carries_the_reading_nonlinearity(fitted, tmp_path):
-    """With the reading nonlinearity the C leg model is hexcal's: inverse kinematics to 1e-15 of the
-    strut length, forward kinematics (its Newton length solve, then the pose) to 1e-14."""
-    from hexcal.terms import reading_nonlinearity
+# -- every term in the C model, alone and all at once ------------------------------------------------
+ALL_TERMS = ("nonlinearity", "compliance", "thermal", "pose_correction")
 
-    _, cal, _ = fitted
-    base = _encoder_variant(cal.model_)
+
+def term_model(base, names, rng):
+    """``base`` with the terms ``names``, each moving the commands by a millimetre or more over the
+    workspace and the conditions of :func:`random_conditions`: a cubic reading nonlinearity, the
+    compliance of hydraulic legs under a 4 t payload whose gravity is tilted in {W}, steel-to-
+    aluminium thermal growth about 21 degC, and a quadratic pose correction in elevation and
+    temperature."""
+    from hexcal.terms import LegCompliance, PoseCorrection, ThermalGrowth, reading_nonlinearity
+
     nl = reading_nonlinearity(base, 3)
-    model = base.with_term(nl.replace(np.array([[2e-3, -1e-3]] * 6) * np.linspace(0.5, 1.5, 6)[:, None]))
-    T = random_tool_poses(model, 500, 6)
-    q_c, outside = run_c_ik(c_header(model, "m"), T, tmp_path)
-    q_py = inverse_kinematics(model, T)
-    L = joint_lengths(model, platform_pose(model, T))
-    assert np.max(np.abs(q_c - q_py) * model.leg_gains / L) <= 1e-15
-    # the term matters: the linear leg model's commands are millimetres away
-    assert np.max(np.abs(inverse_kinematics(base, T) - q_py) * model.leg_gains) > 1e-3
-    fk = forward_kinematics(model, q_py)
-    rows = run_c(c_header(model, "m"), [f"p {_numbers(qq, model.home)}" for qq in q_py], tmp_path)
-    assert np.all(rows[:, 0] == 0)
-    assert np.max(np.abs(rows[:, 1:].reshape(-1, 4, 4) - fk.poses)) <= 1e-14 * np.max(np.abs(fk.poses[:, :3, 3]))
-    mm = run_c(c_header(model, "mm"), [f"p {_numbers(qq, _scaled(model.home))}" for qq in q_py[:50]], tmp_path)
-    assert np.max(np.abs(mm[:, 1:].reshape(-1, 4, 4)[:, :3, 3] / 1e3 - fk.poses[:50, :3, 3])) <= 1e-12
+    pc = PoseCorrection.start(base, (("elevation", "temperature"), 2))
+    terms = {
+        "nonlinearity": nl.replace(np.array([[2e-3, -1e-3]] * 6) * np.linspace(0.5, 1.5, 6)[:, None]),
+        "compliance": LegCompliance(np.linspace(3e-9, 8e-9, 6), 4000.0, [0.1, -0.05, 0.5], [0.3, -0.2, -9.8]),
+        "thermal": ThermalGrowth(np.linspace(10e-6, 23e-6, 6), 21.0),
+        "pose_correction": pc.replace(rng.normal(size=pc.coefficients.shape) * np.array([[2e-3]] * 3 + [[2e-3]] * 3)),
+    }
+    return base.replace(terms=[terms[n] for n in names])
+
+
+def random_conditions(model, n, rng) -> dict:
+    """Operating conditions (SI) of ``n`` poses for every column the model's terms read: leg
+    temperatures 15-30 degC, extra loads of +-20 kN and +-20 kN m, leg forces of +-50 kN (the
+    load cells), elevations 0-90 deg and machine temperatures 10-30 degC."""
+    cond = {}
+    for term in model.terms:
+        for column in term.columns:
+            if column in ("t1", "t2", "t3", "t4", "t5", "t6"):
+                cond[column] = rng.uniform(15.0, 30.0, n)
+            elif column in ("fx", "fy", "fz", "mx", "my", "mz"):
+                cond[column] = rng.uniform(-2e4, 2e4, n)
+            elif column in ("f1", "f2", "f3", "f4", "f5", "f6"):
+                cond[column] = rng.uniform(-5e4, 5e4, n)
+            elif column in ("elevation", "azimuth"):
+                cond[column] = rng.uniform(0.0, np.pi / 2, n)
+            elif column == "temperature" and term.name == "pose_correction":
+                cond[column] = rng.uniform(10.0, 30.0, n)
+    return cond
+
+
+def python_conditions(cond, measured: bool) -> dict:
+    """The conditions hexcal's kinematics see: the measured leg forces f1..f6 (which replace the
+    statics) only for a batch of poses ``measured``."""
+    return {k: v for k, v in cond.items() if measured or k not in ("f1", "f2", "f3", "f4", "f5", "f6")}
+
+
+def c_input_values(model, cond, measured, unit_scale: float) -> np.ndarray:
+    """The C model's inputs ``(n, k)`` for ``cond`` (SI), in the order of ``c_inputs`` and in their
+    units: degrees, degC, N, and N times the header's length unit (``unit_scale`` m)."""
+    from hexcal.io.c_model import c_inputs
+
+    columns = {
+        "hexcal_leg_temperature": lambda: [cond[f"t{i}"] for i in range(1, 7)],
+        "hexcal_extra_load": lambda: [cond[c] for c in ("fx", "fy", "fz")] + [cond[c] / unit_scale for c in ("mx", "my", "mz")],
+        "hexcal_leg_force": lambda: [cond[f"f{i}"] for i in range(1, 7)],
+        "hexcal_leg_force_measured": lambda: [measured.astype(float)],
+        "hexcal_condition_elevation": lambda: [np.degrees(cond["elevation"])],
+        "hexcal_condition_temperature": lambda: [cond["temperature"]],
+    }
+    return np.column_stack([np.zeros(len(measured))] + [v for i in c_inputs(model) for v in columns[i.variable]()])[:, 1:]
+
+
+def input_driver(model) -> str:
+    """A driver of the C model that reads the model's inputs after each pose or reading:
+    ``i T[16] inputs``: inverse kinematics; ``f q[6] T_seed[16] inputs``: forward kinematics."""
+    from hexcal.io.c_model import c_inputs
+
+    reads = []
+    for i in c_inputs(model):
+        if i.bit:
+            reads.append(f"{{ double b; if (!rd(&b, 1)) return 0; {i.variable} = (int)b; }}")
+        else:
+            reads.append(f"if (!rd({'' if i.elements else '&'}{i.variable}, {len(i.elements) or 1})) return 0;")
+    return r"""
+#include <stdio.h>
+#include "model.h"
+static int rd(double *v, int n) { for (int i = 0; i < n; i++) if (scanf("%lf", &v[i]) != 1) return 0; return 1; }
+static int inputs(void) { """ + " ".join(reads) + r""" return 1; }
+int main(void) {
+    char c[4];
+    while (scanf("%3s", c) == 1) {
+        double T[4][4], q[6], out[4][4], res;
+        int it, code;
+        if (c[0] == 'i') {
+            if (!rd(&T[0][0], 16) || !inputs()) return 1;
+            code = hexcal_inverse_kinematics(T, q);
+            for (int i = 0; i < 6; i++) printf("%.17g ", q[i]);
+            printf("%d\n", code);
+            continue;
+        }
+        if (!rd(q, 6) || !rd(&T[0][0], 16) || !inputs()) return 1;
+        code = hexcal_forward_kinematics(q, T, out, HEXCAL_FK_TOL, HEXCAL_FK_MAX_ITER, HEXCAL_FK_MAX_ERROR, &it, &res);
+        printf("%d ", code);
+        for (int i = 0; i < 16; i++) printf("%.17g ", code == HEXCAL_FK_OK ? (&out[0][0])[i] : 0.0);
+        printf("\n");
+    }
+    return 0;
+}
+"""
+
+
+def run_input_driver(model, unit, lines, folder, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the first ``n`` commands and of the others of :func:`input_driver` on ``lines``."""
+    (folder / "model.h").write_text(c_header(model, unit))
+    (folder / "driver.c").write_text(input_driver(model))
+    subprocess.run([_compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-o", str(folder / "driver"),
+                    str(folder / "driver.c"), "-lm"], check=True, capture_output=True, text=True)
+    res = subprocess.run([str(folder / "driver")], input="\n".join(lines) + "\n", check=True, capture_output=True,
+                         text=True)
+    rows = [[float(v) for v in line.split()] for line in res.stdout.splitlines()]
+    return np.array(rows[:n]), np.array(rows[n:])
+
+
+def python_kinematics(model, T, seed, cond, measured):
+    """hexcal's commands of the tool poses ``T`` under each pose's conditions, and its forward
+    kinematics of them from the platform pose of the tool ``seed`` under those conditions; the
+    poses with measured leg forces and the others each in one batch."""
+    readings, poses = np.full((len(T), 6), np.nan), np.full((len(T), 4, 4), np.nan)
+    for group, forces in ((measured, True), (~measured, False)):
+        if group.any():
+            c = python_conditions({k: v[group] for k, v in cond.items()}, forces)
+            readings[group] = inverse_kinematics(model, T[group], c)
+            init = platform_pose(model, np.broadcast_to(seed, (int(group.sum()), 4, 4)), c)
+            poses[group] = forward_kinematics(model, readings[group], init, conditions=c).poses
+    return readings, poses
+
+
+@needs_cc
+@pytest.mark.parametrize("names", [(n,) for n in ALL_TERMS] + [ALL_TERMS], ids=[*ALL_TERMS, "all"])
+def test_c_model_carries_every_term_and_their_combination(fitted, tmp_path, names):
+    """Each term alone and all four at once, on 300 random poses with random conditions and loads
+    (a third of the poses with measured leg forces): the C inverse kinematics is hexcal's to 1e-14 of
+    the strut length, the C forward kinematics from the home tool pose hexcal's from the same seed to
+    1e-13 m and 1e-13 (rotation entries), in a metre header and in a millimetre header (inputs in
+    degrees, degC, N and N mm). The terms, and their conditions, move the commands by 0.4 to 20 mm,
+    so a term or an input the C code left out would show."""
+    _, cal, _ = fitted
+    rng = np.random.default_rng(11)
+    model = term_model(_encoder_variant(cal.model_), names, rng)
+    n = 300
+    T = random_tool_poses(model, n, 12)
+    cond = random_conditions(model, n, rng)
+    measured = ("compliance" in names) & (np.arange(n) % 3 == 0)
+    seed = model.world_base @ model.home @ model.platform_tool
+    q, poses = python_kinematics(model, T, seed, cond, measured)
+    rigid, reference = inverse_kinematics(model.replace(terms=()), T), inverse_kinematics(model, T)
+    assert np.max(np.abs(q - rigid) * model.leg_gains) > 2e-4  # the terms move the commands
+    if names != ("nonlinearity",):  # and so do their conditions
+        assert np.max(np.abs(q - reference) * model.leg_gains) > 2e-4
+    L = joint_lengths(model, platform_pose(model, T, cond))
+    for unit, s in (("m", 1.0), ("mm", 1e-3)):
+        inputs = c_input_values(model, cond, measured, s)
+        Ts, seed_s = T.copy(), _scaled(seed) if s != 1.0 else seed
+        Ts[:, :3, 3] /= s
+        ik, fk = run_input_driver(model, unit, [f"i {_numbers(Ts[k], inputs[k])}" for k in range(n)]
+                                  + [f"f {_numbers(q[k], seed_s, inputs[k])}" for k in range(n)], tmp_path, n)
+        assert np.max(np.abs(ik[:, :6] - q) * model.leg_gains / L) <= 1e-14
+        assert np.all(ik[:, 6] == 0) and np.all(fk[:, 0] == 0)
+        got = fk[:, 1:].reshape(-1, 4, 4)
+        assert np.max(np.abs(got[:, :3, 3] * s - poses[:, :3, 3])) <= 1e-13
+        assert np.max(np.abs(got[:, :3, :3] - poses[:, :3, :3])) <= 1e-13
+    # hexcal's own round trip: the forward kinematics of the commands is the target
+    assert np.max(np.abs(poses[:, :3, 3] - T[:, :3, 3])) <= 1e-12
 
 
 def _scaled(T):
+    """A transform with its translation in mm."""
     out = np.array(T, dtype=float)
     out[:3, 3] *= 1e3
     return out
