@@ -170,14 +170,16 @@ def _run_linuxcnc(ini: Path, env: dict, timeout: float) -> subprocess.CompletedP
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-def run_stack(ini: Path, poses, timeout: float = 120.0) -> dict:
+def run_stack(ini: Path, poses, timeout: float = 120.0, pins=None) -> dict:
     """Run LinuxCNC on ``ini`` with the headless display moving to ``poses`` ((N, 6): x y z in mm,
-    a b c in degrees). Returns the display's record (errors, homed, home, moves) and the log."""
+    a b c in degrees), each after ``halcmd setp`` of its ``pins`` (per pose a list of ``(pin, value
+    text)``) when given. Returns the display's record (errors, homed, home, moves) and the log."""
     work = Path(tempfile.mkdtemp(prefix="hexcal-linuxcnc-"))
     try:
         job = work / "job.json"
         out = work / "result.json"
-        job.write_text(json.dumps({"poses": [[float(v) for v in p] for p in poses], "out": str(out)}))
+        job.write_text(json.dumps({"poses": [[float(v) for v in p] for p in poses], "out": str(out),
+                                   "pins": None if pins is None else [[list(p) for p in pose] for pose in pins]}))
         env = dict(os.environ, HEXCAL_LINUXCNC_JOB=str(job))
         if os.geteuid() == 0:  # rtapi_app refuses root: run it as nobody, FIFO in nobody's folder
             fifo = work / "fifo"

@@ -1,7 +1,8 @@
 """The export in the real LinuxCNC 2.9: genhexkins.so and the generated calibrated-kinematics
 component driven directly (1,000 poses), and the whole LinuxCNC headless (homing, 20 MDI moves),
-for a calibrated model of each built-in design. Skipped with the reason where LinuxCNC is absent;
-`.ci/run` installs it."""
+for a calibrated model of each built-in design, and for one that carries every model term, its
+conditions and loads set on the component's input pins. Skipped with the reason where LinuxCNC is
+absent; `.ci/run` installs it."""
 
 import os
 import subprocess
@@ -11,8 +12,11 @@ import pytest
 import real_linuxcnc
 from clirun import run
 
+from test_export import ALL_TERMS, c_input_values, python_conditions, random_conditions, term_model
+
 from hexcal.compensation import compensate
 from hexcal.identification import Calibrator
+from hexcal.io.controllers import component_input_pins
 from hexcal.io.model_file import read_model, write_model
 from hexcal.io.results import calibration_table
 from hexcal.io.tables import read_table
@@ -68,6 +72,37 @@ def _calibrated_design(tmp_path_factory, name, readings):
 
 
 ALL = [(d, r) for d in DESIGNS for r in ("length", "encoder")]
+
+
+@pytest.fixture(scope="module")
+def termed(designs, tmp_path_factory):
+    """The calibrated docking simulator on encoder readings with all four model terms
+    (tests/test_export.py's), written as terms.toml in mm/deg (without a [calibration] table) and
+    read back."""
+    _, model, reach = designs("docking", "encoder")
+    path = tmp_path_factory.mktemp("terms") / "terms.toml"
+    write_model(path, term_model(model, ALL_TERMS, np.random.default_rng(21)), UNITS)
+    return path, read_model(path).model, reach
+
+
+def pin_values(model, name, cond, measured):
+    """Per pose, the ``(pin, value)`` of every input pin of the component ``name`` for the conditions
+    ``cond`` (SI) and the poses with ``measured`` leg forces: mm, degrees, degC, N and N mm."""
+    pins = component_input_pins(model, name)
+    values = c_input_values(model, cond, measured, 1e-3)
+    return [[(pin, str(int(v)) if unit == "bit" else repr(float(v))) for (pin, unit, _), v in zip(pins, row)]
+            for row in values]
+
+
+def conditioned_commands(model, T, cond, measured):
+    """``compensate``'s readings of the tool poses ``T`` under each pose's conditions (the poses with
+    measured leg forces and the others each in one call)."""
+    out = np.full((len(T), 6), np.nan)
+    for group, forces in ((measured, True), (~measured, False)):
+        if group.any():
+            c = python_conditions({k: v[group] for k, v in cond.items()}, forces)
+            out[group] = compensate(model, T[group], conditions=c).readings
+    return out
 
 
 def tool_poses(model, n, reach, seed):
@@ -164,8 +199,47 @@ def test_component_kinematics_match_compensate(name, readings, designs, harness,
     assert lines[2000] == "0"
 
 
-def _targets_csv(path, vec):
-    rows = ["x,y,z,rx,ry,rz"] + [",".join(repr(float(v)) for v in p) for p in vec]
+def test_component_with_every_term_follows_its_input_pins(termed, harness, tmp_path, capsys):
+    """The component of a model with all four terms, built by halcompile: its input pins start at
+    the terms' reference conditions, and on 1,000 poses, each with its own conditions and loads set
+    on the pins (a third with measured leg forces), its joints are `compensate`'s commands for the
+    same conditions (1e-9 mm) and its forward kinematics returns the pose (1e-9 mm, 1e-9 deg)."""
+    path, model, reach = termed
+    so = _build_component(path, tmp_path, "hexcalkins", capsys)
+    n = 1000
+    T, vec = tool_poses(model, n, reach, 15)
+    cond = random_conditions(model, n, np.random.default_rng(16))
+    measured = np.arange(n) % 3 == 0
+    commands = conditioned_commands(model, T, cond, measured)
+    pins = pin_values(model, "hexcalkins", cond, measured)
+    setp = [[f"setp {pin} {value}" for pin, value in pose] for pose in pins]
+    defaults = [f"getp {pin}" for pin, _, _ in component_input_pins(model, "hexcalkins")]
+    lines = harness.run(so, defaults + [c for k, p in enumerate(vec) for c in setp[k] + ["ik " + _numbers(p)]]
+                        + [c for k in range(n) for c in setp[k] + _fk_commands(commands[k:k + 1], home_vector(model))])
+    pc = model.term("pose_correction")
+    reference = {**{k: np.zeros(1) for k in cond}, **{f"t{i}": np.full(1, model.term("thermal").reference) for i in
+                 range(1, 7)}, **{v: np.full(1, r) for v, r in zip(pc.variables, pc.reference)}}
+    expected = c_input_values(model, reference, np.zeros(1, dtype=bool), 1e-3)[0]
+    assert np.array_equal(np.array(lines[:len(defaults)], dtype=float), expected)
+    code, joints = _parse(lines[len(defaults):len(defaults) + n])
+    assert np.all(code == 0)
+    assert np.max(np.abs(joints[:, :6] - commands) * model.leg_gains * 1e3) <= 1e-9  # as lengths, mm
+    code, poses = _parse(lines[len(defaults) + n:])
+    assert np.all(code == 0)
+    assert_pose_close(poses, vec)
+    # the pins matter: the commands at the reference conditions are a millimetre and more away
+    assert np.max(np.abs(compensate(model, T).readings - commands) * model.leg_gains) > 1e-3
+
+
+def _numbers(values):
+    return " ".join(repr(float(v)) for v in values)
+
+
+def _targets_csv(path, vec, columns=None):
+    """A target file of the poses ``vec`` (mm, deg) and the condition ``columns`` (in the files' default units)."""
+    columns = columns or {}
+    rows = [",".join(["x", "y", "z", "rx", "ry", "rz", *columns])]
+    rows += [",".join(repr(float(v)) for v in [*p, *(c[k] for c in columns.values())]) for k, p in enumerate(vec)]
     path.write_text("\n".join(rows) + "\n")
 
 
@@ -213,18 +287,52 @@ def test_full_linuxcnc_with_genhexkins(name, designs, tmp_path, capsys):
     assert np.max(np.abs(home_joints - model.home_lengths * 1e3)) <= 1e-9
 
 
-@pytest.mark.skipif(REASON is None and real_linuxcnc.cannot_install() is not None,
-                    reason=real_linuxcnc.cannot_install() or "")
+needs_install = pytest.mark.skipif(REASON is None and real_linuxcnc.cannot_install() is not None,
+                                   reason=real_linuxcnc.cannot_install() or "")
+
+
+@needs_install
 @pytest.mark.parametrize("name", list(DESIGNS))
 def test_full_linuxcnc_with_the_calibrated_component(name, designs, tmp_path, capsys):
     """The component built, installed and loaded as [KINS]KINEMATICS drives an encoder model (gains,
     offsets of decimetres or metres) to the commands of `hexcal compensate`."""
     path, model, reach = designs(name, "encoder")
-    comp_name = f"hexcaltest{os.getpid()}{name}"  # installed for all: unique to this run
+    T, vec = tool_poses(model, 20, reach, 14)
+    record, commands = _run_component(path, vec, name, None, tmp_path, capsys)
+    _check_run(record, model, vec, commands, model.leg_gains * 1e3)
+
+
+@needs_install
+def test_full_linuxcnc_with_every_term_and_its_pins_set_by_halcmd(termed, tmp_path, capsys):
+    """The component of a model with all four terms in the full LinuxCNC: before each of 20 MDI moves
+    `halcmd setp` sets its input pins to that pose's conditions and loads (leg temperatures, an
+    extra load on {D}, elevation and machine temperature; leg forces given but not selected), and
+    the joints are the commands of `hexcal compensate` for a target file with the same conditions
+    in its columns (N, N m, deg, degC): the pins' units are converted as the files' are."""
+    path, model, reach = termed
+    T, vec = tool_poses(model, 20, reach, 17)
+    cond = random_conditions(model, 20, np.random.default_rng(18))
+    measured = np.zeros(20, dtype=bool)
+    columns = {k: np.degrees(v) if k == "elevation" else v for k, v in python_conditions(cond, False).items()}
+    record, commands = _run_component(path, vec, "terms", (columns, pin_values(model, "PIN", cond, measured)),
+                                      tmp_path, capsys)
+    _check_run(record, model, vec, commands, model.leg_gains * 1e3)
+    assert np.max(np.abs(compensate(model, T).readings - commands) * model.leg_gains) > 1e-3  # the pins matter
+
+
+def _run_component(path, vec, tag, conditions, tmp_path, capsys):
+    """Build and install the component of the model file ``path``, write the configuration from the
+    stock sample, run it headless to the poses ``vec`` and return the display's record and the
+    commands of `hexcal compensate` for the poses; ``conditions`` is None, or the target file's
+    condition columns and each pose's pin values (pins named ``PIN.*``, set before its move)."""
+    comp_name = f"hexcaltest{os.getpid()}{tag}"  # installed for all: unique to this run
     cfg = real_linuxcnc.copy_sample(tmp_path / "hexapod")
     build = tmp_path / "build"
     build.mkdir()
     installed = real_linuxcnc.MODULES / f"{comp_name}.so"
+    columns, pins = conditions or ({}, None)
+    if pins is not None:
+        pins = [[(pin.replace("PIN.", comp_name + ".", 1), value) for pin, value in pose] for pose in pins]
     try:
         _build_component(path, build, comp_name, capsys, install=True)
         export(capsys, path, "--format", "linuxcnc-kins", "-o", build / f"{comp_name}.comp", "--force",
@@ -234,15 +342,14 @@ def test_full_linuxcnc_with_the_calibrated_component(name, designs, tmp_path, ca
         assert not any("kinematics.hal" in e or "switchkins" in e for e in hal), hal
         assert "POSTGUI_HALFILE = calibrated.hexapod_postgui.hal" in hal
         real_linuxcnc.make_headless(cfg / "calibrated.ini")
-        T, vec = tool_poses(model, 20, reach, 14)
-        _targets_csv(tmp_path / "targets.csv", vec)
-        code, _, err = run(["compensate", str(path), str(tmp_path / "targets.csv"), "-o", str(tmp_path / "cmd.csv")],
-                           capsys)
+        _targets_csv(tmp_path / "targets.csv", vec, columns)
+        uncalibrated = [] if conditions is None else ["--allow-uncalibrated"]  # terms.toml has no [calibration]
+        code, _, err = run(["compensate", str(path), str(tmp_path / "targets.csv"), "-o", str(tmp_path / "cmd.csv"),
+                            *uncalibrated], capsys)
         assert code == 0, err
         table = read_table(tmp_path / "cmd.csv")
         commands = np.column_stack([np.array(table.strings(f"l{i}"), dtype=float) for i in range(1, 7)])
-        record = real_linuxcnc.run_stack(cfg / "calibrated.ini", vec)
+        record = real_linuxcnc.run_stack(cfg / "calibrated.ini", vec, pins=pins)
     finally:
         installed.unlink(missing_ok=True)
-    _check_run(record, model, vec, commands, model.leg_gains * 1e3)
-
+    return record, commands

@@ -1,12 +1,15 @@
 #!/usr/bin/python3
 """Headless LinuxCNC display for hexcal's tests (run by LinuxCNC as [DISPLAY]DISPLAY, with Debian's
-python3 and its `linuxcnc` module): machine on, home all joints, then one MDI G0 per pose; records
-joint and Cartesian positions after homing and after each move, and every error message.
+python3 and its `linuxcnc` module): machine on, home all joints, then one MDI G0 per pose, each
+after its HAL pin values, if any, are set by `halcmd setp`; records joint and Cartesian positions after
+homing and after each move, and every error message.
 
-The job file named by $HEXCAL_LINUXCNC_JOB holds {"poses": [[x, y, z, a, b, c], ...], "out": path}.
+The job file named by $HEXCAL_LINUXCNC_JOB holds {"poses": [[x, y, z, a, b, c], ...], "out": path} and
+optionally "pins": [[[pin, value], ...], ...], one list per pose.
 """
 import json
 import os
+import subprocess
 import sys
 import time
 
@@ -73,7 +76,13 @@ def run():
     result["home"] = snapshot()
     command.mode(linuxcnc.MODE_MDI)
     command.wait_complete()
-    for p in job["poses"]:
+    for k, p in enumerate(job["poses"]):
+        if job.get("pins"):
+            setp = "".join(f"setp {pin} {value}\n" for pin, value in job["pins"][k])
+            res = subprocess.run(["halcmd", "-f"], input=setp, capture_output=True, text=True)
+            if res.returncode != 0:
+                result["errors"].append(f"halcmd: {res.stdout}{res.stderr}")
+                return
         command.mdi("G90 G21 G0 " + " ".join(f"{k}{v!r}" for k, v in zip("XYZABC", p)))
         command.wait_complete(30)
         if not wait(lambda: stat.interp_state == linuxcnc.INTERP_IDLE and stat.inpos and stat.queue == 0, 30, "move"):
