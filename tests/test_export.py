@@ -780,3 +780,38 @@ def _scaled(T):
     out = np.array(T, dtype=float)
     out[:3, 3] *= 1e3
     return out
+
+
+def test_component_pins_and_ini_of_a_model_with_every_term(fitted):
+    """The component of a model with all four terms has one input pin per input value, named and in
+    the units the docs give, each made with its default and read before every kinematics call; its
+    INI settings list them and home at the readings of the home pose with the payload's stretch;
+    genhexkins refuses every term and points to the component."""
+    from hexcal.io.controllers import component_input_pins
+
+    _, cal, _ = fitted
+    model = term_model(_encoder_variant(cal.model_), ALL_TERMS, np.random.default_rng(3))
+    pins = component_input_pins(model, "mykins")
+    assert [p for p, _, _ in pins] == ([f"mykins.load.{c}" for c in ("fx", "fy", "fz", "mx", "my", "mz")]
+                                       + [f"mykins.leg-force.{i}" for i in range(1, 7)] + ["mykins.leg-force.measured"]
+                                       + [f"mykins.temperature.{i}" for i in range(1, 7)]
+                                       + ["mykins.condition.elevation", "mykins.condition.temperature"])
+    assert [u for _, u, _ in pins] == ["N"] * 3 + ["N*mm"] * 3 + ["N"] * 6 + ["bit"] + ["degC"] * 6 + ["deg", "degC"]
+    comp = linuxcnc_component(model, "mm", "mykins")
+    assert 'hal_pin_float_newf(HAL_IN, &hexcal_hal->load[i], comp_id, "%s.load.%s", prefix, pins[i])' in comp
+    assert 'hal_pin_bit_newf(HAL_IN, &hexcal_hal->leg_force_measured, comp_id, "%s.leg-force.measured", prefix)' in comp
+    assert "if (!res) *hexcal_hal->condition_elevation = hexcal_condition_elevation;" in comp
+    assert "hexcal_condition_temperature = *hexcal_hal->condition_temperature;" in comp
+    assert "mykins.condition.elevation (deg): operating condition elevation" in comp
+    ini = linuxcnc_ini(model, "mm", kinematics="mykins")
+    assert "#   mykins.load.fx ... .mz (N, N*mm)" in ini and "#   mykins.condition.temperature (degC)" in ini
+    values = ini_values(ini)
+    home = np.array([float(values[f"JOINT_{n}"]["HOME"][0]) for n in range(6)])
+    q_home = inverse_kinematics(model, model.world_base @ model.home @ model.platform_tool)  # reference conditions
+    np.testing.assert_allclose(home, q_home, rtol=1e-14, atol=0)
+    stretch = model.without_term("compliance").readings_for(model.home_lengths[None])[0] - q_home
+    assert np.all(np.abs(stretch * model.leg_gains) > 1e-5)  # the payload's stretch is in it
+    for name in ALL_TERMS:
+        with pytest.raises(ValueError, match=r"cannot express the model's .*\(--format linuxcnc-kins\), which carries it"):
+            linuxcnc_ini(model.replace(terms=[model.term(name)]), "mm")
+    assert "Inputs:" not in linuxcnc_ini(model.replace(terms=[model.term("nonlinearity")]), "mm", kinematics="mykins")

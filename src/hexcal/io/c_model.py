@@ -759,7 +759,7 @@ def compliance_c_source(term, model, s: float, unit: str) -> TermC:
         CInput("hexcal_leg_force", "leg-force", LEG_NUMBERS, ("N",) * 6,
                f"measured axial leg forces (columns {'..'.join(FORCE_COLUMNS[::5])}), tension positive; default 0"),
         CInput("hexcal_leg_force_measured", "leg-force.measured", (), ("",),
-               "1: the legs carry the measured hexcal_leg_force (load cells), 0 (default): the statics", bit=True),
+               "1: the measured leg forces (load cells) replace the statics, 0 (default): the statics", bit=True),
     )
     return TermC([
         _array("hexcal_leg_compliance", term.coefficients[:, 0] / s, f"axial leg compliance c_i, {unit}/N"),

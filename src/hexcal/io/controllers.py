@@ -278,8 +278,19 @@ def _ini_header(model: Hexapod, unit: str, kinematics: str, what: str, switched:
         "# kinematics." + ("" if switched else " Without a home-switch reading HOME_OFFSET = HOME."),
         "# The velocity and acceleration limits are the machine's, not the model's: set them in the same units.",
         *(_GENHEXKINS_HAL_NOTE if kinematics == "genhexkins" else _COMPONENT_HAL_NOTE),
+        *([] if kinematics == "genhexkins" else _component_inputs_note(model, kinematics, unit)),
         "",
     ]
+
+
+def _component_inputs_note(model: Hexapod, name: str, unit: str) -> list[str]:
+    """The INI header's lines on the component's input pins (the operating conditions its terms read)."""
+    rows = input_pin_summary(model, name, unit)
+    if not rows:
+        return []
+    return ["# Inputs: the model's terms read the operating conditions from the component's input pins, read",
+            "# before every kinematics call and starting at the terms' reference conditions; net them to the",
+            "# machine's sensors (or set them with halcmd setp):", *(f"#   {pins}" for pins, _ in rows)]
 
 
 def _ini_trajectory(model: Hexapod, unit: str, kinematics: str, scale: float) -> list[str]:
@@ -586,13 +597,12 @@ def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins
     reading = _reading_text(model, unit)
     title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
     inputs = c_inputs(model, unit)
-    pins = component_input_pins(model, name, unit)
     return _COMPONENT_TEMPLATE.format(
         input_fields="".join(_input_field(i) for i in inputs),
         input_reads="".join(_input_read(i) for i in inputs),
         input_pins="".join(_input_pin(i) for i in inputs),
-        input_doc="".join(f"\n{pin} ({unit_text}): {what}" for pin, unit_text, what in pins)
-        or "\nNone: the model has no term that reads an operating condition.",
+        input_doc="".join(f"\n{pins}: {what}" for pins, what in input_pin_summary(model, name, unit))
+        or "\nnone: the model has no term that reads an operating condition.",
         name=name,
         title=title,
         version=hexcal_version(),
@@ -606,6 +616,12 @@ def component_input_pins(model: Hexapod, name: str, unit: str = "mm") -> list[tu
     """``(pin, unit, what)`` of every input pin of the component ``name`` of ``model`` (``"bit"`` for a flag)."""
     return [(f"{name}.{i.pin}" + (f".{element}" if element else ""), u or "bit", i.what)
             for i in c_inputs(model, unit) for element, u in zip(i.elements or ("",), i.units)]
+
+
+def input_pin_summary(model: Hexapod, name: str, unit: str = "mm") -> list[tuple[str, str]]:
+    """Per input of the component ``name``: ``("NAME.PIN.1 ... .6 (units)", what it is)``."""
+    return [(f"{name}.{i.pin}" + (f".{i.elements[0]} ... .{i.elements[-1]}" if i.elements else "")
+             + f" ({', '.join(dict.fromkeys(i.units)) or 'bit'})", i.what) for i in c_inputs(model, unit)]
 
 
 def _field(i) -> str:
