@@ -783,9 +783,9 @@ static inline void hexcal_pose_correction_twist(double xi[6])
     for (int k = 0; k < HEXCAL_PC_MONOMIALS; k++) {
         double p = 1.0;
         for (int j = 0; j < HEXCAL_PC_VARIABLES; j++) {
-            double xe = 1.0;
+            double xe = 1.0; /* x_j^e as numpy's power: x_j, x_j * x_j, ... */
             for (int e = 0; e < hexcal_pc_exponents[k][j]; e++)
-                xe = e == 0 ? x[j] : xe * x[j];
+                xe *= x[j];
             p *= xe;
         }
         m[k] = p;
