@@ -602,11 +602,11 @@ def _leg_model(model: Hexapod) -> str:
         calls = "".join(f"    d += hexcal_{t.name}_delta(i, L, &si);\n    s += si;\n" for t in moving)
         parts.append(
             "/* The length-dependent corrections of leg i at length L, summed, and their slopes d delta / d L. */\n"
-            "static inline double hexcal_leg_moving(int i, double L, double *slope)\n{\n"
+            "static inline double hexcal_leg_delta(int i, double L, double *slope)\n{\n"
             f"    double d = 0.0, s = 0.0, si;\n{calls}    *slope = s;\n    return d;\n}}\n")
     solve = ("    double L = linear, slope;\n"
              f"    for (int n = 0; n < {NEWTON_STEPS}; n++) {{ /* Newton on L - delta(L) = linear */\n"
-             "        const double f = L - hexcal_leg_moving(i, L, &slope) - linear;\n"
+             "        const double f = L - hexcal_leg_delta(i, L, &slope) - linear;\n"
              "        L = L - f / (1.0 - slope);\n"
              "        if (fabs(f) <= 1e-15 * fmax(1.0, fabs(L)))\n            break;\n    }\n    return L;\n"
              if moving else "    return linear;\n")

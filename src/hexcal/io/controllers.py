@@ -285,7 +285,7 @@ def _ini_header(model: Hexapod, unit: str, kinematics: str, what: str, switched:
 
 def _component_inputs_note(model: Hexapod, name: str, unit: str) -> list[str]:
     """The INI header's lines on the component's input pins (the operating conditions its terms read)."""
-    rows = input_pin_summary(model, name, unit)
+    rows = _input_pin_summary(model, name, unit)
     if not rows:
         return []
     return ["# Inputs: the model's terms read the operating conditions from the component's input pins, read",
@@ -414,6 +414,7 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
     scale = _length_scale(unit)
     guard = "HEXCAL_" + re.sub(r"[^A-Za-z0-9]", "_", model.name).upper() + "_H"
     reading = _reading_text(model, unit)
+    inputs = c_inputs(model, unit)
     parts = [
         f"/* Calibrated hexapod model {model.name!r}, written by hexcal {hexcal_version()}.".replace("*/", "* /"),
         f" * Lengths in {unit}. Convention: {C_HEADER_CONVENTION.format(unit=unit)}.",
@@ -424,9 +425,9 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
         " * E is the tool terms' offset of {D} (hexcal_tool_correction, the identity without one).",
         f" * Terms: {', '.join(t.title for t in model.terms) or 'none'}."
         + (" Their operating conditions are the inputs listed below, which the caller sets before each call,"
-           if model.terms else ""),
+           if inputs else ""),
         *([f" * in these units: lengths in {unit}, angles in degrees, temperatures in degC, forces in N, moments in N*{unit}."]
-          if model.terms else []),
+          if inputs else []),
         " * Values are written with 17 significant digits: they read back to the exact doubles of the model.",
         " */",
         f"#ifndef {guard}",
@@ -601,7 +602,7 @@ def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins
         input_fields="".join(_input_field(i) for i in inputs),
         input_reads="".join(_input_read(i) for i in inputs),
         input_pins="".join(_input_pin(i) for i in inputs),
-        input_doc="".join(f"\n{pins}: {what}" for pins, what in input_pin_summary(model, name, unit))
+        input_doc="".join(f"\n{pins}: {what}" for pins, what in _input_pin_summary(model, name, unit))
         or "\nnone: the model has no term that reads an operating condition.",
         name=name,
         title=title,
@@ -618,7 +619,7 @@ def component_input_pins(model: Hexapod, name: str, unit: str = "mm") -> list[tu
             for i in c_inputs(model, unit) for element, u in zip(i.elements or ("",), i.units)]
 
 
-def input_pin_summary(model: Hexapod, name: str, unit: str = "mm") -> list[tuple[str, str]]:
+def _input_pin_summary(model: Hexapod, name: str, unit: str = "mm") -> list[tuple[str, str]]:
     """Per input of the component ``name``: ``("NAME.PIN.1 ... .6 (units)", what it is)``."""
     return [(f"{name}.{i.pin}" + (f".{i.elements[0]} ... .{i.elements[-1]}" if i.elements else "")
              + f" ({', '.join(dict.fromkeys(i.units)) or 'bit'})", i.what) for i in c_inputs(model, unit)]
