@@ -254,6 +254,3 @@ class Term:
         raise NotImplementedError
 
     json_convention = ""  # what the JSON export's entry means (its "conventions" text)
-    # per-leg inputs of the C leg model that the caller sets: (C array of 6 doubles, HAL pin name,
-    # what it is); the LinuxCNC component makes them input pins NAME.PIN.N, N = 1..6
-    c_inputs: tuple = ()

@@ -41,7 +41,6 @@ class ThermalGrowth(Term):
     unit = "expansion"
     columns = TEMPERATURE_COLUMNS
     length_dependent = True
-    c_inputs = (("hexcal_leg_temperature", "temperature", "temperature of the leg, degC"),)
     aliases = {
         "offset": "the temperature hardly changed over the poses, so the growth followed the length alone, the "
                   "same as an offset and a gain: calibrate over a thermal cycle",
