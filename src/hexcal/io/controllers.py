@@ -33,7 +33,7 @@ from ..compensation import nominal_from_correction
 from ..frames import invert, vector_from_transform
 from ..model import Hexapod
 from ..terms import TERM_CLASSES
-from .c_model import c_model_source
+from .c_model import c_inputs, c_model_source
 from .results import CalibrationRecord, ResultParameters, hexcal_version
 from .units import LENGTH_UNITS
 
@@ -47,6 +47,7 @@ __all__ = [
     "genhexkins_max_error",
     "merge_ini",
     "c_header",
+    "component_input_pins",
     "json_document",
     "GENHEXKINS_CONVENTION",
     "COMPONENT_CONVENTION",
@@ -174,8 +175,9 @@ def _joint_values(model: Hexapod, kinematics: str, scale: float):
     if kinematics == "genhexkins":
         if model.terms:
             t = model.terms[0]
-            raise ValueError("genhexkins' joints are strut lengths linear in the leg readings (INPUT_SCALE, HOME_OFFSET), "
-                             f"which cannot express the model's {t.title} ([terms.{t.name}]): export the "
+            why = ("genhexkins has no inputs for operating conditions" if t.acts_on_tool else
+                   "genhexkins' joints are strut lengths linear in the leg readings (INPUT_SCALE, HOME_OFFSET)")
+            raise ValueError(f"{why}, which cannot express the model's {t.title} ([terms.{t.name}]): export the "
                              "calibrated kinematics component instead (--format linuxcnc-kins), which carries it")
         lo, hi = model.leg_min / scale, model.leg_max / scale
         return (
@@ -185,9 +187,10 @@ def _joint_values(model: Hexapod, kinematics: str, scale: float):
             hi,
             lambda r: model.actual_lengths(np.asarray(r) * reading_scale) / scale,
         )
-    # the readings of the stroke ends and of home, (3, 6): batch-first for the terms (at their
-    # reference conditions: thermal growth at T_ref)
-    q_lo, q_hi, q_home = model.readings_for(np.stack([model.leg_min, model.leg_max, model.home_lengths])) / reading_scale
+    # the readings of the stroke ends and of home, (3, 6), at the terms' reference conditions (thermal
+    # growth at T_ref, no extra load) and, for the pose-dependent ones, at the home pose
+    lengths = np.stack([model.leg_min, model.leg_max, model.home_lengths])
+    q_lo, q_hi, q_home = model.readings_for(lengths, None, np.stack([model.home] * 3)) / reading_scale
     return (
         "leg reading (as in hexcal's measurement and command files)",
         q_home,
@@ -275,8 +278,19 @@ def _ini_header(model: Hexapod, unit: str, kinematics: str, what: str, switched:
         "# kinematics." + ("" if switched else " Without a home-switch reading HOME_OFFSET = HOME."),
         "# The velocity and acceleration limits are the machine's, not the model's: set them in the same units.",
         *(_GENHEXKINS_HAL_NOTE if kinematics == "genhexkins" else _COMPONENT_HAL_NOTE),
+        *([] if kinematics == "genhexkins" else _component_inputs_note(model, kinematics, unit)),
         "",
     ]
+
+
+def _component_inputs_note(model: Hexapod, name: str, unit: str) -> list[str]:
+    """The INI header's lines on the component's input pins (the operating conditions its terms read)."""
+    rows = _input_pin_summary(model, name, unit)
+    if not rows:
+        return []
+    return ["# Inputs: the model's terms read the operating conditions from the component's input pins, read",
+            "# before every kinematics call and starting at the terms' reference conditions; net them to the",
+            "# machine's sensors (or set them with halcmd setp):", *(f"#   {pins}" for pins, _ in rows)]
 
 
 def _ini_trajectory(model: Hexapod, unit: str, kinematics: str, scale: float) -> list[str]:
@@ -400,13 +414,20 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
     scale = _length_scale(unit)
     guard = "HEXCAL_" + re.sub(r"[^A-Za-z0-9]", "_", model.name).upper() + "_H"
     reading = _reading_text(model, unit)
+    inputs = c_inputs(model, unit)
     parts = [
         f"/* Calibrated hexapod model {model.name!r}, written by hexcal {hexcal_version()}.".replace("*/", "* /"),
         f" * Lengths in {unit}. Convention: {C_HEADER_CONVENTION.format(unit=unit)}.",
         " * Leg i (0-based) joins hexcal_base_joints[i] (in the base {B}) to hexcal_platform_joints[i] (in the",
-        " * platform {A}). For T_D^W: T_A^B = (T_B^W)^-1 T_D^W (T_D^A)^-1 = [R, t], L_i = |R a_i + t - b_i|",
+        " * platform {A}). For T_D^W: T_A^B = (T_B^W)^-1 T_D^W E^-1 (T_D^A)^-1 = [R, t], L_i = |R a_i + t - b_i|",
         f" * (joint-to-joint length) and the leg reading (the command, in {reading}) is",
-        " * (L_i - hexcal_leg_offsets[i]) / hexcal_leg_gains[i] (hexcal_leg_reading).",
+        " * (L_i - sum of the leg terms' corrections - hexcal_leg_offsets[i]) / hexcal_leg_gains[i] (hexcal_leg_reading);",
+        " * E is the tool terms' offset of {D} (hexcal_tool_correction, the identity without one).",
+        f" * Terms: {', '.join(t.title for t in model.terms) or 'none'}."
+        + (" Their operating conditions are the inputs listed below, which the caller sets before each call,"
+           if inputs else ""),
+        *([f" * in these units: lengths in {unit}, angles in degrees, temperatures in degC, forces in N, moments in N*{unit}."]
+          if inputs else []),
         " * Values are written with 17 significant digits: they read back to the exact doubles of the model.",
         " */",
         f"#ifndef {guard}",
@@ -429,16 +450,19 @@ def check_component_name(name: str) -> str:
 
 
 #: halcompile source of :func:`linuxcnc_component`, a :meth:`str.format` template (``{name}``, ``{title}``,
-#: ``{version}``, ``{reading}``, ``{unit}``, ``{c_source}``; literal braces doubled).
+#: ``{version}``, ``{reading}``, ``{unit}``, ``{c_source}``, ``{input_doc}`` and the input pins' C;
+#: literal braces doubled).
 _COMPONENT_TEMPLATE = '''component {name} "{title}, written by hexcal {version}";
 
 description """
 Kinematics of a calibrated Gough-Stewart platform, generated by hexcal from its calibrated model.
 Joint N is the reading of leg N+1 ({reading}), as in hexcal's measurement and command files:
-its inverse kinematics is hexcal's compensated inverse kinematics (leg offsets and gains applied)
-and its forward kinematics hexcal's Newton solver, started from the previous pose.
+its inverse kinematics is hexcal's compensated inverse kinematics (leg offsets, gains and the
+model's terms applied) and its forward kinematics hexcal's Newton solver, started from the previous pose.
 The pose is genhexkins' x y z a b c: the tool frame {{D}} in the world {{W}}, {unit} and degrees,
 R = Rz(c) Ry(b) Rx(a). The model is compiled in: there are no geometry pins.
+Input pins: the operating conditions the model's terms read, before every kinematics call
+(angles in degrees, temperatures in degC, forces in N, moments in N*{unit}):{input_doc}
 Build and install with halcompile --install {name}.comp, then [KINS]KINEMATICS = {name}.
 """;
 pin out bit fwd_kins_fail "1 when the last forward kinematics failed (as genhexkins.fwd-kins-fail)";
@@ -558,26 +582,28 @@ int kinematicsInverse(const EmcPose *pos, double *joints, const KINEMATICS_INVER
 def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins") -> str:
     """A LinuxCNC kinematics component (``halcompile`` source, ``NAME.comp``) of the calibrated model.
 
-    Joint N is leg N+1's *reading* (hexcal's compensated inverse kinematics: gains and offsets
-    applied), the pose is genhexkins' ``x y z a b c`` of ``T_D^W``, and the forward kinematics is
-    hexcal's Newton solver seeded with LinuxCNC's previous pose. Pins, as genhexkins' where it has them:
-    ``NAME.convergence-criterion``, ``NAME.limit-iterations``, ``NAME.max-error`` (in), and
-    ``NAME.last-iterations``, ``NAME.max-iterations``, ``NAME.fwd-kins-fail`` (out).
-    The leg model's inputs (:attr:`hexcal.terms.Term.c_inputs`) are input pins too: with thermal
-    growth ``NAME.temperature.1`` ... ``.6`` (degC, starting at ``T_ref``), read before every call.
+    Joint N is leg N+1's *reading* (hexcal's compensated inverse kinematics: gains, offsets and the
+    model's terms applied), the pose is genhexkins' ``x y z a b c`` of ``T_D^W``, and the forward
+    kinematics is hexcal's Newton solver seeded with LinuxCNC's previous pose. Pins, as genhexkins'
+    where it has them: ``NAME.convergence-criterion``, ``NAME.limit-iterations``, ``NAME.max-error``
+    (in), and ``NAME.last-iterations``, ``NAME.max-iterations``, ``NAME.fwd-kins-fail`` (out). The C
+    model's inputs (:func:`hexcal.io.c_model.c_inputs`, the operating conditions its terms read) are
+    input pins (:func:`component_input_pins`), read before every kinematics call and starting at
+    their defaults: ``NAME.temperature.1`` ... ``.6`` (degC), ``NAME.load.fx`` ... ``.mz`` (N, N*mm),
+    ``NAME.leg-force.1`` ... ``.6`` (N) with the bit ``NAME.leg-force.measured``, and
+    ``NAME.condition.COLUMN`` (deg, degC) for the pose correction's columns.
     """
     scale = _check_linuxcnc_unit(unit)
     check_component_name(name)
     reading = _reading_text(model, unit)
     title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
-    inputs = [(array, pin) for t in model.terms for array, pin, _ in t.c_inputs]
+    inputs = c_inputs(model, unit)
     return _COMPONENT_TEMPLATE.format(
-        input_fields="".join(f"\n    hal_float_t *{pin}[6];" for _, pin in inputs),
-        input_reads="".join(f"\n    for (int i = 0; i < 6; i++) {array}[i] = *hexcal_hal->{pin}[i];"
-                            for array, pin in inputs),
-        input_pins="".join(f"    for (int i = 0; i < 6; i++) {{\n        res += hal_pin_float_newf(HAL_IN, &hexcal_hal->{pin}[i], "
-                           f"comp_id, \"%s.{pin}.%d\", prefix, i + 1);\n        if (!res) *hexcal_hal->{pin}[i] = {array}[i];\n"
-                           "    }\n" for array, pin in inputs),
+        input_fields="".join(_input_field(i) for i in inputs),
+        input_reads="".join(_input_read(i) for i in inputs),
+        input_pins="".join(_input_pin(i) for i in inputs),
+        input_doc="".join(f"\n{pins}: {what}" for pins, what in _input_pin_summary(model, name, unit))
+        or "\nnone: the model has no term that reads an operating condition.",
         name=name,
         title=title,
         version=hexcal_version(),
@@ -585,6 +611,49 @@ def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins
         unit=unit,
         c_source=c_model_source(model, scale, unit),
     )
+
+
+def component_input_pins(model: Hexapod, name: str, unit: str = "mm") -> list[tuple[str, str, str]]:
+    """``(pin, unit, what)`` of every input pin of the component ``name`` of ``model`` (``"bit"`` for a flag)."""
+    return [(f"{name}.{i.pin}" + (f".{element}" if element else ""), u or "bit", i.what)
+            for i in c_inputs(model, unit) for element, u in zip(i.elements or ("",), i.units)]
+
+
+def _input_pin_summary(model: Hexapod, name: str, unit: str = "mm") -> list[tuple[str, str]]:
+    """Per input of the component ``name``: ``("NAME.PIN.1 ... .6 (units)", what it is)``."""
+    return [(f"{name}.{i.pin}" + (f".{i.elements[0]} ... .{i.elements[-1]}" if i.elements else "")
+             + f" ({', '.join(dict.fromkeys(i.units)) or 'bit'})", i.what) for i in c_inputs(model, unit)]
+
+
+def _field(i) -> str:
+    return re.sub(r"[.-]", "_", i.pin)
+
+
+def _input_field(i) -> str:
+    """The component's pin pointer(s) of a :class:`~hexcal.io.c_model.CInput`."""
+    return f"\n    hal_{'bit' if i.bit else 'float'}_t *{_field(i)}" + (f"[{len(i.elements)}];" if i.elements else ";")
+
+
+def _input_read(i) -> str:
+    """The C statement that sets an input from its pin(s)."""
+    if i.elements:
+        return f"\n    for (int i = 0; i < {len(i.elements)}; i++) {i.variable}[i] = *hexcal_hal->{_field(i)}[i];"
+    return f"\n    {i.variable} = *hexcal_hal->{_field(i)};"
+
+
+def _input_pin(i) -> str:
+    """The C statements that make an input's pin(s), each starting at the input's default."""
+    new = f"hal_pin_{'bit' if i.bit else 'float'}_newf"
+    if not i.elements:
+        return (f"    res += {new}(HAL_IN, &hexcal_hal->{_field(i)}, comp_id, \"%s.{i.pin}\", prefix);\n"
+                f"    if (!res) *hexcal_hal->{_field(i)} = {i.variable};\n")
+    numbered = tuple(i.elements) == tuple(str(k) for k in range(1, len(i.elements) + 1))
+    names = "" if numbered else ("        static const char *const pins[] = {"
+                                 + ", ".join(f'"{e}"' for e in i.elements) + "};\n")
+    pin = f'"%s.{i.pin}.%d", prefix, i + 1' if numbered else f'"%s.{i.pin}.%s", prefix, pins[i]'
+    return (f"    for (int i = 0; i < {len(i.elements)}; i++) {{\n{names}"
+            f"        res += {new}(HAL_IN, &hexcal_hal->{_field(i)}[i], comp_id, {pin});\n"
+            f"        if (!res) *hexcal_hal->{_field(i)}[i] = {i.variable}[i];\n    }}\n")
 
 
 # -- JSON -----------------------------------------------------------------------------------------
