@@ -494,10 +494,16 @@ def test_report_draws_the_pose_correction_against_its_condition(tmp_path, capsys
                         "--poses", "30", "--seed", "2", "--sigma-position", "0.001", "--sigma-orientation", "0.001",
                         "--length-unit", "mm", "--out", d, "-q"], capsys)
     assert code == 0, err
+    # an earlier report of a two-term model left its term figures; the user's own file stays
+    (d / "fit" / "figures").mkdir(parents=True)
+    for name in ("terms-compliance.png", "terms-pose_correction.svg", "notes.txt"):
+        (d / "fit" / "figures" / name).write_text("earlier")
     code, _, err = run(["calibrate", d / "nominal.toml", d / "measurements.csv", "--terms", "pose_correction:elevation/2",
                         "--sigma-position", "0.001", "--sigma-orientation", "0.001", "--out", d / "fit", "--report",
-                        "-q"], capsys)
+                        "--force", "-q"], capsys)
     assert code == 0, err
+    assert sorted(f.name for f in (d / "fit" / "figures").iterdir() if "terms" in f.name or f.suffix == ".txt") == [
+        "notes.txt", "terms.png", "terms.svg"]
     text = (d / "fit" / "report.html").read_text(encoding="utf-8")
     assert ">Model terms</h2>" in text and 'alt="operating-condition pose correction"' in text
     assert len(re.findall(r"<img ", text)) == len(FIGURES) + 1

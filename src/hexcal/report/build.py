@@ -22,7 +22,7 @@ from ..terms import TermContext, take_conditions
 from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
 from ..workspace import Box
 from . import figures, html
-from .files import FIGURES, remove_figures, remove_report
+from .files import FIGURES, remove_figures, remove_report, term_figure
 from .run import CalibrationRun
 
 __all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "banner", "term_band", "write_report",
@@ -541,7 +541,7 @@ def _terms_section(run: CalibrationRun, add) -> str | None:
         curve = term.report_curve(lengths, context)
         sl = run.spec.slices()[term.name]
         delta, sigma = term_band(term, curve, run.covariance[sl, sl])
-        name = "terms" if len(terms) == 1 else f"terms-{term.name}"
+        name = term_figure(term.name, len(terms))
         png = add(name, figures.term_curves(curve.x.T, delta, sigma, curve.measured, run.units, curve))
         out.append(html.figure(png, term.title, curve.caption(run.units), name))
     return "".join(out)

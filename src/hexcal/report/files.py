@@ -8,10 +8,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["FIGURES", "remove_figures", "remove_report"]
+from ..terms.registry import TERM_NAMES
+
+__all__ = ["FIGURES", "term_figure", "remove_figures", "remove_report"]
+
+
+def term_figure(term: str, n_terms: int) -> str:
+    """The name of the figure of a model term's fitted curves: ``terms`` when the model has only
+    that term, ``terms-NAME`` among ``n_terms`` > 1."""
+    return "terms" if n_terms == 1 else f"terms-{term}"
+
 
 # every figure a report may hold (figures/NAME.png and .svg): a new report removes the others
-FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map", "hexapod")
+FIGURES = ("convergence", "residuals", "parameters", "singular_values", "accuracy_vs_poses", "accuracy_map",
+           "hexapod", term_figure("", 1), *(term_figure(name, 2) for name in TERM_NAMES))
 
 
 def remove_figures(folder: Path, keep=()) -> None:
