@@ -222,3 +222,57 @@ def test_linuxcnc_component_reads_the_leg_temperatures_from_pins(tmp_path, capsy
     assert "hexcal_read_inputs();" in forward.split("hexcal_forward_kinematics(")[0]
     assert "hexcal_read_inputs();" in inverse.split("hexcal_inverse_kinematics(")[0]
     assert "temperature[" not in linuxcnc_component(docking_simulator())
+
+
+def test_compensate_extrapolates_near_the_measured_temperatures_and_refuses_far_from_them(tmp_path, capsys):
+    """calibrate records the temperature range of its poses; compensate flags a target just
+    outside it (its commands still the model's) and refuses one in kelvin (no commands)."""
+    import csv
+    import json
+
+    from clirun import run
+
+    from hexcal.io.model_file import read_model
+    from hexcal.io.results import read_calibration
+
+    d = tmp_path
+    code, _, err = run(["simulate", "--design", "precision-hexapod", "--terms", "thermal", "--poses", "40", "--seed",
+                        "5", "--sigma-position", "1e-6", "--sigma-orientation", "1e-4", "-o", d / "sim", "-q"], capsys)
+    assert code == 0, err
+    code, _, err = run(["calibrate", d / "sim" / "nominal.toml", d / "sim" / "measurements.csv", "--terms", "thermal",
+                        "--sigma-position", "1e-6", "--sigma-orientation", "1e-4", "-o", d / "fit", "-q"], capsys)
+    assert code == 0, err
+    def read_csv(path):
+        return list(csv.DictReader(line for line in open(path) if not line.startswith("#")))
+
+    sim = read_csv(d / "sim" / "measurements.csv")
+    table = {c: np.array([float(r[c]) for r in sim]) for c in ("x", "y", "z", "rx", "ry", "rz", "temperature")}
+    mf = read_model(d / "fit" / "calibrated.toml")
+    ranges = read_calibration(mf, d / "fit" / "calibrated.toml").measured_conditions.ranges
+    assert ranges == {"temperature": (table["temperature"].min(), table["temperature"].max())}
+    low, high = ranges["temperature"]
+    temps = [0.5 * (low + high), high + 1.5, low - 2.0, 0.5 * (low + high) + 273.15]
+    with open(d / "targets.csv", "w") as f:
+        f.write("id,x,y,z,rx,ry,rz,temperature\n")
+        for k, t in enumerate(temps):
+            pose = [table[c][0] for c in ("x", "y", "z", "rx", "ry", "rz")]  # one measured pose
+            f.write(",".join(map(repr, [k + 1, *map(float, pose), t])) + "\n")
+    code, out, err = run(["compensate", d / "fit" / "calibrated.toml", d / "targets.csv", "-o", d / "cmd.csv", "--json"],
+                         capsys)
+    assert code == 0, err
+    rows = read_csv(d / "cmd.csv")
+    assert [r["reachable"] for r in rows] == ["true", "true", "true", "false"]
+    assert rows[0]["status"] == "ok"
+    assert rows[1]["status"] == f"extrapolated: temperature {high + 1.5:.2f} degC outside the measured {low:.2f} degC..{high:.2f} degC"
+    assert rows[2]["status"].startswith("extrapolated: temperature")
+    assert rows[3]["status"].startswith("refused: temperature") and "kelvin" in rows[3]["status"]
+    assert all(rows[3][f"l{i}"] == "" for i in range(1, 7))
+    # the extrapolated commands are the model's inverse kinematics at the given temperature
+    T = transform_from_vector(np.r_[[table[c][0] for c in ("x", "y", "z")],
+                                    np.radians([table[c][0] for c in ("rx", "ry", "rz")])])[None]
+    q = inverse_kinematics(mf.model, T, {"temperature": np.array([high + 1.5])})[0]
+    np.testing.assert_allclose([float(rows[1][f"l{i}"]) for i in range(1, 7)], q, rtol=0, atol=1e-15)
+    summary = json.loads(out[out.index("{"):])
+    assert summary["reachable"] == 3 and summary["extrapolated"] == 2 and summary["outside_box"] == 0
+    assert summary["conditions_outside"]["temperature"] == pytest.approx(2.0, abs=1e-12)
+    assert "operating conditions outside the ranges the calibration measured, temperature by up to 2.000 degC" in err

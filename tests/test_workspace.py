@@ -263,6 +263,12 @@ def test_box_poses_match_an_explicit_construction_and_round_trip(rng):
     spanned = Box.spanned(m, T)
     assert spanned.translation == pytest.approx(np.abs(off[:, :3]).max(), rel=1e-12)
     assert spanned.rotation == pytest.approx(np.abs(off[:, 3:]).max(), rel=1e-12)
+    # the poses that span a box are inside it, also recomputed to rounding; beyond, the excess is the distance
+    redone = box.poses(m, Box.coordinates(m, T) * (1 + 1e-15))
+    assert np.all(spanned.excess(m, redone) == 0.0)
+    beyond = off[[0]] * 0
+    beyond[0, 0], beyond[0, 4] = spanned.translation + 1e-6, spanned.rotation + 1e-5
+    np.testing.assert_allclose(spanned.excess(m, box.poses(m, beyond)), [[1e-6, 1e-5]], rtol=1e-6)
     edge = box.edge_fraction(off)
     np.testing.assert_allclose(edge, np.max(np.abs(off) / box.half_widths, axis=1), rtol=1e-15)
     assert Box(0.01, 0.0).edge_fraction([[0.005, 0, 0, 0.3, 0, 0]])[0] == 0.5  # a zero-width axis is left out

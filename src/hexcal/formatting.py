@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["SIGNIFICANT", "LENGTH_DISPLAY", "ANGLE_DISPLAY", "unit_for", "number", "quantity", "length", "angle"]
+__all__ = ["SIGNIFICANT", "LENGTH_DISPLAY", "ANGLE_DISPLAY", "unit_for", "number", "quantity", "length", "angle", "condition"]
 
 SIGNIFICANT = 4  # significant digits of every number shown
 LENGTH_DISPLAY = (("µm", 1e-6), ("mm", 1e-3), ("m", 1.0))  # (name, metres per unit), smallest first
@@ -66,3 +66,11 @@ def length(value_si) -> str:
 def angle(value_si) -> str:
     """An angle in radians, shown in mdeg or deg."""
     return quantity(value_si, "angle")
+
+
+def condition(value_si, kind: str) -> str:
+    """An operating condition of ``kind`` (:data:`hexcal.terms.CONDITION_COLUMNS`; SI, degC) with
+    its unit: angles as :func:`angle`, ``21.50 degC``, ``1.250e+04 N``, ``350.0 N*m``."""
+    if kind == "angle":
+        return angle(value_si)
+    return f"{number(value_si)} {dict(temperature='degC', force='N', moment='N*m')[kind]}"

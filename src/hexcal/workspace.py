@@ -360,6 +360,7 @@ def _through_plate(model: Hexapod, limits: WorkspaceLimits, T_world_platform: np
 
 # -- the workspace box --------------------------------------------------------------------------
 
+EDGE_RTOL = 1e-9  # a pose this close to a box's surface (relative to the half-width) is inside it
 REACH_GRID = 201  # points of the scan along each axis in the stroke-box search
 REACH_BISECTIONS = 40  # bisection steps on the first violation of that scan
 RANDOM_ROUNDS = 100  # rounds of redraws of random poses outside the strokes before giving up
@@ -463,9 +464,12 @@ class Box:
     def excess(self, model: Hexapod, T_base_platform: np.ndarray) -> np.ndarray:
         """How far platform poses ``T_A^B`` ``(N, 4, 4)`` lie outside the box, ``(N, 2)``: the
         translation (m) and rotation (rad) parts, each the norm of the per-axis excess of the box
-        coordinates over the half-range; ``[0, 0]`` inside."""
+        coordinates over the half-range; ``[0, 0]`` inside. A pose on the box's surface to rounding
+        (within ``EDGE_RTOL`` of the half-width, and 1e-12 m or rad) is inside: the poses that span
+        the box lie on it, and recomputing them must not make them extrapolations."""
         off = np.abs(self.coordinates(model, T_base_platform))
         over = np.clip(off - self.half_widths, 0.0, None)
+        over[over <= EDGE_RTOL * self.half_widths + 1e-12] = 0.0
         return np.column_stack([np.linalg.norm(over[:, :3], axis=1), np.linalg.norm(over[:, 3:], axis=1)])
 
     def from_unit(self, unit_samples: np.ndarray) -> np.ndarray:

@@ -369,9 +369,11 @@ def _write_model_and_result(out: Path, cal, mf, units, measurements_name: str, v
     from ..io.model_file import write_model
     from ..io.results import calibration_table, write_result
     from ..report.run import measured_box
+    from ..terms import ConditionRanges
 
     targets, comments = targets_table(cal, units)
-    record = calibration_table(cal, units, measurements_name, verdict, measured_box(cal.model_, data.readings, data.conditions))
+    record = calibration_table(cal, units, measurements_name, verdict, measured_box(cal.model_, data.readings, data.conditions),
+                               ConditionRanges.spanned(cal.model_, data.conditions))
     write_model(out / "calibrated.toml", cal.model_.replace(name=f"{mf.model.name}-calibrated"), units,
                 extra={"calibration": record, **targets}, comments=comments)
     write_result(out / "result.json", document)

@@ -107,11 +107,13 @@ class _Spread:
 @dataclass(frozen=True)
 class _Trust:
     """What says how far a compensation can be trusted: the box spanned by the measured poses
-    (or None) and the parameter covariance of the calibration (``spec``, SI ``(P, P)``, or None)."""
+    (or None), the parameter covariance of the calibration (``spec``, SI ``(P, P)``, or None) and
+    the measured ranges of the operating conditions (:class:`hexcal.terms.ConditionRanges`, or None)."""
 
     box: object = None
     spec: object = None
     covariance: object = None
+    conditions: object = None
 
 
 @dataclass
@@ -123,17 +125,66 @@ class _Run:
     reachable: int = 0
     bad: int = 0
     first_bad: list = field(default_factory=list)  # (id, problem) of the first few bad rows
-    extrapolated: int = 0  # reachable rows outside the measured box
+    extrapolated: int = 0  # reachable rows outside the measured box or the measured condition ranges
+    boxed_out: int = 0  # of them, outside the measured box
     outside: list = field(default_factory=lambda: [0.0, 0.0])  # largest distance outside it (m, rad)
     sigma_inside: _Spread = field(default_factory=_Spread)  # predicted position uncertainty (m) of reachable
     sigma_outside: _Spread = field(default_factory=_Spread)  # rows inside / outside the measured box
     correction: _Spread = field(default_factory=_Spread)  # largest leg change per reachable pose (SI readings)
     position: _Spread = field(default_factory=_Spread)  # round-trip errors of the executed poses, m
     orientation: _Spread = field(default_factory=_Spread)  # and rad
+    condition_excess: dict = field(default_factory=dict)  # largest excess of each condition over its range (SI)
 
 
-def _extrapolation_text(excess) -> str:
-    return f"extrapolated: {display.length(excess[0])}, {display.angle(excess[1])} outside the measured box"
+def _extrapolation_text(excess, conditions: dict, ranges) -> str:
+    """A row's status outside the measured box (``excess`` (2,), m and rad) or condition ranges
+    (``conditions`` ``{column: value}``, SI, of the columns outside theirs)."""
+    parts = [f"{display.length(excess[0])}, {display.angle(excess[1])} outside the measured box"] * bool(excess[0] > 0 or excess[1] > 0)
+    parts += [f"{c} {_condition_range(c, v, ranges)}" for c, v in conditions.items()]
+    return "extrapolated: " + "; ".join(parts)
+
+
+def _condition(column: str, value) -> str:
+    """A value (SI) of the condition ``column`` in its unit."""
+    from ..formatting import condition
+    from ..terms import CONDITION_COLUMNS
+
+    return condition(value, CONDITION_COLUMNS[column])
+
+
+def _condition_range(column: str, value, ranges) -> str:
+    """``VALUE outside the measured LOW..HIGH`` of a condition (SI), in its unit."""
+    low, high = ranges.ranges[column]
+    return f"{_condition(column, value)} outside the measured {_condition(column, low)}..{_condition(column, high)}"
+
+
+def _refuse_far_conditions(ranges, conditions: dict, reachable, problems: list) -> tuple[dict, object]:
+    """The excess of each condition over its measured range (:meth:`hexcal.terms.ConditionRanges.excess`, ``{}``
+    without ranges) and ``reachable`` less the rows with a condition far outside its range, whose
+    ``problems`` entries say so (they get no commands)."""
+    if ranges is None:
+        return {}, reachable
+    over = ranges.excess(conditions)
+    for c, e in over.items():
+        far = reachable & (e > ranges.far(c))
+        for r in far.nonzero()[0]:
+            problems[r] = _far_condition_text(c, conditions[c][r], ranges)
+        reachable = reachable & ~far
+    return over, reachable
+
+
+def _far_condition_text(column: str, value, ranges) -> str:
+    """A row's status for a condition far outside its range: refused, with the likely mix-up."""
+    from ..terms import CONDITION_COLUMNS
+
+    kind = CONDITION_COLUMNS[column]
+    low, high = ranges.ranges[column]
+    hint = {"temperature": "a temperature in kelvin or degF? the column is read in degC",
+            "angle": "an angle in another unit? the column is read in deg unless its header names rad"}.get(kind, "")
+    if kind in ("force", "moment") and abs(value) > 100 * max(abs(low), abs(high)):
+        hint = f"a load in other units? the column is read in {'N' if kind == 'force' else 'N*m'} unless its header names another"
+    return (f"refused: {column} {_condition_range(column, value, ranges)}, far beyond what the calibration "
+            "saw" + (f" ({hint})" if hint else ""))
 
 
 def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, units: Units, run: _Run) -> list:
@@ -154,36 +205,43 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     T[good] = units.pose_to_si(raw[good])
     conditions = conditions_of(table, model)
     comp = compensate(model, T, nominal, limits, conditions)
-    readings, excess, reachable = comp.readings, comp.excess, comp.reachable
+    readings, excess = comp.readings, comp.excess
     correction = comp.correction if comp.correction is not None else np.full((n, 6), np.nan)
+
+    out_of_reach = np.flatnonzero(good & ~comp.reachable)
+    hints = _unit_hints(model, limits, raw, out_of_reach, units, conditions) if out_of_reach.size else {}
+    for r in out_of_reach:
+        problems[r] = _limit_text(excess[r], comp.feasibility.reasons(r)) + (f"; {hints[r]}" if r in hints else "")
+    over, reachable = _refuse_far_conditions(trust.conditions, conditions, comp.reachable, problems)
     errors, executed = np.full((n, 6), np.nan), np.zeros(n, dtype=bool)
     if truth is not None:
         rt = round_trip(truth, T, readings, reachable, conditions)
         errors, executed = rt.errors, rt.executed
-
-    out_of_reach = np.flatnonzero(good & ~reachable)
-    hints = _unit_hints(model, limits, raw, out_of_reach, units, conditions) if out_of_reach.size else {}
-    for r in out_of_reach:
-        problems[r] = _limit_text(excess[r], comp.feasibility.reasons(r)) + (f"; {hints[r]}" if r in hints else "")
     if truth is not None:
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
     platform = np.where(reachable[:, None, None], comp.platform, model.home)
     outside = np.zeros((n, 2)) if trust.box is None else trust.box.excess(model, platform)
-    extrapolated = reachable & np.any(outside > 0, axis=1)
+    boxed_out = reachable & np.any(outside > 0, axis=1)
+    outside_range = {c: reachable & (e > 0) for c, e in over.items()}
+    extrapolated = boxed_out | np.logical_or.reduce(list(outside_range.values()), initial=False)
     sigma = np.full((n, 2), np.nan)
     if trust.covariance is not None and reachable.any():
         _, Cp, Co = world_covariance(model, trust.spec, trust.covariance, platform[reachable],
                                      take_conditions(conditions, reachable))
         sigma[reachable] = np.column_stack([rms_size(Cp), rms_size(Co)])
-        run.sigma_inside.add(sigma[reachable & ~extrapolated, 0])
-        run.sigma_outside.add(sigma[extrapolated, 0])
+        run.sigma_inside.add(sigma[reachable & ~boxed_out, 0])
+        run.sigma_outside.add(sigma[boxed_out, 0])
     run.extrapolated += int(extrapolated.sum())
-    if extrapolated.any():
-        run.outside = list(np.maximum(run.outside, outside[extrapolated].max(axis=0)))
+    run.boxed_out += int(boxed_out.sum())
+    if boxed_out.any():
+        run.outside = list(np.maximum(run.outside, outside[boxed_out].max(axis=0)))
+    run.condition_excess.update({c: max(run.condition_excess.get(c, 0.0), float(over[c][rows].max()))
+                                 for c, rows in outside_range.items() if rows.any()})
     status = ["ok" if not p else p for p in problems]
     for k in np.flatnonzero(extrapolated & ~np.array([bool(p) for p in problems], dtype=bool)):
-        status[k] = _extrapolation_text(outside[k])
+        status[k] = _extrapolation_text(outside[k], {c: conditions[c][k] for c, rows in outside_range.items() if rows[k]},
+                                        trust.conditions)
 
     has_corr = nominal is not None
     run.rows += n
@@ -216,8 +274,8 @@ def _extrapolation_summary(run: _Run, trust: _Trust) -> str | None:
     if trust.box is None:
         return None
     box = f"+/-{display.length(trust.box.translation)}, +/-{display.angle(trust.box.rotation)}"
-    text = f"extrapolated: {run.extrapolated} of {run.reachable} reachable rows outside the measured box ({box})"
-    if run.extrapolated:
+    text = f"extrapolated: {run.boxed_out} of {run.reachable} reachable rows outside the measured box ({box})"
+    if run.boxed_out:
         text += f", by up to {display.length(run.outside[0])} and {display.angle(run.outside[1])}"
     if trust.covariance is not None:
         parts = [f"{display.length(s.rms)} RMS {where} ({s.count} rows)"
@@ -225,6 +283,19 @@ def _extrapolation_summary(run: _Run, trust: _Trust) -> str | None:
         if parts:
             text += "; predicted position uncertainty (1 sigma): " + ", ".join(parts)
     return text
+
+
+def _condition_summary(run: _Run, trust: _Trust) -> str | None:
+    """The line that names the conditions some reachable rows take outside their measured ranges
+    (None when none does)."""
+    if not run.condition_excess:
+        return None
+    parts = []
+    for c, e in run.condition_excess.items():
+        low, high = trust.conditions.ranges[c]
+        parts.append(f"{c} by up to {_condition(c, e)} (measured {_condition(c, low)}..{_condition(c, high)})")
+    return (f"extrapolated: operating conditions outside the ranges the calibration measured, {', '.join(parts)}: "
+            "the model's terms are extrapolated there")
 
 
 def _print_warnings(run: _Run, model, model_path, record, trust: _Trust, units: Units, truth_path) -> None:
@@ -255,10 +326,17 @@ def _print_warnings(run: _Run, model, model_path, record, trust: _Trust, units: 
         err_console.print(f"warning: {model_path}: the [calibration] record has no measured_box (written by an "
                           "older hexcal): extrapolation is not checked; recalibrate to record it",
                           markup=False, soft_wrap=True)
+    if record is not None and trust.conditions is None and any(t.columns for t in model.terms):
+        err_console.print(f"warning: {model_path}: the [calibration] record has no measured_conditions (written by "
+                          "an older hexcal): extrapolation of the operating conditions is not checked; recalibrate to "
+                          "record them", markup=False, soft_wrap=True)
     line = _extrapolation_summary(run, trust)
     if line is not None:
-        (err_console if run.extrapolated else console).print(("warning: " if run.extrapolated else "") + line,
-                                                             markup=False, soft_wrap=True)
+        (err_console if run.boxed_out else console).print(("warning: " if run.boxed_out else "") + line,
+                                                          markup=False, soft_wrap=True)
+    line = _condition_summary(run, trust)
+    if line is not None:
+        err_console.print("warning: " + line, markup=False, soft_wrap=True)
     if run.correction.count:
         rms, top = _fmt_reading(run.correction.rms, model, units), _fmt_reading(run.correction.max, model, units)
         console.print(
@@ -356,7 +434,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
             f"hexcal compensate: model {model.name!r} ({state})",
             f"targets {targets_path.name}: {run.rows} rows, {run.valid} valid, {run.reachable} reachable; "
             f"poses in {units.length}/{units.angle}/{units.euler}, commands in {reading_unit}",
-        ] + [line for line in [_extrapolation_summary(run, trust)] if line])
+        ] + [line for line in [_extrapolation_summary(run, trust), _condition_summary(run, trust)] if line])
     n = run.rows
     _print_warnings(run, model, model_path, record, trust, units, truth_path)
     console.print(f"wrote {n} rows to {out}", markup=False, soft_wrap=True)
@@ -367,14 +445,16 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
                     "first_bad": [{"id": i, "status": p} for i, p in run.first_bad], "output": str(out),
                     "units": "SI (m, rad; readings as in the model)", "correction": spread(run.correction),
                     "extrapolated": run.extrapolated if trust.box is not None else None,
+                    "outside_box": run.boxed_out if trust.box is not None else None,
                     "outside": {"translation": run.outside[0], "rotation": run.outside[1]},
+                    "conditions_outside": run.condition_excess,
                     "sigma_position": {"inside": spread(run.sigma_inside), "outside": spread(run.sigma_outside)},
                     **({"check": {"position": spread(run.position), "orientation": spread(run.orientation)}}
                        if truth is not None else {})})
 
 
 def _trust(model, model_path: Path, record, result_path: Path | None) -> _Trust:
-    """The measured box of the record and, from the calibration's result.json (``result_path``, or
+    """The measured box and condition ranges of the record and, from the calibration's result.json (``result_path``, or
     the one beside the model), its parameter covariance."""
     from ..io.results import read_result
 
@@ -382,8 +462,8 @@ def _trust(model, model_path: Path, record, result_path: Path | None) -> _Trust:
         return _Trust()
     path = result_path if result_path is not None else model_path.parent / "result.json"
     if result_path is None and not path.is_file():
-        return _Trust(record.measured_box)
-    return _Trust(record.measured_box, record.spec, read_result(path, model).covariance)
+        return _Trust(record.measured_box, conditions=record.measured_conditions)
+    return _Trust(record.measured_box, record.spec, read_result(path, model).covariance, record.measured_conditions)
 
 
 def print_compensation_trial(trial, title: str = "Compensation") -> None:

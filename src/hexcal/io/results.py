@@ -43,6 +43,7 @@ from ..identification import Calibrator, ResidualSummary
 from ..model import Hexapod
 from ..parameters import ParameterSpec
 from ..quality import STATUSES, Verdict, assess
+from ..terms import CONDITION_COLUMNS, ConditionRanges
 from ..workspace import Box
 from .atomic import write_text
 from .model_file import ModelFile, unknown_key
@@ -318,6 +319,9 @@ class CalibrationRecord:
     measured_box : Box or None
         The box around home spanned by the measured poses (:meth:`hexcal.workspace.Box.spanned`):
         outside it a compensation extrapolates (None in records written before hexcal kept one).
+    measured_conditions : ConditionRanges or None
+        The range of each operating condition the model's terms read, over the measured poses (None
+        when the record has none: no such term, or written before hexcal kept them).
     """
 
     names: tuple
@@ -326,20 +330,22 @@ class CalibrationRecord:
     info: dict
     quality: Verdict | None = None
     measured_box: Box | None = None
+    measured_conditions: ConditionRanges | None = None
 
 
 # the keys of the [calibration] record (calibration_table writes them; read_calibration knows no others)
 CALIBRATION_KEYS = ("tool", "measurements", "n_poses", "rank", "method", "gauge", "converged", "rms_position",
-                    "rms_orientation", "parameters", "correction", "quality", "measured_box", "prior")
+                    "rms_orientation", "parameters", "correction", "quality", "measured_box", "measured_conditions", "prior")
 PRIOR_KEYS = ("source", "rank_with_prior", "parameters", "value", "sigma", "determined_by_prior")
 
 
 def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict: Verdict | None = None,
-                      measured_box: Box | None = None) -> dict:
+                      measured_box: Box | None = None, measured_conditions: ConditionRanges | None = None) -> dict:
     """The ``[calibration]`` TOML table of a fitted calibrator, in model-file ``units``, with its
     quality verdict (default: :func:`hexcal.quality.assess`) as ``[calibration.quality]`` and the
     box spanned by the measured poses as ``[calibration.measured_box]`` (``translation``,
-    ``rotation`` half-ranges around home, when given)."""
+    ``rotation`` half-ranges around home, when given) and the ranges of the operating conditions
+    as ``[calibration.measured_conditions]`` (``column = [low, high]``, when there are any)."""
     verdict = verdict or assess(cal, units)
     scale = parameter_unit_scales(cal.spec_.units, units)
     after = cal.residuals_after_
@@ -358,8 +364,17 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict:
         "quality": verdict.to_dict(),
         **({"measured_box": {"translation": measured_box.translation / units.length_scale,
                              "rotation": measured_box.rotation / units.angle_scale}} if measured_box else {}),
+        **({"measured_conditions": {c: [v / _condition_scale(c, units) for v in r]
+                                    for c, r in measured_conditions.ranges.items()}}
+           if measured_conditions is not None and measured_conditions.ranges else {}),
         **({"prior": prior_record(cal, units)} if len(cal.prior_) else {}),
     }
+
+
+def _condition_scale(column: str, units: Units) -> float:
+    """SI per unit of a condition in a model file's record: the file's angle unit for angles, else
+    the kind's first unit (degC, N, N*m; :data:`hexcal.io.units.CONDITION_UNITS`)."""
+    return units.angle_scale if CONDITION_COLUMNS[column] == "angle" else 1.0
 
 
 def prior_record(cal: Calibrator, units: Units) -> dict:
@@ -403,9 +418,11 @@ def read_calibration(mf: ModelFile, path) -> CalibrationRecord | None:
     _check_numbers(values, len(names), path, "[calibration].correction")
     y = np.array(values, dtype=float)[index] * parameter_unit_scales(spec.units, mf.units)
     _check_prior(table.get("prior"), path)
-    info = {k: v for k, v in table.items() if k not in ("parameters", "correction", "quality", "measured_box")}
+    info = {k: v for k, v in table.items()
+            if k not in ("parameters", "correction", "quality", "measured_box", "measured_conditions")}
     return CalibrationRecord(spec.names, y, spec, info, _quality(table.get("quality"), path),
-                             _measured_box(table.get("measured_box"), path, mf.units))
+                             _measured_box(table.get("measured_box"), path, mf.units),
+                             _measured_conditions(table.get("measured_conditions"), path, mf.units))
 
 
 def _check_prior(table, path) -> None:
@@ -446,6 +463,26 @@ def _measured_box(table, path, units: Units) -> Box | None:
             raise InputFileError(path, f"expected a non-negative number, got {v!r}", key=f"{key}.{name}")
         values[name] = v * scale
     return Box(**values)
+
+
+def _measured_conditions(table, path, units: Units) -> ConditionRanges | None:
+    """The ``[calibration.measured_conditions]`` ranges, checked and in SI (None when the record has
+    none)."""
+    if table is None:
+        return None
+    key = "[calibration.measured_conditions]"
+    if not isinstance(table, dict):
+        raise InputFileError(path, "expected a table of condition ranges (column = [low, high])", key=key)
+    ranges = {}
+    for column, r in table.items():
+        if column not in CONDITION_COLUMNS:
+            raise unknown_key(path, column, tuple(CONDITION_COLUMNS), f"{key}.{column}")
+        if not (isinstance(r, list) and len(r) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in r) and r[0] <= r[1]):
+            raise InputFileError(path, f"expected [low, high], two finite numbers with low <= high, got {r!r}",
+                                 key=f"{key}.{column}")
+        ranges[column] = tuple(v * _condition_scale(column, units) for v in r)
+    return ConditionRanges(ranges)
 
 
 def _quality(table, path) -> Verdict | None:

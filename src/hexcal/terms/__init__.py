@@ -21,7 +21,7 @@ in :data:`TERM_CLASSES`, and one C writer when the C reference code is to carry 
 The package holds one module per concept: :mod:`~hexcal.terms.base` (the protocol and what the
 terms share), one module per term (:mod:`~hexcal.terms.nonlinearity`,
 :mod:`~hexcal.terms.compliance`, :mod:`~hexcal.terms.thermal`,
-:mod:`~hexcal.terms.pose_correction`), :mod:`~hexcal.terms.conditions` (the condition columns) and
+:mod:`~hexcal.terms.pose_correction`), :mod:`~hexcal.terms.conditions` (the condition columns and their measured ranges) and
 :mod:`~hexcal.terms.registry` (the term classes by name, :func:`parse_terms`).
 
 Everything SI; arrays batch-first ``(N, 6)``.
@@ -29,11 +29,11 @@ Everything SI; arrays batch-first ``(N, 6)``.
 
 from .base import NEWTON_STEPS, Term, TermContext, TermCurve, pose_kinematics, take_conditions
 from .compliance import FORCE_COLUMNS, LOAD_COLUMNS, STANDARD_GRAVITY, LegCompliance
-from .conditions import CONDITION_COLUMNS
+from .conditions import CONDITION_COLUMNS, ConditionRanges
 from .nonlinearity import ReadingNonlinearity, reading_nonlinearity
 from .pose_correction import CORRECTION_REFERENCE, CORRECTION_SCALE, TOOL_AXES, PoseCorrection, monomials
 from .registry import TERM_CLASSES, TERM_NAMES, parse_terms
 from .thermal import TEMPERATURE_COLUMNS, ThermalGrowth
 
 __all__ = ["Term", "TermContext", "TermCurve", "ReadingNonlinearity", "reading_nonlinearity",
-           "LegCompliance", "ThermalGrowth", "PoseCorrection", "monomials", "TERM_CLASSES", "TERM_NAMES", "CONDITION_COLUMNS", "parse_terms", "take_conditions"]
+           "LegCompliance", "ThermalGrowth", "PoseCorrection", "monomials", "TERM_CLASSES", "TERM_NAMES", "CONDITION_COLUMNS", "ConditionRanges", "parse_terms", "take_conditions"]
