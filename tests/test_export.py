@@ -674,7 +674,8 @@ def c_input_values(model, cond, measured, unit_scale: float) -> np.ndarray:
 
 def input_driver(model) -> str:
     """A driver of the C model that reads the model's inputs after each pose or reading:
-    ``i T[16] inputs``: inverse kinematics; ``f q[6] T_seed[16] inputs``: forward kinematics."""
+    ``i T[16] inputs``: inverse kinematics; ``f q[6] T_seed[16] inputs``: forward kinematics;
+    ``s inputs``: ``hexcal_conditions_state`` (with measured ranges)."""
     from hexcal.io.c_model import c_inputs
 
     reads = []
@@ -693,6 +694,13 @@ int main(void) {
     while (scanf("%3s", c) == 1) {
         double T[4][4], q[6], out[4][4], res;
         int it, code;
+        if (c[0] == 's') {  /* the inputs against the calibration's measured ranges */
+            if (!inputs()) return 1;
+#ifdef HEXCAL_CONDITIONS_CHECKED
+            printf("%d\n", hexcal_conditions_state());
+#endif
+            continue;
+        }
         if (c[0] == 'i') {
             if (!rd(&T[0][0], 16) || !inputs()) return 1;
             code = hexcal_inverse_kinematics(T, q);
@@ -711,9 +719,10 @@ int main(void) {
 """
 
 
-def run_input_driver(model, unit, lines, folder, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The rows of the first ``n`` commands and of the others of :func:`input_driver` on ``lines``."""
-    (folder / "model.h").write_text(c_header(model, unit))
+def run_input_driver(model, unit, lines, folder, n: int, ranges=None) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the first ``n`` commands and of the others of :func:`input_driver` on ``lines``
+    (the header checks the measured condition ``ranges`` when given)."""
+    (folder / "model.h").write_text(c_header(model, unit, ranges))
     (folder / "driver.c").write_text(input_driver(model))
     subprocess.run([_compiler(), "-std=c99", "-O2", "-Wall", "-Werror", "-o", str(folder / "driver"),
                     str(folder / "driver.c"), "-lm"], check=True, capture_output=True, text=True)
@@ -773,6 +782,41 @@ def test_c_model_carries_every_term_and_their_combination(fitted, tmp_path, name
         assert np.max(np.abs(got[:, :3, :3] - poses[:, :3, :3])) <= 1e-13
     # hexcal's own round trip: the forward kinematics of the commands is the target
     assert np.max(np.abs(poses[:, :3, 3] - T[:, :3, 3])) <= 1e-12
+
+
+@needs_cc
+def test_c_conditions_state_is_compensates_verdict_on_the_measured_ranges(fitted, tmp_path):
+    """With the measured ranges of a calibration's conditions, hexcal_conditions_state of every
+    input (leg temperatures, extra loads, measured leg forces, elevation and temperature of the
+    pose correction) is 0 inside, 1 outside and 2 far outside, as ConditionRanges says (the leg
+    forces only where measured; NaN is far), in metre and millimetre headers."""
+    from hexcal.terms import ConditionRanges
+
+    model = term_model(_encoder_variant(fitted[1].model_), ALL_TERMS, np.random.default_rng(3))
+    ranges = ConditionRanges({**{f"t{i}": (18.0, 24.0) for i in range(1, 7)},
+                              **{c: (-5e3, 5e3) for c in ("fx", "fy", "fz", "mx", "my", "mz")},
+                              **{f"f{i}": (-2e4, 2e4) for i in range(1, 7)},
+                              "elevation": (np.radians(15), np.radians(60)), "temperature": (15.0, 25.0)})
+    n, rng = 400, np.random.default_rng(4)
+    cond = random_conditions(model, n, rng)
+    inside = rng.uniform(size=n) < 0.3  # a third inside every range
+    for c, (low, high) in ranges.ranges.items():
+        cond[c][inside] = rng.uniform(low, high, inside.sum())
+    for k, c in enumerate(ranges.ranges):  # far outside: kelvin, radians as degrees, kN as N, ...
+        cond[c][k] = ranges.ranges[c][1] + ranges.far(c) * 1.01
+        cond[c][n - 1 - k] = ranges.ranges[c][0] - ranges.far(c) * 0.99  # outside, not far
+    cond["t2"][40] = np.nan
+    measured = np.arange(n) % 2 == 0
+    expected = np.zeros(n, dtype=int)
+    for c, e in ranges.excess(cond).items():
+        used = measured if c.startswith("f") and c[1:].isdigit() else np.ones(n, dtype=bool)
+        state = np.where(np.isnan(e) | (e > ranges.far(c)), 2, (e > 0).astype(int))
+        expected = np.maximum(expected, np.where(used, state, 0))
+    assert set(expected) == {0, 1, 2}
+    for unit, s in (("m", 1.0), ("mm", 1e-3)):
+        inputs = c_input_values(model, cond, measured, s)
+        got, _ = run_input_driver(model, unit, [f"s {_numbers(inputs[k])}" for k in range(n)], tmp_path, n, ranges)
+        np.testing.assert_array_equal(got[:, 0], expected)
 
 
 def _scaled(T):

@@ -231,6 +231,40 @@ def test_component_with_every_term_follows_its_input_pins(termed, harness, tmp_p
     assert np.max(np.abs(compensate(model, T).readings - commands) * model.leg_gains) > 1e-3
 
 
+def test_component_refuses_conditions_far_outside_the_measured_ranges(termed, harness, tmp_path):
+    """The component of a model with every term, built with the measured ranges of its calibration's
+    conditions: at its default pins and inside the ranges it commands (conditions-outside 0); with one
+    leg temperature just outside, it commands compensate's readings and says so (conditions-outside 1);
+    with it in kelvin, kinematicsInverse fails (so LinuxCNC stops) and conditions-refused is 1, while
+    the forward kinematics still reads the pose; back inside, it commands again."""
+    from hexcal.io.controllers import linuxcnc_component
+    from hexcal.terms import ConditionRanges
+
+    _, model, reach = termed
+    pc = model.term("pose_correction")
+    reference = dict(zip(pc.variables, pc.reference))  # the pose correction's pins start there
+    assert 15.0 <= reference["temperature"] <= 30.0
+    ranges = ConditionRanges({"temperature": (15.0, 30.0), **{c: (-2e4, 2e4) for c in ("fx", "fy", "fz", "mx", "my", "mz")},
+                              "elevation": (reference["elevation"] - 0.1, reference["elevation"] + 0.1)})
+    (tmp_path / "hexcalkins.comp").write_text(linuxcnc_component(model, "mm", "hexcalkins", ranges))
+    res = subprocess.run(["halcompile", "--compile", "hexcalkins.comp"], cwd=tmp_path, capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    T, vec = tool_poses(model, 1, reach, 17)
+    pins = ["getp hexcalkins.conditions-outside", "getp hexcalkins.conditions-refused"]
+    ik = ["ik " + _numbers(vec[0])] + pins
+    fk = _fk_commands(compensate(model, T).readings, home_vector(model)) + pins
+    lines = harness.run(tmp_path / "hexcalkins.so", ik + ["setp hexcalkins.temperature.3 30.5"] + ik
+                        + ["setp hexcalkins.temperature.3 294.15"] + ik + fk + ["setp hexcalkins.temperature.3 22"] + ik)
+    codes = [int(lines[k].split()[0]) for k in (0, 3, 6, 9, 12)]
+    assert codes[:3] == [0, 0, -1] and codes[3:] == [0, 0]
+    assert [lines[k] for k in (1, 2, 4, 5, 7, 8, 10, 11, 13, 14)] == ["0", "0", "1", "0", "1", "1", "1", "1", "0", "0"]
+    cond = {f"t{i}": np.full(1, model.term("thermal").reference) for i in range(1, 7)}
+    cond["t3"] = np.full(1, 30.5)
+    cond.update({v: np.full(1, r) for v, r in reference.items()})
+    expected = compensate(model, T, conditions=cond).readings
+    assert np.max(np.abs(np.array(lines[3].split()[1:], dtype=float) - expected[0]) * model.leg_gains * 1e3) <= 1e-9
+
+
 def _numbers(values):
     return " ".join(repr(float(v)) for v in values)
 

@@ -276,3 +276,12 @@ def test_compensate_extrapolates_near_the_measured_temperatures_and_refuses_far_
     assert summary["reachable"] == 3 and summary["extrapolated"] == 2 and summary["outside_box"] == 0
     assert summary["conditions_outside"]["temperature"] == pytest.approx(2.0, abs=1e-12)
     assert "operating conditions outside the ranges the calibration measured, temperature by up to 2.000 degC" in err
+    # the exports carry the ranges: the C header checks its inputs against them, the JSON lists them
+    code, _, err = run(["export", d / "fit" / "calibrated.toml", "--format", "c-header", "-o", d / "m.h"], capsys)
+    assert code == 0, err
+    header = (d / "m.h").read_text()
+    assert header.count("hexcal_range_state(hexcal_leg_temperature[") == 6
+    assert f"hexcal_range_state(hexcal_leg_temperature[0], {low!r}, {high!r}," in header
+    code, _, err = run(["export", d / "fit" / "calibrated.toml", "--format", "json", "-o", d / "m.json"], capsys)
+    assert code == 0, err
+    assert json.loads((d / "m.json").read_text())["calibration"]["measured_conditions"] == {"temperature": [low, high]}

@@ -100,10 +100,11 @@ def export_command(model_path, fmt, out, result_path, length_unit, ini_path, ini
             markup=False,
             soft_wrap=True,
         )
+    ranges = None if record is None else record.measured_conditions  # checked by the C code
     if fmt.startswith("linuxcnc"):
-        _export_linuxcnc(mf.model, model_path, fmt, out, unit, ini_path, ini_template, switch, inputs, force)
+        _export_linuxcnc(mf.model, model_path, fmt, out, unit, ini_path, ini_template, switch, inputs, force, ranges)
     elif fmt == "c-header":
-        _export_c_header(mf.model, model_path, out, unit)
+        _export_c_header(mf.model, model_path, out, unit, ranges)
     else:
         _export_json(mf.model, record, result_path, out)
 
@@ -134,8 +135,10 @@ def _kinematics_name(fmt: str, output: Path) -> str:
         raise click.BadParameter(str(exc), param_hint="--out") from None
 
 
-def _export_linuxcnc(model, model_path, fmt, output, unit, ini_path, ini_template, switch, inputs, force) -> None:
-    """linuxcnc, linuxcnc-kins: the HAL file or component at ``output`` and the INI settings beside it."""
+def _export_linuxcnc(model, model_path, fmt, output, unit, ini_path, ini_template, switch, inputs, force,
+                     ranges) -> None:
+    """linuxcnc, linuxcnc-kins: the HAL file or component at ``output`` and the INI settings beside it
+    (the component checks its input pins against the measured condition ``ranges``, when given)."""
     from ..io.atomic import write_text
     from ..io.controllers import (
         COMPONENT_CONVENTION,
@@ -155,7 +158,7 @@ def _export_linuxcnc(model, model_path, fmt, output, unit, ini_path, ini_templat
     try:
         settings = linuxcnc_ini(model, unit, kinematics=kinematics, home_switch=switch)
         text = (
-            linuxcnc_component(model, unit, kinematics)
+            linuxcnc_component(model, unit, kinematics, ranges)
             if fmt == "linuxcnc-kins"
             else linuxcnc_hal(model, unit, ini.name)
         )
@@ -203,13 +206,13 @@ def _configure_from_template(template: Path, ini: Path, settings: str, kinematic
     return config.ini, copies
 
 
-def _export_c_header(model, model_path, output, unit) -> None:
+def _export_c_header(model, model_path, output, unit, ranges) -> None:
     """c-header: the model's data and C kinematics at ``output``."""
     from ..io.atomic import write_text
     from ..io.controllers import C_HEADER_CONVENTION, c_header
 
     try:
-        text = c_header(model, unit)
+        text = c_header(model, unit, ranges)
     except ValueError as exc:  # a term the C code cannot carry
         raise HexcalError(f"{model_path}: {exc}") from None
     write_text(output, text)

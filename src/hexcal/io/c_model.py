@@ -32,7 +32,11 @@ one function named after the term, by the kind of term (:class:`hexcal.terms.Ter
 **Inputs** (:class:`CInput`, :func:`c_inputs`): the per-pose operating conditions the terms read are
 ``static`` variables the caller sets before a kinematics call, in the units of the exported LinuxCNC
 configuration: lengths in the machine unit, angles in degrees, temperatures in degC, forces in N and
-moments in N times the machine unit. The LinuxCNC component makes them input pins.
+moments in N times the machine unit. The LinuxCNC component makes them input pins. With the ranges
+a calibration measured the conditions over (:class:`hexcal.terms.ConditionRanges`),
+``int hexcal_conditions_state(void)`` says where the inputs lie: 0 inside, 1 outside (the terms
+extrapolated), 2 far outside (:meth:`~hexcal.terms.ConditionRanges.far`: refuse, as ``compensate``
+refuses such a row).
 
 The model's own constants (``(T_B^W)^-1`` and ``(T_D^A)^-1`` included) are computed once by numpy
 and written with 17 significant digits, so a header in metres holds hexcal's exact doubles.
@@ -48,9 +52,9 @@ import numpy as np
 from ..frames import invert
 from ..kinematics import COUPLED_MAX_ITER, DEFAULT_MAX_ITER, DEFAULT_TOL
 from ..model import Hexapod
-from ..terms import CONDITION_COLUMNS, FORCE_COLUMNS, LOAD_COLUMNS, NEWTON_STEPS
+from ..terms import CONDITION_COLUMNS, FORCE_COLUMNS, LOAD_COLUMNS, NEWTON_STEPS, TEMPERATURE_COLUMNS, ConditionRanges
 
-__all__ = ["c_model_source", "c_double", "c_inputs", "CInput", "TermC", "TERM_C_SOURCES", "FK_MAX_ERROR"]
+__all__ = ["c_model_source", "c_double", "c_inputs", "condition_checks", "CInput", "TermC", "TERM_C_SOURCES", "FK_MAX_ERROR"]
 
 FK_MAX_ERROR = 1e6  # m: a larger leg residual means the iteration diverged (as in hexcal.kinematics)
 LEG_NUMBERS = tuple(str(i) for i in range(1, 7))
@@ -76,6 +80,12 @@ class CInput:
         What it is and its default, in words.
     bit : bool
         A flag (a C ``int``, a HAL bit pin) instead of a number.
+    columns : tuple of str
+        The operating-condition column each value stands for (one per element, one for a scalar;
+        ``()`` for a flag): what a calibration's measured ranges are checked against.
+    used_if : str
+        A C condition under which the values are used (``""``: always), e.g. the flag that says
+        measured leg forces replace the statics.
     """
 
     variable: str
@@ -84,6 +94,8 @@ class CInput:
     units: tuple
     what: str
     bit: bool = False
+    columns: tuple = ()
+    used_if: str = ""
 
 
 @dataclass(frozen=True)
@@ -511,9 +523,10 @@ static inline void hexcal_xyzabc_from_matrix(const double T[4][4], const double 
 """
 
 
-def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
+def c_model_source(model: Hexapod, unit_scale: float, unit: str, ranges: ConditionRanges | None = None) -> str:
     """Data and functions of the model (no include guard), lengths in machine units of
-    ``unit_scale`` metres (``unit`` names them). Needs ``<math.h>``."""
+    ``unit_scale`` metres (``unit`` names them), with ``hexcal_conditions_state`` when the measured
+    ``ranges`` of the conditions are given. Needs ``<math.h>``."""
     s = unit_scale
     lmin = np.full(6, -np.inf) if model.leg_min is None else model.leg_min / s
     lmax = np.full(6, np.inf) if model.leg_max is None else model.leg_max / s
@@ -548,7 +561,48 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str) -> str:
     parts.append(_LINEAR_ALGEBRA)
     parts += [term.source for term in terms.values()]
     parts += [_leg_model(model), _tool_correction(model), _KINEMATICS]
+    if ranges is not None and ranges.ranges:
+        parts.append(_conditions_state([i for t in terms.values() for i in t.inputs], ranges, s))
     return "\n".join(parts)
+
+
+def condition_checks(inputs, ranges: ConditionRanges, s: float) -> list[tuple[str, str, str, str, float, float, float]]:
+    """``(C value, used_if, column, unit, low, high, far)`` of every input value that has a measured
+    range, in the input's C unit (machine units of ``s`` m): a per-leg temperature ``t_i`` takes
+    the range of ``temperature`` when the data gave one temperature for all legs."""
+    out = []
+    for i in inputs:
+        for k, column in enumerate(i.columns):
+            key = column if column in ranges.ranges else "temperature" if column in TEMPERATURE_COLUMNS else None
+            if key not in ranges.ranges:
+                continue
+            per = _INPUT_UNITS[CONDITION_COLUMNS[column]][1](s)  # SI per C unit
+            low, high = ranges.ranges[key]
+            value = f"{i.variable}[{k}]" if i.elements else i.variable
+            out.append((value, i.used_if, key, i.units[k], low / per, high / per, ranges.far(key) / per))
+    return out
+
+
+def _conditions_state(inputs, ranges: ConditionRanges, s: float) -> str:
+    """``hexcal_conditions_state``: the inputs against the measured ranges (NaN is far outside)."""
+    lines = []
+    for value, used_if, column, _, low, high, far in condition_checks(inputs, ranges, s):
+        check = f"hexcal_range_state({value}, {c_double(low)}, {c_double(high)}, {c_double(far)}, &state);"
+        lines.append(f"    {'if (' + used_if + ') ' if used_if else ''}{check}  /* {column} */")
+    return (_RANGE_STATE + "#define HEXCAL_CONDITIONS_CHECKED 1\nstatic int hexcal_conditions_state(void)\n{\n    int state = 0;\n"
+            + "\n".join(lines) + "\n    return state;\n}\n")
+
+
+_RANGE_STATE = """/* The operating conditions against the ranges the calibration measured them over: 0 inside, 1 outside
+ * (the terms are extrapolated there), 2 far outside (more than `far` beyond the range, or not a number:
+ * a unit or wiring mix-up rather than an operating point; refuse to command the machine there). */
+static void hexcal_range_state(double v, double low, double high, double far, int *state)
+{
+    int s = !(v >= low - far && v <= high + far) ? 2 : (v < low || v > high);
+    if (s > *state) *state = s;
+}
+
+"""
 
 
 def _term_sources(model: Hexapod, s: float, unit: str) -> dict:
@@ -684,7 +738,7 @@ def thermal_c_source(term, model, s: float, unit: str) -> TermC:
     """:class:`hexcal.terms.ThermalGrowth`: the leg temperatures are an input (degC, default ``T_ref``)."""
     temperature = CInput("hexcal_leg_temperature", "temperature", LEG_NUMBERS, ("degC",) * 6,
                          f"temperature of each leg (columns t1..t6, or temperature for all six), default "
-                         f"T_ref = {term.reference:g}")
+                         f"T_ref = {term.reference:g}", columns=TEMPERATURE_COLUMNS[1:])
     return TermC([
         f"#define HEXCAL_THERMAL_REFERENCE {c_double(term.reference)} /* degC */",
         _array("hexcal_leg_expansion", term.coefficients[:, 0], "thermal expansion alpha_i, 1/K"),
@@ -755,9 +809,10 @@ def compliance_c_source(term, model, s: float, unit: str) -> TermC:
     inputs = (
         CInput("hexcal_extra_load", "load", LOAD_COLUMNS, ("N",) * 3 + (f"N*{unit}",) * 3,
                f"extra load on {{D}} (columns {' '.join(LOAD_COLUMNS)}): force fx fy fz (N) and moment mx my mz "
-               f"(N*{unit}) in {{W}}, about the origin of {{D}}; default 0, the payload only"),
+               f"(N*{unit}) in {{W}}, about the origin of {{D}}; default 0, the payload only", columns=LOAD_COLUMNS),
         CInput("hexcal_leg_force", "leg-force", LEG_NUMBERS, ("N",) * 6,
-               f"measured axial leg forces (columns {'..'.join(FORCE_COLUMNS[::5])}), tension positive; default 0"),
+               f"measured axial leg forces (columns {'..'.join(FORCE_COLUMNS[::5])}), tension positive; default 0",
+               columns=FORCE_COLUMNS, used_if="hexcal_leg_force_measured"),
         CInput("hexcal_leg_force_measured", "leg-force.measured", (), ("",),
                "1: the measured leg forces (load cells) replace the statics, 0 (default): the statics", bit=True),
     )
@@ -816,7 +871,8 @@ def pose_correction_c_source(term, model, s: float, unit: str) -> TermC:
     exponents = ",\n".join("    {" + ", ".join(str(e) for e in ex) + "}" for ex in term.exponents)
     names = [f"hexcal_condition_{v}" for v in term.variables]
     inputs = tuple(CInput(n, f"condition.{v}", (), (u,), f"operating condition {v} (the column {v}), default "
-                                                      f"{c_double(r)} {u}, the pose correction's reference")
+                                                      f"{c_double(r)} {u}, the pose correction's reference",
+                          columns=(v,))
                    for n, v, u, r in zip(names, term.variables, units, reference))
     data = [
         f"#define HEXCAL_PC_VARIABLES {len(term.variables)}",

@@ -32,8 +32,8 @@ import numpy as np
 from ..compensation import nominal_from_correction
 from ..frames import invert, vector_from_transform
 from ..model import Hexapod
-from ..terms import TERM_CLASSES
-from .c_model import c_inputs, c_model_source
+from ..terms import TERM_CLASSES, ConditionRanges
+from .c_model import c_inputs, c_model_source, condition_checks
 from .results import CalibrationRecord, ResultParameters, hexcal_version
 from .units import LENGTH_UNITS
 
@@ -408,9 +408,10 @@ def merge_ini(template: str, settings: str) -> str:
 
 
 # -- C header and the LinuxCNC component ----------------------------------------------------------
-def c_header(model: Hexapod, unit: str = "mm") -> str:
+def c_header(model: Hexapod, unit: str = "mm", ranges: ConditionRanges | None = None) -> str:
     """A self-contained C header of the calibrated model, lengths in machine ``unit``: the data and
-    the reference inverse and forward kinematics of :mod:`hexcal.io.c_model`."""
+    the reference inverse and forward kinematics of :mod:`hexcal.io.c_model` (and, with the
+    measured ``ranges`` of the conditions, ``hexcal_conditions_state``)."""
     scale = _length_scale(unit)
     guard = "HEXCAL_" + re.sub(r"[^A-Za-z0-9]", "_", model.name).upper() + "_H"
     reading = _reading_text(model, unit)
@@ -428,6 +429,9 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
            if inputs else ""),
         *([f" * in these units: lengths in {unit}, angles in degrees, temperatures in degC, forces in N, moments in N*{unit}."]
           if inputs else []),
+        *([" * hexcal_conditions_state() says where they lie against the ranges the calibration measured them over:",
+           " * 0 inside, 1 outside (the terms extrapolated), 2 far outside (a unit or wiring mix-up: do not command)."]
+          if ranges is not None and condition_checks(inputs, ranges, scale) else []),
         " * Values are written with 17 significant digits: they read back to the exact doubles of the model.",
         " */",
         f"#ifndef {guard}",
@@ -435,7 +439,7 @@ def c_header(model: Hexapod, unit: str = "mm") -> str:
         "",
         "#include <math.h>",
         "",
-        c_model_source(model, scale, unit),
+        c_model_source(model, scale, unit, ranges),
         f"#endif /* {guard} */",
         "",
     ]
@@ -462,10 +466,10 @@ model's terms applied) and its forward kinematics hexcal's Newton solver, starte
 The pose is genhexkins' x y z a b c: the tool frame {{D}} in the world {{W}}, {unit} and degrees,
 R = Rz(c) Ry(b) Rx(a). The model is compiled in: there are no geometry pins.
 Input pins: the operating conditions the model's terms read, before every kinematics call
-(angles in degrees, temperatures in degC, forces in N, moments in N*{unit}):{input_doc}
+(angles in degrees, temperatures in degC, forces in N, moments in N*{unit}):{input_doc}{range_doc}
 Build and install with halcompile --install {name}.comp, then [KINS]KINEMATICS = {name}.
 """;
-pin out bit fwd_kins_fail "1 when the last forward kinematics failed (as genhexkins.fwd-kins-fail)";
+pin out bit fwd_kins_fail "1 when the last forward kinematics failed (as genhexkins.fwd-kins-fail)";{range_pins}
 option period no;
 option singleton yes;
 option extra_setup;
@@ -492,7 +496,7 @@ static void hexcal_read_inputs(void)
 /* the fwd-kins-fail pin is the component's declared pin; kinematicsForward reaches it here */
 #undef fwd_kins_fail
 #define HEXCAL_FWD_KINS_FAIL (*__comp_first_inst->fwd_kins_fail)
-
+{range_check}
 EXTRA_SETUP() {{
     int res = 0;
     (void)__comp_inst;
@@ -540,7 +544,7 @@ int kinematicsForward(const double *joints, EmcPose *pos, const KINEMATICS_FORWA
     int iterations;
     (void)fflags;
     (void)iflags;
-    hexcal_read_inputs();
+    hexcal_read_inputs();{range_forward}
     hexcal_pose_array(pos, seed);
     hexcal_matrix_from_xyzabc(seed, T0);
     int code = hexcal_forward_kinematics(joints, T0, T, *hexcal_hal->conv_criterion, (int)*hexcal_hal->iter_limit,
@@ -570,7 +574,7 @@ int kinematicsInverse(const EmcPose *pos, double *joints, const KINEMATICS_INVER
     double p[6], T[4][4];
     (void)iflags;
     (void)fflags;
-    hexcal_read_inputs();
+    hexcal_read_inputs();{range_inverse}
     hexcal_pose_array(pos, p);
     hexcal_matrix_from_xyzabc(p, T);
     hexcal_inverse_kinematics(T, joints);  /* LinuxCNC checks the joint (stroke) limits itself */
@@ -579,7 +583,37 @@ int kinematicsInverse(const EmcPose *pos, double *joints, const KINEMATICS_INVER
 '''
 
 
-def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins") -> str:
+_RANGE_CHECK = """
+/* the inputs against the calibration's measured ranges (hexcal_conditions_state): the out pins say
+ * where they lie; 1 when they lie far outside, where the inverse kinematics refuses */
+#undef conditions_outside
+#undef conditions_refused
+static int hexcal_check_conditions(void)
+{
+    int state = hexcal_conditions_state();
+    *__comp_first_inst->conditions_outside = state > 0;
+    *__comp_first_inst->conditions_refused = state == 2;
+    return state == 2;
+}
+"""
+_RANGE_PINS = """
+pin out bit conditions_outside "1 when an input condition lies outside the range the calibration measured it over (the model's terms are extrapolated)";
+pin out bit conditions_refused "1 when an input condition lies far outside that range (a unit or wiring mix-up): the inverse kinematics fails, so LinuxCNC stops";"""
+
+
+def _range_doc(checks) -> str:
+    """The component description's sentence on the measured ranges of :func:`condition_checks`."""
+    if not checks:
+        return ""
+    columns = {column: (u, low, high, far) for _, _, column, u, low, high, far in checks}
+    return ("\nThe inputs are checked against the ranges the calibration measured the conditions over (pins "
+            "conditions-outside, conditions-refused): " + "; ".join(
+                f"{c} {low:.6g}..{high:.6g} {u}, refused beyond {far:.6g} {u} outside"
+                for c, (u, low, high, far) in columns.items()) + ".")
+
+
+def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins",
+                       ranges: ConditionRanges | None = None) -> str:
     """A LinuxCNC kinematics component (``halcompile`` source, ``NAME.comp``) of the calibrated model.
 
     Joint N is leg N+1's *reading* (hexcal's compensated inverse kinematics: gains, offsets and the
@@ -591,14 +625,23 @@ def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins
     input pins (:func:`component_input_pins`), read before every kinematics call and starting at
     their defaults: ``NAME.temperature.1`` ... ``.6`` (degC), ``NAME.load.fx`` ... ``.mz`` (N, N*mm),
     ``NAME.leg-force.1`` ... ``.6`` (N) with the bit ``NAME.leg-force.measured``, and
-    ``NAME.condition.COLUMN`` (deg, degC) for the pose correction's columns.
+    ``NAME.condition.COLUMN`` (deg, degC) for the pose correction's columns. With the measured
+    ``ranges`` of a calibration's conditions, the out pins ``NAME.conditions-outside`` and
+    ``NAME.conditions-refused`` say where the inputs lie (``hexcal_conditions_state``), and the
+    inverse kinematics fails where they lie far outside, as ``compensate`` refuses such a row.
     """
     scale = _check_linuxcnc_unit(unit)
     check_component_name(name)
     reading = _reading_text(model, unit)
     title = f"calibrated kinematics of the hexapod model {model.name!r}".replace('"', "'").replace("\\", "/")
     inputs = c_inputs(model, unit)
+    checks = condition_checks(inputs, ranges, scale) if ranges is not None else []
     return _COMPONENT_TEMPLATE.format(
+        range_pins=_RANGE_PINS if checks else "",
+        range_check=_RANGE_CHECK if checks else "",
+        range_forward="\n    hexcal_check_conditions();" if checks else "",
+        range_inverse="\n    if (hexcal_check_conditions()) return -1;" if checks else "",
+        range_doc=_range_doc(checks),
         input_fields="".join(_input_field(i) for i in inputs),
         input_reads="".join(_input_read(i) for i in inputs),
         input_pins="".join(_input_pin(i) for i in inputs),
@@ -609,7 +652,7 @@ def linuxcnc_component(model: Hexapod, unit: str = "mm", name: str = "hexcalkins
         version=hexcal_version(),
         reading=reading,
         unit=unit,
-        c_source=c_model_source(model, scale, unit),
+        c_source=c_model_source(model, scale, unit, ranges),
     )
 
 
@@ -661,6 +704,10 @@ JSON_CONVENTIONS = {
     "transforms": "4x4 homogeneous matrices as nested row lists; T_a_b maps coordinates in {b} to {a}: p_a = T_a_b p_b",
     "chain": "T_D^W = T_B^W . T_A^B . T_D^A with {W} the world (measuring instrument), {B} the base, {A} the "
     "moving platform and {D} the tool (docking) frame; world_base = T_B^W, platform_tool = T_D^A, home = T_A^B",
+    "measured_conditions": "calibration.measured_conditions: {column: [low, high]} in SI (rad, N, N m; degC), the "
+    "range of each operating condition the model's terms read over the calibration's poses; outside it the terms are "
+    "extrapolated, and hexcal compensate refuses a value more than ten widths of its range (and 10 degC, 10 deg, "
+    "10 kN or 10 kN m) outside it",
     "joints": "base_joints[i] = b_i in {B}, platform_joints[i] = a_i in {A}; leg i+1 joins b_i to a_i",
     "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i] (+ the corrections of the "
     "model terms below that are not null); leg_min <= L_i <= leg_max",
@@ -705,6 +752,9 @@ def json_document(
 
     The parameter vector comes from ``result`` (with standard deviations and covariance), else from
     the calibration ``record`` (values only); without either, ``parameters`` and ``covariance`` are null.
+    ``calibration.measured_conditions`` gives the range ``[low, high]`` (SI; degC) of each operating
+    condition the terms read over the measured poses, where a controller should check its inputs
+    as ``compensate`` does (:class:`hexcal.terms.ConditionRanges`).
     """
     doc = {
         "format": "hexcal-calibrated-model",
@@ -721,7 +771,11 @@ def json_document(
         "model": _json_model(model),
         "parameters": None,
         "covariance": None,
-        "calibration": None if record is None else _plain(record.info),
+        "calibration": None if record is None else {
+            **_plain(record.info),
+            "measured_conditions": None if record.measured_conditions is None else {
+                c: list(r) for c, r in record.measured_conditions.ranges.items()},
+        },
     }
     if result is not None:
         doc["parameters"], doc["covariance"] = _json_result_parameters(result)
