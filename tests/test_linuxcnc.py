@@ -354,6 +354,42 @@ def test_full_linuxcnc_with_every_term_and_its_pins_set_by_halcmd(termed, tmp_pa
     assert np.max(np.abs(compensate(model, T).readings - commands) * model.leg_gains) > 1e-3  # the pins matter
 
 
+@needs_install
+def test_full_linuxcnc_stops_at_a_condition_far_outside_the_calibration(tmp_path, capsys):
+    """The documented path of a thermal calibration: simulate, calibrate --terms thermal, export the
+    component into the stock sample and run LinuxCNC headless. With the leg temperature pins inside
+    the measured range the first move lands on compensate's commands; with one pin in kelvin the
+    component refuses the second move: LinuxCNC reports the failed kinematics and the joints stay."""
+    sim, fit = tmp_path / "sim", tmp_path / "fit"
+    code, _, err = run(["simulate", "--terms", "thermal", "--temperature", "16,24", "--poses", "40", "--seed", "3",
+                        "--length-unit", "mm", "--out", sim, "-q"], capsys)
+    assert code == 0, err
+    code, _, err = run(["calibrate", sim / "nominal.toml", sim / "measurements.csv", "--terms", "thermal", "-o", fit,
+                        "-q"], capsys)
+    assert code == 0, err
+    model = read_model(fit / "calibrated.toml").model
+    comp_name = f"hexcaltest{os.getpid()}range"  # installed for all: unique to this run
+    cfg = real_linuxcnc.copy_sample(tmp_path / "hexapod")
+    (tmp_path / "build").mkdir()
+    try:
+        _build_component(fit / "calibrated.toml", tmp_path / "build", comp_name, capsys, install=True)
+        export(capsys, fit / "calibrated.toml", "--format", "linuxcnc-kins", "-o", tmp_path / "build" / f"{comp_name}.comp",
+               "--force", "--ini", cfg / "calibrated.ini", "--ini-template", cfg / "hexapod.ini")
+        real_linuxcnc.make_headless(cfg / "calibrated.ini")
+        T, vec = tool_poses(model, 2, 0.2, 19)
+        inside = [(f"{comp_name}.temperature.{i}", "20.0") for i in range(1, 7)]
+        kelvin = inside[:2] + [(f"{comp_name}.temperature.3", "294.15")] + inside[3:]
+        record = real_linuxcnc.run_stack(cfg / "calibrated.ini", vec, pins=[inside, kelvin])
+    finally:
+        (real_linuxcnc.MODULES / f"{comp_name}.so").unlink(missing_ok=True)
+    assert record["homed"], record["errors"]
+    commands = compensate(model, T[:1], conditions={"temperature": np.array([20.0])}).readings * 1e3  # mm
+    joints = np.array([m["joints"] for m in record["moves"]])
+    assert np.max(np.abs(joints[0] - commands[0])) <= 1e-9
+    assert any("kinematics" in e.lower() for e in record["errors"]), record["errors"]
+    assert len(joints) < 2 or np.max(np.abs(joints[-1] - joints[0])) <= 1e-9  # the refused move did not move
+
+
 def _run_component(path, vec, tag, conditions, tmp_path, capsys):
     """Build and install the component of the model file ``path``, write the configuration from the
     stock sample, run it headless to the poses ``vec`` and return the display's record and the
