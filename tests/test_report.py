@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hexcal import formatting
 from hexcal.cli import main
 from hexcal.identification import Calibrator
 from hexcal.io.measurement_file import write_measurements
 from hexcal.io.model_file import write_model
+from hexcal.io.tables import read_table
 from hexcal.io.units import Units
 from hexcal.model import docking_simulator
 from hexcal.report import CalibrationRun
@@ -510,6 +512,11 @@ def test_report_draws_the_pose_correction_against_its_condition(tmp_path, capsys
     png = (d / "fit" / "figures" / "terms.png").read_bytes()
     assert base64.b64encode(png).decode() in text and png_size(png)[0] > 300
     assert "against elevation, over the elevation range of the data" in text
+    # the summary names the measured region: the box and the elevation range of the file (deg)
+    elevation = np.array(read_table(d / "measurements.csv").strings("elevation"), dtype=float)
+    assert (f"measured elevation</td><td>{formatting.number(elevation.min())} deg .. "
+            f"{formatting.number(elevation.max())} deg</td>") in text
+    assert "measured box (half-ranges about home)</td><td>±" in text
     # the figure: one panel per axis, translations in mm and rotations in deg against elevation in deg
     run_ = CalibrationRun.from_folder(d / "fit", d / "measurements.csv")
     term = run_.model.term("pose_correction")

@@ -18,7 +18,7 @@ from .. import formatting
 from ..io.atomic import write_bytes, write_text
 from ..io.results import hexcal_version
 from ..kinematics import forward_kinematics, joint_lengths
-from ..terms import TermContext, take_conditions
+from ..terms import CONDITION_COLUMNS, ConditionRanges, TermContext, take_conditions
 from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
 from ..workspace import Box
 from . import figures, html
@@ -201,11 +201,26 @@ def _summary_section(run: CalibrationRun, checks: list, passed: bool | None, fac
     else:
         summary += '<p class="note">No accuracy spec given (use <code>--spec-position</code> / ' \
                    '<code>--spec-orientation</code> for a pass/fail verdict).</p>'
-    summary += html.table(["", "value"], facts)
+    summary += html.table(["", "value"], facts + _measured_region(run))
     if doc.get("excluded"):
         summary += f'<p class="fail">{len(doc["excluded"])} poses excluded (forward kinematics did not converge): ' \
                    f'{html.esc(", ".join(doc["excluded"][:20]))}</p>'
     return summary
+
+
+def _measured_region(run: CalibrationRun) -> list:
+    """The region the calibration measured (rows of the facts table): the box its poses span and the
+    range of each operating condition its terms read; outside them ``compensate`` and the exported
+    kinematics mark the terms extrapolated. Empty without the measurements."""
+    if run.measurements is None:
+        return []
+    box = run.workspace_box()
+    rows = [("measured box (half-ranges about home)", f"±{formatting.length(box.translation)}, ±{formatting.angle(box.rotation)}")]
+    ranges = ConditionRanges.spanned(run.model, run.measurements.conditions).ranges
+    rows += [(f"measured {column}", f"{formatting.condition(low, CONDITION_COLUMNS[column])} .. "
+                                    f"{formatting.condition(high, CONDITION_COLUMNS[column])}")
+             for column, (low, high) in ranges.items()]
+    return rows
 
 
 def _provenance_section(run: CalibrationRun) -> str:
