@@ -312,3 +312,36 @@ def test_cli_compensate_long_trajectory(calibrated, capsys, tmp_path, rng):
     assert len(table) == n
     got = table.numbers(["l3"])[:, 0] * 1e-3
     np.testing.assert_allclose(got, compensate(mf.model, T).readings[:, 2], atol=1e-12)
+
+
+def test_compensate_places_each_target_against_the_measured_region():
+    """With the region a calibration measured, a target outside the box or a condition's range is
+    extrapolated (its commands unchanged), one with a condition far outside is refused (not
+    reachable), and the box excess is the box's own; without a region nothing is marked."""
+    from hexcal.compensation import MeasuredRegion
+    from hexcal.model import precision_hexapod
+    from hexcal.terms import ConditionRanges, ThermalGrowth
+
+    model = precision_hexapod().with_term(ThermalGrowth(np.full((6, 1), 12e-6), 20.0))
+    rng = np.random.default_rng(8)
+    box = Box(0.01, np.radians(2.0))
+    P = Box(0.012, np.radians(2.4)).random(model, 200, rng)
+    T = model.world_base @ P @ model.platform_tool
+    temperature = rng.uniform(17.0, 23.0, 200)
+    temperature[:20] += 273.15  # kelvin
+    region = MeasuredRegion(box, ConditionRanges({"temperature": (18.0, 22.0)}))
+    cond = {"temperature": temperature}
+    comp = compensate(model, T, conditions=cond, region=region)
+    plain = compensate(model, T, conditions=cond)
+    refused = plain.reachable & (temperature > 22.0 + 40.0)
+    np.testing.assert_array_equal(comp.refused, refused)
+    np.testing.assert_array_equal(comp.reachable, plain.reachable & ~refused)
+    in_box = np.all(np.abs(Box.coordinates(model, P)) <= box.half_widths, axis=1)
+    in_range = (temperature >= 18.0) & (temperature <= 22.0)
+    np.testing.assert_array_equal(comp.extrapolated, comp.reachable & ~(in_box & in_range))
+    assert comp.extrapolated.sum() > 50 and (comp.reachable & in_box & in_range).sum() > 5
+    np.testing.assert_allclose(comp.outside[comp.reachable], box.excess(model, P[comp.reachable]), rtol=0, atol=0)
+    np.testing.assert_allclose(comp.condition_excess["temperature"],
+                               np.maximum(18.0 - temperature, 0) + np.maximum(temperature - 22.0, 0), rtol=1e-15)
+    assert np.array_equal(comp.readings, plain.readings)  # the region marks rows, it never changes a command
+    assert not plain.extrapolated.any() and not plain.refused.any() and plain.condition_excess == {}

@@ -18,6 +18,13 @@ inverse kinematics of the full chain ``T_D^W = T_B^W . T_A^B . T_D^A`` is analyt
 The correction of each pose is the change of the commands against the nominal model's commands
 for the same target, so a user sees how much the calibration moves the machine.
 
+With the region a calibration measured (:class:`MeasuredRegion`: the box its poses span and the
+range of each operating condition its terms read, from its ``[calibration]`` record), each target
+is also placed against it: outside it the model is extrapolated (``extrapolated``); a condition far
+outside its range (:meth:`hexcal.terms.ConditionRanges.far`: a temperature in kelvin, an angle in
+the wrong unit) is refused (``refused``, not ``reachable``), so that no command comes from a model
+fed a wrong condition.
+
 :func:`round_trip` executes commands on a "true" model (forward kinematics, warm-started at the
 target) and reports the residual pose errors, the end-to-end proof of a compensation.
 :func:`compensation_trial` runs the whole acceptance experiment on a simulated campaign:
@@ -37,10 +44,11 @@ from .frames import invert, pose_error, twist_from_transform, twist_transform
 from .kinematics import forward_kinematics, inverse_kinematics, joint_lengths, platform_pose
 from .model import Hexapod
 from .parameters import ParameterSpec
-from .terms import take_conditions
+from .terms import ConditionRanges, take_conditions
 from .workspace import Box, Feasibility, WorkspaceLimits, check_poses
 
 __all__ = [
+    "MeasuredRegion",
     "Compensation",
     "compensate",
     "RoundTrip",
@@ -49,6 +57,16 @@ __all__ = [
     "CompensationTrial",
     "compensation_trial",
 ]
+
+
+@dataclass(frozen=True)
+class MeasuredRegion:
+    """What a calibration measured: the box around home its poses span (:meth:`Box.spanned`) and
+    the range of each operating condition its terms read (either None when not known, e.g. a
+    record written before hexcal kept it)."""
+
+    box: Box | None = None
+    conditions: ConditionRanges | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +98,16 @@ class Compensation:
         None when no nominal model was given.
     has_limits : bool
         Whether the model carries stroke limits (otherwise ``reachable`` only means ``valid``).
+    outside : ndarray, shape (N, 2)
+        How far each platform pose lies outside the measured box (:meth:`Box.excess`: m, rad);
+        zeros without a measured box, and for targets that are not reachable.
+    condition_excess : dict
+        ``{column: (N,)}``: how far each target's condition lies outside its measured range (SI,
+        0 inside; :meth:`hexcal.terms.ConditionRanges.excess`), for the columns with a range.
+    refused : ndarray of bool, shape (N,)
+        Otherwise reachable, but a condition lies far outside its measured range: not ``reachable``.
+    extrapolated : ndarray of bool, shape (N,)
+        Reachable, and outside the measured box or a condition's range.
     """
 
     readings: np.ndarray
@@ -91,6 +119,10 @@ class Compensation:
     has_limits: bool
     feasibility: Feasibility
     platform: np.ndarray
+    outside: np.ndarray
+    condition_excess: dict
+    refused: np.ndarray
+    extrapolated: np.ndarray
 
     def __len__(self) -> int:
         return self.readings.shape[0]
@@ -111,7 +143,8 @@ def _valid_targets(T: np.ndarray) -> np.ndarray:
 
 
 def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
-               limits: WorkspaceLimits | None = None, conditions=None) -> Compensation:
+               limits: WorkspaceLimits | None = None, conditions=None,
+               region: MeasuredRegion | None = None) -> Compensation:
     """Leg commands of the calibrated ``model`` for target tool poses ``T_D^W`` ``(N, 4, 4)``.
 
     Parameters
@@ -127,6 +160,9 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
         Limits beyond the strokes (the model file's ``[limits]``); the assembly mode is always checked.
     conditions : dict, optional
         Operating conditions ``{column: (N,)}`` of the targets, for the model's terms.
+    region : MeasuredRegion, optional
+        What the calibration measured: the targets outside it are ``extrapolated``, those with a
+        condition far outside its range ``refused``.
     """
     T = np.asarray(targets, dtype=float)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
@@ -147,7 +183,19 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
     reachable = valid & np.all(excess == 0.0, axis=1) & feas.ok
     correction = None if nominal is None else readings - inverse_kinematics(nominal, T, conditions)
     has_limits = model.leg_min is not None or model.leg_max is not None
-    return Compensation(readings, L, valid, excess, reachable, correction, has_limits, feas, platform)
+    region = region or MeasuredRegion()
+    over = {} if region.conditions is None else region.conditions.excess(conditions)
+    refused = np.zeros(len(T), dtype=bool)
+    for c, e in over.items():
+        refused |= reachable & (e > region.conditions.far(c))
+    reachable &= ~refused
+    outside = np.zeros((len(T), 2))
+    if region.box is not None and reachable.any():
+        outside[reachable] = region.box.excess(model, platform[reachable])
+    extrapolated = reachable & (np.any(outside > 0, axis=1) | np.logical_or.reduce([e > 0 for e in over.values()],
+                                                                                    initial=False))
+    return Compensation(readings, L, valid, excess, reachable, correction, has_limits, feas, platform, outside, over,
+                        refused, extrapolated)
 
 
 @dataclass(frozen=True, eq=False)

@@ -106,14 +106,21 @@ class _Spread:
 
 @dataclass(frozen=True)
 class _Trust:
-    """What says how far a compensation can be trusted: the box spanned by the measured poses
-    (or None), the parameter covariance of the calibration (``spec``, SI ``(P, P)``, or None) and
-    the measured ranges of the operating conditions (:class:`hexcal.terms.ConditionRanges`, or None)."""
+    """What says how far a compensation can be trusted: the region the calibration measured
+    (:class:`hexcal.compensation.MeasuredRegion`, or None without a calibration record) and its
+    parameter covariance (``spec``, SI ``(P, P)``, or None)."""
 
-    box: object = None
+    region: object = None
     spec: object = None
     covariance: object = None
-    conditions: object = None
+
+    @property
+    def box(self):
+        return None if self.region is None else self.region.box
+
+    @property
+    def conditions(self):
+        return None if self.region is None else self.region.conditions
 
 
 @dataclass
@@ -158,21 +165,6 @@ def _condition_range(column: str, value, ranges) -> str:
     return f"{_condition(column, value)} outside the measured {_condition(column, low)}..{_condition(column, high)}"
 
 
-def _refuse_far_conditions(ranges, conditions: dict, reachable, problems: list) -> tuple[dict, object]:
-    """The excess of each condition over its measured range (:meth:`hexcal.terms.ConditionRanges.excess`, ``{}``
-    without ranges) and ``reachable`` less the rows with a condition far outside its range, whose
-    ``problems`` entries say so (they get no commands)."""
-    if ranges is None:
-        return {}, reachable
-    over = ranges.excess(conditions)
-    for c, e in over.items():
-        far = reachable & (e > ranges.far(c))
-        for r in far.nonzero()[0]:
-            problems[r] = _far_condition_text(c, conditions[c][r], ranges)
-        reachable = reachable & ~far
-    return over, reachable
-
-
 def _far_condition_text(column: str, value, ranges) -> str:
     """A row's status for a condition far outside its range: refused, with the likely mix-up."""
     from ..terms import CONDITION_COLUMNS
@@ -204,15 +196,17 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     T = np.full((n, 4, 4), np.nan)
     T[good] = units.pose_to_si(raw[good])
     conditions = conditions_of(table, model)
-    comp = compensate(model, T, nominal, limits, conditions)
-    readings, excess = comp.readings, comp.excess
+    comp = compensate(model, T, nominal, limits, conditions, trust.region)
+    readings, excess, reachable, ranges = comp.readings, comp.excess, comp.reachable, trust.conditions
     correction = comp.correction if comp.correction is not None else np.full((n, 6), np.nan)
 
-    out_of_reach = np.flatnonzero(good & ~comp.reachable)
+    out_of_reach = np.flatnonzero(good & ~reachable & ~comp.refused)
     hints = _unit_hints(model, limits, raw, out_of_reach, units, conditions) if out_of_reach.size else {}
     for r in out_of_reach:
         problems[r] = _limit_text(excess[r], comp.feasibility.reasons(r)) + (f"; {hints[r]}" if r in hints else "")
-    over, reachable = _refuse_far_conditions(trust.conditions, conditions, comp.reachable, problems)
+    for r in np.flatnonzero(comp.refused):  # a condition far outside its measured range
+        c = next(c for c, e in comp.condition_excess.items() if e[r] > ranges.far(c))
+        problems[r] = _far_condition_text(c, conditions[c][r], ranges)
     errors, executed = np.full((n, 6), np.nan), np.zeros(n, dtype=bool)
     if truth is not None:
         rt = round_trip(truth, T, readings, reachable, conditions)
@@ -220,14 +214,12 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     if truth is not None:
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
-    platform = np.where(reachable[:, None, None], comp.platform, model.home)
-    outside = np.zeros((n, 2)) if trust.box is None else trust.box.excess(model, platform)
+    outside, extrapolated = comp.outside, comp.extrapolated
     boxed_out = reachable & np.any(outside > 0, axis=1)
-    outside_range = {c: reachable & (e > 0) for c, e in over.items()}
-    extrapolated = boxed_out | np.logical_or.reduce(list(outside_range.values()), initial=False)
+    outside_range = {c: reachable & (e > 0) for c, e in comp.condition_excess.items()}
     sigma = np.full((n, 2), np.nan)
     if trust.covariance is not None and reachable.any():
-        _, Cp, Co = world_covariance(model, trust.spec, trust.covariance, platform[reachable],
+        _, Cp, Co = world_covariance(model, trust.spec, trust.covariance, comp.platform[reachable],
                                      take_conditions(conditions, reachable))
         sigma[reachable] = np.column_stack([rms_size(Cp), rms_size(Co)])
         run.sigma_inside.add(sigma[reachable & ~boxed_out, 0])
@@ -236,12 +228,12 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     run.boxed_out += int(boxed_out.sum())
     if boxed_out.any():
         run.outside = list(np.maximum(run.outside, outside[boxed_out].max(axis=0)))
-    run.condition_excess.update({c: max(run.condition_excess.get(c, 0.0), float(over[c][rows].max()))
+    run.condition_excess.update({c: max(run.condition_excess.get(c, 0.0), float(comp.condition_excess[c][rows].max()))
                                  for c, rows in outside_range.items() if rows.any()})
     status = ["ok" if not p else p for p in problems]
     for k in np.flatnonzero(extrapolated & ~np.array([bool(p) for p in problems], dtype=bool)):
         status[k] = _extrapolation_text(outside[k], {c: conditions[c][k] for c, rows in outside_range.items() if rows[k]},
-                                        trust.conditions)
+                                        ranges)
 
     has_corr = nominal is not None
     run.rows += n
@@ -456,14 +448,16 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
 def _trust(model, model_path: Path, record, result_path: Path | None) -> _Trust:
     """The measured box and condition ranges of the record and, from the calibration's result.json (``result_path``, or
     the one beside the model), its parameter covariance."""
+    from ..compensation import MeasuredRegion
     from ..io.results import read_result
 
     if record is None:
         return _Trust()
+    region = MeasuredRegion(record.measured_box, record.measured_conditions)
     path = result_path if result_path is not None else model_path.parent / "result.json"
     if result_path is None and not path.is_file():
-        return _Trust(record.measured_box, conditions=record.measured_conditions)
-    return _Trust(record.measured_box, record.spec, read_result(path, model).covariance, record.measured_conditions)
+        return _Trust(region)
+    return _Trust(region, record.spec, read_result(path, model).covariance)
 
 
 def print_compensation_trial(trial, title: str = "Compensation") -> None:
