@@ -17,6 +17,9 @@ from .base import Term, TermContext, TermCurve, pose_kinematics
 LOAD_COLUMNS = ("fx", "fy", "fz", "mx", "my", "mz")  # extra load on {D}: force (N) and moment (N m) in {W}
 FORCE_COLUMNS = tuple(f"f{i}" for i in range(1, 7))  # measured axial leg forces, N, tension positive
 STANDARD_GRAVITY = 9.80665  # m/s^2
+# a model file's gravity further from STANDARD_GRAVITY than this (m/s^2; 9.78 at the equator, 9.83 at the
+# poles) is a direction, a zero or another unit (mm/s^2), not the acceleration of gravity
+GRAVITY_TOLERANCE = 0.1
 
 
 def _skew(v) -> np.ndarray:
@@ -269,6 +272,10 @@ class LegCompliance(Term):
         if mass > 0 and "centre_of_mass" not in table:
             reader.error(f"{key}.centre_of_mass", "missing: a payload needs its centre of mass in {D}")
         g = reader.numbers(f"{key}.gravity", table["gravity"], (3,)) if "gravity" in table else None
+        if g is not None and abs(np.linalg.norm(g) - STANDARD_GRAVITY) > GRAVITY_TOLERANCE:
+            reader.error(f"{key}.gravity", f"expected the acceleration of gravity in m/s^2 (length about "
+                         f"{STANDARD_GRAVITY:g}, e.g. [0, 0, -{STANDARD_GRAVITY:g}]), got length "
+                         f"{np.linalg.norm(g):.6g}: a direction or another unit?")
         c = reader.numbers(f"{key}.compliance", table["compliance"], (6,)) * ls if "compliance" in table \
             else np.zeros(6)
         return cls(c.reshape(6, 1), float(mass), com, g)
