@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import hexcal.io.tables as tables
-from hexcal.cli.common import FileProgress
+from hexcal.cli.common import FileProgress, err_console
 from hexcal.errors import InputFileError
 from hexcal.io.measurement_file import write_poses
 from hexcal.io.model_file import read_model
@@ -224,7 +224,8 @@ def test_ik_and_fk_outputs_do_not_depend_on_the_chunk_size(calibrated, tmp_path,
     T[::500, 2, 3] += 2.0  # out of the stroke limits: flagged, still solved
     write_poses(tmp_path / "poses.csv", T, [f"p{k}" for k in range(n)], mf.units)
     outputs = {}
-    monkeypatch.setattr(FileProgress, "MIN_ROWS", 0)  # the progress bar path too
+    monkeypatch.setattr(FileProgress, "MIN_ROWS", 0)  # the progress bar path too (shown on a terminal only)
+    monkeypatch.setattr(err_console, "_force_terminal", True)
     for chunk in (10**9, 700):
         monkeypatch.setattr(tables, "CHUNK_ROWS", chunk)
         legs, poses = tmp_path / f"legs-{chunk}.csv", tmp_path / f"poses-{chunk}.csv"

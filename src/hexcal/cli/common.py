@@ -218,6 +218,15 @@ def interrupt_between_chunks():
     checkpoint()
 
 
+def transient_progress(*columns, disable: bool = False):
+    """A rich progress display on stderr that is gone when done; none when ``disable`` or when stderr
+    is not a terminal (a log file or a pipe), where it would leave a blank line before the next
+    message."""
+    from rich.progress import Progress
+
+    return Progress(*columns, console=err_console, transient=True, disable=disable or not err_console.is_terminal)
+
+
 class FileProgress:
     """Progress through an input file read a chunk at a time.
 
@@ -238,12 +247,10 @@ class FileProgress:
         """A transient bar on stderr (for files of ``MIN_ROWS`` rows or more, estimated from the
         ``first_rows`` of the first chunk), with Ctrl-C deferred to the chunk ends
         (:func:`interrupt_between_chunks`). Yields ``step()``, to call after each chunk."""
-        from rich.progress import Progress
-
         estimated_rows = first_rows * self.size / max(self.done, 1)
         with (
             interrupt_between_chunks() as checkpoint,
-            Progress(console=err_console, transient=True, disable=estimated_rows < self.MIN_ROWS) as progress,
+            transient_progress(disable=estimated_rows < self.MIN_ROWS) as progress,
         ):
             task = progress.add_task(description, total=self.size)
 

@@ -14,7 +14,6 @@ import click
 from . import display
 from .common import (
     console,
-    err_console,
     force_option,
     json_option,
     load_model,
@@ -23,6 +22,7 @@ from .common import (
     print_json,
     quiet_option,
     seed_option,
+    transient_progress,
     unit_options,
 )
 from .measurement_options import (
@@ -41,14 +41,14 @@ DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
 
 def run_selection(calibrator, model, data, candidates, k: int, seed: int):
     """:func:`~hexcal.selection.select_terms` with a progress bar over the candidates' fold fits
-    (on stderr, gone when done; none with ``--quiet`` or ``--json``)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    (on stderr when it is a terminal, gone when done; none with ``--quiet`` or ``--json``)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from ..selection import select_terms
 
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("fits"),
                TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=True, disable=console.quiet) as progress:
+    with transient_progress(*columns, disable=console.quiet) as progress:
         task = progress.add_task(f"term selection, {k}-fold cross-validation", total=len(candidates) * k)
         return select_terms(calibrator, model, data, candidates, k, seed,
                             progress=lambda done, total: progress.update(task, completed=done, total=total))
