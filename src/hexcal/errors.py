@@ -43,6 +43,15 @@ class IdentificationError(HexcalError):
     """The calibration cannot be carried out with the data given."""
 
 
+class TooFewPoses(IdentificationError):
+    """The data give fewer equations than the identifiable parameter combinations need; ``poses``
+    is how many poses like them would do."""
+
+    def __init__(self, message: str, *, poses: int):
+        self.poses = poses
+        super().__init__(message)
+
+
 class CalibrationFailed(HexcalError):
     """The calibration ran, but its fit-quality verdict is *failed* (see :mod:`hexcal.quality`):
     the outputs are written, marked failed, and the controller path refuses them."""

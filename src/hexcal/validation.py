@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import IdentificationError
+from .errors import IdentificationError, TooFewPoses
 from .identification import Calibrator
 from .measurements import PointMeasurements, session_labels
 from .model import Hexapod
@@ -131,6 +131,17 @@ class CrossValidation:
         return float("nan") if any(np.isnan(values)) else float(np.std(values, ddof=1))
 
 
+def _too_few_to_fold(n: int, k: int, fold: int, fitted: int, needed: int) -> str:
+    """Why ``k``-fold cross-validation of ``n`` poses cannot fit fold ``fold`` (0-based) on its
+    ``fitted`` poses when a fit needs ``needed``: how many poses would do, or how many folds (each
+    fit leaves out the largest fold, ``ceil(n / k)`` poses)."""
+    fits = lambda m, j: m - -(-m // j) >= needed  # noqa: E731
+    poses = next(m for m in range(n, k * needed + 1) if fits(m, k))
+    more = next((j for j in range(k + 1, n + 1) if fits(n, j)), None)
+    return (f"{k}-fold cross-validation fits fold {fold + 1} on {fitted} of the {n} poses, fewer than the {needed} a "
+            f"fit needs: measure at least {poses} poses" + (f", or use at least {more} folds" if more else ""))
+
+
 def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: int = 0,
                    on_fold=None) -> CrossValidation:
     """K-fold cross-validation: fit a calibrator with the settings of ``calibrator`` (which is left
@@ -140,7 +151,10 @@ def cross_validate(calibrator: Calibrator, model: Hexapod, data, k: int, seed: i
     out, parts = [], []
     for f in range(k):
         test = fold_of == f
-        cal = type(calibrator)(**calibrator.get_params()).fit(model, data.subset(~test))
+        try:
+            cal = type(calibrator)(**calibrator.get_params()).fit(model, data.subset(~test))
+        except TooFewPoses as exc:
+            raise IdentificationError(_too_few_to_fold(len(data), k, f, int((~test).sum()), exc.poses)) from None
         held = data.subset(test)
         missing = sorted(set(held.sessions) - set(cal.sessions_))
         if missing:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import IdentificationError
+from ..errors import IdentificationError, TooFewPoses
 from ..frames import invert
 from ..kinematics import forward_kinematics
 from ..measurements import PointMeasurements, session_labels
@@ -191,11 +191,11 @@ def _check_size(problem: Problem, model: Hexapod) -> None:
         per = m / max(1, n)
         dropped = (f" ({len(excluded)} more were left out: forward kinematics failed for "
                    f"{', '.join(excluded[:5])}{', ...' if len(excluded) > 5 else ''})" if excluded else "")
-        raise IdentificationError(
+        poses = int(np.ceil(needed / per))
+        raise TooFewPoses(
             f"{n} usable poses give {m} equations, fewer than the {needed} identifiable "
             f"parameter combinations{' the prior leaves' if len(problem.prior) else ''} need: measure at least "
-            f"{int(np.ceil(needed / per))} poses{dropped}"
-        )
+            f"{poses} poses{dropped}", poses=poses)
 
 
 def build_problem(model: Hexapod, data, settings) -> Problem:
