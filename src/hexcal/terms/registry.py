@@ -23,6 +23,9 @@ def parse_terms(text: str) -> dict:
         name, _, arg = part.partition(":")
         if name == "none" and not arg:
             continue
+        if name == "auto":
+            raise ValueError(f"{text.strip()!r}: 'auto' stands alone (calibrate --terms auto chooses the terms by "
+                             "cross-validation): name the terms")
         if name not in TERM_NAMES:
             raise ValueError(f"unknown term {name!r}; known: {', '.join(TERM_NAMES)}, none or auto")
         out[name] = TERM_CLASSES[name].parse_argument(arg)
