@@ -160,6 +160,15 @@ class Hexapod:
         set of names ``columns`` lacks."""
         return [(t.name, c) for t in self.terms for c in t.required_columns(set(columns))]
 
+    def ignored_conditions(self, columns) -> list[tuple[str, str, str]]:
+        """``(term name, column, the columns it reads instead)`` of every operating-condition column
+        of the set of names ``columns`` that a term would ignore (:meth:`Term.ignored_columns`) and
+        no other term reads."""
+        columns = set(columns)
+        ignored = [(t.name, c, instead) for t in self.terms for c, instead in t.ignored_columns(columns).items()]
+        read = {c for t in self.terms for c in t.columns if c in columns and c not in t.ignored_columns(columns)}
+        return [item for item in ignored if item[1] not in read]
+
     def _context(self, conditions, platform) -> TermContext:
         # a condition not given is the reference one (no extra load); files must give what the
         # terms need (checked where they are read, hexcal.io.measurement_file.conditions_of)

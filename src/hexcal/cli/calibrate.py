@@ -250,7 +250,6 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     Writes OUT/calibrated.toml (same schema as the model, ready for every command) and
     OUT/result.json (parameters, standard deviations, rank, history, residuals).
     """
-    from ..errors import HexcalError
     from ..identification import Calibrator
     from ..planning import suggest_poses
 
@@ -265,10 +264,7 @@ def calibrate_command(model_path, measurements_path, out, method, sigma_position
     def make_calibrator():
         return Calibrator(method=method, fixed=fixed, gauge=gauge, max_iter=max_iter, **settings)
 
-    model, selection = _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings)
-    for name, column in model.missing_conditions(data.conditions)[:1]:
-        raise HexcalError(f"{measurements_path}: missing column {column} (an operating condition the model's "
-                          f"[terms.{name}] needs)")
+    model, selection = _model_with_terms(mf, terms, make_calibrator, data, measurements_path, cv, prior_path, settings)
     args = (dataclasses.replace(mf, model=model), measurements_path, quaternion_order, length_unit, angle_unit,
             model_path)
     cal = _fit(make_calibrator, model, data, args)
@@ -307,10 +303,12 @@ def _settings(mf, model_path, data, points_path, length_unit, targets_path, targ
     return settings
 
 
-def _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings: dict):
+def _model_with_terms(mf, terms, make_calibrator, data, measurements_path, cv, prior_path, settings: dict):
     """The model to fit with the ``--terms`` asked for, and the term selection (``--terms auto``,
     K-fold with K from ``--cv``, default 6) or None; ``settings["prior"]`` set from ``--prior``
-    (its keys checked against the parameters of every model fitted)."""
+    (its keys checked against the parameters of every model fitted, and the operating conditions
+    of ``data``, from ``measurements_path``, against their terms)."""
+    from ..io.measurement_file import check_conditions
     from ..selection import default_candidates, with_terms
     from ..terms import parse_terms
 
@@ -322,6 +320,8 @@ def _model_with_terms(mf, terms, make_calibrator, data, cv, prior_path, settings
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--terms") from None
     fits = [with_terms(model, t) for t in candidates] if terms == "auto" else [model]
+    for fit in fits:
+        check_conditions(measurements_path, fit, list(data.conditions))
     settings["prior"] = load_prior(prior_path, mf, fits, data, make_calibrator())
     if terms != "auto":
         return model, None

@@ -157,6 +157,7 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     and which terms earn their place; writes no model (then `hexcal calibrate --terms ...`).
     """
     from ..identification import Calibrator
+    from ..io.measurement_file import check_conditions
     from ..io.results import provenance_document, write_result
     from ..selection import default_candidates, with_terms
     from .common import check_output_file
@@ -173,7 +174,10 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
                                    targets_route, per_session, loss, model_path, outlier_level)
     settings["targets"] = given_targets(mf, model_path, targets_path, data, points_path, length_unit)[0]
     calibrator = Calibrator(fixed=fixed, max_iter=max_iter, **settings)
-    calibrator.prior = load_prior(prior_path, mf, [with_terms(mf.model, t) for t in sets], data, calibrator)
+    fits = [with_terms(mf.model, t) for t in sets]
+    for fit in fits:
+        check_conditions(measurements_path, fit, list(data.conditions))
+    calibrator.prior = load_prior(prior_path, mf, fits, data, calibrator)
     sel = run_selection(calibrator, mf.model, data, sets, k, seed)
     document = {"term_selection": selection_document(sel, mf.units, calibrator.prior),
                 "provenance": provenance_document([(role, p) for role, p in inputs if p is not None])}

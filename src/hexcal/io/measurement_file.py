@@ -39,7 +39,7 @@ from .units import ANGLE_UNITS, CONDITION_UNITS, LENGTH_UNITS, QUATERNION_ORDERS
 
 __all__ = [
     "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
-    "write_legs", "measurement_conventions", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
+    "write_legs", "measurement_conventions", "ids_of", "sessions_of", "model_file_settings", "check_conditions", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
 QUATERNION_TOLERANCE = 1e-3  # | ||q|| - 1 | above this is an error
@@ -116,16 +116,25 @@ def _default_condition_unit(column: str) -> float:
     return next(iter(CONDITION_UNITS[CONDITION_COLUMNS[column]].values()))
 
 
+def check_conditions(path, model, columns, line: int | None = None) -> None:
+    """The columns ``columns`` (names, in file order) of the file ``path`` give every operating
+    condition ``model``'s terms need, and none that a term would ignore for others (``temperature``
+    beside ``t1 ... t6``); ``line`` is the header's, when the columns are the whole header."""
+    for name, column in model.missing_conditions(columns)[:1]:
+        header = f"; the header has: {', '.join(columns)}" if line is not None else ""
+        raise InputFileError(path, f"missing column {column} (an operating condition the model's [terms.{name}] "
+                             f"needs){header}", line=line)
+    for name, column, instead in model.ignored_conditions(columns)[:1]:
+        raise InputFileError(path, f"columns {column} and {instead} both given: the model's [terms.{name}] reads "
+                             f"{instead} and would ignore {column}; keep one (rename the other to keep it in the "
+                             "file)", line=line)
+
+
 def conditions_of(table: Table, model=None) -> dict:
     """The operating-condition columns of the file, ``{column: (N,) array}`` in SI (degC for
-    temperatures); every column ``model``'s terms need must be there."""
+    temperatures), checked against ``model``'s terms (:func:`check_conditions`)."""
     if model is not None:
-        missing = model.missing_conditions(table.header)
-        if missing:
-            name, column = missing[0]
-            raise InputFileError(table.path, f"missing column {column} (an operating condition the model's "
-                                 f"[terms.{name}] needs); the header has: {', '.join(table.header)}",
-                                 line=table.header_line)
+        check_conditions(table.path, model, table.header, table.header_line)
     out = {}
     for column, kind in CONDITION_COLUMNS.items():
         if not table.has(column):

@@ -190,6 +190,12 @@ class Term:
         is unusable without them."""
         return ()
 
+    def ignored_columns(self, conditions=None) -> dict:
+        """Condition columns of ``conditions`` (a set of names) that the term reads only when others
+        are absent, and would ignore here: ``{column: the columns it reads instead}``. A file that
+        gives both is ambiguous."""
+        return {}
+
     def replace(self, coefficients) -> "Term":
         raise NotImplementedError
 

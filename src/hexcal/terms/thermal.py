@@ -89,6 +89,11 @@ class ThermalGrowth(Term):
             return tuple(c for c in legs if c not in have)
         return () if "temperature" in have else ("temperature",)
 
+    def ignored_columns(self, conditions=None) -> dict:
+        """``temperature`` when ``t1 ... t6`` are given too (the per-leg ones take precedence)."""
+        have = set(conditions or ())
+        return {"temperature": "t1 ... t6"} if "temperature" in have and set(TEMPERATURE_COLUMNS[1:]) <= have else {}
+
     def excess(self, context: TermContext, n: int) -> np.ndarray:
         """``T_i - T_ref`` ``(N, 6)``, K (0 where the conditions give no temperature)."""
         cond = context.conditions
