@@ -13,6 +13,9 @@ from .common import (box_options, console, force_option, load_model, out_option,
                      seed_option, workspace_box)
 
 DESIGNS = {"docking-simulator": "docking_simulator", "precision-hexapod": "precision_hexapod"}  # in hexcal.model
+# 1/K: no leg material expands faster (steel 12e-6, aluminium 23e-6, plastics up to about 2e-4); a
+# --thermal-error above it is a coefficient in ppm/K
+MAX_EXPANSION = 1e-3
 
 
 class NumberPair(click.ParamType):
@@ -64,6 +67,9 @@ def _error_scale(units: Units, joint, nonlinearity, compliance, thermal, pose_co
     out = {"joint": joint, "offset": joint, "nonlinearity": nonlinearity, "compliance": compliance}
     out = {k: v * ls for k, v in out.items() if v is not None}
     if thermal is not None:
+        if thermal > MAX_EXPANSION:
+            raise click.BadParameter(f"an expansion coefficient is in 1/K (steel about 12e-6), got {thermal:g}: in "
+                                     f"ppm/K? write {thermal:g}e-6", param_hint="--thermal-error")
         out["thermal"] = thermal
     if pose_correction is not None:
         if min(pose_correction) < 0:
