@@ -128,6 +128,9 @@ class PoseCorrection(Term):
         if unknown:
             raise ValueError(f"'pose_correction:{text}': unknown condition column {unknown[0]!r}; known: "
                              f"{', '.join(CONDITION_COLUMNS)}")
+        twice = [c for i, c in enumerate(columns) if c in columns[:i]]
+        if twice:
+            raise ValueError(f"'pose_correction:{text}': column {twice[0]!r} appears twice")
         try:
             k = int(order) if order else 1
         except ValueError:
@@ -249,9 +252,11 @@ class PoseCorrection(Term):
         columns = table.get("columns")
         if not isinstance(columns, list) or not columns or not all(isinstance(c, str) for c in columns):
             reader.error(f"{key}.columns", "expected a list of condition column names, e.g. [\"elevation\"]")
-        for c in columns:
+        for i, c in enumerate(columns):
             if c not in CONDITION_COLUMNS:
                 reader.error(f"{key}.columns", f"unknown condition column {c!r}; known: {', '.join(CONDITION_COLUMNS)}")
+            if c in columns[:i]:
+                reader.error(f"{key}.columns", f"column {c!r} appears twice")
         kinds = [CONDITION_COLUMNS[c] for c in columns]
         units = table.get("units", [reader.default_condition_unit(k) for k in kinds])
         if not isinstance(units, list) or len(units) != len(columns):
