@@ -198,12 +198,12 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     from ..terms import take_conditions
 
     raw, problems = table.numbers_or_problems(POSE_COLUMNS)
-    problems = [f"bad input: {p}" if p else "" for p in problems]
+    conditions = conditions_of(table, model, problems)
     n = len(ids)
-    good = np.all(np.isfinite(raw), axis=1)
+    good = np.all(np.isfinite(raw), axis=1) & ~np.array([bool(p) for p in problems], dtype=bool)
+    problems = [f"bad input: {p}" if p else "" for p in problems]
     T = np.full((n, 4, 4), np.nan)
     T[good] = units.pose_to_si(raw[good])
-    conditions = conditions_of(table, model)
     comp = compensate(model, T, nominal, limits, conditions)
     readings, excess = comp.readings, comp.excess
     correction = comp.correction if comp.correction is not None else np.full((n, 6), np.nan)

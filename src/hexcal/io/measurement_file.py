@@ -130,9 +130,11 @@ def check_conditions(path, model, columns, line: int | None = None) -> None:
                              "file)", line=line)
 
 
-def conditions_of(table: Table, model=None) -> dict:
+def conditions_of(table: Table, model=None, problems: list | None = None) -> dict:
     """The operating-condition columns of the file, ``{column: (N,) array}`` in SI (degC for
-    temperatures), checked against ``model``'s terms (:func:`check_conditions`)."""
+    temperatures), checked against ``model``'s terms (:func:`check_conditions`). With ``problems``
+    (one text per row, ``""`` for none), a cell that is not a finite number is NaN and its row's
+    problem (unless it has one) instead of an error."""
     if model is not None:
         check_conditions(table.path, model, table.header, table.header_line)
     out = {}
@@ -144,7 +146,13 @@ def conditions_of(table: Table, model=None) -> dict:
         if unit not in known:
             raise InputFileError(table.path, f"column '{column}': unknown {kind} unit {unit!r} (expected one of "
                                  f"{', '.join(known)})", line=table.header_line)
-        out[column] = table.numbers((column,))[:, 0] * known[unit]
+        if problems is None:
+            values = table.numbers((column,))[:, 0]
+        else:
+            values, bad = table.numbers_or_problems((column,))
+            values = values[:, 0]
+            problems[:] = [p or b for p, b in zip(problems, bad)]
+        out[column] = values * known[unit]
     return out
 
 
