@@ -150,7 +150,7 @@ class Term:
     def parse_argument(cls, text: str):
         """The option of ``--terms NAME:ARG`` (``text`` is ``""`` without one); ``ValueError`` if bad."""
         if text:
-            raise ValueError(f"{cls.name}:{text!r}: the term takes no option")
+            raise ValueError(f"'{cls.name}:{text}': the term takes no option")
         return None
 
     @classmethod
