@@ -129,11 +129,11 @@ class CalibrationRun:
         data_units = mf.units.with_overrides(length_unit, angle_unit)
         data = None
         if measurements is not None:
-            data = read_measurements(measurements, data_units, mf.model.readings)
+            data = read_measurements(measurements, data_units, mf.model.readings, model=mf.model)
         elif (result.parent / "measurements.csv").is_file():
             measurements = result.parent / "measurements.csv"
             try:
-                data = read_measurements(measurements, data_units, mf.model.readings)
+                data = read_measurements(measurements, data_units, mf.model.readings, model=mf.model)
             except InputFileError:
                 data = None  # not a pose file: the report does without the measurements
         try:
