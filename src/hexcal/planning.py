@@ -476,6 +476,12 @@ def plan_poses(model: Hexapod, n: int, *, limits: WorkspaceLimits | None = None,
     X = info.rows(pool.poses)
     Fu = info.information(X) / len(X)
     if np.linalg.eigvalsh(Fu)[0] <= FULL_RANK_RTOL * np.trace(Fu):
+        blind = [t for t in model.terms if not type(t).supported(model, {})]
+        if blind:  # poses alone do not vary the conditions these terms are identified by
+            names = ", ".join(f"{t.title} ([terms.{t.name}])" for t in blind)
+            raise HexcalError(f"the model's {names} is seen only through operating conditions that change while "
+                              "measuring, which a plan of poses cannot vary: plan with a model file without those "
+                              "[terms] tables, and vary the conditions during the measurement")
         raise HexcalError("the workspace box is too small to identify the parameters: widen --translation / --rotation")
     Xs = info.rows(pool.sample)  # the uniform workspace sample: accuracy and random baseline
     test = info.rows(pool.sample, weighted=False)
