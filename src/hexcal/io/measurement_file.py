@@ -38,8 +38,8 @@ from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUAT
 from .units import ANGLE_UNITS, CONDITION_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
 
 __all__ = [
-    "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
-    "write_legs", "measurement_conventions", "ids_of", "sessions_of", "model_file_settings", "check_conditions", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
+    "read_measurements", "check_conditions", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
+    "write_legs", "measurement_conventions", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
 QUATERNION_TOLERANCE = 1e-3  # | ||q|| - 1 | above this is an error

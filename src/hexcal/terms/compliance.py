@@ -30,6 +30,17 @@ def _skew(v) -> np.ndarray:
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
 
 
+def _gravity(reader, key: str, value) -> np.ndarray:
+    """The gravity ``(3,)`` of a model-file table (m/s^2 in {W}), or the error naming ``key`` when its
+    length is not within :data:`GRAVITY_TOLERANCE` of :data:`STANDARD_GRAVITY`."""
+    g = reader.numbers(key, value, (3,))
+    if abs(np.linalg.norm(g) - STANDARD_GRAVITY) > GRAVITY_TOLERANCE:
+        reader.error(key, f"expected the acceleration of gravity in m/s^2 (length about {STANDARD_GRAVITY:g}, e.g. "
+                     f"[0, 0, -{STANDARD_GRAVITY:g}]), got length {np.linalg.norm(g):.6g}: a direction or another "
+                     "unit?")
+    return g
+
+
 @dataclass(frozen=True, eq=False)
 class LegCompliance(Term):
     """Axial leg compliance: each leg stretches in proportion to the axial force it carries,
@@ -271,11 +282,7 @@ class LegCompliance(Term):
             if "centre_of_mass" in table else np.zeros(3)
         if mass > 0 and "centre_of_mass" not in table:
             reader.error(f"{key}.centre_of_mass", "missing: a payload needs its centre of mass in {D}")
-        g = reader.numbers(f"{key}.gravity", table["gravity"], (3,)) if "gravity" in table else None
-        if g is not None and abs(np.linalg.norm(g) - STANDARD_GRAVITY) > GRAVITY_TOLERANCE:
-            reader.error(f"{key}.gravity", f"expected the acceleration of gravity in m/s^2 (length about "
-                         f"{STANDARD_GRAVITY:g}, e.g. [0, 0, -{STANDARD_GRAVITY:g}]), got length "
-                         f"{np.linalg.norm(g):.6g}: a direction or another unit?")
+        g = _gravity(reader, f"{key}.gravity", table["gravity"]) if "gravity" in table else None
         c = reader.numbers(f"{key}.compliance", table["compliance"], (6,)) * ls if "compliance" in table \
             else np.zeros(6)
         return cls(c.reshape(6, 1), float(mass), com, g)
