@@ -32,7 +32,7 @@ from ..errors import InputFileError
 from ..frames import euler_matrix, make_transform
 from ..measurements import PointMeasurements, PoseMeasurements
 from ..parameters import SESSION_KINDS
-from ..terms import CONDITION_COLUMNS
+from ..terms import ANGLE_LIMIT, CONDITION_COLUMNS
 from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, iter_table,
                      read_table, write_table)
 from .units import ANGLE_UNITS, CONDITION_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
@@ -153,7 +153,21 @@ def conditions_of(table: Table, model=None, problems: list | None = None) -> dic
             values = values[:, 0]
             problems[:] = [p or b for p, b in zip(problems, bad)]
         out[column] = values * known[unit]
+        if kind == "angle":
+            _check_turns(table, column, unit, values, out[column], problems)
     return out
+
+
+def _check_turns(table: Table, column: str, unit: str, values, si, problems: list | None) -> None:
+    """An angle column's values (``values`` as written, ``si`` in rad) within :data:`ANGLE_LIMIT`:
+    beyond it a row is an error, or with ``problems`` that row's problem."""
+    hint = f"the header names {unit}" if column in table.units else f"the column is read in {unit} unless its " \
+        "header names another"
+    for r in np.flatnonzero(np.abs(si) > ANGLE_LIMIT):
+        text = f"column '{column}': {values[r]:g} {unit} is more than two turns: an angle in another unit? ({hint})"
+        if problems is None:
+            raise InputFileError(table.path, text, line=table.lines[r])
+        problems[r] = problems[r] or text
 
 
 def _readings(table: Table, units: Units, model_readings: str) -> np.ndarray:

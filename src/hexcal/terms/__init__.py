@@ -29,7 +29,7 @@ Everything SI; arrays batch-first ``(N, 6)``.
 
 from .base import NEWTON_STEPS, Term, TermContext, TermCurve, pose_kinematics, take_conditions
 from .compliance import FORCE_COLUMNS, LOAD_COLUMNS, STANDARD_GRAVITY, LegCompliance
-from .conditions import CONDITION_COLUMNS, ConditionRanges
+from .conditions import ANGLE_LIMIT, CONDITION_COLUMNS, ConditionRanges
 from .nonlinearity import ReadingNonlinearity, reading_nonlinearity
 from .pose_correction import CORRECTION_REFERENCE, CORRECTION_SCALE, TOOL_AXES, PoseCorrection, monomials
 from .registry import TERM_CLASSES, TERM_NAMES, parse_terms

@@ -21,6 +21,10 @@ CONDITION_COLUMNS = {**{c: "force" for c in LOAD_COLUMNS[:3]}, **{c: "moment" fo
                      **{c: "force" for c in FORCE_COLUMNS}, **{c: "temperature" for c in TEMPERATURE_COLUMNS},
                      "elevation": "angle", "azimuth": "angle"}
 
+# An angle column beyond two turns either way (rad) is in another unit (degrees labelled rad), not a
+# pointing: a cable-wrapped azimuth stays within about one and a half
+ANGLE_LIMIT = 4 * math.pi
+
 # A condition this far outside its measured range is refused rather than extrapolated: by more than
 # FAR_SPANS times the range's width and more than the floor of its kind (SI; degC). 291 degC where
 # 16..24 degC was measured is a temperature in kelvin, not an operating point.
