@@ -14,7 +14,6 @@ import click
 from . import display
 from .common import (
     console,
-    err_console,
     force_option,
     json_option,
     load_model,
@@ -23,6 +22,7 @@ from .common import (
     print_json,
     quiet_option,
     seed_option,
+    transient_progress,
     unit_options,
 )
 from .measurement_options import (
@@ -41,14 +41,14 @@ DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
 
 def run_selection(calibrator, model, data, candidates, k: int, seed: int):
     """:func:`~hexcal.selection.select_terms` with a progress bar over the candidates' fold fits
-    (on stderr, gone when done; none with ``--quiet`` or ``--json``)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    (on stderr when it is a terminal, gone when done; none with ``--quiet`` or ``--json``)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from ..selection import select_terms
 
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("fits"),
                TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=True, disable=console.quiet) as progress:
+    with transient_progress(*columns, disable=console.quiet) as progress:
         task = progress.add_task(f"term selection, {k}-fold cross-validation", total=len(candidates) * k)
         return select_terms(calibrator, model, data, candidates, k, seed,
                             progress=lambda done, total: progress.update(task, completed=done, total=total))
@@ -157,6 +157,7 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     and which terms earn their place; writes no model (then `hexcal calibrate --terms ...`).
     """
     from ..identification import Calibrator
+    from ..io.measurement_file import check_conditions
     from ..io.results import provenance_document, write_result
     from ..selection import default_candidates, with_terms
     from .common import check_output_file
@@ -173,7 +174,10 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
                                    targets_route, per_session, loss, model_path, outlier_level)
     settings["targets"] = given_targets(mf, model_path, targets_path, data, points_path, length_unit)[0]
     calibrator = Calibrator(fixed=fixed, max_iter=max_iter, **settings)
-    calibrator.prior = load_prior(prior_path, mf, [with_terms(mf.model, t) for t in sets], data, calibrator)
+    fits = [with_terms(mf.model, t) for t in sets]
+    for fit in fits:
+        check_conditions(measurements_path, fit, list(data.conditions))
+    calibrator.prior = load_prior(prior_path, mf, fits, data, calibrator)
     sel = run_selection(calibrator, mf.model, data, sets, k, seed)
     document = {"term_selection": selection_document(sel, mf.units, calibrator.prior),
                 "provenance": provenance_document([(role, p) for role, p in inputs if p is not None])}

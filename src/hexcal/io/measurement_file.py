@@ -32,13 +32,13 @@ from ..errors import InputFileError
 from ..frames import euler_matrix, make_transform
 from ..measurements import PointMeasurements, PoseMeasurements
 from ..parameters import SESSION_KINDS
-from ..terms import CONDITION_COLUMNS
+from ..terms import ANGLE_LIMIT, CONDITION_COLUMNS
 from .tables import (CHUNK_ROWS, LEG_COLUMNS, MATRIX_COLUMNS, POSE_COLUMNS, QUATERNION_COLUMNS, Table, iter_table,
                      read_table, write_table)
 from .units import ANGLE_UNITS, CONDITION_UNITS, LENGTH_UNITS, QUATERNION_ORDERS, Units
 
 __all__ = [
-    "read_measurements", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
+    "read_measurements", "check_conditions", "read_poses", "read_legs", "iter_poses", "iter_legs", "read_points", "read_target_positions", "write_measurements", "write_poses",
     "write_legs", "measurement_conventions", "ids_of", "sessions_of", "model_file_settings", "QUATERNION_ORDERS", "QUATERNION_TOLERANCE", "MATRIX_TOLERANCE",
 ]
 
@@ -116,16 +116,27 @@ def _default_condition_unit(column: str) -> float:
     return next(iter(CONDITION_UNITS[CONDITION_COLUMNS[column]].values()))
 
 
-def conditions_of(table: Table, model=None) -> dict:
+def check_conditions(path, model, columns, line: int | None = None) -> None:
+    """The columns ``columns`` (names, in file order) of the file ``path`` give every operating
+    condition ``model``'s terms need, and none that a term would ignore for others (``temperature``
+    beside ``t1 ... t6``); ``line`` is the header's, when the columns are the whole header."""
+    for name, column in model.missing_conditions(columns)[:1]:
+        header = f"; the header has: {', '.join(columns)}" if line is not None else ""
+        raise InputFileError(path, f"missing column {column} (an operating condition the model's [terms.{name}] "
+                             f"needs){header}", line=line)
+    for name, column, instead in model.ignored_conditions(columns)[:1]:
+        raise InputFileError(path, f"columns {column} and {instead} both given: the model's [terms.{name}] reads "
+                             f"{instead} and would ignore {column}; keep one (rename the other to keep it in the "
+                             "file)", line=line)
+
+
+def conditions_of(table: Table, model=None, problems: list | None = None) -> dict:
     """The operating-condition columns of the file, ``{column: (N,) array}`` in SI (degC for
-    temperatures); every column ``model``'s terms need must be there."""
+    temperatures), checked against ``model``'s terms (:func:`check_conditions`). With ``problems``
+    (one text per row, ``""`` for none), a cell that is not a finite number is NaN and its row's
+    problem (unless it has one) instead of an error."""
     if model is not None:
-        missing = model.missing_conditions(table.header)
-        if missing:
-            name, column = missing[0]
-            raise InputFileError(table.path, f"missing column {column} (an operating condition the model's "
-                                 f"[terms.{name}] needs); the header has: {', '.join(table.header)}",
-                                 line=table.header_line)
+        check_conditions(table.path, model, table.header, table.header_line)
     out = {}
     for column, kind in CONDITION_COLUMNS.items():
         if not table.has(column):
@@ -135,8 +146,28 @@ def conditions_of(table: Table, model=None) -> dict:
         if unit not in known:
             raise InputFileError(table.path, f"column '{column}': unknown {kind} unit {unit!r} (expected one of "
                                  f"{', '.join(known)})", line=table.header_line)
-        out[column] = table.numbers((column,))[:, 0] * known[unit]
+        if problems is None:
+            values = table.numbers((column,))[:, 0]
+        else:
+            values, bad = table.numbers_or_problems((column,))
+            values = values[:, 0]
+            problems[:] = [p or b for p, b in zip(problems, bad)]
+        out[column] = values * known[unit]
+        if kind == "angle":
+            _check_turns(table, column, unit, values, out[column], problems)
     return out
+
+
+def _check_turns(table: Table, column: str, unit: str, values, si, problems: list | None) -> None:
+    """An angle column's values (``values`` as written, ``si`` in rad) within :data:`ANGLE_LIMIT`:
+    beyond it a row is an error, or with ``problems`` that row's problem."""
+    hint = f"the header names {unit}" if column in table.units else f"the column is read in {unit} unless its " \
+        "header names another"
+    for r in np.flatnonzero(np.abs(si) > ANGLE_LIMIT):
+        text = f"column '{column}': {values[r]:g} {unit} is more than two turns: an angle in another unit? ({hint})"
+        if problems is None:
+            raise InputFileError(table.path, text, line=table.lines[r])
+        problems[r] = problems[r] or text
 
 
 def _readings(table: Table, units: Units, model_readings: str) -> np.ndarray:

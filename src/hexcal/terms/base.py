@@ -150,7 +150,7 @@ class Term:
     def parse_argument(cls, text: str):
         """The option of ``--terms NAME:ARG`` (``text`` is ``""`` without one); ``ValueError`` if bad."""
         if text:
-            raise ValueError(f"{cls.name}:{text!r}: the term takes no option")
+            raise ValueError(f"'{cls.name}:{text}': the term takes no option")
         return None
 
     @classmethod
@@ -189,6 +189,12 @@ class Term:
         """Condition columns the term needs and ``conditions`` (a set of names) lacks; the term
         is unusable without them."""
         return ()
+
+    def ignored_columns(self, conditions=None) -> dict:
+        """Condition columns of ``conditions`` (a set of names) that the term reads only when others
+        are absent, and would ignore here: ``{column: the columns it reads instead}``. A file that
+        gives both is ambiguous."""
+        return {}
 
     def replace(self, coefficients) -> "Term":
         raise NotImplementedError

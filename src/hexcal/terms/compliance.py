@@ -17,6 +17,9 @@ from .base import Term, TermContext, TermCurve, pose_kinematics
 LOAD_COLUMNS = ("fx", "fy", "fz", "mx", "my", "mz")  # extra load on {D}: force (N) and moment (N m) in {W}
 FORCE_COLUMNS = tuple(f"f{i}" for i in range(1, 7))  # measured axial leg forces, N, tension positive
 STANDARD_GRAVITY = 9.80665  # m/s^2
+# a model file's gravity further from STANDARD_GRAVITY than this (m/s^2; 9.78 at the equator, 9.83 at the
+# poles) is a direction, a zero or another unit (mm/s^2), not the acceleration of gravity
+GRAVITY_TOLERANCE = 0.1
 
 
 def _skew(v) -> np.ndarray:
@@ -25,6 +28,17 @@ def _skew(v) -> np.ndarray:
     z = np.zeros(v.shape[:-1])
     return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def _gravity(reader, key: str, value) -> np.ndarray:
+    """The gravity ``(3,)`` of a model-file table (m/s^2 in {W}), or the error naming ``key`` when its
+    length is not within :data:`GRAVITY_TOLERANCE` of :data:`STANDARD_GRAVITY`."""
+    g = reader.numbers(key, value, (3,))
+    if abs(np.linalg.norm(g) - STANDARD_GRAVITY) > GRAVITY_TOLERANCE:
+        reader.error(key, f"expected the acceleration of gravity in m/s^2 (length about {STANDARD_GRAVITY:g}, e.g. "
+                     f"[0, 0, -{STANDARD_GRAVITY:g}]), got length {np.linalg.norm(g):.6g}: a direction or another "
+                     "unit?")
+    return g
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,7 +282,7 @@ class LegCompliance(Term):
             if "centre_of_mass" in table else np.zeros(3)
         if mass > 0 and "centre_of_mass" not in table:
             reader.error(f"{key}.centre_of_mass", "missing: a payload needs its centre of mass in {D}")
-        g = reader.numbers(f"{key}.gravity", table["gravity"], (3,)) if "gravity" in table else None
+        g = _gravity(reader, f"{key}.gravity", table["gravity"]) if "gravity" in table else None
         c = reader.numbers(f"{key}.compliance", table["compliance"], (6,)) * ls if "compliance" in table \
             else np.zeros(6)
         return cls(c.reshape(6, 1), float(mass), com, g)
