@@ -26,7 +26,7 @@ from .parameters import ParameterSpec
 from .terms import CONDITION_COLUMNS, LOAD_COLUMNS, TERM_CLASSES, TERM_NAMES
 from .workspace import Box
 
-__all__ = ["Campaign", "ConditionDraw", "DRAWN_COLUMNS", "TERM_ERRORS", "common_terms", "condition_columns",
+__all__ = ["Campaign", "ConditionDraw", "UndrawableCondition", "DRAWN_COLUMNS", "TERM_ERRORS", "common_terms", "condition_columns",
            "random_errors", "measure", "simulate_campaign"]
 
 # Standard deviations of a random truth's term coefficients about the nominal's, SI, in each term's
@@ -48,6 +48,11 @@ class Campaign:
     correction: np.ndarray
     measurements: PoseMeasurements
     spec: ParameterSpec
+
+
+class UndrawableCondition(ValueError):
+    """A term needs an operating condition that :class:`ConditionDraw` cannot draw (``t1``, ``f1``):
+    it must be given with the readings."""
 
 
 @dataclass(frozen=True)
@@ -88,7 +93,7 @@ class ConditionDraw:
         :data:`DRAWN_COLUMNS`), drawn in the order of :data:`hexcal.terms.CONDITION_COLUMNS`."""
         unknown = [c for c in columns if c not in DRAWN_COLUMNS]
         if unknown:
-            raise ValueError(f"cannot draw the operating condition {unknown[0]!r} (those drawn: "
+            raise UndrawableCondition(f"cannot draw the operating condition {unknown[0]!r} (those drawn: "
                              f"{', '.join(DRAWN_COLUMNS)})")
         out = {}
         for c in (c for c in CONDITION_COLUMNS if c in columns):

@@ -179,7 +179,7 @@ def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sig
     from .. import model as designs
     from ..io.measurement_file import write_measurements
     from ..io.model_file import write_model
-    from ..simulation import simulate_campaign
+    from ..simulation import UndrawableCondition, simulate_campaign
     from ..workspace import Box
 
     if model_path is not None:
@@ -205,8 +205,10 @@ def simulate_command(design, model_path, truth_path, legs_path, poses, seed, sig
             nominal, np.random.default_rng(seed), n_poses=poses, readings=readings, truth=truth, terms=new_terms,
             sigma_position=sigma_position * ls, sigma_orientation=sigma_orientation * a, box=box,
             error_scale=error_scale, conditions=given, draw=draw, columns=columns)
-    except ValueError as exc:  # a condition the terms need and no file gives
+    except UndrawableCondition as exc:  # a condition the terms need and no file gives
         raise HexcalError(f"{exc}: give it as a column of a --legs file") from None
+    except ValueError as exc:
+        raise HexcalError(str(exc)) from None
     drawn = list(camp.measurements.conditions)
     write_model(out / "nominal.toml", nominal, units)
     write_model(out / "truth.toml", camp.truth.replace(name=f"{nominal.name}-truth"), units)
