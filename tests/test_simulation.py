@@ -77,8 +77,8 @@ def test_random_truth_term_errors_have_their_default_sizes():
     from hexcal.simulation import TERM_ERRORS
     from hexcal.terms import PoseCorrection, ThermalGrowth
 
-    m = docking_simulator()
-    m = m.with_term(ThermalGrowth(np.full(6, 12e-6), 20.0)).with_term(PoseCorrection.start(m, (("elevation",), 2)))
+    m = docking_simulator()  # an expansion of 60e-6 1/K, five errors from zero: its truth is never folded to its magnitude
+    m = m.with_term(ThermalGrowth(np.full(6, 60e-6), 20.0)).with_term(PoseCorrection.start(m, (("elevation",), 2)))
     spec = ParameterSpec.for_model(m)
     sl = spec.slices()
     box = Box(0.01, 0.01)
@@ -143,3 +143,29 @@ def test_condition_columns_draws_and_common_terms():
     camp = simulate_campaign(m, np.random.default_rng(2), n_poses=5, truth=m.with_term(thermal))
     assert camp.truth.term("thermal").coefficients[0, 0] == pytest.approx(1e-5, abs=1e-18)
     assert "temperature" in camp.measurements.conditions
+
+
+def test_a_random_truth_keeps_the_physical_sign_of_compliance_and_expansion():
+    """A leg stretches under tension and grows with heat: the random truth's compliances and
+    expansion coefficients are the magnitudes of the nominal plus its Gaussian error (the same draws:
+    the other parameters of a seed do not change), while a reading nonlinearity keeps both signs."""
+    from hexcal.simulation import ONE_SIGNED, TERM_ERRORS
+    from hexcal.terms import parse_terms
+
+    terms = parse_terms("nonlinearity,compliance,thermal")
+    coefficients = []
+    for seed in range(20):
+        camp = simulate_campaign(docking_simulator(), np.random.default_rng(seed), n_poses=2, terms=terms,
+                                 conditions={c: np.zeros(2) for c in ("fx", "fy", "fz", "mx", "my", "mz")})
+        sl = camp.spec.slices()
+        signed = random_errors(camp.nominal, np.random.default_rng(seed), spec=camp.spec,
+                               **{t.name: TERM_ERRORS[t.name] for t in camp.nominal.terms})
+        for name in ONE_SIGNED:
+            truth = camp.truth.term(name).coefficients.ravel()
+            np.testing.assert_array_equal(truth, np.abs(camp.nominal.term(name).coefficients.ravel() + signed[sl[name]]))
+        rest = np.ones(camp.spec.size, dtype=bool)
+        for name in ONE_SIGNED:
+            rest[sl[name]] = False
+        np.testing.assert_array_equal(camp.correction[rest], signed[rest])
+        coefficients.append(camp.truth.term("nonlinearity").coefficients.ravel())
+    assert np.min(coefficients) < 0 < np.max(coefficients)

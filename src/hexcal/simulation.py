@@ -34,6 +34,9 @@ __all__ = ["Campaign", "ConditionDraw", "UndrawableCondition", "DRAWN_COLUMNS", 
 # (m/N), a steel leg's expansion (1/K), a telescope top end's flexure (m and rad per monomial)
 TERM_ERRORS = {"nonlinearity": 1e-4, "compliance": 5e-9, "thermal": 12e-6,
                "pose_correction": {"length": 20e-6, "angle": 20e-6}}
+# Terms whose true coefficients have one sign: a leg stretches under tension (compliance >= 0) and
+# grows with heat (expansion >= 0). A random truth takes the magnitude of the nominal plus its error.
+ONE_SIGNED = ("compliance", "thermal")
 # the operating-condition columns a campaign's conditions can be drawn for
 DRAWN_COLUMNS = ("temperature", "elevation", "azimuth") + LOAD_COLUMNS
 
@@ -223,8 +226,19 @@ def _models(nominal, rng, terms, truth, correction, error_scale):
         correction = spec.difference(nominal, truth)
     elif correction is None:
         scale = {t.name: TERM_ERRORS[t.name] for t in nominal.terms} | dict(error_scale or {})
-        correction = random_errors(nominal, rng, spec=spec, **scale)
+        correction = _one_signed(nominal, spec, random_errors(nominal, rng, spec=spec, **scale))
     return nominal, spec, np.asarray(correction, dtype=float), spec.apply(nominal, correction)
+
+
+def _one_signed(nominal: Hexapod, spec: ParameterSpec, correction: np.ndarray) -> np.ndarray:
+    """``correction`` with the true coefficients of the :data:`ONE_SIGNED` terms made non-negative
+    (the magnitude of nominal + error: the draws, and so the seeds, are unchanged)."""
+    out = np.array(correction, dtype=float)
+    for term in nominal.terms:
+        if term.name in ONE_SIGNED:
+            block, c = spec.slices()[term.name], term.coefficients.ravel()  # the block is row-major (6, k)
+            out[block] = np.abs(c + out[block]) - c
+    return out
 
 
 def simulate_campaign(
