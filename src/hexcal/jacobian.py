@@ -224,23 +224,22 @@ def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray
     J[:, :, offsets] = G
     if "gains" in sl:
         J[:, :, sl["gains"]] = G * q[:, None, :]
-    Gj = G * (1.0 - slope)[:, None, :]
-    u = pose_kinematics(ctx)["u"]  # (N, 6, 3) in {B}
-    uR = np.einsum("nij,njk->nik", u, T[:, :3, :3])  # u_i^T R, (N, 6, 3)
-    for i in range(6):
-        c = offsets[i]
-        J[:, :, c + 1:c + 4] = -Gj[:, :, i, None] * uR[:, None, i, :]
-        J[:, :, c + 4:c + 7] = Gj[:, :, i, None] * u[:, None, i, :]
+    k = pose_kinematics(ctx)
+    geometry = {}  # the terms' d delta / d(geometry) at a fixed pose, summed
     for term in model.leg_terms:
         basis = term.basis(L, ctx)
         J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(n, 6, -1)
-        geometry = term.geometry_derivative(L, ctx) if term.pose_dependent else None
-        if geometry is None:
-            continue
-        for i in range(6):  # the correction's dependence on the geometry at a fixed pose: G A d delta / dp
-            c = offsets[i]
-            J[:, :, c + 1:c + 4] += G @ geometry["platform_joints"][:, :, i, :]
-            J[:, :, c + 4:c + 7] += G @ geometry["base_joints"][:, :, i, :]
+        for key, value in ((term.geometry_derivative(L, ctx) if term.pose_dependent else None) or {}).items():
+            geometry[key] = geometry[key] + value if key in geometry else value
+    # the joints' leg-length changes (N, 6 lengths, 6 legs, 6: platform then base joint xyz): the
+    # terms' at a fixed pose, and the rigid ones, (1 - delta'_i) (-u_i^T R, u_i^T) of leg i's own length
+    joints = np.concatenate([geometry["platform_joints"], geometry["base_joints"]], axis=-1) if geometry \
+        else np.zeros((n, 6, 6, 6))
+    legs = np.arange(6)
+    joints[:, legs, legs, :3] -= (1.0 - slope)[..., None] * (k["u"] @ k["R"])
+    joints[:, legs, legs, 3:] += (1.0 - slope)[..., None] * k["u"]
+    J[:, :, sl["legs"]].reshape(n, 6, 6, LEG_STRIDE)[..., 1:] = (G @ joints.reshape(n, 6, 36)).reshape(n, 6, 6, 6)
+    if geometry:
         J[:, :, sl["world_base"]] += G @ geometry["world_base"]
         J[:, :, sl["platform_tool"]] += G @ geometry["platform_tool"]
 

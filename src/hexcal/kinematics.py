@@ -308,31 +308,69 @@ def forward_kinematics(
     return FKResult(*out)
 
 
-COUPLED_MAX_ITER = 50  # outer iterations of a pose-dependent term's length-pose fixed point
+COUPLED_MAX_ITER = 50  # outer iterations of the C reference code's length-pose fixed point (hexcal.io.c_model)
 
 
 def _solve_coupled_fk(model: Hexapod, q, conditions, init, tol, max_iter):
-    """Fixed point of ``lengths = actual_lengths(q, pose)`` and ``pose = FK(lengths)``."""
+    """Forward kinematics with a pose-dependent term: Newton's method on the coupled system
+    ``actual_lengths(q, pose) = joint_lengths(pose)`` for readings ``q`` ``(n, 6)`` from ``init``
+    ``(4, 4)`` or ``(n, 4, 4)``; the fields of :class:`FKResult` but the tool poses' correction.
+
+    Each iterate's strut lengths are the readings' at its own pose, and the step solves with the
+    kinematic Jacobian ``M`` alone: the terms' pose dependence ``D = d delta / dx`` only adds a
+    contraction by ``|M^-1 D|`` (a leg's stretch changes by a small fraction of a pose change) to
+    Newton's quadratic rate, so the iterations are those of the rigid solve, not a rigid solve per
+    fixed-point step. The stopping rules, the polishing step and the failure flags are those of
+    :func:`solve_platform`, on the coupled residual."""
     n = q.shape[0]
-    P = np.broadcast_to(init, (n, 4, 4)).copy()
-    done = np.zeros(n, dtype=bool)
-    change = np.full(n, np.inf)
-    poses, platform, conv, iters, resid = _solve_fk(model, model.actual_lengths(q, conditions, P), init, tol, max_iter)
-    for _ in range(COUPLED_MAX_ITER):
-        todo = conv & ~done
-        if not todo.any():
+    T0 = np.broadcast_to(np.asarray(init, dtype=float), (n, 4, 4))
+    platform = np.full((n, 4, 4), np.nan)
+    conv, iters, resid = np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64), np.zeros(n)
+
+    def block(b):
+        platform[b], conv[b], iters[b], resid[b] = _coupled_newton(model, q[b], take_conditions(conditions, b), T0[b],
+                                                                   tol, max_iter)
+
+    for_blocks(n, block)
+    return _chain(model.world_base, platform, model.platform_tool), platform, conv, iters, resid
+
+
+def _coupled_newton(model: Hexapod, q, conditions, T0, tol, max_iter):
+    """:func:`_solve_coupled_fk` for one block of poses: platform poses ``(n, 4, 4)`` (NaN where
+    not converged), convergence flags, iterations and the coupled residuals at exit."""
+    n = q.shape[0]
+    out = np.full((n, 4, 4), np.nan)
+    conv, iters, resid = np.zeros(n, dtype=bool), np.full(n, max_iter, dtype=np.int64), np.full(n, np.inf)
+    base, plat = model.base_joints[..., None], model.platform_joints[..., None]
+    R, t = np.ascontiguousarray(np.moveaxis(T0[:, :3, :3], 0, -1)), np.ascontiguousarray(T0[:, :3, 3].T)
+    act, start_sign = np.arange(n), None
+    for it in range(1, max_iter + 1):
+        P = np.zeros((act.size, 4, 4))
+        P[:, :3, :3], P[:, :3, 3], P[:, 3, 3] = np.moveaxis(R, -1, 0), t.T, 1.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            lengths = model.actual_lengths(q[act], take_conditions(conditions, act), P)
+        L, _, M = leg_rows(base, plat, R, t)
+        with np.errstate(invalid="ignore"):
+            f = lengths.T - L
+        finite = np.isfinite(f).all(axis=0)
+        worst = np.where(finite, np.abs(f).max(axis=0), np.inf)
+        dx, regular, sign = lu_solve6(M, np.where(finite, f, 0.0)[:, None])
+        start_sign = sign if start_sign is None else start_sign
+        small = worst <= tol
+        failed = ~finite | (worst > DIVERGED) | ~regular | (small & (sign != start_sign))
+        resid[act], iters[act] = worst, it
+        t = t + dx[:3, 0]
+        E = rodrigues(dx[3:, 0])
+        R = E[:, 0, None] * R[None, 0] + E[:, 1, None] * R[None, 1] + E[:, 2, None] * R[None, 2]
+        done = small & ~failed
+        idx = act[done]
+        out[idx, :3, :3], out[idx, :3, 3], out[idx, 3] = np.moveaxis(R[:, :, done], -1, 0), t[:, done].T, (0, 0, 0, 1)
+        conv[idx] = True
+        keep = ~(done | failed)
+        act, R, t, start_sign = act[keep], R[:, :, keep], t[:, keep], start_sign[keep]
+        if not act.size:
             break
-        idx = np.flatnonzero(todo)
-        lengths = model.actual_lengths(q[idx], take_conditions(conditions, idx), platform[idx])
-        P_old = platform[idx]
-        d, p, c, it, r = _solve_fk(model, lengths, P_old, tol, max_iter)
-        change[idx] = np.max(np.abs(lengths - joint_lengths(model, P_old)), axis=1)
-        platform[idx], poses[idx], conv[idx], resid[idx] = p, d, c, np.maximum(r, np.where(c, change[idx], np.inf))
-        iters[idx] += it
-        done[idx] = c & (change[idx] <= tol)
-    fail = ~done
-    platform[fail], poses[fail], conv[fail] = np.nan, np.nan, False
-    return poses, platform, conv, iters, resid
+    return out, conv, iters, resid
 
 
 def _solve_fk(model: Hexapod, lengths, init, tol, max_iter):

@@ -27,6 +27,12 @@ def _skew(v) -> np.ndarray:
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
 
 
+def _cross_matrix(v) -> np.ndarray:
+    """``[v]x`` ``(3, 3, ...)`` of vectors ``(3, ...)``, entry-major."""
+    z = np.zeros_like(v[0])
+    return np.array([[z, -v[2], v[1]], [v[2], z, -v[0]], [-v[1], v[0], z]])
+
+
 @dataclass(frozen=True, eq=False)
 class LegCompliance(Term):
     """Axial leg compliance: each leg stretches in proportion to the axial force it carries,
@@ -158,7 +164,7 @@ class LegCompliance(Term):
             forces, points, moment = self._loads(context)
             w = np.concatenate([sum(forces), sum(np.cross(p, f) for p, f in zip(points, forces)) + moment], axis=-1)
             k = pose_kinematics(context)
-            F = (np.einsum("nji,nj->ni", k["Minv"], w) if "Minv" in k
+            F = ((w[:, None] @ k["Minv"])[:, 0] if "Minv" in k
                  else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
             context.cache["leg_forces"] = F
         return F
@@ -166,71 +172,92 @@ class LegCompliance(Term):
     def basis(self, L, context: TermContext) -> np.ndarray:
         return self.forces(context)[..., None]
 
+    def _gain(self, context: TermContext) -> np.ndarray:
+        """``X = diag(c) M^-T`` ``(N, 6, 6)``: the stretches of a change of the legs' wrench
+        (``delta = X w`` at a fixed pose), once per context."""
+        X = context.cache.get("compliance_gain")
+        if X is None:
+            Minv = pose_kinematics(context, inverse=True)["Minv"]
+            X = context.cache["compliance_gain"] = self.coefficients[:, 0][None, :, None] * np.swapaxes(Minv, 1, 2)
+        return X
+
     def pose_derivative(self, L, context: TermContext) -> np.ndarray:
-        """``diag(c) dF/dx``: ``dF/dx = M^-T (dw/dx - d(M^T F)/dx)`` at fixed ``F`` (the legs turn
-        and the payload's moment arm turns with the platform); zero for measured forces."""
+        """``diag(c) dF/dx``: ``dF/dx = M^-T (dw/dx - H)``, ``H = d(M^T F)/dx`` at fixed ``F`` (the
+        legs turn and the payload's moment arm turns with the platform); zero for measured forces.
+
+        With ``m_i = S_i u_i`` the rows of ``M``, ``S_i = [I; [r_i]x]`` and ``du_i = P_i dl_i``,
+        ``P_i = (I - u_i u_i^T) / L_i``: ``H = sum_i (F_i / L_i) (S_i S_i^T - m_i m_i^T)
+        + blkdiag(0, sum_i F_i [u_i]x [r_i]x)``, in closed form (no per-leg 3 x 3 products)."""
         n = len(context.platform)
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return np.zeros((n, 6, 6))
         k = pose_kinematics(context, inverse=True)
-        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
-        H = np.zeros((n, 6, 6))
-        FP = F[..., None, None] * P
-        H[:, :3, :3] = FP.sum(axis=1)
-        H[:, :3, 3:] = -(FP @ ru).sum(axis=1)
-        H[:, 3:, :3] = (ru @ FP).sum(axis=1)
-        H[:, 3:, 3:] = (F[..., None, None] * (uu @ ru) - ru @ FP @ ru).sum(axis=1)
+        F, u, r, M = self.forces(context), k["u"], k["r"], k["M"]
+        g = F / k["L"]
+        gr = g[..., None] * r
+        eye = np.eye(3)
+        H = -(np.swapaxes(M * g[..., None], 1, 2) @ M)  # - sum g_i m_i m_i^T
+        H[:, :3, :3] += g.sum(axis=1)[:, None, None] * eye
+        rho = _skew(gr.sum(axis=1))
+        H[:, :3, 3:] -= rho
+        H[:, 3:, :3] += rho
+        # sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I)
+        diagonal = np.sum(gr * r, axis=(1, 2)) - np.sum(F * np.sum(u * r, axis=-1), axis=1)
+        H[:, 3:, 3:] += diagonal[:, None, None] * eye - np.swapaxes(gr, 1, 2) @ r \
+            + np.swapaxes(F[..., None] * r, 1, 2) @ u
         forces, points, _ = self._loads(context)
-        dw = np.zeros((n, 6, 6))
-        dw[:, 3:, 3:] = sum(_skew(f) @ _skew(p) for f, p in zip(forces, points))
-        dF = np.swapaxes(k["Minv"], 1, 2) @ (dw - H)
-        return self.coefficients[:, 0][None, :, None] * dF
-
-    def _leg_blocks(self, context: TermContext):
-        """``P_i = (I - u_i u_i^T) / L_i`` (``du_i = P_i dl_i``), ``[r_i]x`` and ``[u_i]x``, each
-        ``(N, 6, 3, 3)``, once per context."""
-        out = context.cache.get("leg_blocks")
-        if out is None:
-            k = pose_kinematics(context)
-            u = k["u"]
-            P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / k["L"][..., None, None]
-            out = context.cache["leg_blocks"] = (P, _skew(k["r"]), _skew(u))
-        return out
+        for f, p in zip(forces, points):  # dw/dx: d(p x f) = [f]x [p]x dw, [f]x [p]x = p f^T - (f . p) I
+            H[:, 3:, 3:] -= p[:, :, None] * f[..., None, :] - np.sum(f * p, axis=-1)[:, None, None] * eye
+        return -(self._gain(context) @ H)
 
     def geometry_derivative(self, L, context: TermContext) -> dict | None:
         """``diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes), the
         frames turn the loads into {B} (``world_base``) and move the payload's and the load's
-        points on the platform (``platform_tool``); zero for measured forces."""
+        points on the platform (``platform_tool``); zero for measured forces.
+
+        ``d(M^T F)/db_j = -F_j S_j P_j`` and ``d(M^T F)/da_j = F_j (S_j P_j - [0; [u_j]x]) R``
+        (:meth:`pose_derivative`), taken through ``X = diag(c) M^-T`` row by row."""
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return None
         model, T = context.model, context.platform
         n = len(T)
         k = pose_kinematics(context, inverse=True)
-        R = k["R"]
-        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
-        # d(M^T F) / d a_j = F_j [P_j R; (-[u_j]x + [r_j]x P_j) R], / d b_j = -F_j [P_j; [r_j]x P_j]
-        da = np.concatenate([P @ R[:, None], (ru @ P - uu) @ R[:, None]], axis=-2) * F[..., None, None]  # (N, 6, 6, 3)
-        db = -np.concatenate([P, ru @ P], axis=-2) * F[..., None, None]
+        # entry-major, each entry an (N,) vector: leg j's u_j, r_j, m_j's r_j x u_j as (3, leg, N)
+        u, r, ru = (np.ascontiguousarray(np.transpose(x, (2, 1, 0))) for x in (k["u"], k["r"], k["M"][..., 3:]))
+        F, R = self.forces(context).T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))
+        uT = np.swapaxes(u, 0, 1)[None]  # u_j^T: (1, leg, 3, N)
+        # F_j S_j P_j (6, leg j, 3, N), S_j = [I; [r_j]x], P_j = (I - u_j u_j^T) / L_j, S_j u_j = m_j
+        SP = np.empty((6, 6, 3, n))
+        SP[:3] = np.eye(3)[:, None, :, None] - u[:, :, None] * uT
+        SP[3:] = np.swapaxes(_cross_matrix(r), 1, 2) - ru[:, :, None] * uT
+        SP *= (F / k["L"].T)[None, :, None]
+        turn = SP.copy()  # F_j (S_j P_j - [0; [u_j]x]) R
+        turn[3:] -= F[None, :, None] * np.swapaxes(_cross_matrix(u), 1, 2)
+        joints = np.empty((6, 6, 6, n))  # platform joint a_j, then base joint b_j
+        turn = turn.reshape(36, 3, n)
+        for b in range(3):  # - turn R, column by column (whole (36, N) operands: no short inner loops)
+            out = joints.reshape(36, 6, n)[:, b]
+            np.multiply(turn[:, 0], R[0, b], out=out)
+            out += turn[:, 1] * R[1, b]
+            out += turn[:, 2] * R[2, b]
+            np.negative(out, out=out)
+        joints[:, :, 3:] = SP
         forces, points, moment = self._loads(context)
-        dW = np.zeros((n, 6, 6))  # world_base twist: the loads turn in {B}, d f_B = [f_B]x w
-        dW[:, :3, 3:] = sum(_skew(f) for f in forces)
-        dW[:, 3:, 3:] = sum(_skew(p) @ _skew(f) for p, f in zip(points, forces)) + _skew(moment)
-        V = model.platform_tool
-        RV = R @ V[:3, :3]
-        dV = np.zeros((n, 6, 6))  # platform_tool twist: the points move, d rho = R R_V (t - [p_D]x w)
-        moves = [np.concatenate([RV, -RV @ _skew(self.centre_of_mass)], axis=-1)]
+        frames = np.zeros((n, 6, 12))  # world_base twist: the loads turn in {B}, d f_B = [f_B]x w
+        frames[:, :3, 3:6] = _skew(sum(forces))
+        frames[:, 3:, 3:6] = _skew(moment) + sum(f[..., :, None] * p[..., None, :] for p, f in zip(points, forces))
+        frames[:, 3:, 3:6] -= sum(np.sum(p * f, axis=-1) for p, f in zip(points, forces))[:, None, None] * np.eye(3)
+        RV = k["R"] @ model.platform_tool[:3, :3]  # platform_tool twist: the points move, d p = R R_V (t - [p_D]x w)
+        weight = model.world_base[:3, :3].T @ (self.mass * self.gravity)  # the payload's, the same in {B} at every pose
+        frames[:, 3:, 6:9] = -(_skew(weight) @ RV)
+        frames[:, 3:, 9:] = frames[:, 3:, 6:9] @ -_skew(self.centre_of_mass)
         if len(forces) > 1:
-            moves.append(np.concatenate([RV, np.zeros((n, 3, 3))], axis=-1))
-        dV[:, 3:, :] = sum(-_skew(f) @ m for f, m in zip(forces, moves))
-        MinvT = np.swapaxes(k["Minv"], 1, 2)
-        c = self.coefficients[:, 0][None, :, None]
-
-        def solve(x):  # diag(c) M^-T x for x (N, 6, K)
-            return c * (MinvT @ x)
-
-        joints = lambda d: solve(np.moveaxis(d, 1, 2).reshape(n, 6, 18)).reshape(n, 6, 6, 3)  # noqa: E731
-        return {"platform_joints": -joints(da), "base_joints": -joints(db), "world_base": solve(dW),
-                "platform_tool": solve(dV)}
+            frames[:, 3:, 6:9] -= _skew(forces[1]) @ RV
+        X = self._gain(context)
+        joints = (X @ np.ascontiguousarray(np.moveaxis(joints.reshape(6, 36, n), -1, 0))).reshape(n, 6, 6, 6)
+        frames = X @ frames
+        return {"platform_joints": joints[..., :3], "base_joints": joints[..., 3:], "world_base": frames[..., :6],
+                "platform_tool": frames[..., 6:]}
 
     def report_curve(self, lengths, context: TermContext) -> TermCurve:
         """``c_i F`` against the leg force, from 0 over the forces the data saw (or, without data,
