@@ -208,10 +208,11 @@ def _term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, condit
 def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, T: np.ndarray, conditions) -> None:
     """With a pose-dependent term: every leg-length change reaches the pose through
     ``G A`` (``G`` the kernel's offset columns, ``A`` of the module docstring), the joint columns
-    through ``G A (I - diag(delta'))`` (in place)."""
+    through ``G A (I - diag(delta'))`` (in place). The physical lengths are the joint-to-joint
+    lengths of the poses ``T``, which the readings ``q`` reach."""
     n = len(q)
     ctx = TermContext(model, dict(conditions or {}), T)
-    L = model.actual_lengths(q, conditions, T)
+    L = pose_kinematics(ctx)["L"]
     slope = np.zeros((n, 6))
     D = np.zeros((n, 6, 6))
     for term in model.leg_terms:

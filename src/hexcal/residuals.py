@@ -188,25 +188,24 @@ def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, columns=True) -> np.nda
     moves with the platform pose ``x`` that the frames give the measured {D}
     (``d actual = d (D dx + d delta/dp dp)``, ``dx = M^-1 d lambda``), and with the geometry at a
     fixed pose; returns the pose-to-leg map ``(I - d D M^-1) K`` of the residual (only that when
-    ``columns`` is false)."""
+    ``columns`` is false). ``d`` ``(n, 6, 6)`` is diagonal: it scales rows."""
+    slope = np.diagonal(d, axis1=1, axis2=2)[:, :, None]  # (n, 6, 1)
     D = sum(t.pose_derivative(L, ctx) for t in m.terms if t.pose_dependent)
-    E = d @ D @ pose_kinematics(ctx, inverse=True)["Minv"]  # leg lengths -> actual-length change through the pose
+    E = slope * (D @ pose_kinematics(ctx, inverse=True)["Minv"])  # leg lengths -> actual-length change through the pose
     if not columns:
         return Ki - E @ Ki
     geometry = [g for g in (t.geometry_derivative(L, ctx) for t in m.terms if t.pose_dependent) if g is not None]
     total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None
-    W = Ji[:, :, sl["world_base"]].copy()
-    Ji[:, :, sl["world_base"]] = W - E @ W - (0 if total is None else d @ total["world_base"])
-    V = Ji[:, :, sl["platform_tool"]].copy()
-    Ji[:, :, sl["platform_tool"]] = V - E @ V - (0 if total is None else d @ total["platform_tool"])
+    for frame in ("world_base", "platform_tool"):
+        F = Ji[:, :, sl[frame]].copy()
+        Ji[:, :, sl[frame]] = F - E @ F - (0 if total is None else slope * total[frame])
     if s > 0 and "session_world" in sl:
         c = sl["session_world"].start + 6 * (s - 1)
         Ji[:, :, c:c + 6] = Ji[:, :, sl["world_base"]] @ adjoint_inverse(m.world_base)
     if total is not None:
-        for i in range(6):
-            c = sl["legs"].start + 7 * i
-            Ji[:, :, c + 1:c + 4] -= d @ total["platform_joints"][:, :, i, :]
-            Ji[:, :, c + 4:c + 7] -= d @ total["base_joints"][:, :, i, :]
+        legs = Ji[:, :, sl["legs"]].reshape(len(Ji), 6, 6, 7)  # a view into Ji
+        legs[..., 1:4] -= slope[..., None] * total["platform_joints"]
+        legs[..., 4:7] -= slope[..., None] * total["base_joints"]
     return Ki - E @ Ki
 
 
