@@ -33,6 +33,59 @@ def _cross_matrix(v) -> np.ndarray:
     return np.array([[z, -v[2], v[1]], [v[2], z, -v[0]], [-v[1], v[0], z]])
 
 
+def _unbalance_by_pose(k: dict, F: np.ndarray, forces, points) -> np.ndarray:
+    """``d(w - M^T F)/dx`` ``(N, 6, 6)`` at fixed leg forces ``F`` ``(N, 6)``: how a platform motion
+    unbalances the wrench (the loads' points turn with the platform, the legs turn), for the legs
+    ``k`` of :func:`pose_kinematics` and the point loads ``forces`` at ``points`` ``(N, 3)``.
+
+    With ``m_i = S_i u_i`` the rows of ``M``, ``S_i = [I; [r_i]x]`` and ``du_i = P_i dl_i``,
+    ``P_i = (I - u_i u_i^T) / L_i``: ``d(M^T F)/dx = sum_i (F_i / L_i) (S_i S_i^T - m_i m_i^T)
+    + blkdiag(0, sum_i F_i [u_i]x [r_i]x)``, in closed form (no per-leg 3 x 3 products)."""
+    u, r, M = k["u"], k["r"], k["M"]
+    g = F / k["L"]
+    gr = g[..., None] * r
+    eye = np.eye(3)
+    H = np.swapaxes(M * g[..., None], 1, 2) @ M  # sum g_i m_i m_i^T, the negated last term
+    H[:, :3, :3] -= g.sum(axis=1)[:, None, None] * eye
+    rho = _skew(gr.sum(axis=1))
+    H[:, :3, 3:] += rho
+    H[:, 3:, :3] -= rho
+    # sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I)
+    diagonal = np.sum(gr * r, axis=(1, 2)) - np.sum(F * np.sum(u * r, axis=-1), axis=1)
+    H[:, 3:, 3:] -= diagonal[:, None, None] * eye - np.swapaxes(gr, 1, 2) @ r + np.swapaxes(F[..., None] * r, 1, 2) @ u
+    for f, p in zip(forces, points):  # dw/dx: d(p x f) = [f]x [p]x dw, [f]x [p]x = p f^T - (f . p) I
+        H[:, 3:, 3:] += p[:, :, None] * f[..., None, :] - np.sum(f * p, axis=-1)[:, None, None] * eye
+    return H
+
+
+def _unbalance_by_joints(k: dict, F: np.ndarray) -> np.ndarray:
+    """``-d(M^T F)/d(joint)`` at a fixed pose and fixed leg forces ``F`` ``(N, 6)``, entry-major
+    ``(6, leg j, 6, N)``: leg j's platform joint ``a_j`` (x y z), then its base joint ``b_j``.
+
+    ``d(M^T F)/db_j = -F_j S_j P_j`` and ``d(M^T F)/da_j = F_j (S_j P_j - [0; [u_j]x]) R``
+    (:func:`_unbalance_by_pose`), each entry one ``(N,)`` vector (no short inner loops)."""
+    n = len(F)
+    u, r, ru = (np.ascontiguousarray(np.transpose(x, (2, 1, 0))) for x in (k["u"], k["r"], k["M"][..., 3:]))
+    F, R = F.T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))  # u, r, r x u: (3, leg, N)
+    uT = np.swapaxes(u, 0, 1)[None]  # u_j^T: (1, leg, 3, N)
+    SP = np.empty((6, 6, 3, n))  # F_j S_j P_j
+    SP[:3] = np.eye(3)[:, None, :, None] - u[:, :, None] * uT
+    SP[3:] = np.swapaxes(_cross_matrix(r), 1, 2) - ru[:, :, None] * uT
+    SP *= (F / k["L"].T)[None, :, None]
+    turn = SP.copy()  # F_j (S_j P_j - [0; [u_j]x]), times R below
+    turn[3:] -= F[None, :, None] * np.swapaxes(_cross_matrix(u), 1, 2)
+    turn = turn.reshape(36, 3, n)
+    out = np.empty((6, 6, 6, n))
+    out[:, :, 3:] = SP
+    for b in range(3):  # - turn R, column by column
+        col = out.reshape(36, 6, n)[:, b]
+        np.multiply(turn[:, 0], R[0, b], out=col)
+        col += turn[:, 1] * R[1, b]
+        col += turn[:, 2] * R[2, b]
+        np.negative(col, out=col)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class LegCompliance(Term):
     """Axial leg compliance: each leg stretches in proportion to the axial force it carries,
@@ -182,66 +235,28 @@ class LegCompliance(Term):
         return X
 
     def pose_derivative(self, L, context: TermContext) -> np.ndarray:
-        """``diag(c) dF/dx``: ``dF/dx = M^-T (dw/dx - H)``, ``H = d(M^T F)/dx`` at fixed ``F`` (the
-        legs turn and the payload's moment arm turns with the platform); zero for measured forces.
-
-        With ``m_i = S_i u_i`` the rows of ``M``, ``S_i = [I; [r_i]x]`` and ``du_i = P_i dl_i``,
-        ``P_i = (I - u_i u_i^T) / L_i``: ``H = sum_i (F_i / L_i) (S_i S_i^T - m_i m_i^T)
-        + blkdiag(0, sum_i F_i [u_i]x [r_i]x)``, in closed form (no per-leg 3 x 3 products)."""
+        """``diag(c) dF/dx = X d(w - M^T F)/dx`` at fixed ``F``, ``X = diag(c) M^-T``
+        (:func:`_unbalance_by_pose`: the legs turn and the payload's moment arm turns with the
+        platform); zero for measured forces."""
         n = len(context.platform)
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return np.zeros((n, 6, 6))
-        k = pose_kinematics(context, inverse=True)
-        F, u, r, M = self.forces(context), k["u"], k["r"], k["M"]
-        g = F / k["L"]
-        gr = g[..., None] * r
-        eye = np.eye(3)
-        H = -(np.swapaxes(M * g[..., None], 1, 2) @ M)  # - sum g_i m_i m_i^T
-        H[:, :3, :3] += g.sum(axis=1)[:, None, None] * eye
-        rho = _skew(gr.sum(axis=1))
-        H[:, :3, 3:] -= rho
-        H[:, 3:, :3] += rho
-        # sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I)
-        diagonal = np.sum(gr * r, axis=(1, 2)) - np.sum(F * np.sum(u * r, axis=-1), axis=1)
-        H[:, 3:, 3:] += diagonal[:, None, None] * eye - np.swapaxes(gr, 1, 2) @ r \
-            + np.swapaxes(F[..., None] * r, 1, 2) @ u
         forces, points, _ = self._loads(context)
-        for f, p in zip(forces, points):  # dw/dx: d(p x f) = [f]x [p]x dw, [f]x [p]x = p f^T - (f . p) I
-            H[:, 3:, 3:] -= p[:, :, None] * f[..., None, :] - np.sum(f * p, axis=-1)[:, None, None] * eye
-        return -(self._gain(context) @ H)
+        return self._gain(context) @ _unbalance_by_pose(pose_kinematics(context), self.forces(context), forces, points)
 
     def geometry_derivative(self, L, context: TermContext) -> dict | None:
         """``diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes), the
         frames turn the loads into {B} (``world_base``) and move the payload's and the load's
         points on the platform (``platform_tool``); zero for measured forces.
 
-        ``d(M^T F)/db_j = -F_j S_j P_j`` and ``d(M^T F)/da_j = F_j (S_j P_j - [0; [u_j]x]) R``
-        (:meth:`pose_derivative`), taken through ``X = diag(c) M^-T`` row by row."""
+        ``X = diag(c) M^-T`` times the unbalance of the wrench by the joints
+        (:func:`_unbalance_by_joints`) and by the frames."""
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return None
         model, T = context.model, context.platform
         n = len(T)
         k = pose_kinematics(context, inverse=True)
-        # entry-major, each entry an (N,) vector: leg j's u_j, r_j, m_j's r_j x u_j as (3, leg, N)
-        u, r, ru = (np.ascontiguousarray(np.transpose(x, (2, 1, 0))) for x in (k["u"], k["r"], k["M"][..., 3:]))
-        F, R = self.forces(context).T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))
-        uT = np.swapaxes(u, 0, 1)[None]  # u_j^T: (1, leg, 3, N)
-        # F_j S_j P_j (6, leg j, 3, N), S_j = [I; [r_j]x], P_j = (I - u_j u_j^T) / L_j, S_j u_j = m_j
-        SP = np.empty((6, 6, 3, n))
-        SP[:3] = np.eye(3)[:, None, :, None] - u[:, :, None] * uT
-        SP[3:] = np.swapaxes(_cross_matrix(r), 1, 2) - ru[:, :, None] * uT
-        SP *= (F / k["L"].T)[None, :, None]
-        turn = SP.copy()  # F_j (S_j P_j - [0; [u_j]x]) R
-        turn[3:] -= F[None, :, None] * np.swapaxes(_cross_matrix(u), 1, 2)
-        joints = np.empty((6, 6, 6, n))  # platform joint a_j, then base joint b_j
-        turn = turn.reshape(36, 3, n)
-        for b in range(3):  # - turn R, column by column (whole (36, N) operands: no short inner loops)
-            out = joints.reshape(36, 6, n)[:, b]
-            np.multiply(turn[:, 0], R[0, b], out=out)
-            out += turn[:, 1] * R[1, b]
-            out += turn[:, 2] * R[2, b]
-            np.negative(out, out=out)
-        joints[:, :, 3:] = SP
+        joints = _unbalance_by_joints(k, self.forces(context))
         forces, points, moment = self._loads(context)
         frames = np.zeros((n, 6, 12))  # world_base twist: the loads turn in {B}, d f_B = [f_B]x w
         frames[:, :3, 3:6] = _skew(sum(forces))
