@@ -13,10 +13,13 @@ poses, and per term:
   0.2 mm and 0.2 mrad per monomial in the truth (column elevation; 54 + 12 parameters).
 
 Timed on the same data: the geometric fit (54 parameters) and the extended fit, to convergence, in
-both formulations; best of interleaved runs, so that both see the same machine load.
+both formulations; best of three interleaved runs, so that both see the same machine load, in wall time
+and in CPU time (the load average is printed at the start and the end).
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -27,7 +30,7 @@ from hexcal.simulation import measure
 from hexcal.terms import LOAD_COLUMNS, LegCompliance, PoseCorrection, ThermalGrowth, reading_nonlinearity
 from hexcal.workspace import Box
 
-from benchmarks import best_of
+from benchmarks import load
 
 SIGMA_P, SIGMA_O = 20e-6, np.radians(0.005)
 LIMIT = 1.5  # the extended fit may take at most this multiple of the geometric one
@@ -77,10 +80,18 @@ def campaign(term, n, seed=0):
     return nominal, extended, data
 
 
+def timed(fn):
+    """Wall and CPU time (s) of one call of ``fn``, and its result."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - wall, time.process_time() - cpu, out
+
+
 def main():
     print("== Extended fit (54 + the term's parameters) against the geometric fit (54), same data ==")
-    print(f"{'term':>21} {'formulation':>12} {'poses':>7} {'geometric [s]':>14} {'iters':>6} {'extended [s]':>13} "
-          f"{'iters':>6} {'ratio':>6} {'limit':>6}")
+    print(f"({load()} at the start; wall time, and the process's CPU time over its threads)")
+    print(f"{'term':>21} {'formulation':>12} {'poses':>7} {'geometric [s]':>14} {'cpu [s]':>8} {'iters':>6} "
+          f"{'extended [s]':>13} {'cpu [s]':>8} {'iters':>6} {'ratio':>6} {'cpu':>6} {'limit':>6}")
     for term in TERMS:
         for formulation in ("forward", "implicit"):
             geometric, extended, data = campaign(term, 10_000)
@@ -88,14 +99,15 @@ def main():
                                                formulation=formulation).fit(m, d)
             warm = campaign(term, 50, seed=1)
             fit(warm[1], warm[2])  # warm-up: imports, BLAS
-            times = {"geometric": [], "extended": []}
+            runs = {"geometric": [], "extended": []}
             for _ in range(3):  # interleaved
                 for name, model in (("geometric", geometric), ("extended", extended)):
-                    t, cal = best_of(lambda: fit(model), 1)
-                    times[name].append((t, cal.n_iter_))
-            (tg, ig), (te, ie) = min(times["geometric"]), min(times["extended"])
-            print(f"{term:>21} {formulation:>12} {len(data):>7} {tg:>14.3f} {ig:>6} {te:>13.3f} {ie:>6} "
-                  f"{te / tg:>6.2f} {LIMIT:>6}")
+                    runs[name].append(timed(lambda: fit(model)))
+            (tg, cg, ig), (te, ce, ie) = ((min(r[0] for r in runs[k]), min(r[1] for r in runs[k]), runs[k][-1][2].n_iter_)
+                                          for k in ("geometric", "extended"))
+            print(f"{term:>21} {formulation:>12} {len(data):>7} {tg:>14.3f} {cg:>8.3f} {ig:>6} {te:>13.3f} {ce:>8.3f} "
+                  f"{ie:>6} {te / tg:>6.2f} {ce / cg:>6.2f} {LIMIT:>6}")
+    print(f"({load()} at the end)")
 
 
 if __name__ == "__main__":
