@@ -342,6 +342,8 @@ class LegResiduals(_Base):
             if "gains" in sl:
                 Ji[:, :, sl["gains"]] = -d * readings[idx][:, None, :]
             ctx = TermContext(m, cond, Tp)
+            if m.pose_dependent:  # the inverse first: the leg forces, their derivatives and the coupling share it
+                pose_kinematics(ctx, inverse=True)
             for term in m.leg_terms:
                 basis = term.basis(res[idx] + L, ctx)  # (n, 6, k)
                 Ji[:, :, sl[term.name]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
