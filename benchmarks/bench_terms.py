@@ -103,8 +103,8 @@ def main():
             for _ in range(3):  # interleaved
                 for name, model in (("geometric", geometric), ("extended", extended)):
                     runs[name].append(timed(lambda: fit(model)))
-            (tg, cg, ig), (te, ce, ie) = ((min(r[0] for r in runs[k]), min(r[1] for r in runs[k]), runs[k][-1][2].n_iter_)
-                                          for k in ("geometric", "extended"))
+            (tg, cg, ig), (te, ce, ie) = ((min(r[0] for r in runs[k]), min(r[1] for r in runs[k]),
+                                           runs[k][-1][2].n_iter_) for k in ("geometric", "extended"))
             print(f"{term:>21} {formulation:>12} {len(data):>7} {tg:>14.3f} {cg:>8.3f} {ig:>6} {te:>13.3f} {ce:>8.3f} "
                   f"{ie:>6} {te / tg:>6.2f} {ce / cg:>6.2f} {LIMIT:>6}")
     print(f"({load()} at the end)")

@@ -52,7 +52,8 @@ def _unbalance_by_pose(k: dict, F: np.ndarray, forces, points) -> np.ndarray:
     H[:, 3:, :3] -= rho
     # sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I)
     diagonal = np.sum(gr * r, axis=(1, 2)) - np.sum(F * np.sum(u * r, axis=-1), axis=1)
-    H[:, 3:, 3:] -= diagonal[:, None, None] * eye - np.swapaxes(gr, 1, 2) @ r + np.swapaxes(F[..., None] * r, 1, 2) @ u
+    H[:, 3:, 3:] -= diagonal[:, None, None] * eye - np.swapaxes(gr, 1, 2) @ r
+    H[:, 3:, 3:] -= np.swapaxes(F[..., None] * r, 1, 2) @ u
     for f, p in zip(forces, points):  # dw/dx: d(p x f) = [f]x [p]x dw, [f]x [p]x = p f^T - (f . p) I
         H[:, 3:, 3:] += p[:, :, None] * f[..., None, :] - np.sum(f * p, axis=-1)[:, None, None] * eye
     return H
@@ -65,8 +66,9 @@ def _unbalance_by_joints(k: dict, F: np.ndarray) -> np.ndarray:
     ``d(M^T F)/db_j = -F_j S_j P_j`` and ``d(M^T F)/da_j = F_j (S_j P_j - [0; [u_j]x]) R``
     (:func:`_unbalance_by_pose`), each entry one ``(N,)`` vector (no short inner loops)."""
     n = len(F)
+    # u_j, r_j and r_j x u_j (3, leg, N); the forces (leg, N); R (3, 3, N)
     u, r, ru = (np.ascontiguousarray(np.transpose(x, (2, 1, 0))) for x in (k["u"], k["r"], k["M"][..., 3:]))
-    F, R = F.T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))  # u, r, r x u: (3, leg, N)
+    F, R = F.T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))
     uT = np.swapaxes(u, 0, 1)[None]  # u_j^T: (1, leg, 3, N)
     SP = np.empty((6, 6, 3, n))  # F_j S_j P_j
     SP[:3] = np.eye(3)[:, None, :, None] - u[:, :, None] * uT
