@@ -33,6 +33,7 @@ from .common import (
     print_json,
     quiet_option,
     result_option,
+    share_heaps,
     unit_options,
 )
 
@@ -142,8 +143,7 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     from ..compensation import compensate, round_trip
     from ..io.measurement_file import conditions_of
     from ..io.tables import POSE_COLUMNS
-    from ..kinematics import platform_pose
-    from ..prediction import accuracy_map
+    from ..prediction import rms_size, world_covariance
     from ..terms import take_conditions
 
     raw, problems = table.numbers_or_problems(POSE_COLUMNS)
@@ -168,31 +168,30 @@ def _compensate_chunk(table, ids, model, nominal, limits, trust: _Trust, truth, 
     if truth is not None:
         for r in np.flatnonzero(reachable & ~executed):
             problems[r] = "the true machine's forward kinematics did not converge for these commands"
-    platform = platform_pose(model, np.where(reachable[:, None, None], T, model.world_base @ model.home
-                                             @ model.platform_tool), conditions)
+    platform = np.where(reachable[:, None, None], comp.platform, model.home)
     outside = np.zeros((n, 2)) if trust.box is None else trust.box.excess(model, platform)
     extrapolated = reachable & np.any(outside > 0, axis=1)
     sigma = np.full((n, 2), np.nan)
     if trust.covariance is not None and reachable.any():
-        amap = accuracy_map(model, trust.spec, trust.covariance, platform[reachable],
-                            conditions=take_conditions(conditions, reachable))
-        sigma[reachable] = np.column_stack([amap.sigma_position, amap.sigma_orientation])
+        _, Cp, Co = world_covariance(model, trust.spec, trust.covariance, platform[reachable],
+                                     take_conditions(conditions, reachable))
+        sigma[reachable] = np.column_stack([rms_size(Cp), rms_size(Co)])
         run.sigma_inside.add(sigma[reachable & ~extrapolated, 0])
         run.sigma_outside.add(sigma[extrapolated, 0])
     run.extrapolated += int(extrapolated.sum())
     if extrapolated.any():
         run.outside = list(np.maximum(run.outside, outside[extrapolated].max(axis=0)))
-    status = [p or (_extrapolation_text(outside[k]) if extrapolated[k] else "ok") for k, p in enumerate(problems)]
+    status = ["ok" if not p else p for p in problems]
+    for k in np.flatnonzero(extrapolated & ~np.array([bool(p) for p in problems], dtype=bool)):
+        status[k] = _extrapolation_text(outside[k])
 
     has_corr = nominal is not None
     run.rows += n
     run.valid += int(good.sum())
     run.reachable += int(reachable.sum())
-    for i, p in zip(ids, problems):
-        if p:
-            run.bad += 1
-            if len(run.first_bad) < 5:
-                run.first_bad.append((i, p))
+    bad = [k for k, p in enumerate(problems) if p]
+    run.bad += len(bad)
+    run.first_bad += [(ids[k], problems[k]) for k in bad[:5 - len(run.first_bad)]]
     size = np.max(np.abs(correction), axis=1)
     if has_corr:
         run.correction.add(size[reachable])
@@ -310,7 +309,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
     from ..compensation import nominal_from_correction
     from ..io.measurement_file import ids_of
     from ..io.results import read_calibration
-    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table
+    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, POSE_COLUMNS, TableWriter, iter_table, prefetched
     from ..io.workspace_file import read_limits
 
     mf = load_model(model_path)
@@ -332,6 +331,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
         if truth.readings != model.readings:
             raise HexcalError(f"{truth_path}: readings are {truth.readings!r}, but {model_path} has {model.readings!r}")
     units = data_units(mf, length_unit, angle_unit)
+    share_heaps()
     read = FileProgress()
     chunks = iter_table(targets_path, CHUNK_ROWS, progress=read)
     first = next(chunks)
@@ -346,7 +346,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
     run = _Run()
     with TableWriter(out, header) as writer:
         with read.bar("compensating", len(first)) as step:
-            for table in itertools.chain([first], chunks):
+            for table in itertools.chain([first], prefetched(chunks)):
                 ids = first_ids if table is first else ids_of(table, seen, start=run.rows)
                 writer.write(_compensate_chunk(table, ids, model, nominal, limits, trust, truth, units, run))
                 step()

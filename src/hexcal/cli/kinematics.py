@@ -23,6 +23,7 @@ from .common import (
     model_argument,
     out_option,
     print_json,
+    share_heaps,
     quiet_option,
     unit_options,
 )
@@ -46,9 +47,22 @@ def _unit_hint(model, q_failed, units) -> str:
     return ""
 
 
-def _status(feasibility, rows) -> list[str]:
-    """``ok``, or ``breaks`` and the constraints (:data:`hexcal.workspace.CONSTRAINTS`) each row breaks."""
-    return ["breaks " + ", ".join(r) if (r := feasibility.reasons(i)) else "ok" for i in range(rows)]
+def _status(feasibility, rows: int, converged=None) -> list[str]:
+    """``ok``, or ``breaks`` and the constraints (:data:`hexcal.workspace.CONSTRAINTS`) each row
+    breaks, or ``not converged`` where ``converged`` (bool ``(rows,)``, optional) is False. Each
+    combination of broken constraints is spelled once; the rows pick theirs by number."""
+    import numpy as np
+
+    names = list(feasibility.violations)
+    code = np.zeros(rows, dtype=np.int64)
+    for bit, name in enumerate(names):
+        code |= feasibility.violations[name].astype(np.int64) << bit
+    if converged is not None:
+        code[~np.asarray(converged, dtype=bool)] = -1
+    combos, which = np.unique(code, return_inverse=True)
+    texts = ["not converged" if c < 0 else
+             "breaks " + ", ".join(n for b, n in enumerate(names) if c >> b & 1) if c else "ok" for c in combos]
+    return np.array(texts, dtype=object)[which].tolist()
 
 
 def _warn_breaks(n_bad: int, what: str, counts: dict, bad: list) -> None:
@@ -77,7 +91,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     import numpy as np
 
     from ..io.measurement_file import iter_poses
-    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, TableWriter
+    from ..io.tables import CHUNK_ROWS, LEG_COLUMNS, TableWriter, prefetched
     from ..io.workspace_file import read_limits
     from ..kinematics import inverse_kinematics, platform_pose
     from ..workspace import check_poses
@@ -85,6 +99,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     mf = load_model(model_path)
     limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
+    share_heaps()
     read = FileProgress()
     chunks = iter_poses(poses_path, units, CHUNK_ROWS, progress=read, model=mf.model)
     first = next(chunks)
@@ -93,7 +108,7 @@ def ik_command(model_path, poses_path, out, force, length_unit, angle_unit, as_j
     n, n_bad, bad, counts = 0, 0, [], {}
     with TableWriter(out, ("id",) + LEG_COLUMNS + ("within_limits", "status")) as writer:
         with read.bar("inverse kinematics", len(first[1])) as step:
-            for T, ids, conditions in itertools.chain([first], chunks):
+            for T, ids, conditions in itertools.chain([first], prefetched(chunks)):
                 q = inverse_kinematics(mf.model, T, conditions)
                 feas = check_poses(mf.model, limits, platform_pose(mf.model, T, conditions))
                 ok = feas.ok
@@ -129,7 +144,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     import numpy as np
 
     from ..io.measurement_file import iter_legs
-    from ..io.tables import CHUNK_ROWS, POSE_COLUMNS, TableWriter
+    from ..io.tables import CHUNK_ROWS, POSE_COLUMNS, TableWriter, prefetched
     from ..io.workspace_file import read_limits
     from ..kinematics import forward_kinematics
     from ..workspace import Feasibility, check_poses
@@ -137,6 +152,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     mf = load_model(model_path)
     limits = read_limits(mf, model_path)
     units = data_units(mf, length_unit, angle_unit)
+    share_heaps()
     read = FileProgress()
     chunks = iter_legs(legs_path, units, mf.model.readings, CHUNK_ROWS, progress=read, model=mf.model)
     first = next(chunks)
@@ -145,7 +161,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
     n_breaks, breaks, counts = 0, [], {}
     with TableWriter(out, ("id",) + POSE_COLUMNS + ("converged", "status")) as writer:
         with read.bar("forward kinematics", len(first[1])) as step:
-            for q, ids, conditions in itertools.chain([first], chunks):
+            for q, ids, conditions in itertools.chain([first], prefetched(chunks)):
                 fk = forward_kinematics(mf.model, q, conditions=conditions, tol=tol)
                 poses = np.where(fk.converged[:, None, None], fk.poses, np.eye(4))
                 values = units.pose_from_si(poses)
@@ -153,8 +169,7 @@ def fk_command(model_path, legs_path, out, tol, force, length_unit, angle_unit, 
                 platform = np.where(fk.converged[:, None, None], fk.platform, mf.model.home)
                 feas = check_poses(mf.model, limits, platform)
                 feas = Feasibility({k: v & fk.converged for k, v in feas.violations.items()})
-                status = ["not converged" if not c else s for c, s in zip(fk.converged, _status(feas, len(ids)))]
-                writer.write([list(ids)] + cols + [fk.converged, status])
+                writer.write([list(ids)] + cols + [fk.converged, _status(feas, len(ids), fk.converged)])
                 n, n_bad = n + len(ids), n_bad + int(np.sum(~fk.converged))
                 bad += [i for i, c in zip(ids, fk.converged) if not c][: 10 - len(bad)]
                 failed += list(q[~fk.converged][: HINT_ROWS - len(failed)])

@@ -45,7 +45,7 @@ import numpy as np
 from ..errors import InputFileError
 from .atomic import atomic_write, cannot_write
 
-__all__ = ["Table", "read_table", "iter_table", "write_table", "TableWriter", "CHUNK_ROWS", "FAST_BYTES",
+__all__ = ["Table", "read_table", "iter_table", "prefetched", "write_table", "TableWriter", "CHUNK_ROWS", "FAST_BYTES",
            "LEG_COLUMNS", "POSE_COLUMNS", "QUATERNION_COLUMNS", "MATRIX_COLUMNS"]
 
 LEG_COLUMNS = tuple(f"l{i}" for i in range(1, 7))
@@ -201,6 +201,21 @@ def iter_table(path, chunk_rows: int | None = CHUNK_ROWS, progress: Callable[[in
                     yield t
         if not chunks:
             raise InputFileError(path, "no data rows after the header")
+
+
+def prefetched(items: Iterator) -> Iterator:
+    """The items of ``items`` in order, the next one made on a helper thread while the caller works
+    on the current one: a long file's next chunk is read and parsed beside the computation on this
+    one (polars and numpy release the GIL). An error of ``items`` is raised where its item would
+    have come; leaving early waits for the one item under way."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    end = object()
+    with ThreadPoolExecutor(1) as pool:
+        ahead = pool.submit(next, items, end)
+        while (item := ahead.result()) is not end:
+            ahead = pool.submit(next, items, end)
+            yield item
 
 
 def _exact_table(f, path, size, chunk_rows, progress) -> Iterator[Table]:
