@@ -1,11 +1,11 @@
-"""The batched 6x6 primitives against numpy and scipy: the LU solve (both its paths), the
-determinant sign, singular matrices, the exponential map; per-pose geometry in the Newton solver."""
+"""The batched 6x6 primitives against numpy and scipy: the LU solve (both its paths) and the
+transposed solve from the same factors, the determinant sign, singular matrices, the exponential map; per-pose geometry in the Newton solver."""
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hexcal.kernels import lu_solve6, rodrigues
+from hexcal.kernels import lu_factor6, lu_solve6, rodrigues
 from hexcal.kinematics import forward_kinematics, joint_lengths, kinematic_jacobian, solve_platform
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.workspace import Box
@@ -107,6 +107,22 @@ def test_lu_solve6_row_swaps_of_the_whole_batch_and_of_some_matrices(rng):
         for k in (0, 13, 39):
             Xk, _, sk = lu_solve6(entry_major(M[k:k + 1]), entry_major(b[k:k + 1]))
             assert np.array_equal(Xk[..., 0], X[..., k]) and sk[0] == sign[k]
+
+
+def test_the_factors_solve_the_transposed_system(rng):
+    """``M^T X = B`` from the factors of ``M`` (what the leg statics share with Newton's step):
+    backward stable like the solve, whatever the pivot orders, and each matrix independent of
+    its batch."""
+    for M in (rng.normal(size=(200, 6, 6)), rng.normal(size=(6, 6)) + 1e-6 * rng.normal(size=(200, 6, 6))):
+        b = rng.normal(size=(200, 6, 2))
+        lu = lu_factor6(entry_major(M))
+        X = np.moveaxis(lu.solve_transposed(entry_major(b)), -1, 0)
+        assert lu.ok.all()
+        np.testing.assert_allclose(X, np.linalg.solve(np.swapaxes(M, 1, 2), b), rtol=1e-8, atol=1e-10)
+        assert backward_error(np.swapaxes(M, 1, 2), X, b).max() < 1e-15
+        for k in (0, 77, 199):
+            Xk = lu_factor6(entry_major(M[k:k + 1])).solve_transposed(entry_major(b[k:k + 1]))
+            assert np.array_equal(Xk[..., 0], np.moveaxis(X, 0, -1)[..., k])
 
 
 def test_for_blocks_keeps_the_order_of_the_blocks_and_passes_errors():

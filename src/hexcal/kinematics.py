@@ -21,7 +21,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .frames import invert
-from .kernels import BLOCK, DIVERGED, for_blocks, lu_solve6, rodrigues
+from .kernels import BLOCK, DIVERGED, for_blocks, lu_factor6, lu_solve6, rodrigues
 from .model import Hexapod
 from .terms import take_conditions
 
@@ -320,8 +320,9 @@ def _solve_coupled_fk(model: Hexapod, q, conditions, init, tol, max_iter):
     kinematic Jacobian ``M`` alone: the terms' pose dependence ``D = d delta / dx`` only adds a
     contraction by ``|M^-1 D|`` (a leg's stretch changes by a small fraction of a pose change) to
     Newton's quadratic rate, so the iterations are those of the rigid solve, not a rigid solve per
-    fixed-point step. The stopping rules, the polishing step and the failure flags are those of
-    :func:`solve_platform`, on the coupled residual."""
+    fixed-point step. The factors of ``M`` give the step and the terms' leg statics ``M^T F = w``
+    at the iterate (one elimination per step). The stopping rules, the polishing step and the
+    failure flags are those of :func:`solve_platform`, on the coupled residual."""
     n = q.shape[0]
     T0 = np.broadcast_to(np.asarray(init, dtype=float), (n, 4, 4))
     platform = np.full((n, 4, 4), np.nan)
@@ -347,14 +348,14 @@ def _coupled_newton(model: Hexapod, q, conditions, T0, tol, max_iter):
     for it in range(1, max_iter + 1):
         P = np.zeros((act.size, 4, 4))
         P[:, :3, :3], P[:, :3, 3], P[:, 3, 3] = np.moveaxis(R, -1, 0), t.T, 1.0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            lengths = model.actual_lengths(q[act], take_conditions(conditions, act), P)
         L, _, M = leg_rows(base, plat, R, t)
-        with np.errstate(invalid="ignore"):
+        lu = lu_factor6(M)  # the step's solve and the leg statics share the factors
+        with np.errstate(invalid="ignore", divide="ignore"):
+            lengths = model.actual_lengths(q[act], take_conditions(conditions, act), P, {"lu": lu})
             f = lengths.T - L
         finite = np.isfinite(f).all(axis=0)
         worst = np.where(finite, np.abs(f).max(axis=0), np.inf)
-        dx, regular, sign = lu_solve6(M, np.where(finite, f, 0.0)[:, None])
+        dx, regular, sign = lu.solve(np.where(finite, f, 0.0)[:, None]), lu.ok, lu.sign
         start_sign = sign if start_sign is None else start_sign
         small = worst <= tol
         failed = ~finite | (worst > DIVERGED) | ~regular | (small & (sign != start_sign))

@@ -160,23 +160,25 @@ class Hexapod:
         set of names ``columns`` lacks."""
         return [(t.name, c) for t in self.terms for c in t.required_columns(set(columns))]
 
-    def _context(self, conditions, platform) -> TermContext:
+    def _context(self, conditions, platform, cache=None) -> TermContext:
         # a condition not given is the reference one (no extra load); files must give what the
         # terms need (checked where they are read, hexcal.io.measurement_file.conditions_of)
-        return TermContext(self, dict(conditions or {}), None if platform is None else np.asarray(platform, dtype=float))
+        return TermContext(self, dict(conditions or {}), None if platform is None else np.asarray(platform, dtype=float),
+                           {} if cache is None else cache)
 
-    def actual_lengths(self, readings: np.ndarray, conditions=None, platform=None) -> np.ndarray:
+    def actual_lengths(self, readings: np.ndarray, conditions=None, platform=None, cache=None) -> np.ndarray:
         """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)``: the root of
         ``L - sum of delta(L) = gain * reading + offset``.
 
         ``conditions`` are the poses' operating conditions (:class:`hexcal.terms.TermContext`; a
         column not given means the reference condition, e.g. no extra load);
         pose-dependent terms need the platform poses ``T_A^B`` ``(N, 4, 4)`` (the forward
-        kinematics iterates them, :func:`hexcal.kinematics.forward_kinematics`)."""
+        kinematics iterates them, :func:`hexcal.kinematics.forward_kinematics`), and may use what
+        the caller already holds at those poses (``cache``, :class:`hexcal.terms.TermContext`)."""
         linear = self.leg_gains * np.asarray(readings, dtype=float) + self.leg_offsets
         if not self.leg_terms:
             return linear
-        ctx = self._context(conditions, platform)
+        ctx = self._context(conditions, platform, cache)
         if self.pose_dependent and platform is None:
             raise ValueError("the model's pose-dependent terms need the platform poses")
         fixed = [t for t in self.leg_terms if not t.length_dependent]

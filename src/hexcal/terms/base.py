@@ -36,7 +36,9 @@ class TermContext:
     platform : ndarray, shape (N, 4, 4), or None
         Platform poses ``T_A^B``; needed by pose-dependent terms only.
     cache : dict
-        What the terms and the Jacobians compute once per context (:func:`pose_kinematics`).
+        What the terms and the Jacobians compute once per context (:func:`pose_kinematics`), and
+        what the caller already holds: ``"lu"``, the factors (:class:`hexcal.kernels.LU6`) of the
+        kinematic Jacobian ``M`` at the poses, for the leg statics ``M^T F = w``.
     """
 
     model: object

@@ -218,9 +218,13 @@ class LegCompliance(Term):
         if F is None:
             forces, points, moment = self._loads(context)
             w = np.concatenate([sum(forces), sum(np.cross(p, f) for p, f in zip(points, forces)) + moment], axis=-1)
-            k = pose_kinematics(context)
-            F = ((w[:, None] @ k["Minv"])[:, 0] if "Minv" in k
-                 else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
+            lu = context.cache.get("lu")
+            if lu is not None:  # the factors of M that the caller holds (forward kinematics' Newton step)
+                F = lu.solve_transposed(w.T[:, None])[:, 0].T
+            else:
+                k = pose_kinematics(context)
+                F = ((w[:, None] @ k["Minv"])[:, 0] if "Minv" in k
+                     else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
             context.cache["leg_forces"] = F
         return F
 
