@@ -63,11 +63,12 @@ def pose_jacobian(model: Hexapod, spec: ParameterSpec, T_base_platform: np.ndarr
     n = T.shape[0]
     J = np.zeros((n, 6, spec.size))
     sl = spec.slices()
-    for_blocks(n, lambda b: _core_columns(model, T[b], q[b], J[b], sl))
     if model.pose_dependent:
-        _coupled_term_columns(model, J, sl, q, T, conditions)
-    elif model.leg_terms:
-        _term_columns(model, J, sl, q, conditions)
+        _coupled_columns(model, J, sl, q, T, conditions)
+    else:
+        for_blocks(n, lambda b: _core_columns(model, T[b], q[b], J[b], sl))
+        if model.leg_terms:
+            _term_columns(model, J, sl, q, conditions)
     if len(model.leg_terms) < len(model.terms):
         _tool_term_columns(model, J, sl, conditions)
     return J
@@ -119,9 +120,11 @@ def twist_maps_at(model: Hexapod, R: np.ndarray, t: np.ndarray) -> TwistMaps:
     return TwistMaps(batch_first(G), batch_first(world), batch_first(u), batch_first(uR), L.T.copy(), regular)
 
 
-def _maps_entry_major(model: Hexapod, R: np.ndarray, t: np.ndarray):
+def _maps_entry_major(model: Hexapod, R: np.ndarray, t: np.ndarray, legs=None):
     """The fields of :class:`TwistMaps` entry-major (``G``, ``world`` (6, 6, n), ``u``, ``uR``
-    (6, 3, n), lengths (6, n), ``regular`` (n,)) at platform poses ``R`` (3, 3, n), ``t`` (3, n).
+    (6, 3, n), lengths (6, n), ``regular`` (n,)) at platform poses ``R`` (3, 3, n), ``t`` (3, n);
+    with ``legs`` (6, 6, n), ``G = C legs^-1`` instead of ``C M^-1`` (a pose-dependent model's
+    ``(I - diag(delta')) M - D``, :func:`_coupled_columns`).
 
     Elementwise arithmetic in a fixed order (no BLAS), so that each pose's result does not depend
     on the batch it comes in.
@@ -130,7 +133,7 @@ def _maps_entry_major(model: Hexapod, R: np.ndarray, t: np.ndarray):
     V = model.platform_tool
     L, u, M = leg_rows(model.base_joints[..., None], model.platform_joints[..., None], R, t)
     uR = u[:, 0, None] * R[None, 0] + u[:, 1, None] * R[None, 1] + u[:, 2, None] * R[None, 2]  # u_i^T R
-    Minv, regular, _ = lu_solve6(M, np.broadcast_to(np.eye(6)[..., None], (6, 6, n)))
+    Minv, regular, _ = lu_solve6(M if legs is None else legs, np.broadcast_to(np.eye(6)[..., None], (6, 6, n)))
     # C = Ad(V^-1) . blkdiag(R^T, R^T) takes the mixed twist of {A} in {B} to the body twist of {D}.
     # With V = [RV, pV]: Ad(V^-1) = [RV^T, -RV^T [pV]x; 0, RV^T], and [pV]x w = pV x w.
     C = np.zeros((6, 6, n))
@@ -162,20 +165,24 @@ def _maps_entry_major(model: Hexapod, R: np.ndarray, t: np.ndarray):
     return G, world, u, uR, L, regular
 
 
-def _core_columns(model: Hexapod, T: np.ndarray, q: np.ndarray, J: np.ndarray, sl: dict) -> None:
+def _core_columns(model: Hexapod, T: np.ndarray, q: np.ndarray, J: np.ndarray, sl: dict, coupled=None) -> None:
     """The world_base, legs, platform_tool (and gains) columns of ``J`` ``(n, 6, P)`` for platform
     poses ``T`` ``(n, 4, 4)`` and readings ``q`` ``(n, 6)``, in place; NaN rows at singular poses.
+    With a pose-dependent term, ``coupled`` is ``(legs, scale)``: the legs' map (6, 6, n) of
+    :func:`_maps_entry_major` and the factors ``1 - delta'`` (6, n) of the joints' columns (or None).
 
     Built entry-major (each entry of every pose one contiguous vector), then transposed into ``J``
     in one copy."""
     n = len(T)
-    G, world, u, uR, _, regular = _maps_entry_major(model, np.moveaxis(T[:, :3, :3], 0, -1), T[:, :3, 3].T)
+    legs_map, scale = (None, None) if coupled is None else coupled
+    G, world, u, uR, _, regular = _maps_entry_major(model, np.moveaxis(T[:, :3, :3], 0, -1), T[:, :3, 3].T, legs_map)
     Je = np.zeros((6, J.shape[2], n))
     # the columns of J_s (Eq. 10) per leg: offset, platform joint a_i (-u_i^T R), base joint b_i (u_i^T)
     legs = Je[:, sl["legs"]].reshape(6, 6, LEG_STRIDE, n)  # a view into Je: (row, leg, column of the leg, pose)
     legs[:, :, 0] = G
-    np.multiply(-G[:, :, None], uR[None], out=legs[:, :, 1:4])
-    np.multiply(G[:, :, None], u[None], out=legs[:, :, 4:7])
+    Gj = G if scale is None else G * scale[None]
+    np.multiply(-Gj[:, :, None], uR[None], out=legs[:, :, 1:4])
+    np.multiply(Gj[:, :, None], u[None], out=legs[:, :, 4:7])
     if "gains" in sl:
         Je[:, sl["gains"]] = G * q.T[None]
     Je[:, sl["world_base"]] = world
@@ -217,42 +224,38 @@ def _term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, condit
         J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(len(q), 6, -1)
 
 
-def _coupled_term_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, T: np.ndarray, conditions) -> None:
-    """With a pose-dependent term: every leg-length change reaches the pose through
-    ``G A`` (``G`` the kernel's offset columns, ``A`` of the module docstring), the joint columns
-    through ``G A (I - diag(delta'))`` (in place). The physical lengths are the joint-to-joint
-    lengths of the poses ``T``, which the readings ``q`` reach."""
+def _coupled_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, T: np.ndarray, conditions) -> None:
+    """With a pose-dependent term (in place): a leg-length change reaches the pose through
+    ``G A = C ((I - diag(delta')) M - D)^-1`` (``A`` of the module docstring), so the core columns
+    are built on that matrix instead of ``M``, the rigid joint columns scaled by ``1 - delta'``;
+    then the terms' columns and their dependence on the geometry at a fixed pose. The physical
+    lengths are the joint-to-joint lengths of the poses ``T``, which the readings ``q`` reach."""
     n = len(q)
     ctx = TermContext(model, dict(conditions or {}), T)
-    L = pose_kinematics(ctx)["L"]
-    slope = np.zeros((n, 6))
-    D = np.zeros((n, 6, 6))
+    k = pose_kinematics(ctx, inverse=True)  # the leg forces, their derivatives and the coupling share M^-1
+    L = k["L"]
+    slope = None
+    legs = k["M"].copy()
     for term in model.leg_terms:
         s = term.slope(L, ctx)
-        slope = slope if s is None else slope + s
-        D = D + term.pose_derivative(L, ctx) if term.pose_dependent else D
-    A = np.linalg.inv(np.eye(6) - slope[:, :, None] * np.eye(6) - D @ pose_kinematics(ctx, inverse=True)["Minv"])
-    offsets = np.arange(sl["legs"].start, sl["legs"].stop, 7)
-    G = J[:, :, offsets] @ A  # (N, 6 rows, 6 legs)
-    J[:, :, offsets] = G
-    if "gains" in sl:
-        J[:, :, sl["gains"]] = G * q[:, None, :]
-    k = pose_kinematics(ctx)
+        slope = slope if s is None else s if slope is None else slope + s
+        if term.pose_dependent:
+            legs -= term.pose_derivative(L, ctx)
+    if slope is not None:
+        legs += k["M"] * -slope[:, :, None]
+    legs = np.ascontiguousarray(np.moveaxis(legs, 0, -1))
+    scale = None if slope is None else np.ascontiguousarray((1.0 - slope).T)
+    for_blocks(n, lambda b: _core_columns(model, T[b], q[b], J[b], sl,
+                                          (legs[..., b], None if scale is None else scale[:, b])))
+    G = J[:, :, sl["legs"].start:sl["legs"].stop:LEG_STRIDE]  # (N, 6 rows, 6 legs): G A
     geometry = {}  # the terms' d delta / d(geometry) at a fixed pose, summed
     for term in model.leg_terms:
-        basis = term.basis(L, ctx)
-        J[:, :, sl[term.name]] = (G[:, :, :, None] * basis[:, None, :, :]).reshape(n, 6, -1)
+        J[:, :, sl[term.name]] = (G[:, :, :, None] * term.basis(L, ctx)[:, None, :, :]).reshape(n, 6, -1)
         for key, value in ((term.geometry_derivative(L, ctx) if term.pose_dependent else None) or {}).items():
             geometry[key] = geometry[key] + value if key in geometry else value
-    # the joints' leg-length changes (N, 6 lengths, 6 legs, 6: platform then base joint xyz): the
-    # terms' at a fixed pose, and the rigid ones, (1 - delta'_i) (-u_i^T R, u_i^T) of leg i's own length
-    joints = np.concatenate([geometry["platform_joints"], geometry["base_joints"]], axis=-1) if geometry \
-        else np.zeros((n, 6, 6, 6))
-    legs = np.arange(6)
-    joints[:, legs, legs, :3] -= (1.0 - slope)[..., None] * (k["u"] @ k["R"])
-    joints[:, legs, legs, 3:] += (1.0 - slope)[..., None] * k["u"]
-    J[:, :, sl["legs"]].reshape(n, 6, 6, LEG_STRIDE)[..., 1:] = (G @ joints.reshape(n, 6, 36)).reshape(n, 6, 6, 6)
-    if geometry:
+    if geometry:  # the joints' (N, 6 lengths, 6 legs, 6: platform then base joint xyz) and the frames'
+        joints = np.concatenate([geometry["platform_joints"], geometry["base_joints"]], axis=-1)
+        J[:, :, sl["legs"]].reshape(n, 6, 6, LEG_STRIDE)[..., 1:] += (G @ joints.reshape(n, 6, 36)).reshape(n, 6, 6, 6)
         J[:, :, sl["world_base"]] += G @ geometry["world_base"]
         J[:, :, sl["platform_tool"]] += G @ geometry["platform_tool"]
 

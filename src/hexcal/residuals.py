@@ -318,7 +318,10 @@ class LegResiduals(_Base):
             L = np.linalg.norm(legs, axis=-1)
             u = legs / L[..., None]
             Tp = T if m.pose_dependent else None  # pose-dependent terms at the measured pose
-            res[idx] = m.actual_lengths(readings[idx], cond, Tp) - L
+            ctx = TermContext(m, cond, Tp)
+            if m.pose_dependent:  # the inverse first: the leg forces, their derivatives and the coupling share it
+                pose_kinematics(ctx, inverse=True)
+            res[idx] = m.actual_lengths(readings[idx], cond, Tp, ctx.cache) - L
             uA = np.einsum("nji,nkj->nki", R, u)  # R^T u_i, leg direction in {A}
             right_A = np.concatenate([uA, np.cross(m.platform_joints, uA)], axis=-1)  # right twist of {A}
             Ad_tool = adjoint_inverse(invert(m.platform_tool))  # Ad(T_D^A)
@@ -341,9 +344,6 @@ class LegResiduals(_Base):
             Ji[:, :, sl["legs"]] = lg.reshape(len(idx), 6, 42)
             if "gains" in sl:
                 Ji[:, :, sl["gains"]] = -d * readings[idx][:, None, :]
-            ctx = TermContext(m, cond, Tp)
-            if m.pose_dependent:  # the inverse first: the leg forces, their derivatives and the coupling share it
-                pose_kinematics(ctx, inverse=True)
             for term in m.leg_terms:
                 basis = term.basis(res[idx] + L, ctx)  # (n, 6, k)
                 Ji[:, :, sl[term.name]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
