@@ -247,17 +247,15 @@ def _coupled_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, T: 
     scale = None if slope is None else np.ascontiguousarray((1.0 - slope).T)
     for_blocks(n, lambda b: _core_columns(model, T[b], q[b], J[b], sl,
                                           (legs[..., b], None if scale is None else scale[:, b])))
-    G = J[:, :, sl["legs"].start:sl["legs"].stop:LEG_STRIDE]  # (N, 6 rows, 6 legs): G A
-    geometry = {}  # the terms' d delta / d(geometry) at a fixed pose, summed
+    G = np.ascontiguousarray(J[:, :, sl["legs"].start:sl["legs"].stop:LEG_STRIDE])  # (N, 6 rows, 6 legs): G A
+    joints = J[:, :, sl["legs"]].reshape(n, 6, 6, LEG_STRIDE)[..., 1:]  # a view into J
     for term in model.leg_terms:
         J[:, :, sl[term.name]] = (G[:, :, :, None] * term.basis(L, ctx)[:, None, :, :]).reshape(n, 6, -1)
-        for key, value in ((term.geometry_derivative(L, ctx) if term.pose_dependent else None) or {}).items():
-            geometry[key] = geometry[key] + value if key in geometry else value
-    if geometry:  # the joints' (N, 6 lengths, 6 legs, 6: platform then base joint xyz) and the frames'
-        joints = np.concatenate([geometry["platform_joints"], geometry["base_joints"]], axis=-1)
-        J[:, :, sl["legs"]].reshape(n, 6, 6, LEG_STRIDE)[..., 1:] += (G @ joints.reshape(n, 6, 36)).reshape(n, 6, 6, 6)
-        J[:, :, sl["world_base"]] += G @ geometry["world_base"]
-        J[:, :, sl["platform_tool"]] += G @ geometry["platform_tool"]
+        geometry = term.geometry_derivative(L, ctx, G) if term.pose_dependent else None  # G A d delta/d(geometry)
+        if geometry is not None:
+            joints += geometry["joints"]
+            J[:, :, sl["world_base"]] += geometry["world_base"]
+            J[:, :, sl["platform_tool"]] += geometry["platform_tool"]
 
 
 def finite_difference_jacobian(

@@ -194,18 +194,16 @@ def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, columns=True) -> np.nda
     E = slope * (D @ pose_kinematics(ctx, inverse=True)["Minv"])  # leg lengths -> actual-length change through the pose
     if not columns:
         return Ki - E @ Ki
-    geometry = [g for g in (t.geometry_derivative(L, ctx) for t in m.terms if t.pose_dependent) if g is not None]
-    total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None
+    geometry = [g for g in (t.geometry_derivative(L, ctx, d) for t in m.terms if t.pose_dependent) if g is not None]
+    total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None  # d . d delta/d(geometry)
     for frame in ("world_base", "platform_tool"):
         F = Ji[:, :, sl[frame]].copy()
-        Ji[:, :, sl[frame]] = F - E @ F - (0 if total is None else slope * total[frame])
+        Ji[:, :, sl[frame]] = F - E @ F - (0 if total is None else total[frame])
     if s > 0 and "session_world" in sl:
         c = sl["session_world"].start + 6 * (s - 1)
         Ji[:, :, c:c + 6] = Ji[:, :, sl["world_base"]] @ adjoint_inverse(m.world_base)
     if total is not None:
-        legs = Ji[:, :, sl["legs"]].reshape(len(Ji), 6, 6, 7)  # a view into Ji
-        legs[..., 1:4] -= slope[..., None] * total["platform_joints"]
-        legs[..., 4:7] -= slope[..., None] * total["base_joints"]
+        Ji[:, :, sl["legs"]].reshape(len(Ji), 6, 6, 7)[..., 1:] -= total["joints"]  # a view into Ji
     return Ki - E @ Ki
 
 

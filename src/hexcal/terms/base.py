@@ -220,12 +220,12 @@ class Term:
         terms only."""
         raise NotImplementedError
 
-    def geometry_derivative(self, L, context: TermContext) -> dict | None:
-        """``d delta / d(geometry)`` at a fixed platform pose ``T_A^B``, or None when the correction
-        does not depend on the geometry: ``{"platform_joints": (N, 6, 6, 3), "base_joints":
-        (N, 6, 6, 3)`` (rows the legs' corrections; then leg j's joint coordinates),
-        ``"world_base": (N, 6, 6), "platform_tool": (N, 6, 6)}`` (the frame twists of
-        :mod:`hexcal.parameters`). Pose-dependent terms only."""
+    def geometry_derivative(self, L, context: TermContext, left=None) -> dict | None:
+        """``left . d delta / d(geometry)`` at a fixed platform pose ``T_A^B`` (``left`` ``(N, k, 6)``,
+        default the identity: ``k = 6`` rows, the legs' corrections), or None when the correction
+        does not depend on the geometry: ``{"joints": (N, k, 6, 6)`` (then leg j, then its platform
+        joint's x y z and its base joint's x y z), ``"world_base": (N, k, 6), "platform_tool":
+        (N, k, 6)}`` (the frame twists of :mod:`hexcal.parameters`). Pose-dependent terms only."""
         return None
 
     def report_curve(self, lengths, context: TermContext) -> TermCurve:

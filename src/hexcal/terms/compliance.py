@@ -250,13 +250,13 @@ class LegCompliance(Term):
         forces, points, _ = self._loads(context)
         return self._gain(context) @ _unbalance_by_pose(pose_kinematics(context), self.forces(context), forces, points)
 
-    def geometry_derivative(self, L, context: TermContext) -> dict | None:
-        """``diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes), the
-        frames turn the loads into {B} (``world_base``) and move the payload's and the load's
+    def geometry_derivative(self, L, context: TermContext, left=None) -> dict | None:
+        """``left diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes),
+        the frames turn the loads into {B} (``world_base``) and move the payload's and the load's
         points on the platform (``platform_tool``); zero for measured forces.
 
-        ``X = diag(c) M^-T`` times the unbalance of the wrench by the joints
-        (:func:`_unbalance_by_joints`) and by the frames."""
+        ``left X``, ``X = diag(c) M^-T``, times the unbalance of the wrench by the joints
+        (:func:`_unbalance_by_joints`) and by the frames: one product each, whatever ``left``."""
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return None
         model, T = context.model, context.platform
@@ -274,11 +274,10 @@ class LegCompliance(Term):
         frames[:, 3:, 9:] = frames[:, 3:, 6:9] @ -_skew(self.centre_of_mass)
         if len(forces) > 1:
             frames[:, 3:, 6:9] -= _skew(forces[1]) @ RV
-        X = self._gain(context)
-        joints = (X @ np.ascontiguousarray(np.moveaxis(joints.reshape(6, 36, n), -1, 0))).reshape(n, 6, 6, 6)
+        X = self._gain(context) if left is None else left @ self._gain(context)
+        joints = (X @ np.moveaxis(joints.reshape(6, 36, n), -1, 0)).reshape(n, -1, 6, 6)
         frames = X @ frames
-        return {"platform_joints": joints[..., :3], "base_joints": joints[..., 3:], "world_base": frames[..., :6],
-                "platform_tool": frames[..., 6:]}
+        return {"joints": joints, "world_base": frames[..., :6], "platform_tool": frames[..., 6:]}
 
     def report_curve(self, lengths, context: TermContext) -> TermCurve:
         """``c_i F`` against the leg force, from 0 over the forces the data saw (or, without data,
