@@ -10,7 +10,7 @@ from hexcal.kinematics import forward_kinematics, inverse_kinematics, kinematic_
 from hexcal.measurements import PoseMeasurements
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import CalibrationState, ParameterSpec
-from hexcal.residuals import LegResiduals
+from hexcal.residuals import Evaluation, LegResiduals
 from hexcal.simulation import measure, random_errors
 from hexcal.terms import FORCE_COLUMNS, LOAD_COLUMNS, LegCompliance, TermContext, parse_terms
 from hexcal.workspace import Box
@@ -149,6 +149,31 @@ def test_implicit_jacobian_columns_match_central_differences(case):
         Jf[:, :, k] = -(rp - rm) / (2 * step[k])  # J is d(IK length - actual length)
     scale = np.linalg.norm(Jf.reshape(-1, spec.size), axis=0)
     assert np.max(np.abs(J - Jf) / scale) <= 1e-6
+
+
+def test_implicit_jacobian_blocks_take_the_statics_of_the_evaluation():
+    """The implicit Jacobian of a block of poses takes the statics that the evaluation at the same
+    state computed for every pose (two sessions, blocks that cut them): the columns computed
+    afresh; at another state (twice the compliance) it computes them again."""
+    rng = np.random.default_rng(5)
+    model, spec, q, h = compliant_model("docking", rng)
+    q = np.concatenate([q, q[::-1]])
+    cond = loads(rng, len(q), DESIGNS["docking"][4])
+    poses = forward_kinematics(model, q, conditions=cond).poses
+    sessions = ("1", "2", "2", "1", "1", "2", "1", "2") * 2
+    res = LegResiduals(PoseMeasurements(q, poses, conditions=cond, sessions=sessions), ("1", "2"), 1e-5, 1e-5)
+    state = CalibrationState(model, sessions=("1", "2"), session_offsets=[np.zeros(6), np.full(6, 1e-4 * h)])
+    ev = res.evaluate(state)
+    blocks = np.concatenate([res.jacobian(spec, state, ev, a, b) for a, b in ((0, 5), (5, 11), (11, 16))])
+    scale = np.linalg.norm(blocks, axis=0)
+    unshared = Evaluation(ev.r, ev.ok, {**ev.cache, "state": None})
+    assert np.max(np.abs(blocks - res.jacobian(spec, state, unshared, 0, len(q))) / scale) <= 1e-13
+    term = model.term("compliance")
+    other = CalibrationState(model.with_term(term.replace(2 * term.coefficients)), sessions=("1", "2"),
+                             session_offsets=state.session_offsets)
+    J = res.jacobian(spec, other, ev, 0, len(q))
+    assert np.max(np.abs(J - res.jacobian(spec, other, unshared, 0, len(q))) / scale) <= 1e-13
+    assert np.max(np.abs(J - blocks) / scale) > 1e-6
 
 
 @pytest.mark.parametrize("case", list(DESIGNS))

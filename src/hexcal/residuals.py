@@ -294,10 +294,13 @@ class LegResiduals(_Base):
         else:
             self.C = np.broadcast_to(np.diag(np.repeat([sigma_position, sigma_orientation], 3) ** 2), (self.n, 6, 6))
 
-    def _linearise(self, spec, state, sel, columns=True):
+    def _linearise(self, spec, state, sel, columns=True, contexts=None):
         """Residuals ``(n, 6)``, Jacobian ``(n, 6, P)`` of IK length minus actual length, and the
         pose-to-leg map ``K`` ``(n, 6, 6)`` (body twist of the measured {D} -> leg lengths); without
-        ``columns`` the Jacobian's pose-dependent-term corrections are left out (for the residuals)."""
+        ``columns`` the Jacobian's pose-dependent-term corrections are left out (for the residuals).
+
+        ``contexts`` ``{session: TermContext}``: the pose-dependent terms' contexts of all the poses
+        at ``state`` (their statics), filled when ``sel`` is every pose, taken from for a block."""
         readings, poses, sess = self.data.readings[sel], self.data.poses[sel], self.sess[sel]
         conditions = take_conditions(self.data.conditions, sel)
         n = len(readings)
@@ -317,6 +320,12 @@ class LegResiduals(_Base):
             u = legs / L[..., None]
             Tp = T if m.pose_dependent else None  # pose-dependent terms at the measured pose
             ctx = TermContext(m, cond, Tp)
+            if m.pose_dependent and contexts is not None:
+                if sel == slice(None):
+                    contexts[s] = ctx
+                else:  # the block's poses of the session, consecutive in its context
+                    first = np.count_nonzero(self.sess[:sel.start] == s)
+                    ctx = contexts[s].take(slice(first, first + len(idx)))
             if m.pose_dependent:  # the inverse first: the leg forces, their derivatives and the coupling share it
                 pose_kinematics(ctx, inverse=True)
             res[idx] = m.actual_lengths(readings[idx], cond, Tp, ctx.cache) - L
@@ -368,13 +377,15 @@ class LegResiduals(_Base):
 
     def evaluate(self, state, previous=None) -> Evaluation:
         spec = ParameterSpec.for_model(state.model, gains=False)
-        res, _, K = self._linearise(spec, state, slice(None), columns=False)
+        contexts = {}
+        res, _, K = self._linearise(spec, state, slice(None), columns=False, contexts=contexts)
         W = self._whiten(K, slice(None))
-        return Evaluation(np.einsum("nij,nj->ni", W, res).ravel(), np.ones(self.n, dtype=bool), {"W": W})
+        return Evaluation(np.einsum("nij,nj->ni", W, res).ravel(), np.ones(self.n, dtype=bool),
+                          {"W": W, "state": state, "contexts": contexts})
 
     def jacobian(self, spec, state, ev, start, stop) -> np.ndarray:
         sel = slice(start, stop)
-        _, J, _ = self._linearise(spec, state, sel)
+        _, J, _ = self._linearise(spec, state, sel, contexts=ev.cache["contexts"] if ev.cache["state"] is state else None)
         return np.einsum("nij,njp->nip", ev.cache["W"][sel], J).reshape(-1, spec.size)
 
     def summary(self, state, ev, brief: bool = False) -> ResidualSummary:

@@ -46,6 +46,17 @@ class TermContext:
     platform: np.ndarray | None = None
     cache: dict = field(default_factory=dict, compare=False, repr=False)
 
+    def take(self, index) -> "TermContext":
+        """The context of the poses ``index`` (a slice or integer array), with what the cache holds
+        for them: its batch-first arrays, also inside dicts (anything else is left out)."""
+
+        def take(cache):
+            return {k: v[index] if isinstance(v, np.ndarray) else take(v)
+                    for k, v in cache.items() if isinstance(v, (np.ndarray, dict))}
+
+        return TermContext(self.model, take_conditions(self.conditions, index),
+                           None if self.platform is None else self.platform[index], take(self.cache))
+
 
 def pose_kinematics(context: TermContext, inverse: bool = False) -> dict:
     """The legs at the context's platform poses, computed once per context: ``R`` ``(N, 3, 3)``,

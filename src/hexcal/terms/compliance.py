@@ -243,12 +243,16 @@ class LegCompliance(Term):
     def pose_derivative(self, L, context: TermContext) -> np.ndarray:
         """``diag(c) dF/dx = X d(w - M^T F)/dx`` at fixed ``F``, ``X = diag(c) M^-T``
         (:func:`_unbalance_by_pose`: the legs turn and the payload's moment arm turns with the
-        platform); zero for measured forces."""
+        platform), once per context; zero for measured forces."""
         n = len(context.platform)
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return np.zeros((n, 6, 6))
-        forces, points, _ = self._loads(context)
-        return self._gain(context) @ _unbalance_by_pose(pose_kinematics(context), self.forces(context), forces, points)
+        D = context.cache.get("compliance_pose_derivative")
+        if D is None:
+            forces, points, _ = self._loads(context)
+            D = self._gain(context) @ _unbalance_by_pose(pose_kinematics(context), self.forces(context), forces, points)
+            context.cache["compliance_pose_derivative"] = D
+        return D
 
     def geometry_derivative(self, L, context: TermContext, left=None) -> dict | None:
         """``left diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes),
