@@ -43,19 +43,23 @@ def _unbalance_by_pose(k: dict, F: np.ndarray, forces, points) -> np.ndarray:
     + blkdiag(0, sum_i F_i [u_i]x [r_i]x)``, in closed form (no per-leg 3 x 3 products)."""
     u, r, M = k["u"], k["r"], k["M"]
     g = F / k["L"]
-    gr = g[..., None] * r
-    eye = np.eye(3)
     H = np.swapaxes(M * g[..., None], 1, 2) @ M  # sum g_i m_i m_i^T, the negated last term
-    H[:, :3, :3] -= g.sum(axis=1)[:, None, None] * eye
-    rho = _skew(gr.sum(axis=1))
-    H[:, :3, 3:] += rho
-    H[:, 3:, :3] -= rho
-    # sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I)
-    diagonal = np.sum(gr * r, axis=(1, 2)) - np.sum(F * np.sum(u * r, axis=-1), axis=1)
-    H[:, 3:, 3:] -= diagonal[:, None, None] * eye - np.swapaxes(gr, 1, 2) @ r
-    H[:, 3:, 3:] -= np.swapaxes(F[..., None] * r, 1, 2) @ u
-    for f, p in zip(forces, points):  # dw/dx: d(p x f) = [f]x [p]x dw, [f]x [p]x = p f^T - (f . p) I
-        H[:, 3:, 3:] += p[:, :, None] * f[..., None, :] - np.sum(f * p, axis=-1)[:, None, None] * eye
+    rho = np.einsum("ni,nij->nj", g, r)  # sum g_i r_i: [rho]x in the off-diagonal blocks
+    for (i, j), v in zip(((1, 2), (2, 0), (0, 1)), rho.T):
+        H[:, i, 3 + j] -= v
+        H[:, j, 3 + i] += v
+        H[:, 3 + i, j] += v
+        H[:, 3 + j, i] -= v
+    # the lower-right block less sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I), plus
+    # dw/dx: d(p x f) = [f]x [p]x dw per load, [f]x [p]x = p f^T - (f . p) I; the identities' sum last
+    p, f = np.stack(points, axis=1), np.stack(forces, axis=1)  # (N, loads, 3)
+    legs = g[..., None] * r - F[..., None] * u  # g_i r_i - F_i u_i
+    H[:, 3:, 3:] += np.swapaxes(r, 1, 2) @ legs + np.swapaxes(p, 1, 2) @ f
+    diagonal = np.einsum("nij,nij->n", legs, r) + np.einsum("nlj,nlj->n", p, f)
+    g_sum = g.sum(axis=1)
+    for i in range(3):
+        H[:, i, i] -= g_sum
+        H[:, 3 + i, 3 + i] -= diagonal
     return H
 
 
