@@ -1,5 +1,6 @@
 """The batched 6x6 primitives against numpy and scipy: the LU solve (both its paths) and the
-transposed solve from the same factors, the determinant sign, singular matrices, the exponential map; per-pose geometry in the Newton solver."""
+transposed solve from the same factors, the determinant sign, singular matrices, the exponential
+map; per-pose geometry in the Newton solver."""
 
 import numpy as np
 import pytest

@@ -163,8 +163,8 @@ class Hexapod:
     def _context(self, conditions, platform, cache=None) -> TermContext:
         # a condition not given is the reference one (no extra load); files must give what the
         # terms need (checked where they are read, hexcal.io.measurement_file.conditions_of)
-        return TermContext(self, dict(conditions or {}), None if platform is None else np.asarray(platform, dtype=float),
-                           {} if cache is None else cache)
+        platform = None if platform is None else np.asarray(platform, dtype=float)
+        return TermContext(self, dict(conditions or {}), platform, {} if cache is None else cache)
 
     def actual_lengths(self, readings: np.ndarray, conditions=None, platform=None, cache=None) -> np.ndarray:
         """Joint-to-joint lengths ``(N, 6)`` (m) from leg readings ``(N, 6)``: the root of

@@ -171,15 +171,17 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
     return J
 
 
-def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=None) -> np.ndarray:
+def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=None, contexts=None) -> np.ndarray:
     """Leg-length residuals ``(n, 6)`` (m): actual length from the reading minus the inverse
-    kinematics of the measured tool pose, per session (pose-dependent terms at the measured pose)."""
+    kinematics of the measured tool pose, per session (pose-dependent terms at the measured pose,
+    with the statics of ``contexts`` ``{session: TermContext}`` at those poses and ``state`` when given)."""
     out = np.zeros((len(readings), 6))
     for s, idx in _groups(sess):
         m = state.session_model(s)
         P = platform_pose(m, poses[idx], take_conditions(conditions, idx))
-        out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None)
-                    - joint_lengths(m, P))
+        cache = contexts[s].cache if m.pose_dependent and contexts else None
+        out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None,
+                                     cache) - joint_lengths(m, P))
     return out
 
 
@@ -385,11 +387,13 @@ class LegResiduals(_Base):
 
     def jacobian(self, spec, state, ev, start, stop) -> np.ndarray:
         sel = slice(start, stop)
-        _, J, _ = self._linearise(spec, state, sel, contexts=ev.cache["contexts"] if ev.cache["state"] is state else None)
+        contexts = ev.cache["contexts"] if ev.cache.get("state") is state else None  # the statics at this state
+        _, J, _ = self._linearise(spec, state, sel, contexts=contexts)
         return np.einsum("nij,njp->nip", ev.cache["W"][sel], J).reshape(-1, spec.size)
 
     def summary(self, state, ev, brief: bool = False) -> ResidualSummary:
-        legs = leg_residuals(state, self.data.readings, self.data.poses, self.sess, self.data.conditions)
+        legs = leg_residuals(state, self.data.readings, self.data.poses, self.sess, self.data.conditions,
+                             ev.cache["contexts"] if ev.cache.get("state") is state else None)
         if brief:  # during the iterations: no forward kinematics
             nan = np.full(self.n, np.nan)
             return ResidualSummary(nan, nan, legs)
