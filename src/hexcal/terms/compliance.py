@@ -19,12 +19,11 @@ FORCE_COLUMNS = tuple(f"f{i}" for i in range(1, 7))  # measured axial leg forces
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
 
-def _skew(v) -> np.ndarray:
-    """``[v]x`` ``(..., 3, 3)`` of vectors ``(..., 3)``."""
-    v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+def _add_cross_matrix(out: np.ndarray, v: np.ndarray) -> None:
+    """``out += [v]x`` for blocks ``out`` ``(N, 3, 3)`` (views) and vectors ``v`` ``(N, 3)``, entry by entry."""
+    for (i, j), x in zip(((1, 2), (2, 0), (0, 1)), v.T):
+        out[:, i, j] -= x
+        out[:, j, i] += x
 
 
 def _cross_matrix(v) -> np.ndarray:
@@ -45,11 +44,8 @@ def _unbalance_by_pose(k: dict, F: np.ndarray, forces, points) -> np.ndarray:
     g = F / k["L"]
     H = np.swapaxes(M * g[..., None], 1, 2) @ M  # sum g_i m_i m_i^T, the negated last term
     rho = np.einsum("ni,nij->nj", g, r)  # sum g_i r_i: [rho]x in the off-diagonal blocks
-    for (i, j), v in zip(((1, 2), (2, 0), (0, 1)), rho.T):
-        H[:, i, 3 + j] -= v
-        H[:, j, 3 + i] += v
-        H[:, 3 + i, j] += v
-        H[:, 3 + j, i] -= v
+    _add_cross_matrix(H[:, :3, 3:], rho)
+    _add_cross_matrix(H[:, 3:, :3], -rho)
     # the lower-right block less sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I), plus
     # dw/dx: d(p x f) = [f]x [p]x dw per load, [f]x [p]x = p f^T - (f . p) I; the identities' sum last
     p, f = np.stack(points, axis=1), np.stack(forces, axis=1)  # (N, loads, 3)
@@ -90,6 +86,29 @@ def _unbalance_by_joints(k: dict, F: np.ndarray) -> np.ndarray:
         col += turn[:, 2] * R[2, b]
         np.negative(col, out=col)
     return out
+
+
+def _unbalance_by_frames(forces, points, moment, RV: np.ndarray, weight: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``d(w - M^T F)/d(frame twists)`` ``(N, 6, 12)`` at a fixed pose and leg forces, the columns
+    of the twists of ``world_base`` then ``platform_tool``: the first turns the point loads
+    ``forces`` ``(N, 3)`` at ``points`` and the pure ``moment`` in {B} (``d f = [f]x dw``), the
+    second moves the payload's point and the extra load's on the platform (``d p = R_V' (dt - [p_D]x dw)``,
+    ``R_V' = R R_V`` ``(N, 3, 3)``); ``weight`` ``(3,)`` in {B}, ``centre`` the payload's point in {D}."""
+    n = len(RV)
+    p, f = np.stack(points, axis=1), np.stack(forces, axis=1)  # (N, loads, 3)
+    frames = np.zeros((n, 6, 12))
+    _add_cross_matrix(frames[:, :3, 3:6], f.sum(axis=1))
+    frames[:, 3:, 3:6] = np.swapaxes(f, 1, 2) @ p  # d(p x f) = p x [f]x dw = (f p^T - (p . f) I) dw per load
+    _add_cross_matrix(frames[:, 3:, 3:6], moment)
+    along = np.einsum("nlj,nlj->n", p, f)
+    for i in range(3):
+        frames[:, 3 + i, 3 + i] -= along
+    turned = np.cross(weight, RV, axisb=1, axisc=1)  # [weight]x R_V'
+    frames[:, 3:, 9:] = np.cross(turned, centre)  # [weight]x R_V' [p_D]x, row by row
+    if len(forces) > 1:
+        turned += np.cross(forces[1][:, :, None], RV, axisa=1, axisb=1, axisc=1)
+    frames[:, 3:, 6:9] = -turned
+    return frames
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,17 +290,9 @@ class LegCompliance(Term):
         n = len(T)
         k = pose_kinematics(context, inverse=True)
         joints = _unbalance_by_joints(k, self.forces(context))
-        forces, points, moment = self._loads(context)
-        frames = np.zeros((n, 6, 12))  # world_base twist: the loads turn in {B}, d f_B = [f_B]x w
-        frames[:, :3, 3:6] = _skew(sum(forces))
-        frames[:, 3:, 3:6] = _skew(moment) + sum(f[..., :, None] * p[..., None, :] for p, f in zip(points, forces))
-        frames[:, 3:, 3:6] -= sum(np.sum(p * f, axis=-1) for p, f in zip(points, forces))[:, None, None] * np.eye(3)
-        RV = k["R"] @ model.platform_tool[:3, :3]  # platform_tool twist: the points move, d p = R R_V (t - [p_D]x w)
         weight = model.world_base[:3, :3].T @ (self.mass * self.gravity)  # the payload's, the same in {B} at every pose
-        frames[:, 3:, 6:9] = -(_skew(weight) @ RV)
-        frames[:, 3:, 9:] = frames[:, 3:, 6:9] @ -_skew(self.centre_of_mass)
-        if len(forces) > 1:
-            frames[:, 3:, 6:9] -= _skew(forces[1]) @ RV
+        frames = _unbalance_by_frames(*self._loads(context), k["R"] @ model.platform_tool[:3, :3], weight,
+                                      self.centre_of_mass)
         X = self._gain(context) if left is None else left @ self._gain(context)
         joints = (X @ np.moveaxis(joints.reshape(6, 36, n), -1, 0)).reshape(n, -1, 6, 6)
         frames = X @ frames
