@@ -26,12 +26,6 @@ def _add_cross_matrix(out: np.ndarray, v: np.ndarray) -> None:
         out[:, j, i] += x
 
 
-def _cross_matrix(v) -> np.ndarray:
-    """``[v]x`` ``(3, 3, ...)`` of vectors ``(3, ...)``, entry-major."""
-    z = np.zeros_like(v[0])
-    return np.array([[z, -v[2], v[1]], [v[2], z, -v[0]], [-v[1], v[0], z]])
-
-
 def _unbalance_by_pose(k: dict, F: np.ndarray, forces, points) -> np.ndarray:
     """``d(w - M^T F)/dx`` ``(N, 6, 6)`` at fixed leg forces ``F`` ``(N, 6)``: how a platform motion
     unbalances the wrench (the loads' points turn with the platform, the legs turn), for the legs
@@ -64,21 +58,29 @@ def _unbalance_by_joints(k: dict, F: np.ndarray) -> np.ndarray:
     ``(6, leg j, 6, N)``: leg j's platform joint ``a_j`` (x y z), then its base joint ``b_j``.
 
     ``d(M^T F)/db_j = -F_j S_j P_j`` and ``d(M^T F)/da_j = F_j (S_j P_j - [0; [u_j]x]) R``
-    (:func:`_unbalance_by_pose`), each entry one ``(N,)`` vector (no short inner loops)."""
+    (:func:`_unbalance_by_pose`), each entry one ``(N,)`` vector (no short inner loops), the
+    skew entries added in place."""
     n = len(F)
     # u_j, r_j and r_j x u_j (3, leg, N); the forces (leg, N); R (3, 3, N)
     u, r, ru = (np.ascontiguousarray(np.transpose(x, (2, 1, 0))) for x in (k["u"], k["r"], k["M"][..., 3:]))
     F, R = F.T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))
     uT = np.swapaxes(u, 0, 1)[None]  # u_j^T: (1, leg, 3, N)
-    SP = np.empty((6, 6, 3, n))  # F_j S_j P_j
-    SP[:3] = np.eye(3)[:, None, :, None] - u[:, :, None] * uT
-    SP[3:] = np.swapaxes(_cross_matrix(r), 1, 2) - ru[:, :, None] * uT
+    out = np.empty((6, 6, 6, n))
+    SP = out[:, :, 3:]  # F_j S_j P_j, S_j P_j = [I; [r_j]x] (I - u_j u_j^T) / L_j
+    np.multiply(u[:, :, None], uT, out=SP[:3])
+    np.multiply(ru[:, :, None], uT, out=SP[3:])
+    np.negative(SP, out=SP)
+    cyclic = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # [v]x[a, b] = -v[c], [v]x[b, a] = v[c]
+    for a, b, c in cyclic:
+        SP[a, :, a] += 1.0
+        SP[3 + a, :, b] -= r[c]
+        SP[3 + b, :, a] += r[c]
     SP *= (F / k["L"].T)[None, :, None]
     turn = SP.copy()  # F_j (S_j P_j - [0; [u_j]x]), times R below
-    turn[3:] -= F[None, :, None] * np.swapaxes(_cross_matrix(u), 1, 2)
+    for a, b, c in cyclic:
+        turn[3 + a, :, b] += F * u[c]
+        turn[3 + b, :, a] -= F * u[c]
     turn = turn.reshape(36, 3, n)
-    out = np.empty((6, 6, 6, n))
-    out[:, :, 3:] = SP
     for b in range(3):  # - turn R, column by column
         col = out.reshape(36, 6, n)[:, b]
         np.multiply(turn[:, 0], R[0, b], out=col)
