@@ -196,8 +196,11 @@ def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, columns=True) -> np.nda
     E = slope * (D @ pose_kinematics(ctx, inverse=True)["Minv"])  # leg lengths -> actual-length change through the pose
     if not columns:
         return Ki - E @ Ki
-    geometry = [g for g in (t.geometry_derivative(L, ctx, d) for t in m.terms if t.pose_dependent) if g is not None]
-    total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None  # d . d delta/d(geometry)
+    total = None  # d . d delta/d(geometry), summed over the terms (one term's arrays as they are)
+    for t in m.terms:
+        g = t.geometry_derivative(L, ctx, d) if t.pose_dependent else None
+        if g is not None:
+            total = g if total is None else {k: total[k] + g[k] for k in g}
     for frame in ("world_base", "platform_tool"):
         F = Ji[:, :, sl[frame]].copy()
         Ji[:, :, sl[frame]] = F - E @ F - (0 if total is None else total[frame])
