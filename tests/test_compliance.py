@@ -129,6 +129,33 @@ def test_pose_jacobian_columns_match_central_differences(case, loaded):
     assert np.max(np.abs(Ja[:, :, joints] - J0[:, :, joints]) / scale[joints]) > 1e-5
 
 
+def test_pose_jacobian_with_a_length_dependent_term_matches_central_differences():
+    """Forward formulation with the compliance and a reading nonlinearity (``delta'`` not zero):
+    the columns built on ``(I - diag(delta')) M - D`` against central differences."""
+    from hexcal.jacobian import pose_jacobian
+    from hexcal.terms import reading_nonlinearity
+
+    rng = np.random.default_rng(6)
+    model, _, q, h = compliant_model("docking", rng)
+    model = model.with_term(reading_nonlinearity(model, 3).replace(rng.normal(0, 2e-3 * h, (6, 2))))
+    spec = ParameterSpec.for_model(model)
+    cond = loads(rng, len(q), DESIGNS["docking"][4])
+    fk = forward_kinematics(model, q, conditions=cond)
+    assert fk.all_converged
+    Ja = pose_jacobian(model, spec, fk.platform, q, cond)
+    step = np.where(np.array(spec.units) == "compliance", 2e-3 * DESIGNS["docking"][3],
+                    np.where(np.array(spec.units) == "angle", 1e-6, 1e-6 * h))
+    Jf = np.zeros_like(Ja)
+    for k in range(spec.size):
+        e = np.zeros(spec.size)
+        e[k] = step[k]
+        plus = forward_kinematics(spec.apply(model, e), q, fk.platform, conditions=cond).poses
+        minus = forward_kinematics(spec.apply(model, -e), q, fk.platform, conditions=cond).poses
+        Jf[:, :, k] = (pose_error(fk.poses, plus) - pose_error(fk.poses, minus)) / (2 * step[k])
+    scale = np.linalg.norm(Jf.reshape(-1, spec.size), axis=0)
+    assert np.max(np.abs(Ja - Jf) / scale) <= 1e-6
+
+
 @pytest.mark.parametrize("case", list(DESIGNS))
 def test_implicit_jacobian_columns_match_central_differences(case):
     rng = np.random.default_rng(3)

@@ -238,11 +238,12 @@ def _coupled_columns(model: Hexapod, J: np.ndarray, sl: dict, q: np.ndarray, T: 
     legs = k["M"].copy()
     for term in model.leg_terms:
         s = term.slope(L, ctx)
-        slope = slope if s is None else s if slope is None else slope + s
+        if s is not None:
+            slope = s if slope is None else slope + s
         if term.pose_dependent:
             legs -= term.pose_derivative(L, ctx)
     if slope is not None:
-        legs += k["M"] * -slope[:, :, None]
+        legs -= slope[:, :, None] * k["M"]
     legs = np.ascontiguousarray(np.moveaxis(legs, 0, -1))
     scale = None if slope is None else np.ascontiguousarray((1.0 - slope).T)
     for_blocks(n, lambda b: _core_columns(model, T[b], q[b], J[b], sl,
