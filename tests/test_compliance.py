@@ -12,7 +12,7 @@ from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import CalibrationState, ParameterSpec
 from hexcal.residuals import Evaluation, LegResiduals
 from hexcal.simulation import measure, random_errors
-from hexcal.terms import FORCE_COLUMNS, LOAD_COLUMNS, LegCompliance, TermContext, parse_terms
+from hexcal.terms import FORCE_COLUMNS, LOAD_COLUMNS, LegCompliance, TermContext, parse_terms, reading_nonlinearity
 from hexcal.workspace import Box
 
 # (design, payload mass kg, centre of mass in {D} as a fraction of the home height, compliance m/N,
@@ -25,8 +25,9 @@ def loads(rng, n, scale, names=LOAD_COLUMNS):
     return {c: rng.uniform(-scale, scale, n) for c in names}
 
 
-def compliant_model(case, rng, gains=True):
-    """A perturbed design with frames, encoder gains, a payload and per-leg compliances."""
+def compliant_model(case, rng, gains=True, nonlinear=False):
+    """A perturbed design with frames, encoder gains, a payload and per-leg compliances (and with
+    ``nonlinear`` a quadratic reading nonlinearity, a length-dependent term beside them)."""
     design, mass, com, c, _ = DESIGNS[case]
     nominal = design()
     h = float(nominal.home[2, 3])
@@ -35,6 +36,8 @@ def compliant_model(case, rng, gains=True):
         platform_tool=transform_from_vector([0.01 * h, 0.03 * h, 0.1 * h, 0.3, 0.2, -0.1]),
         readings="encoder" if gains else "length",
     ).with_term(LegCompliance(rng.uniform(0.6 * c, 1.6 * c, (6, 1)), mass, [0.1 * h, -0.05 * h, com * h]))
+    if nonlinear:
+        model = model.with_term(reading_nonlinearity(model, 2).replace(rng.normal(0, 2e-3 * h, (6, 1))))
     spec = ParameterSpec.for_model(model)
     model = spec.apply(model, random_errors(model, rng, joint=0.01 * h, offset=0.01 * h, spec=spec))
     P = Box(0.05 * h, 0.05).random(nominal, 8, rng)
@@ -99,14 +102,15 @@ def test_pose_derivative_matches_central_differences(case):
 
 
 @pytest.mark.parametrize("case", list(DESIGNS))
-@pytest.mark.parametrize("loaded", [False, True])
-def test_pose_jacobian_columns_match_central_differences(case, loaded):
+@pytest.mark.parametrize("loaded, nonlinear", [(False, False), (True, False), (True, True)])
+def test_pose_jacobian_columns_match_central_differences(case, loaded, nonlinear):
     """Forward formulation: every column, the compliances' and those through the forces' pose and
-    geometry dependence, against central differences of the full forward kinematics."""
+    geometry dependence, against central differences of the full forward kinematics; also beside
+    a length-dependent term (the columns on ``(I - diag(delta')) M - D``)."""
     from hexcal.jacobian import pose_jacobian
 
     rng = np.random.default_rng(2)
-    model, spec, q, h = compliant_model(case, rng)
+    model, spec, q, h = compliant_model(case, rng, nonlinear=nonlinear)
     cond = loads(rng, len(q), DESIGNS[case][4]) if loaded else None
     fk = forward_kinematics(model, q, conditions=cond)
     assert fk.all_converged
@@ -129,37 +133,11 @@ def test_pose_jacobian_columns_match_central_differences(case, loaded):
     assert np.max(np.abs(Ja[:, :, joints] - J0[:, :, joints]) / scale[joints]) > 1e-5
 
 
-def test_pose_jacobian_with_a_length_dependent_term_matches_central_differences():
-    """Forward formulation with the compliance and a reading nonlinearity (``delta'`` not zero):
-    the columns built on ``(I - diag(delta')) M - D`` against central differences."""
-    from hexcal.jacobian import pose_jacobian
-    from hexcal.terms import reading_nonlinearity
-
-    rng = np.random.default_rng(6)
-    model, _, q, h = compliant_model("docking", rng)
-    model = model.with_term(reading_nonlinearity(model, 3).replace(rng.normal(0, 2e-3 * h, (6, 2))))
-    spec = ParameterSpec.for_model(model)
-    cond = loads(rng, len(q), DESIGNS["docking"][4])
-    fk = forward_kinematics(model, q, conditions=cond)
-    assert fk.all_converged
-    Ja = pose_jacobian(model, spec, fk.platform, q, cond)
-    step = np.where(np.array(spec.units) == "compliance", 2e-3 * DESIGNS["docking"][3],
-                    np.where(np.array(spec.units) == "angle", 1e-6, 1e-6 * h))
-    Jf = np.zeros_like(Ja)
-    for k in range(spec.size):
-        e = np.zeros(spec.size)
-        e[k] = step[k]
-        plus = forward_kinematics(spec.apply(model, e), q, fk.platform, conditions=cond).poses
-        minus = forward_kinematics(spec.apply(model, -e), q, fk.platform, conditions=cond).poses
-        Jf[:, :, k] = (pose_error(fk.poses, plus) - pose_error(fk.poses, minus)) / (2 * step[k])
-    scale = np.linalg.norm(Jf.reshape(-1, spec.size), axis=0)
-    assert np.max(np.abs(Ja - Jf) / scale) <= 1e-6
-
-
 @pytest.mark.parametrize("case", list(DESIGNS))
-def test_implicit_jacobian_columns_match_central_differences(case):
+@pytest.mark.parametrize("nonlinear", [False, True])
+def test_implicit_jacobian_columns_match_central_differences(case, nonlinear):
     rng = np.random.default_rng(3)
-    model, spec, q, h = compliant_model(case, rng)
+    model, spec, q, h = compliant_model(case, rng, nonlinear=nonlinear)
     cond = loads(rng, len(q), DESIGNS[case][4])
     poses = forward_kinematics(model, q, conditions=cond).poses @ transform_from_vector(
         np.array([1e-4, -2e-4, 3e-4, 1e-4, 2e-4, -1e-4]) * [h, h, h, 1, 1, 1])
