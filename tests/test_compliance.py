@@ -10,9 +10,9 @@ from hexcal.kinematics import forward_kinematics, inverse_kinematics, kinematic_
 from hexcal.measurements import PoseMeasurements
 from hexcal.model import docking_simulator, precision_hexapod
 from hexcal.parameters import CalibrationState, ParameterSpec
-from hexcal.residuals import LegResiduals
+from hexcal.residuals import Evaluation, LegResiduals
 from hexcal.simulation import measure, random_errors
-from hexcal.terms import FORCE_COLUMNS, LOAD_COLUMNS, LegCompliance, TermContext, parse_terms
+from hexcal.terms import FORCE_COLUMNS, LOAD_COLUMNS, LegCompliance, TermContext, parse_terms, reading_nonlinearity
 from hexcal.workspace import Box
 
 # (design, payload mass kg, centre of mass in {D} as a fraction of the home height, compliance m/N,
@@ -25,8 +25,9 @@ def loads(rng, n, scale, names=LOAD_COLUMNS):
     return {c: rng.uniform(-scale, scale, n) for c in names}
 
 
-def compliant_model(case, rng, gains=True):
-    """A perturbed design with frames, encoder gains, a payload and per-leg compliances."""
+def compliant_model(case, rng, gains=True, nonlinear=False):
+    """A perturbed design with frames, encoder gains, a payload and per-leg compliances (and with
+    ``nonlinear`` a quadratic reading nonlinearity, a length-dependent term beside them)."""
     design, mass, com, c, _ = DESIGNS[case]
     nominal = design()
     h = float(nominal.home[2, 3])
@@ -35,6 +36,8 @@ def compliant_model(case, rng, gains=True):
         platform_tool=transform_from_vector([0.01 * h, 0.03 * h, 0.1 * h, 0.3, 0.2, -0.1]),
         readings="encoder" if gains else "length",
     ).with_term(LegCompliance(rng.uniform(0.6 * c, 1.6 * c, (6, 1)), mass, [0.1 * h, -0.05 * h, com * h]))
+    if nonlinear:
+        model = model.with_term(reading_nonlinearity(model, 2).replace(rng.normal(0, 2e-3 * h, (6, 1))))
     spec = ParameterSpec.for_model(model)
     model = spec.apply(model, random_errors(model, rng, joint=0.01 * h, offset=0.01 * h, spec=spec))
     P = Box(0.05 * h, 0.05).random(nominal, 8, rng)
@@ -99,14 +102,15 @@ def test_pose_derivative_matches_central_differences(case):
 
 
 @pytest.mark.parametrize("case", list(DESIGNS))
-@pytest.mark.parametrize("loaded", [False, True])
-def test_pose_jacobian_columns_match_central_differences(case, loaded):
+@pytest.mark.parametrize("loaded, nonlinear", [(False, False), (True, False), (True, True)])
+def test_pose_jacobian_columns_match_central_differences(case, loaded, nonlinear):
     """Forward formulation: every column, the compliances' and those through the forces' pose and
-    geometry dependence, against central differences of the full forward kinematics."""
+    geometry dependence, against central differences of the full forward kinematics; also beside
+    a length-dependent term (the columns on ``(I - diag(delta')) M - D``)."""
     from hexcal.jacobian import pose_jacobian
 
     rng = np.random.default_rng(2)
-    model, spec, q, h = compliant_model(case, rng)
+    model, spec, q, h = compliant_model(case, rng, nonlinear=nonlinear)
     cond = loads(rng, len(q), DESIGNS[case][4]) if loaded else None
     fk = forward_kinematics(model, q, conditions=cond)
     assert fk.all_converged
@@ -130,9 +134,10 @@ def test_pose_jacobian_columns_match_central_differences(case, loaded):
 
 
 @pytest.mark.parametrize("case", list(DESIGNS))
-def test_implicit_jacobian_columns_match_central_differences(case):
+@pytest.mark.parametrize("nonlinear", [False, True])
+def test_implicit_jacobian_columns_match_central_differences(case, nonlinear):
     rng = np.random.default_rng(3)
-    model, spec, q, h = compliant_model(case, rng)
+    model, spec, q, h = compliant_model(case, rng, nonlinear=nonlinear)
     cond = loads(rng, len(q), DESIGNS[case][4])
     poses = forward_kinematics(model, q, conditions=cond).poses @ transform_from_vector(
         np.array([1e-4, -2e-4, 3e-4, 1e-4, 2e-4, -1e-4]) * [h, h, h, 1, 1, 1])
@@ -149,6 +154,31 @@ def test_implicit_jacobian_columns_match_central_differences(case):
         Jf[:, :, k] = -(rp - rm) / (2 * step[k])  # J is d(IK length - actual length)
     scale = np.linalg.norm(Jf.reshape(-1, spec.size), axis=0)
     assert np.max(np.abs(J - Jf) / scale) <= 1e-6
+
+
+def test_implicit_jacobian_blocks_take_the_statics_of_the_evaluation():
+    """The implicit Jacobian of a block of poses takes the statics that the evaluation at the same
+    state computed for every pose (two sessions, blocks that cut them): the columns computed
+    afresh; at another state (twice the compliance) it computes them again."""
+    rng = np.random.default_rng(5)
+    model, spec, q, h = compliant_model("docking", rng)
+    q = np.concatenate([q, q[::-1]])
+    cond = loads(rng, len(q), DESIGNS["docking"][4])
+    poses = forward_kinematics(model, q, conditions=cond).poses
+    sessions = ("1", "2", "2", "1", "1", "2", "1", "2") * 2
+    res = LegResiduals(PoseMeasurements(q, poses, conditions=cond, sessions=sessions), ("1", "2"), 1e-5, 1e-5)
+    state = CalibrationState(model, sessions=("1", "2"), session_offsets=[np.zeros(6), np.full(6, 1e-4 * h)])
+    ev = res.evaluate(state)
+    blocks = np.concatenate([res.jacobian(spec, state, ev, a, b) for a, b in ((0, 5), (5, 11), (11, 16))])
+    scale = np.linalg.norm(blocks, axis=0)
+    unshared = Evaluation(ev.r, ev.ok, {**ev.cache, "state": None})
+    assert np.max(np.abs(blocks - res.jacobian(spec, state, unshared, 0, len(q))) / scale) <= 1e-13
+    term = model.term("compliance")
+    other = CalibrationState(model.with_term(term.replace(2 * term.coefficients)), sessions=("1", "2"),
+                             session_offsets=state.session_offsets)
+    J = res.jacobian(spec, other, ev, 0, len(q))
+    assert np.max(np.abs(J - res.jacobian(spec, other, unshared, 0, len(q))) / scale) <= 1e-13
+    assert np.max(np.abs(J - blocks) / scale) > 1e-6
 
 
 @pytest.mark.parametrize("case", list(DESIGNS))

@@ -171,15 +171,17 @@ def tool_jacobian(spec: ParameterSpec, state: CalibrationState, T_base_platform,
     return J
 
 
-def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=None) -> np.ndarray:
+def leg_residuals(state: CalibrationState, readings, poses, sess, conditions=None, contexts=None) -> np.ndarray:
     """Leg-length residuals ``(n, 6)`` (m): actual length from the reading minus the inverse
-    kinematics of the measured tool pose, per session (pose-dependent terms at the measured pose)."""
+    kinematics of the measured tool pose, per session (pose-dependent terms at the measured pose,
+    with the statics of ``contexts`` ``{session: TermContext}`` at those poses and ``state`` when given)."""
     out = np.zeros((len(readings), 6))
     for s, idx in _groups(sess):
         m = state.session_model(s)
         P = platform_pose(m, poses[idx], take_conditions(conditions, idx))
-        out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None)
-                    - joint_lengths(m, P))
+        cache = contexts[s].cache if m.pose_dependent and contexts else None
+        out[idx] = (m.actual_lengths(readings[idx], take_conditions(conditions, idx), P if m.pose_dependent else None,
+                                     cache) - joint_lengths(m, P))
     return out
 
 
@@ -188,25 +190,25 @@ def _pose_dependent_columns(Ji, Ki, sl, s, m, ctx, L, d, columns=True) -> np.nda
     moves with the platform pose ``x`` that the frames give the measured {D}
     (``d actual = d (D dx + d delta/dp dp)``, ``dx = M^-1 d lambda``), and with the geometry at a
     fixed pose; returns the pose-to-leg map ``(I - d D M^-1) K`` of the residual (only that when
-    ``columns`` is false)."""
+    ``columns`` is false). ``d`` ``(n, 6, 6)`` is diagonal: it scales rows."""
+    slope = np.diagonal(d, axis1=1, axis2=2)[:, :, None]  # (n, 6, 1)
     D = sum(t.pose_derivative(L, ctx) for t in m.terms if t.pose_dependent)
-    E = d @ D @ pose_kinematics(ctx, inverse=True)["Minv"]  # leg lengths -> actual-length change through the pose
+    E = slope * (D @ pose_kinematics(ctx, inverse=True)["Minv"])  # leg lengths -> actual-length change through the pose
     if not columns:
         return Ki - E @ Ki
-    geometry = [g for g in (t.geometry_derivative(L, ctx) for t in m.terms if t.pose_dependent) if g is not None]
-    total = {k: sum(g[k] for g in geometry) for k in geometry[0]} if geometry else None
-    W = Ji[:, :, sl["world_base"]].copy()
-    Ji[:, :, sl["world_base"]] = W - E @ W - (0 if total is None else d @ total["world_base"])
-    V = Ji[:, :, sl["platform_tool"]].copy()
-    Ji[:, :, sl["platform_tool"]] = V - E @ V - (0 if total is None else d @ total["platform_tool"])
+    total = None  # d . d delta/d(geometry), summed over the terms (one term's arrays as they are)
+    for t in m.terms:
+        g = t.geometry_derivative(L, ctx, d) if t.pose_dependent else None
+        if g is not None:
+            total = g if total is None else {k: total[k] + g[k] for k in g}
+    for frame in ("world_base", "platform_tool"):
+        F = Ji[:, :, sl[frame]].copy()
+        Ji[:, :, sl[frame]] = F - E @ F - (0 if total is None else total[frame])
     if s > 0 and "session_world" in sl:
         c = sl["session_world"].start + 6 * (s - 1)
         Ji[:, :, c:c + 6] = Ji[:, :, sl["world_base"]] @ adjoint_inverse(m.world_base)
     if total is not None:
-        for i in range(6):
-            c = sl["legs"].start + 7 * i
-            Ji[:, :, c + 1:c + 4] -= d @ total["platform_joints"][:, :, i, :]
-            Ji[:, :, c + 4:c + 7] -= d @ total["base_joints"][:, :, i, :]
+        Ji[:, :, sl["legs"]].reshape(len(Ji), 6, 6, 7)[..., 1:] -= total["joints"]  # a view into Ji
     return Ki - E @ Ki
 
 
@@ -297,10 +299,13 @@ class LegResiduals(_Base):
         else:
             self.C = np.broadcast_to(np.diag(np.repeat([sigma_position, sigma_orientation], 3) ** 2), (self.n, 6, 6))
 
-    def _linearise(self, spec, state, sel, columns=True):
+    def _linearise(self, spec, state, sel, columns=True, contexts=None):
         """Residuals ``(n, 6)``, Jacobian ``(n, 6, P)`` of IK length minus actual length, and the
         pose-to-leg map ``K`` ``(n, 6, 6)`` (body twist of the measured {D} -> leg lengths); without
-        ``columns`` the Jacobian's pose-dependent-term corrections are left out (for the residuals)."""
+        ``columns`` the Jacobian's pose-dependent-term corrections are left out (for the residuals).
+
+        ``contexts`` ``{session: TermContext}``: the pose-dependent terms' contexts of all the poses
+        at ``state`` (their statics), filled when ``sel`` is every pose, taken from for a block."""
         readings, poses, sess = self.data.readings[sel], self.data.poses[sel], self.sess[sel]
         conditions = take_conditions(self.data.conditions, sel)
         n = len(readings)
@@ -319,7 +324,16 @@ class LegResiduals(_Base):
             L = np.linalg.norm(legs, axis=-1)
             u = legs / L[..., None]
             Tp = T if m.pose_dependent else None  # pose-dependent terms at the measured pose
-            res[idx] = m.actual_lengths(readings[idx], cond, Tp) - L
+            ctx = TermContext(m, cond, Tp)
+            if m.pose_dependent and contexts is not None:
+                if sel == slice(None):
+                    contexts[s] = ctx
+                else:  # the block's poses of the session, consecutive in its context
+                    first = np.count_nonzero(self.sess[:sel.start] == s)
+                    ctx = contexts[s].take(slice(first, first + len(idx)))
+            if m.pose_dependent:  # the inverse first: the leg forces, their derivatives and the coupling share it
+                pose_kinematics(ctx, inverse=True)
+            res[idx] = m.actual_lengths(readings[idx], cond, Tp, ctx.cache) - L
             uA = np.einsum("nji,nkj->nki", R, u)  # R^T u_i, leg direction in {A}
             right_A = np.concatenate([uA, np.cross(m.platform_joints, uA)], axis=-1)  # right twist of {A}
             Ad_tool = adjoint_inverse(invert(m.platform_tool))  # Ad(T_D^A)
@@ -342,7 +356,6 @@ class LegResiduals(_Base):
             Ji[:, :, sl["legs"]] = lg.reshape(len(idx), 6, 42)
             if "gains" in sl:
                 Ji[:, :, sl["gains"]] = -d * readings[idx][:, None, :]
-            ctx = TermContext(m, cond, Tp)
             for term in m.leg_terms:
                 basis = term.basis(res[idx] + L, ctx)  # (n, 6, k)
                 Ji[:, :, sl[term.name]] = -(d[:, :, :, None] * basis[:, None, :, :]).reshape(len(idx), 6, -1)
@@ -369,17 +382,21 @@ class LegResiduals(_Base):
 
     def evaluate(self, state, previous=None) -> Evaluation:
         spec = ParameterSpec.for_model(state.model, gains=False)
-        res, _, K = self._linearise(spec, state, slice(None), columns=False)
+        contexts = {}
+        res, _, K = self._linearise(spec, state, slice(None), columns=False, contexts=contexts)
         W = self._whiten(K, slice(None))
-        return Evaluation(np.einsum("nij,nj->ni", W, res).ravel(), np.ones(self.n, dtype=bool), {"W": W})
+        return Evaluation(np.einsum("nij,nj->ni", W, res).ravel(), np.ones(self.n, dtype=bool),
+                          {"W": W, "state": state, "contexts": contexts})
 
     def jacobian(self, spec, state, ev, start, stop) -> np.ndarray:
         sel = slice(start, stop)
-        _, J, _ = self._linearise(spec, state, sel)
+        contexts = ev.cache["contexts"] if ev.cache.get("state") is state else None  # the statics at this state
+        _, J, _ = self._linearise(spec, state, sel, contexts=contexts)
         return np.einsum("nij,njp->nip", ev.cache["W"][sel], J).reshape(-1, spec.size)
 
     def summary(self, state, ev, brief: bool = False) -> ResidualSummary:
-        legs = leg_residuals(state, self.data.readings, self.data.poses, self.sess, self.data.conditions)
+        legs = leg_residuals(state, self.data.readings, self.data.poses, self.sess, self.data.conditions,
+                             ev.cache["contexts"] if ev.cache.get("state") is state else None)
         if brief:  # during the iterations: no forward kinematics
             nan = np.full(self.n, np.nan)
             return ResidualSummary(nan, nan, legs)

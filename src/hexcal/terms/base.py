@@ -36,13 +36,26 @@ class TermContext:
     platform : ndarray, shape (N, 4, 4), or None
         Platform poses ``T_A^B``; needed by pose-dependent terms only.
     cache : dict
-        What the terms and the Jacobians compute once per context (:func:`pose_kinematics`).
+        What the terms and the Jacobians compute once per context (:func:`pose_kinematics`), and
+        what the caller already holds: ``"lu"``, the factors (:class:`hexcal.kernels.LU6`) of the
+        kinematic Jacobian ``M`` at the poses, for the leg statics ``M^T F = w``.
     """
 
     model: object
     conditions: dict = field(default_factory=dict)
     platform: np.ndarray | None = None
     cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def take(self, index) -> "TermContext":
+        """The context of the poses ``index`` (a slice or integer array), with what the cache holds
+        for them: its batch-first arrays, also inside dicts (anything else is left out)."""
+
+        def take(cache):
+            return {k: v[index] if isinstance(v, np.ndarray) else take(v)
+                    for k, v in cache.items() if isinstance(v, (np.ndarray, dict))}
+
+        return TermContext(self.model, take_conditions(self.conditions, index),
+                           None if self.platform is None else self.platform[index], take(self.cache))
 
 
 def pose_kinematics(context: TermContext, inverse: bool = False) -> dict:
@@ -224,12 +237,12 @@ class Term:
         terms only."""
         raise NotImplementedError
 
-    def geometry_derivative(self, L, context: TermContext) -> dict | None:
-        """``d delta / d(geometry)`` at a fixed platform pose ``T_A^B``, or None when the correction
-        does not depend on the geometry: ``{"platform_joints": (N, 6, 6, 3), "base_joints":
-        (N, 6, 6, 3)`` (rows the legs' corrections; then leg j's joint coordinates),
-        ``"world_base": (N, 6, 6), "platform_tool": (N, 6, 6)}`` (the frame twists of
-        :mod:`hexcal.parameters`). Pose-dependent terms only."""
+    def geometry_derivative(self, L, context: TermContext, left=None) -> dict | None:
+        """``left . d delta / d(geometry)`` at a fixed platform pose ``T_A^B`` (``left`` ``(N, k, 6)``,
+        default the identity: ``k = 6`` rows, the legs' corrections), or None when the correction
+        does not depend on the geometry: ``{"joints": (N, k, 6, 6)`` (then leg j, then its platform
+        joint's x y z and its base joint's x y z), ``"world_base": (N, k, 6), "platform_tool":
+        (N, k, 6)}`` (the frame twists of :mod:`hexcal.parameters`). Pose-dependent terms only."""
         return None
 
     def report_curve(self, lengths, context: TermContext) -> TermCurve:

@@ -22,12 +22,98 @@ STANDARD_GRAVITY = 9.80665  # m/s^2
 GRAVITY_TOLERANCE = 0.1
 
 
-def _skew(v) -> np.ndarray:
-    """``[v]x`` ``(..., 3, 3)`` of vectors ``(..., 3)``."""
-    v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+def _add_cross_matrix(out: np.ndarray, v: np.ndarray) -> None:
+    """``out += [v]x`` for blocks ``out`` ``(N, 3, 3)`` (views) and vectors ``v`` ``(N, 3)``, entry by entry."""
+    for (i, j), x in zip(((1, 2), (2, 0), (0, 1)), v.T):
+        out[:, i, j] -= x
+        out[:, j, i] += x
+
+
+def _unbalance_by_pose(k: dict, F: np.ndarray, forces, points) -> np.ndarray:
+    """``d(w - M^T F)/dx`` ``(N, 6, 6)`` at fixed leg forces ``F`` ``(N, 6)``: how a platform motion
+    unbalances the wrench (the loads' points turn with the platform, the legs turn), for the legs
+    ``k`` of :func:`pose_kinematics` and the point loads ``forces`` at ``points`` ``(N, 3)``.
+
+    With ``m_i = S_i u_i`` the rows of ``M``, ``S_i = [I; [r_i]x]`` and ``du_i = P_i dl_i``,
+    ``P_i = (I - u_i u_i^T) / L_i``: ``d(M^T F)/dx = sum_i (F_i / L_i) (S_i S_i^T - m_i m_i^T)
+    + blkdiag(0, sum_i F_i [u_i]x [r_i]x)``, in closed form (no per-leg 3 x 3 products)."""
+    u, r, M = k["u"], k["r"], k["M"]
+    g = F / k["L"]
+    H = np.swapaxes(M * g[..., None], 1, 2) @ M  # sum g_i m_i m_i^T, the negated last term
+    rho = np.einsum("ni,nij->nj", g, r)  # sum g_i r_i: [rho]x in the off-diagonal blocks
+    _add_cross_matrix(H[:, :3, 3:], rho)
+    _add_cross_matrix(H[:, 3:, :3], -rho)
+    # the lower-right block less sum g_i (|r_i|^2 I - r_i r_i^T) + sum F_i (r_i u_i^T - (u_i . r_i) I), plus
+    # dw/dx: d(p x f) = [f]x [p]x dw per load, [f]x [p]x = p f^T - (f . p) I; the identities' sum last
+    p, f = np.stack(points, axis=1), np.stack(forces, axis=1)  # (N, loads, 3)
+    legs = g[..., None] * r - F[..., None] * u  # g_i r_i - F_i u_i
+    H[:, 3:, 3:] += np.swapaxes(r, 1, 2) @ legs + np.swapaxes(p, 1, 2) @ f
+    diagonal = np.einsum("nij,nij->n", legs, r) + np.einsum("nlj,nlj->n", p, f)
+    g_sum = g.sum(axis=1)
+    for i in range(3):
+        H[:, i, i] -= g_sum
+        H[:, 3 + i, 3 + i] -= diagonal
+    return H
+
+
+def _unbalance_by_joints(k: dict, F: np.ndarray) -> np.ndarray:
+    """``-d(M^T F)/d(joint)`` at a fixed pose and fixed leg forces ``F`` ``(N, 6)``, entry-major
+    ``(6, leg j, 6, N)``: leg j's platform joint ``a_j`` (x y z), then its base joint ``b_j``.
+
+    ``d(M^T F)/db_j = -F_j S_j P_j`` and ``d(M^T F)/da_j = F_j (S_j P_j - [0; [u_j]x]) R``
+    (:func:`_unbalance_by_pose`), each entry one ``(N,)`` vector (no short inner loops), the
+    skew entries added in place."""
+    n = len(F)
+    # u_j, r_j and r_j x u_j (3, leg, N); the forces (leg, N); R (3, 3, N)
+    u, r, ru = (np.ascontiguousarray(np.transpose(x, (2, 1, 0))) for x in (k["u"], k["r"], k["M"][..., 3:]))
+    F, R = F.T, np.ascontiguousarray(np.transpose(k["R"], (1, 2, 0)))
+    uT = np.swapaxes(u, 0, 1)[None]  # u_j^T: (1, leg, 3, N)
+    out = np.empty((6, 6, 6, n))
+    SP = out[:, :, 3:]  # F_j S_j P_j, S_j P_j = [I; [r_j]x] (I - u_j u_j^T) / L_j
+    np.multiply(u[:, :, None], uT, out=SP[:3])
+    np.multiply(ru[:, :, None], uT, out=SP[3:])
+    np.negative(SP, out=SP)
+    cyclic = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # [v]x[a, b] = -v[c], [v]x[b, a] = v[c]
+    for a, b, c in cyclic:
+        SP[a, :, a] += 1.0
+        SP[3 + a, :, b] -= r[c]
+        SP[3 + b, :, a] += r[c]
+    SP *= (F / k["L"].T)[None, :, None]
+    turn = SP.copy()  # F_j (S_j P_j - [0; [u_j]x]), times R below
+    for a, b, c in cyclic:
+        turn[3 + a, :, b] += F * u[c]
+        turn[3 + b, :, a] -= F * u[c]
+    turn = turn.reshape(36, 3, n)
+    for b in range(3):  # - turn R, column by column
+        col = out.reshape(36, 6, n)[:, b]
+        np.multiply(turn[:, 0], R[0, b], out=col)
+        col += turn[:, 1] * R[1, b]
+        col += turn[:, 2] * R[2, b]
+        np.negative(col, out=col)
+    return out
+
+
+def _unbalance_by_frames(forces, points, moment, RV: np.ndarray, weight: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``d(w - M^T F)/d(frame twists)`` ``(N, 6, 12)`` at a fixed pose and leg forces, the columns
+    of the twists of ``world_base`` then ``platform_tool``: the first turns the point loads
+    ``forces`` ``(N, 3)`` at ``points`` and the pure ``moment`` in {B} (``d f = [f]x dw``), the
+    second moves the payload's point and the extra load's on the platform (``d p = R_V' (dt - [p_D]x dw)``,
+    ``R_V' = R R_V`` ``(N, 3, 3)``); ``weight`` ``(3,)`` in {B}, ``centre`` the payload's point in {D}."""
+    n = len(RV)
+    p, f = np.stack(points, axis=1), np.stack(forces, axis=1)  # (N, loads, 3)
+    frames = np.zeros((n, 6, 12))
+    _add_cross_matrix(frames[:, :3, 3:6], f.sum(axis=1))
+    frames[:, 3:, 3:6] = np.swapaxes(f, 1, 2) @ p  # d(p x f) = p x [f]x dw = (f p^T - (p . f) I) dw per load
+    _add_cross_matrix(frames[:, 3:, 3:6], moment)
+    along = np.einsum("nlj,nlj->n", p, f)
+    for i in range(3):
+        frames[:, 3 + i, 3 + i] -= along
+    turned = np.cross(weight, RV, axisb=1, axisc=1)  # [weight]x R_V'
+    frames[:, 3:, 9:] = np.cross(turned, centre)  # [weight]x R_V' [p_D]x, row by row
+    if len(forces) > 1:
+        turned += np.cross(forces[1][:, :, None], RV, axisa=1, axisb=1, axisc=1)
+    frames[:, 3:, 6:9] = -turned
+    return frames
 
 
 def _gravity(reader, key: str, value) -> np.ndarray:
@@ -171,80 +257,62 @@ class LegCompliance(Term):
         if F is None:
             forces, points, moment = self._loads(context)
             w = np.concatenate([sum(forces), sum(np.cross(p, f) for p, f in zip(points, forces)) + moment], axis=-1)
-            k = pose_kinematics(context)
-            F = (np.einsum("nji,nj->ni", k["Minv"], w) if "Minv" in k
-                 else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
+            lu = context.cache.get("lu")
+            if lu is not None:  # the factors of M that the caller holds (forward kinematics' Newton step)
+                F = lu.solve_transposed(w.T[:, None])[:, 0].T
+            else:
+                k = pose_kinematics(context)
+                F = ((w[:, None] @ k["Minv"])[:, 0] if "Minv" in k
+                     else np.linalg.solve(np.swapaxes(k["M"], 1, 2), w[..., None])[..., 0])
             context.cache["leg_forces"] = F
         return F
 
     def basis(self, L, context: TermContext) -> np.ndarray:
         return self.forces(context)[..., None]
 
+    def _gain(self, context: TermContext) -> np.ndarray:
+        """``X = diag(c) M^-T`` ``(N, 6, 6)``: the stretches of a change of the legs' wrench
+        (``delta = X w`` at a fixed pose), once per context."""
+        X = context.cache.get("compliance_gain")
+        if X is None:
+            Minv = pose_kinematics(context, inverse=True)["Minv"]
+            X = context.cache["compliance_gain"] = self.coefficients[:, 0][None, :, None] * np.swapaxes(Minv, 1, 2)
+        return X
+
     def pose_derivative(self, L, context: TermContext) -> np.ndarray:
-        """``diag(c) dF/dx``: ``dF/dx = M^-T (dw/dx - d(M^T F)/dx)`` at fixed ``F`` (the legs turn
-        and the payload's moment arm turns with the platform); zero for measured forces."""
+        """``diag(c) dF/dx = X d(w - M^T F)/dx`` at fixed ``F``, ``X = diag(c) M^-T``
+        (:func:`_unbalance_by_pose`: the legs turn and the payload's moment arm turns with the
+        platform), once per context; zero for measured forces."""
         n = len(context.platform)
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return np.zeros((n, 6, 6))
-        k = pose_kinematics(context, inverse=True)
-        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
-        H = np.zeros((n, 6, 6))
-        FP = F[..., None, None] * P
-        H[:, :3, :3] = FP.sum(axis=1)
-        H[:, :3, 3:] = -(FP @ ru).sum(axis=1)
-        H[:, 3:, :3] = (ru @ FP).sum(axis=1)
-        H[:, 3:, 3:] = (F[..., None, None] * (uu @ ru) - ru @ FP @ ru).sum(axis=1)
-        forces, points, _ = self._loads(context)
-        dw = np.zeros((n, 6, 6))
-        dw[:, 3:, 3:] = sum(_skew(f) @ _skew(p) for f, p in zip(forces, points))
-        dF = np.swapaxes(k["Minv"], 1, 2) @ (dw - H)
-        return self.coefficients[:, 0][None, :, None] * dF
+        D = context.cache.get("compliance_pose_derivative")
+        if D is None:
+            forces, points, _ = self._loads(context)
+            D = self._gain(context) @ _unbalance_by_pose(pose_kinematics(context), self.forces(context), forces, points)
+            context.cache["compliance_pose_derivative"] = D
+        return D
 
-    def _leg_blocks(self, context: TermContext):
-        """``P_i = (I - u_i u_i^T) / L_i`` (``du_i = P_i dl_i``), ``[r_i]x`` and ``[u_i]x``, each
-        ``(N, 6, 3, 3)``, once per context."""
-        out = context.cache.get("leg_blocks")
-        if out is None:
-            k = pose_kinematics(context)
-            u = k["u"]
-            P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / k["L"][..., None, None]
-            out = context.cache["leg_blocks"] = (P, _skew(k["r"]), _skew(u))
-        return out
+    def geometry_derivative(self, L, context: TermContext, left=None) -> dict | None:
+        """``left diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes),
+        the frames turn the loads into {B} (``world_base``) and move the payload's and the load's
+        points on the platform (``platform_tool``); zero for measured forces.
 
-    def geometry_derivative(self, L, context: TermContext) -> dict | None:
-        """``diag(c) dF/d(geometry)`` at a fixed pose: the joints turn the legs (``M`` changes), the
-        frames turn the loads into {B} (``world_base``) and move the payload's and the load's
-        points on the platform (``platform_tool``); zero for measured forces."""
+        ``left X``, ``X = diag(c) M^-T``, times the unbalance of the wrench by the joints
+        (:func:`_unbalance_by_joints`) and by the frames: one product each, whatever ``left``."""
         if all(c in context.conditions for c in FORCE_COLUMNS):
             return None
         model, T = context.model, context.platform
         n = len(T)
         k = pose_kinematics(context, inverse=True)
-        R = k["R"]
-        F, P, ru, uu = self.forces(context), *self._leg_blocks(context)
-        # d(M^T F) / d a_j = F_j [P_j R; (-[u_j]x + [r_j]x P_j) R], / d b_j = -F_j [P_j; [r_j]x P_j]
-        da = np.concatenate([P @ R[:, None], (ru @ P - uu) @ R[:, None]], axis=-2) * F[..., None, None]  # (N, 6, 6, 3)
-        db = -np.concatenate([P, ru @ P], axis=-2) * F[..., None, None]
-        forces, points, moment = self._loads(context)
-        dW = np.zeros((n, 6, 6))  # world_base twist: the loads turn in {B}, d f_B = [f_B]x w
-        dW[:, :3, 3:] = sum(_skew(f) for f in forces)
-        dW[:, 3:, 3:] = sum(_skew(p) @ _skew(f) for p, f in zip(points, forces)) + _skew(moment)
-        V = model.platform_tool
-        RV = R @ V[:3, :3]
-        dV = np.zeros((n, 6, 6))  # platform_tool twist: the points move, d rho = R R_V (t - [p_D]x w)
-        moves = [np.concatenate([RV, -RV @ _skew(self.centre_of_mass)], axis=-1)]
-        if len(forces) > 1:
-            moves.append(np.concatenate([RV, np.zeros((n, 3, 3))], axis=-1))
-        dV[:, 3:, :] = sum(-_skew(f) @ m for f, m in zip(forces, moves))
-        MinvT = np.swapaxes(k["Minv"], 1, 2)
-        c = self.coefficients[:, 0][None, :, None]
-
-        def solve(x):  # diag(c) M^-T x for x (N, 6, K)
-            return c * (MinvT @ x)
-
-        joints = lambda d: solve(np.moveaxis(d, 1, 2).reshape(n, 6, 18)).reshape(n, 6, 6, 3)  # noqa: E731
-        return {"platform_joints": -joints(da), "base_joints": -joints(db), "world_base": solve(dW),
-                "platform_tool": solve(dV)}
+        joints = _unbalance_by_joints(k, self.forces(context))
+        weight = model.world_base[:3, :3].T @ (self.mass * self.gravity)  # the payload's, the same in {B} at every pose
+        frames = _unbalance_by_frames(*self._loads(context), k["R"] @ model.platform_tool[:3, :3], weight,
+                                      self.centre_of_mass)
+        X = self._gain(context) if left is None else left @ self._gain(context)
+        joints = (X @ np.moveaxis(joints.reshape(6, 36, n), -1, 0)).reshape(n, -1, 6, 6)
+        frames = X @ frames
+        return {"joints": joints, "world_base": frames[..., :6], "platform_tool": frames[..., 6:]}
 
     def report_curve(self, lengths, context: TermContext) -> TermCurve:
         """``c_i F`` against the leg force, from 0 over the forces the data saw (or, without data,
