@@ -10,8 +10,9 @@ compose them:
   turns each strut length into the leg reading (the command);
 * ``hexcal_forward_kinematics``: the leg model turns readings into strut lengths, then the Newton
   iteration of :mod:`hexcal.kinematics` (same LU with partial pivoting, same exponential-map update,
-  same assembly-mode check) on ``T_A^B`` (with a pose-dependent term, the same length-pose fixed
-  point), and ``T_D^W = T_B^W . T_A^B . T_D^A . E``;
+  same assembly-mode check) on ``T_A^B`` (with a pose-dependent term, a fixed point of such solves
+  over the lengths at the last pose, which reaches the pose that hexcal's one coupled Newton
+  iteration reaches, to rounding), and ``T_D^W = T_B^W . T_A^B . T_D^A . E``;
 * ``hexcal_matrix_from_xyzabc`` / ``hexcal_xyzabc_from_matrix``: LinuxCNC's pose ``x y z a b c``
   (``R = Rz(c) Ry(b) Rx(a)``, degrees; scipy ``"xyz"``).
 
@@ -421,7 +422,8 @@ static inline int hexcal_strut_lengths_at(const double readings[6], const double
     return 1;
 }
 
-/* The pose-dependent terms' fixed point, as hexcal.kinematics: from the solution P of the lengths at
+/* The pose-dependent terms' fixed point (hexcal.kinematics solves the same equations by one coupled
+ * Newton iteration; both reach the same pose, to rounding): from the solution P of the lengths at
  * the starting guess, solve again for the lengths at the last solution (starting there) until they
  * differ by no more than tol from the strut lengths of that solution; *residual is the larger of the
  * Newton residual and that change. */
