@@ -15,7 +15,7 @@ from hexcal.io.units import Units
 from hexcal.kinematics import inverse_kinematics
 from hexcal.model import precision_hexapod
 from hexcal.simulation import measure
-from hexcal.terms import reading_nonlinearity
+from hexcal.terms import LegCompliance, PoseCorrection, ThermalGrowth, reading_nonlinearity
 from hexcal.workspace import Box
 
 U = Units("mm", "deg", "xyz")
@@ -51,6 +51,10 @@ def test_select_prints_records_and_shares_the_selection_with_calibrate(planted, 
     assert none["held_out_rms"] > 3 * two["held_out_rms"] and two["gain"] > two["fold_scatter"]
     assert three["compared_with"] == "nonlinearity:2" and not three["gain"] > three["fold_scatter"]
     assert {f["role"] for f in doc["provenance"]["inputs"]} == {"model", "measurements"}
+    # the terms these data cannot support are named, with what each would need
+    assert sel["not_offered"] == {"compliance": LegCompliance.needs, "thermal": ThermalGrowth.needs,
+                                  "pose_correction": PoseCorrection.needs}
+    assert "not offered: thermal, which needs a temperature column (temperature, or t1 ... t6) that changes" in out
     # calibrate --terms auto runs the very same selection
     code, _, err = run(["calibrate", tmp / "m.toml", tmp / "meas.csv", *sig, "-o", tmp / "cal", "--terms", "auto"],
                        capsys)
@@ -68,7 +72,7 @@ def test_select_prints_records_and_shares_the_selection_with_calibrate(planted, 
     assert code == 0, err
     got = json.loads(out)["term_selection"]
     assert got["seed"] == 5 and got["folds"] == 4 and got["selected"] == "nonlinearity:2"
-    assert [c["terms"] for c in got["candidates"]] == ["none", "nonlinearity:2"]
+    assert [c["terms"] for c in got["candidates"]] == ["none", "nonlinearity:2"] and got["not_offered"] == {}
     code, out, err = run(["select", tmp / "m.toml", tmp / "meas.csv", *sig, "-q", "--cv-folds", "3"], capsys)
     assert code == 0 and out == "" and err == ""
 

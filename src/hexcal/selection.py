@@ -18,7 +18,7 @@ point) for the forward formulation and point targets.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from .model import Hexapod
 from .terms import TERM_CLASSES, TERM_NAMES
 from .validation import cross_validate
 
-__all__ = ["DEFAULT_CANDIDATES", "default_candidates", "with_terms", "terms_label", "Candidate", "Selection", "select_terms"]
+__all__ = ["DEFAULT_CANDIDATES", "default_candidates", "not_offered", "with_terms", "terms_label", "Candidate", "Selection", "select_terms"]
 
 DEFAULT_CANDIDATES = ({}, {"nonlinearity": 2}, {"nonlinearity": 3})
 
@@ -44,6 +44,13 @@ def default_candidates(model: Hexapod, data) -> tuple:
             continue
         out += [{**c, name: arg} for c in list(out) for arg in cls.candidate_arguments]
     return tuple(out)
+
+
+def not_offered(model: Hexapod, data) -> dict:
+    """``{term name: what data it needs}`` of the terms :func:`default_candidates` leaves out because
+    ``data`` cannot support them (a misspelt or missing column, a temperature that never changed)."""
+    return {name: cls.needs for name, cls in TERM_CLASSES.items()
+            if not any(name in c for c in DEFAULT_CANDIDATES) and not cls.supported(model, data.conditions)}
 
 
 def terms_label(terms: dict) -> str:
@@ -110,13 +117,15 @@ class Candidate:
 
 @dataclass(frozen=True)
 class Selection:
-    """Result of :func:`select_terms`: the candidates in the order compared, and the choice."""
+    """Result of :func:`select_terms`: the candidates in the order compared, and the choice;
+    ``not_offered``: the terms the caller left out for want of data (:func:`not_offered`)."""
 
     candidates: list
     terms: dict
     metric: str
     k: int
     seed: int
+    not_offered: dict = field(default_factory=dict)
 
     @property
     def label(self) -> str:

@@ -309,7 +309,7 @@ def _model_with_terms(mf, terms, make_calibrator, data, measurements_path, cv, p
     (its keys checked against the parameters of every model fitted, and the operating conditions
     of ``data``, from ``measurements_path``, against their terms)."""
     from ..io.measurement_file import check_conditions
-    from ..selection import default_candidates, with_terms
+    from ..selection import default_candidates, not_offered, with_terms
     from ..terms import parse_terms
 
     model = mf.model
@@ -325,7 +325,8 @@ def _model_with_terms(mf, terms, make_calibrator, data, measurements_path, cv, p
     settings["prior"] = load_prior(prior_path, mf, fits, data, make_calibrator())
     if terms != "auto":
         return model, None
-    selection = run_selection(make_calibrator(), model, data, candidates, cv or DEFAULT_FOLDS, 0)
+    selection = run_selection(make_calibrator(), model, data, candidates, cv or DEFAULT_FOLDS, 0,
+                              not_offered(model, data))
     return with_terms(model, selection.terms), selection
 
 

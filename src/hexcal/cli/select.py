@@ -7,6 +7,7 @@ record (:func:`run_selection`, :func:`print_selection`, :func:`selection_documen
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import click
@@ -39,9 +40,10 @@ DEFAULT_FOLDS = 6
 DEFAULT_CANDIDATES_TEXT = "none; nonlinearity:2; nonlinearity:3"
 
 
-def run_selection(calibrator, model, data, candidates, k: int, seed: int):
+def run_selection(calibrator, model, data, candidates, k: int, seed: int, unoffered=None):
     """:func:`~hexcal.selection.select_terms` with a progress bar over the candidates' fold fits
-    (on stderr when it is a terminal, gone when done; none with ``--quiet`` or ``--json``)."""
+    (on stderr when it is a terminal, gone when done; none with ``--quiet`` or ``--json``), and the
+    terms the candidates leave out for want of data (``unoffered``, :func:`hexcal.selection.not_offered`)."""
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from ..selection import select_terms
@@ -50,8 +52,9 @@ def run_selection(calibrator, model, data, candidates, k: int, seed: int):
                TimeElapsedColumn())
     with transient_progress(*columns, disable=console.quiet) as progress:
         task = progress.add_task(f"term selection, {k}-fold cross-validation", total=len(candidates) * k)
-        return select_terms(calibrator, model, data, candidates, k, seed,
-                            progress=lambda done, total: progress.update(task, completed=done, total=total))
+        sel = select_terms(calibrator, model, data, candidates, k, seed,
+                           progress=lambda done, total: progress.update(task, completed=done, total=total))
+    return dataclasses.replace(sel, not_offered=dict(unoffered or {}))
 
 
 def _verdict(c) -> str:
@@ -69,7 +72,8 @@ def _reason(c) -> str:
 
 def print_selection(sel) -> None:
     """The candidates' held-out errors and fold scatter, the paired gain over the choice they were
-    compared with, whether each was kept and why, and the choice."""
+    compared with, whether each was kept and why, the choice, and the terms not offered with the
+    data each needs."""
     columns = [("terms", "text"), ("added", "text"), ("held-out", "length"), ("scatter", "length"),
                ("gain", "length"), ("verdict", "text")]
     rows = [[c.label, str(c.n_parameters), c.pooled, c.std, c.gain if c.compared_with else None,
@@ -82,6 +86,8 @@ def print_selection(sel) -> None:
                   "poses; scatter: standard deviation over folds of the candidate's held-out error; gain: mean over "
                   "folds of the held-out error of the choice so far minus the candidate's, on the same folds; a "
                   "candidate is kept when its gain exceeds its scatter)")
+    for name, needs in sel.not_offered.items():
+        console.print(f"not offered: {name}, which needs {needs}", markup=False, soft_wrap=True)
 
 
 def selection_document(sel, units, prior=None) -> dict:
@@ -96,7 +102,8 @@ def selection_document(sel, units, prior=None) -> dict:
                            "compared_with": c.compared_with or None, "gain": c.gain / ls,
                            "kept": bool(c.kept), "verdict": _verdict(c), "reason": _reason(c),
                            "selected": c.selected}
-                          for c in sel.candidates]}
+                          for c in sel.candidates],
+           "not_offered": dict(sel.not_offered)}
     if prior is not None:
         doc["prior"] = {"source": prior.source, "parameters": list(prior.names)}
     return doc
@@ -159,7 +166,7 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     from ..identification import Calibrator
     from ..io.measurement_file import check_conditions
     from ..io.results import provenance_document, write_result
-    from ..selection import default_candidates, with_terms
+    from ..selection import default_candidates, not_offered, with_terms
     from .common import check_output_file
 
     mf = load_model(model_path)
@@ -169,6 +176,7 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     if out is not None:
         check_output_file(out, [p for _, p in inputs if p is not None], force)
     data = load_data(mf, measurements_path, points_path, quaternion_order, length_unit, angle_unit, model_path)
+    unoffered = {} if sets else not_offered(mf.model, data)
     sets = sets or list(default_candidates(mf.model, data))
     settings = calibrator_settings(mf, sigma_position, sigma_orientation, sigma_point, sigma_leg, formulation,
                                    targets_route, per_session, loss, model_path, outlier_level)
@@ -178,7 +186,7 @@ def select_command(model_path, measurements_path, out, candidates, k, seed, poin
     for fit in fits:
         check_conditions(measurements_path, fit, list(data.conditions))
     calibrator.prior = load_prior(prior_path, mf, fits, data, calibrator)
-    sel = run_selection(calibrator, mf.model, data, sets, k, seed)
+    sel = run_selection(calibrator, mf.model, data, sets, k, seed, unoffered)
     document = {"term_selection": selection_document(sel, mf.units, calibrator.prior),
                 "provenance": provenance_document([(role, p) for role, p in inputs if p is not None])}
     print_selection(sel)

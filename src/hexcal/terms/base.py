@@ -177,6 +177,9 @@ class Term:
         of the model's ``old`` term of that name."""
         raise NotImplementedError
 
+    #: What data :meth:`supported` asks for, in words (why ``--terms auto`` may not offer the term).
+    needs = ""
+
     @classmethod
     def size(cls, argument) -> int:
         """Parameters the term adds with ``argument``."""

@@ -164,6 +164,7 @@ class LegCompliance(Term):
     columns = LOAD_COLUMNS + FORCE_COLUMNS
     pose_dependent = True
     component_scale = 1e4  # N: a compliance times a leg force of 10 kN is a length
+    needs = "a payload in the model's [terms.compliance], or all the load columns fx ... mz, or all the leg forces f1 ... f6"
     aliases = {
         "offset": "the leg force hardly changed over the poses, so the leg's stretch was a constant length, the "
                   "same as an offset: vary the load (extra load columns, or poses that shift the payload's weight "
@@ -210,7 +211,7 @@ class LegCompliance(Term):
 
     @classmethod
     def supported(cls, model, conditions) -> bool:
-        """A payload in the model's term, or a full set of load or force columns."""
+        """A payload in the model's term, or a full set of load or force columns (:attr:`needs`)."""
         old = model.term(cls.name)
         have = set(conditions or ())
         return (old is not None and old.mass > 0) or set(LOAD_COLUMNS) <= have or set(FORCE_COLUMNS) <= have

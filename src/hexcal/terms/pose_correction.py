@@ -140,12 +140,12 @@ class PoseCorrection(Term):
         return columns, k
 
     candidate_arguments = ((("elevation",), 1), (("elevation",), 2))  # what --terms auto tries
+    needs = "an elevation column that changes over the poses"
 
     @classmethod
     def supported(cls, model, conditions) -> bool:
-        """An elevation column that changes over the poses (term selection's candidates)."""
-        cond = conditions or {}
-        return "elevation" in cond and np.ptp(cond["elevation"]) > 0
+        """:attr:`needs` (term selection's candidates)."""
+        return "elevation" in (conditions or {}) and np.ptp(conditions["elevation"]) > 0
 
     @classmethod
     def spelling(cls, argument) -> str:

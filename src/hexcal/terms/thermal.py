@@ -75,6 +75,8 @@ class ThermalGrowth(Term):
     def size(cls, argument) -> int:
         return 6
 
+    needs = "a temperature column (temperature, or t1 ... t6) that changes over the poses"
+
     @classmethod
     def supported(cls, model, conditions) -> bool:
         """A temperature column that changes over the poses."""
