@@ -345,3 +345,24 @@ def test_compensate_places_each_target_against_the_measured_region():
                                np.maximum(18.0 - temperature, 0) + np.maximum(temperature - 22.0, 0), rtol=1e-15)
     assert np.array_equal(comp.readings, plain.readings)  # the region marks rows, it never changes a command
     assert not plain.extrapolated.any() and not plain.refused.any() and plain.condition_excess == {}
+
+
+def test_condition_ranges_refuse_unit_mix_ups_however_wide_the_range_and_map_leg_temperatures():
+    """Far outside is ten widths of the range, within a floor and a cap of its kind: a temperature
+    in kelvin or degF, an angle in degrees under a rad header, are refused even beside a wide
+    range; a leg's t_i is checked against the calibration's one temperature and the reverse."""
+    from hexcal.terms import ConditionRanges
+
+    r = ConditionRanges({"temperature": (5.0, 35.0), "elevation": (np.radians(20), np.radians(80))})
+    temperature, elevation = np.array([36.0, 5.0 + 273.15, 68.0]), np.radians([100.0, 573.0, 10.0])
+    e = r.excess({"temperature": temperature, "elevation": elevation})
+    assert list(e["temperature"] > r.far("temperature")) == [False, True, True] and r.far("temperature") == 30.0
+    assert list(e["elevation"] > r.far("elevation")) == [False, True, False]
+    np.testing.assert_allclose(e["elevation"], np.radians([20.0, 493.0, 10.0]), rtol=1e-12)
+    assert ConditionRanges({"temperature": (16.0, 24.0)}).far("temperature") == 30.0  # 80, capped
+    assert ConditionRanges({"temperature": (20.0, 20.5)}).far("temperature") == 10.0  # 5, floored
+    one = ConditionRanges({"temperature": (16.0, 24.0)})
+    assert one.range_of("t3") == (16.0, 24.0) and one.excess({"t3": np.array([30.0])})["t3"][0] == 6.0
+    legs = ConditionRanges({"t1": (16.0, 24.0), "t2": (18.0, 26.0)})
+    assert legs.range_of("temperature") == (16.0, 26.0) and legs.range_of("elevation") is None
+    assert legs.excess({"temperature": np.array([27.0]), "t2": np.array([17.0])}) == {"t2": [1.0], "temperature": [1.0]}

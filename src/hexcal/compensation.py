@@ -105,7 +105,8 @@ class Compensation:
         ``{column: (N,)}``: how far each target's condition lies outside its measured range (SI,
         0 inside; :meth:`hexcal.terms.ConditionRanges.excess`), for the columns with a range.
     refused : ndarray of bool, shape (N,)
-        Otherwise reachable, but a condition lies far outside its measured range: not ``reachable``.
+        Valid, but a condition lies far outside its measured range: not ``reachable`` (whatever the
+        strokes say: the commands of a model fed a wrong condition mean nothing).
     extrapolated : ndarray of bool, shape (N,)
         Reachable, and outside the measured box or a condition's range.
     """
@@ -187,7 +188,7 @@ def compensate(model: Hexapod, targets, nominal: Hexapod | None = None,
     over = {} if region.conditions is None else region.conditions.excess(conditions)
     refused = np.zeros(len(T), dtype=bool)
     for c, e in over.items():
-        refused |= reachable & (e > region.conditions.far(c))
+        refused |= valid & (e > region.conditions.far(c))
     reachable &= ~refused
     outside = np.zeros((len(T), 2))
     if region.box is not None and reachable.any():

@@ -40,17 +40,22 @@ def default_candidates(model: Hexapod, data) -> tuple:
     each of them."""
     out = list(DEFAULT_CANDIDATES)
     for name, cls in TERM_CLASSES.items():
-        if any(name in c for c in out) or not cls.supported(model, data.conditions):
-            continue
-        out += [{**c, name: arg} for c in list(out) for arg in cls.candidate_arguments]
+        if _offered(name, cls, model, data):
+            out += [{**c, name: arg} for c in list(out) for arg in cls.candidate_arguments]
     return tuple(out)
+
+
+def _offered(name: str, cls, model: Hexapod, data) -> bool:
+    """Whether :func:`default_candidates` adds the term ``name`` (not among the defaults, and
+    supported by ``data``)."""
+    return not any(name in c for c in DEFAULT_CANDIDATES) and cls.supported(model, data.conditions)
 
 
 def not_offered(model: Hexapod, data) -> dict:
     """``{term name: what data it needs}`` of the terms :func:`default_candidates` leaves out because
     ``data`` cannot support them (a misspelt or missing column, a temperature that never changed)."""
     return {name: cls.needs for name, cls in TERM_CLASSES.items()
-            if not any(name in c for c in DEFAULT_CANDIDATES) and not cls.supported(model, data.conditions)}
+            if not any(name in c for c in DEFAULT_CANDIDATES) and not _offered(name, cls, model, data)}
 
 
 def terms_label(terms: dict) -> str:

@@ -161,7 +161,7 @@ def _condition(column: str, value) -> str:
 
 def _condition_range(column: str, value, ranges) -> str:
     """``VALUE outside the measured LOW..HIGH`` of a condition (SI), in its unit."""
-    low, high = ranges.ranges[column]
+    low, high = ranges.range_of(column)
     return f"{_condition(column, value)} outside the measured {_condition(column, low)}..{_condition(column, high)}"
 
 
@@ -170,11 +170,12 @@ def _far_condition_text(column: str, value, ranges) -> str:
     from ..terms import CONDITION_COLUMNS
 
     kind = CONDITION_COLUMNS[column]
-    low, high = ranges.ranges[column]
+    low, high = ranges.range_of(column)
     hint = {"temperature": "a temperature in kelvin or degF? the column is read in degC",
-            "angle": "an angle in another unit? the column is read in deg unless its header names rad"}.get(kind, "")
+            "angle": "an angle in another unit? check the unit of the column's header (deg unless it names rad)"}.get(kind, "")
     if kind in ("force", "moment") and abs(value) > 100 * max(abs(low), abs(high)):
-        hint = f"a load in other units? the column is read in {'N' if kind == 'force' else 'N*m'} unless its header names another"
+        hint = ("a load in other units? check the unit of the column's header "
+                f"({'N' if kind == 'force' else 'N*m'} unless it names another)")
     return (f"refused: {column} {_condition_range(column, value, ranges)}, far beyond what the calibration "
             "saw" + (f" ({hint})" if hint else ""))
 
@@ -284,7 +285,7 @@ def _condition_summary(run: _Run, trust: _Trust) -> str | None:
         return None
     parts = []
     for c, e in run.condition_excess.items():
-        low, high = trust.conditions.ranges[c]
+        low, high = trust.conditions.range_of(c)
         parts.append(f"{c} by up to {_condition(c, e)} (measured {_condition(c, low)}..{_condition(c, high)})")
     return (f"extrapolated: operating conditions outside the ranges the calibration measured, {', '.join(parts)}: "
             "the model's terms are extrapolated there")
@@ -436,7 +437,7 @@ def compensate_command(model_path, targets_path, out, truth_path, allow_uncalibr
         print_json({"rows": n, "valid": run.valid, "reachable": run.reachable, "bad": run.bad,
                     "first_bad": [{"id": i, "status": p} for i, p in run.first_bad], "output": str(out),
                     "units": "SI (m, rad; readings as in the model)", "correction": spread(run.correction),
-                    "extrapolated": run.extrapolated if trust.box is not None else None,
+                    "extrapolated": run.extrapolated if trust.region is not None else None,
                     "outside_box": run.boxed_out if trust.box is not None else None,
                     "outside": {"translation": run.outside[0], "rotation": run.outside[1]},
                     "conditions_outside": run.condition_excess,

@@ -570,18 +570,16 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str, ranges: Conditi
 
 def condition_checks(inputs, ranges: ConditionRanges, s: float) -> list[tuple[str, str, str, str, float, float, float]]:
     """``(C value, used_if, column, unit, low, high, far)`` of every input value that has a measured
-    range, in the input's C unit (machine units of ``s`` m): a per-leg temperature ``t_i`` takes
-    the range of ``temperature`` when the data gave one temperature for all legs."""
+    range (:meth:`~hexcal.terms.ConditionRanges.range_of`), in the input's C unit (machine units of
+    ``s`` m)."""
     out = []
     for i in inputs:
         for k, column in enumerate(i.columns):
-            key = column if column in ranges.ranges else "temperature" if column in TEMPERATURE_COLUMNS else None
-            if key not in ranges.ranges:
+            if (r := ranges.range_of(column)) is None:
                 continue
             per = _INPUT_UNITS[CONDITION_COLUMNS[column]][1](s)  # SI per C unit
-            low, high = ranges.ranges[key]
             value = f"{i.variable}[{k}]" if i.elements else i.variable
-            out.append((value, i.used_if, key, i.units[k], low / per, high / per, ranges.far(key) / per))
+            out.append((value, i.used_if, column, i.units[k], r[0] / per, r[1] / per, ranges.far(column) / per))
     return out
 
 

@@ -706,8 +706,8 @@ JSON_CONVENTIONS = {
     "moving platform and {D} the tool (docking) frame; world_base = T_B^W, platform_tool = T_D^A, home = T_A^B",
     "measured_conditions": "calibration.measured_conditions: {column: [low, high]} in SI (rad, N, N m; degC), the "
     "range of each operating condition the model's terms read over the calibration's poses; outside it the terms are "
-    "extrapolated, and hexcal compensate refuses a value more than ten widths of its range (and 10 degC, 10 deg, "
-    "10 kN or 10 kN m) outside it",
+    "extrapolated, and hexcal compensate refuses a value more than ten widths of its range outside it, that "
+    "distance taken within 10..30 degC, 10..45 deg, 10..100 kN or 10..100 kN m",
     "joints": "base_joints[i] = b_i in {B}, platform_joints[i] = a_i in {A}; leg i+1 joins b_i to a_i",
     "legs": "joint-to-joint length L_i = leg_gains[i] * reading_i + leg_offsets[i] (+ the corrections of the "
     "model terms below that are not null); leg_min <= L_i <= leg_max",

@@ -345,7 +345,8 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict:
     quality verdict (default: :func:`hexcal.quality.assess`) as ``[calibration.quality]`` and the
     box spanned by the measured poses as ``[calibration.measured_box]`` (``translation``,
     ``rotation`` half-ranges around home, when given) and the ranges of the operating conditions
-    as ``[calibration.measured_conditions]`` (``column = [low, high]``, when there are any)."""
+    as ``[calibration.measured_conditions]`` (``column = [low, high]``; written, empty if need be,
+    whenever the model has a term that reads a condition)."""
     verdict = verdict or assess(cal, units)
     scale = parameter_unit_scales(cal.spec_.units, units)
     after = cal.residuals_after_
@@ -366,7 +367,7 @@ def calibration_table(cal: Calibrator, units: Units, measurements: str, verdict:
                              "rotation": measured_box.rotation / units.angle_scale}} if measured_box else {}),
         **({"measured_conditions": {c: [v / _condition_scale(c, units) for v in r]
                                     for c, r in measured_conditions.ranges.items()}}
-           if measured_conditions is not None and measured_conditions.ranges else {}),
+           if measured_conditions is not None and any(t.columns for t in cal.model_.terms) else {}),
         **({"prior": prior_record(cal, units)} if len(cal.prior_) else {}),
     }
 

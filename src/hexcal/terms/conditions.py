@@ -26,10 +26,12 @@ CONDITION_COLUMNS = {**{c: "force" for c in LOAD_COLUMNS[:3]}, **{c: "moment" fo
 ANGLE_LIMIT = 4 * math.pi
 
 # A condition this far outside its measured range is refused rather than extrapolated: by more than
-# FAR_SPANS times the range's width and more than the floor of its kind (SI; degC). 291 degC where
-# 16..24 degC was measured is a temperature in kelvin, not an operating point.
+# FAR_SPANS times the range's width, within the floor and the cap of its kind (SI; degC). 291 degC
+# or 68 degC where 16..24 degC was measured is a temperature in kelvin or degF, not an operating point.
 FAR_SPANS = 10.0
 FAR_FLOOR = {"temperature": 10.0, "angle": math.radians(10.0), "force": 1e4, "moment": 1e4}
+FAR_CAP = {"temperature": 30.0, "angle": math.radians(45.0), "force": 1e5, "moment": 1e5}
+PER_LEG_TEMPERATURES = TEMPERATURE_COLUMNS[1:]
 
 
 @dataclass(frozen=True)
@@ -54,18 +56,32 @@ class ConditionRanges:
         return cls({c: (float(np.min(given[c])), float(np.max(given[c])))
                     for c in CONDITION_COLUMNS if c in read and c in given and len(given[c])})
 
+    def range_of(self, column: str) -> tuple | None:
+        """The measured range ``(low, high)`` a value of ``column`` is checked against, or None: its
+        own, else for a leg's temperature ``t_i`` the one ``temperature`` of a calibration that gave
+        one for all legs, and for ``temperature`` the span of the legs' ``t1 ... t6``."""
+        if column in self.ranges:
+            return self.ranges[column]
+        if column in PER_LEG_TEMPERATURES and "temperature" in self.ranges:
+            return self.ranges["temperature"]
+        legs = [self.ranges[c] for c in PER_LEG_TEMPERATURES if c in self.ranges]
+        if column == "temperature" and legs:
+            return min(r[0] for r in legs), max(r[1] for r in legs)
+        return None
+
     def excess(self, conditions) -> dict:
-        """How far each row's condition lies outside its range, ``{column: (N,)}`` (SI, 0 inside;
-        NaN stays NaN), for the columns of ``conditions`` ``{column: (N,)}`` that have a range."""
+        """How far each row's condition lies outside its range (:meth:`range_of`), ``{column: (N,)}``
+        (SI, 0 inside; NaN stays NaN), for the columns of ``conditions`` ``{column: (N,)}`` with one."""
         out = {}
-        for c, (low, high) in self.ranges.items():
-            if c in (conditions or {}):
+        for c in CONDITION_COLUMNS:
+            if c in (conditions or {}) and (r := self.range_of(c)) is not None:
                 v = np.asarray(conditions[c], dtype=float)
-                out[c] = np.maximum(low - v, 0.0) + np.maximum(v - high, 0.0)
+                out[c] = np.maximum(r[0] - v, 0.0) + np.maximum(v - r[1], 0.0)
         return out
 
     def far(self, column: str) -> float:
         """The excess (SI) beyond which a value of ``column`` is refused: :data:`FAR_SPANS` widths of
-        its range, at least :data:`FAR_FLOOR` of its kind."""
-        low, high = self.ranges[column]
-        return max(FAR_SPANS * (high - low), FAR_FLOOR[CONDITION_COLUMNS[column]])
+        its range (:meth:`range_of`), within :data:`FAR_FLOOR` and :data:`FAR_CAP` of its kind."""
+        low, high = self.range_of(column)
+        kind = CONDITION_COLUMNS[column]
+        return min(max(FAR_SPANS * (high - low), FAR_FLOOR[kind]), FAR_CAP[kind])
