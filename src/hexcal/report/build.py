@@ -23,7 +23,7 @@ from ..prediction import AccuracyMap, accuracy_map, accuracy_vs_poses
 from ..workspace import Box
 from . import figures, html
 from .files import FIGURES, remove_figures, remove_report, term_figure
-from .run import CalibrationRun, measured_box
+from .run import CalibrationRun
 
 __all__ = ["AccuracySpec", "Report", "build_report", "outliers", "verdicts", "banner", "term_band", "write_report",
            "remove_report", "FIGURES", "OUTLIER_LEVEL"]
@@ -214,7 +214,7 @@ def _measured_region(run: CalibrationRun) -> list:
     kinematics mark the terms extrapolated. Empty without the measurements."""
     if run.measurements is None:
         return []
-    box = measured_box(run.model, run.measurements.readings, run.measurements.conditions)
+    box = run.measured_box
     rows = [] if box is None else [("measured box (half-ranges about home)",
                                     f"±{formatting.length(box.translation)}, ±{formatting.angle(box.rotation)}")]
     ranges = ConditionRanges.spanned(run.model, run.measurements.conditions).ranges

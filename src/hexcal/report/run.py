@@ -8,6 +8,7 @@ from a fitted :class:`~hexcal.identification.Calibrator` in memory
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,12 +163,17 @@ class CalibrationRun:
             return None
         return measured_platform(self.model, self.measurements.readings, self.measurements.conditions)
 
+    @functools.cached_property
+    def measured_box(self) -> Box | None:
+        """The box around home spanned by the measured poses (the region the calibration covers;
+        :func:`measured_box`), or None without measurements or when no pose assembles."""
+        if self.measurements is None:
+            return None
+        return measured_box(self.model, self.measurements.readings, self.measurements.conditions)
+
     def workspace_box(self) -> Box:
-        """The box around home spanned by the measured poses (the region the calibration covers),
-        or the default box (:meth:`hexcal.workspace.Box.default`) without measurements."""
-        box = None if self.measurements is None else measured_box(self.model, self.measurements.readings,
-                                                                   self.measurements.conditions)
-        return Box.default(self.model) if box is None else box
+        """:attr:`measured_box`, or the default box (:meth:`hexcal.workspace.Box.default`) without it."""
+        return Box.default(self.model) if self.measured_box is None else self.measured_box
 
 
 def measured_platform(model: Hexapod, readings: np.ndarray, conditions=None) -> np.ndarray:
