@@ -563,8 +563,9 @@ def c_model_source(model: Hexapod, unit_scale: float, unit: str, ranges: Conditi
     parts.append(_LINEAR_ALGEBRA)
     parts += [term.source for term in terms.values()]
     parts += [_leg_model(model), _tool_correction(model), _KINEMATICS]
-    if ranges is not None and ranges.ranges:
-        parts.append(_conditions_state([i for t in terms.values() for i in t.inputs], ranges, s))
+    checks = [] if ranges is None else condition_checks([i for t in terms.values() for i in t.inputs], ranges, s)
+    if checks:  # the rule of the component's pins and the header's comment too
+        parts.append(_conditions_state(checks))
     return "\n".join(parts)
 
 
@@ -583,10 +584,11 @@ def condition_checks(inputs, ranges: ConditionRanges, s: float) -> list[tuple[st
     return out
 
 
-def _conditions_state(inputs, ranges: ConditionRanges, s: float) -> str:
-    """``hexcal_conditions_state``: the inputs against the measured ranges (NaN is far outside)."""
+def _conditions_state(checks) -> str:
+    """``hexcal_conditions_state``: the inputs against the measured ranges of
+    :func:`condition_checks` (NaN is far outside)."""
     lines = []
-    for value, used_if, column, _, low, high, far in condition_checks(inputs, ranges, s):
+    for value, used_if, column, _, low, high, far in checks:
         check = f"hexcal_range_state({value}, {c_double(low)}, {c_double(high)}, {c_double(far)}, &state);"
         lines.append(f"    {'if (' + used_if + ') ' if used_if else ''}{check}  /* {column} */")
     return (_RANGE_STATE + "#define HEXCAL_CONDITIONS_CHECKED 1\nstatic int hexcal_conditions_state(void)\n{\n    int state = 0;\n"
