@@ -146,7 +146,7 @@ class _Run:
 def _extrapolation_text(excess, conditions: dict, ranges) -> str:
     """A row's status outside the measured box (``excess`` (2,), m and rad) or condition ranges
     (``conditions`` ``{column: value}``, SI, of the columns outside theirs)."""
-    parts = [f"{display.length(excess[0])}, {display.angle(excess[1])} outside the measured box"] * bool(excess[0] > 0 or excess[1] > 0)
+    parts = [f"{display.length(excess[0])}, {display.angle(excess[1])} outside the measured box"] if excess.any() else []
     parts += [f"{c} {_condition_range(c, v, ranges)}" for c, v in conditions.items()]
     return "extrapolated: " + "; ".join(parts)
 
